@@ -1,0 +1,145 @@
+"""Runs pick-and-place tasks on the simulated cell with a policy: the loop behind `collect`,
+`evaluate` and the oracle. It goes through the driver interfaces (robot, tracker, buttons,
+clock) only, as the cell controller does, plus ``SimCell.fork`` for the oracle.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from runtime.scheduling.base import BoxState, DecisionContext, Policy
+from runtime.tasks import CellGeometry, Sequencer
+from sim_backends.cell import SimCell
+
+
+@dataclass
+class TaskRecord:
+    task: int
+    box: int
+    start_s: float
+    end_s: float
+    pick_s: float  # duration of the pick part
+    scaling_mean: float  # mean s over the task's ticks
+    scores: list[float] | None = None
+
+    @property
+    def exec_time_s(self) -> float:
+        return self.end_s - self.start_s
+
+
+@dataclass
+class EpisodeResult:
+    tasks: list[TaskRecord] = field(default_factory=list)
+    s_samples: list[float] = field(default_factory=list)  # s at every tick during tasks
+    n_samples: int = 0
+
+
+SampleSink = Callable[[float, np.ndarray, np.ndarray | None, np.ndarray, int, float], None]
+
+
+class EpisodeRunner:
+    """One simulated run: ``n_tasks`` pick-and-place tasks chosen by ``policy``.
+
+    ``decide_at``: "end_of_pick" (greedy and the baselines: decide when the item is gripped,
+    with the state then) or "start_of_pick" (Monte Carlo: plan during the pick, as the paper).
+    ``sink(t, x_r, x_h, g_r, h_op, s)`` receives every 10 Hz sample (the collect recorder).
+    """
+
+    def __init__(self, cfg, seed: int, policy_factory: Callable[[EpisodeRunner], Policy],
+                 decide_at: str = "end_of_pick", sink: SampleSink | None = None,
+                 tracker_noise_m: float = 0.0) -> None:
+        self.cfg = cfg
+        self.cell = SimCell(cfg, seed=seed, tracker_noise_m=tracker_noise_m)
+        for dev in (self.cell.robot, self.cell.tracker, self.cell.buttons):
+            dev.connect()
+        self.geo = CellGeometry(cfg.robot)
+        self.boxes = BoxState.from_config(cfg)
+        self.h_op: int | None = cfg.human.start_area
+        self.button_ops = {a.button: j for j, a in enumerate(cfg.human.areas)}
+        self.decide_at = decide_at
+        self.sink = sink
+        self.g_r = np.array(cfg.robot.pick_position_m, dtype=float)
+        self.sample_every = max(1, round(0.1 / cfg.dt_s))
+        self.policy = policy_factory(self)
+
+    # ------------------------------------------------------------------ observation
+    def context(self) -> DecisionContext:
+        c = self.cell
+        est = c.tracker.read_latest()
+        return DecisionContext(
+            t_s=c.clock.now_s(), x_r=c.robot.read_latest().x_r_m,
+            x_h=est.position_m if est.ok else None, h_op=self.h_op, boxes=self.boxes,
+            action_goals=self.geo.boxes, pick_m=self.geo.pick,
+        )
+
+    def _tick(self, res: EpisodeResult | None) -> None:
+        c = self.cell
+        c.clock.sleep_until(c.t_s + c.dt_s)
+        for ev in c.buttons.poll():
+            op = self.button_ops.get(ev.button)
+            if op is not None:
+                self.h_op = op
+        s = c.robot.read_latest().speed_scaling
+        if res is not None:
+            res.s_samples.append(s)
+        if self.sink is not None and c.tick % self.sample_every == 0:
+            est = c.tracker.read_latest()
+            self.sink(c.t_s, c.robot.pos.copy(), est.position_m if est.ok else None,
+                      self.g_r, -1 if self.h_op is None else self.h_op, s)
+            if res is not None:
+                res.n_samples += 1
+
+    def _run_steps(self, seq: Sequencer, res: EpisodeResult | None) -> None:
+        while not seq.tick(self.cell.t_s):
+            self._tick(res)
+
+    # ------------------------------------------------------------------ one place action
+    def place_duration_s(self, box: int) -> float:
+        """Duration of the place action into ``box`` from the current world state, on a fork
+        of the world (for the oracle)."""
+        fork = EpisodeRunner.__new__(EpisodeRunner)
+        fork.__dict__.update(self.__dict__)
+        fork.cell = self.cell.fork()
+        fork.sink = None
+        seq = Sequencer(fork.cell.robot, self.cfg.robot.speed_mps, self.cfg.robot.accel_mps2)
+        t0 = fork.cell.t_s
+        seq.start(self.geo.place_steps(box), t0)
+        fork._run_steps(seq, None)
+        return fork.cell.t_s - t0
+
+    # ------------------------------------------------------------------ the run
+    def run(self, n_tasks: int) -> EpisodeResult:
+        res = EpisodeResult()
+        c = self.cell
+        rc = self.cfg.robot
+        seq = Sequencer(c.robot, rc.speed_mps, rc.accel_mps2)
+        for k in range(n_tasks):
+            n0 = len(res.s_samples)
+            t0 = c.t_s
+            decision = None
+            if self.decide_at == "start_of_pick":
+                decision = self.policy.select(self.context())
+            self.g_r = self.geo.pick.copy()
+            seq.start(self.geo.pick_steps(), c.t_s)
+            self._run_steps(seq, res)
+            t_pick = c.t_s - t0
+            if decision is None:
+                decision = self.policy.select(self.context())
+            box = decision.action
+            self.g_r = self.geo.boxes[box].copy()
+            seq.start(self.geo.place_steps(box), c.t_s)
+            self._run_steps(seq, res)
+            self.boxes.place(box)
+            s_task = res.s_samples[n0:]
+            res.tasks.append(TaskRecord(
+                k, box, t0, c.t_s, t_pick, float(np.mean(s_task)) if s_task else 1.0,
+                None if decision.scores is None else [float(v) for v in decision.scores]))
+            if self.cfg.variant == 2 and self.boxes.all_full:
+                t_end = c.t_s + self.cfg.box_replace_s
+                while c.t_s + 1e-9 < t_end:
+                    self._tick(None)
+                self.boxes.replace_all()
+        return res
