@@ -1,0 +1,285 @@
+"""The learning dataset: 10 Hz samples of the cell, recorded append-only.
+
+A dataset is a directory::
+
+    meta.json      {"format": "hrc-cell/dataset", "version": 1, "scenario": ..., "dt_s": 0.1,
+                    "columns": [...], "ops": [button names, index order],
+                    "actions": [box names], "created": ISO-8601}
+    samples.csv    header line, then one row per sample (columns below), flushed per row
+    events.jsonl   one JSON object per line: button presses, task starts/ends, decisions, faults
+
+Columns of ``samples.csv``:
+
+    run        integer id of a continuous recording (targets never cross runs)
+    t_s        time of the sample on the cell's clock [s]
+    x_r_*      robot TCP position (forward kinematics of the measured joints) [m, base frame]
+    x_h_*      human centroid [m, base frame]; empty when the tracker had no fresh estimate
+    g_r_*      goal of the robot's current action (a box, or the pick point) [m]
+    h_op       index of the current human operation (from the operator's last button press),
+               -1 before the first press. The human goal g_h is mu[h_op] of the goal table,
+               which is learned from these samples (``goal_table``) and stored with the model.
+    s          speed scaling the controller reported, in [0, 1]
+
+Rows are written with a flush after each, so a crash loses at most the row being written; the
+reader accepts a final partial row (it warns and drops it) and names the file and line of any
+other malformed row.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import json
+import math
+import warnings
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+FORMAT = "hrc-cell/dataset"
+VERSION = 1
+COLUMNS = ("run", "t_s", "x_r_x", "x_r_y", "x_r_z", "x_h_x", "x_h_y", "x_h_z",
+           "g_r_x", "g_r_y", "g_r_z", "h_op", "s")
+SAMPLES = "samples.csv"
+META = "meta.json"
+EVENTS = "events.jsonl"
+
+
+class DatasetError(ValueError):
+    def __init__(self, path: Path | str, where: str, message: str) -> None:
+        self.path = str(path)
+        super().__init__(f"{path}: {where}: {message}")
+
+
+def _fmt(v: float) -> str:
+    return "" if v is None or (isinstance(v, float) and math.isnan(v)) else f"{v:.5g}"
+
+
+class DatasetWriter:
+    """Appends samples and events to a dataset directory (created if missing).
+
+    Re-opening an existing dataset continues it: the meta must match (scenario, ops, actions)
+    and the new run ids start after the last recorded one."""
+
+    def __init__(self, directory: str | Path, scenario: str, dt_s: float, ops: list[str],
+                 actions: list[str]) -> None:
+        self.dir = Path(directory)
+        self.dir.mkdir(parents=True, exist_ok=True)
+        meta = {"format": FORMAT, "version": VERSION, "scenario": scenario, "dt_s": dt_s,
+                "columns": list(COLUMNS), "ops": list(ops), "actions": list(actions),
+                "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}
+        meta_path = self.dir / META
+        samples_path = self.dir / SAMPLES
+        self.next_run = 0
+        if meta_path.exists():
+            old = read_meta(self.dir)
+            for k in ("scenario", "ops", "actions", "columns"):
+                if old[k] != meta[k]:
+                    raise DatasetError(meta_path, k, f"existing dataset has {old[k]!r}, "
+                                       f"this recording has {meta[k]!r}; use another directory")
+            if samples_path.exists():
+                self.next_run = _last_run(samples_path) + 1
+        else:
+            tmp = meta_path.with_suffix(".tmp")
+            tmp.write_text(json.dumps(meta, indent=2) + "\n")
+            tmp.replace(meta_path)
+        new = not samples_path.exists() or samples_path.stat().st_size == 0
+        self._f = open(samples_path, "a", newline="", buffering=1)
+        if not new:
+            _repair_tail(samples_path, self._f)
+        if new:
+            self._f.write(",".join(COLUMNS) + "\n")
+            self._f.flush()
+        self._ev = open(self.dir / EVENTS, "a", buffering=1)
+        self.rows = 0
+        self.run = self.next_run
+
+    def new_run(self) -> int:
+        """Start a new run id (call when the recording is discontinuous)."""
+        self.run = self.next_run
+        self.next_run += 1
+        return self.run
+
+    def sample(self, t_s: float, x_r, x_h, g_r, h_op: int, s: float) -> None:
+        xh = (math.nan,) * 3 if x_h is None else x_h
+        fields = [str(self.run), f"{t_s:.3f}", *(_fmt(float(v)) for v in x_r),
+                  *(_fmt(float(v)) for v in xh), *(_fmt(float(v)) for v in g_r),
+                  str(int(h_op)), f"{s:.4f}"]
+        self._f.write(",".join(fields) + "\n")
+        self._f.flush()
+        self.rows += 1
+
+    def event(self, t_s: float, kind: str, **data) -> None:
+        self._ev.write(json.dumps({"t_s": round(t_s, 3), "run": self.run, "kind": kind, **data})
+                       + "\n")
+        self._ev.flush()
+
+    def close(self) -> None:
+        for f in (self._f, self._ev):
+            if not f.closed:
+                f.flush()
+                f.close()
+
+    def __enter__(self) -> DatasetWriter:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _last_run(path: Path) -> int:
+    last = -1
+    with open(path, newline="") as f:
+        next(f, None)
+        for line in f:
+            head = line.split(",", 1)[0]
+            if head.isdigit():
+                last = max(last, int(head))
+    return last
+
+
+def _repair_tail(path: Path, f) -> None:
+    """If the file ends in a partial row (a crash mid-write), end it with a newline so that new
+    rows start on their own line; the reader drops the partial one."""
+    with open(path, "rb") as r:
+        r.seek(0, 2)
+        if r.tell() == 0:
+            return
+        r.seek(-1, 2)
+        if r.read(1) != b"\n":
+            f.write("\n")
+            f.flush()
+
+
+def read_meta(directory: str | Path) -> dict:
+    p = Path(directory) / META
+    if not p.exists():
+        raise DatasetError(p, "(file)", "missing: not a dataset directory")
+    try:
+        meta = json.loads(p.read_text())
+    except json.JSONDecodeError as e:
+        raise DatasetError(p, f"line {e.lineno}", f"invalid JSON: {e.msg}") from None
+    if not isinstance(meta, dict):
+        raise DatasetError(p, "(root)", "expected a JSON object")
+    for k, typ in (("format", str), ("version", int), ("scenario", str), ("dt_s", float | int),
+                   ("columns", list), ("ops", list), ("actions", list)):
+        if k not in meta:
+            raise DatasetError(p, k, "missing field")
+        if not isinstance(meta[k], typ):
+            raise DatasetError(p, k, f"wrong type {type(meta[k]).__name__}")
+    if meta["format"] != FORMAT:
+        raise DatasetError(p, "format", f"expected {FORMAT!r}, got {meta['format']!r}")
+    if meta["version"] != VERSION:
+        raise DatasetError(p, "version", f"unsupported version {meta['version']}")
+    return meta
+
+
+@dataclass
+class Dataset:
+    path: Path
+    meta: dict
+    run: np.ndarray  # (n,) int
+    t_s: np.ndarray  # (n,)
+    x_r: np.ndarray  # (n, 3)
+    x_h: np.ndarray  # (n, 3) nan where missing
+    g_r: np.ndarray  # (n, 3)
+    h_op: np.ndarray  # (n,) int
+    s: np.ndarray  # (n,)
+
+    def __len__(self) -> int:
+        return len(self.t_s)
+
+    @property
+    def dt_s(self) -> float:
+        return float(self.meta["dt_s"])
+
+    def fingerprint(self) -> str:
+        import hashlib
+
+        h = hashlib.sha256()
+        for a in (self.run, self.t_s, self.x_r, self.x_h, self.g_r, self.h_op, self.s):
+            h.update(np.ascontiguousarray(a).tobytes())
+        return h.hexdigest()[:16]
+
+
+def load_dataset(directory: str | Path) -> Dataset:
+    """Read and validate a dataset directory."""
+    d = Path(directory)
+    meta = read_meta(d)
+    p = d / SAMPLES
+    if not p.exists():
+        raise DatasetError(p, "(file)", "missing")
+    rows: list[list[float]] = []
+    with open(p, newline="") as f:
+        text = f.read()
+    lines = text.split("\n")
+    if not lines or not lines[0]:
+        raise DatasetError(p, "line 1", "empty file (no header)")
+    header = lines[0].split(",")
+    if tuple(header) != COLUMNS:
+        raise DatasetError(p, "line 1", f"header {header} does not match {list(COLUMNS)}")
+    body = lines[1:]
+    partial = body and body[-1] != ""
+    if body and body[-1] == "":
+        body = body[:-1]
+    ncol = len(COLUMNS)
+    for i, line in enumerate(body):
+        lineno = i + 2
+        is_last = i == len(body) - 1
+        parts = line.split(",")
+        if len(parts) != ncol or (is_last and partial):
+            if is_last and partial:
+                warnings.warn(f"{p}: line {lineno}: partial last row dropped (interrupted "
+                              f"recording)", stacklevel=2)
+                break
+            if line == "":
+                continue
+            raise DatasetError(p, f"line {lineno}", f"expected {ncol} fields, got {len(parts)}")
+        try:
+            rows.append([float(v) if v != "" else math.nan for v in parts])
+        except ValueError:
+            bad = next(j for j, v in enumerate(parts) if v and not _isfloat(v))
+            raise DatasetError(p, f"line {lineno}, column {COLUMNS[bad]}",
+                               f"not a number: {parts[bad]!r}") from None
+    if not rows:
+        raise DatasetError(p, "(rows)", "the dataset has no samples")
+    a = np.array(rows, dtype=float)
+    for j, name in enumerate(COLUMNS):
+        if name.startswith("x_h"):
+            continue
+        bad = np.flatnonzero(np.isnan(a[:, j]))
+        if bad.size:
+            raise DatasetError(p, f"line {bad[0] + 2}, column {name}", "missing value")
+    s = a[:, 12]
+    bad = np.flatnonzero((s < -1e-6) | (s > 1 + 1e-6))
+    if bad.size:
+        raise DatasetError(p, f"line {bad[0] + 2}, column s", f"{s[bad[0]]} is outside [0, 1]")
+    return Dataset(d, meta, a[:, 0].astype(int), a[:, 1], a[:, 2:5], a[:, 5:8], a[:, 8:11],
+                   a[:, 11].astype(int), np.clip(s, 0.0, 1.0))
+
+
+def _isfloat(v: str) -> bool:
+    try:
+        float(v)
+        return True
+    except ValueError:
+        return False
+
+
+def read_events(directory: str | Path) -> list[dict]:
+    p = Path(directory) / EVENTS
+    if not p.exists():
+        return []
+    out = []
+    lines = p.read_text().splitlines()
+    for i, line in enumerate(lines):
+        if not line.strip():
+            continue
+        try:
+            out.append(json.loads(line))
+        except json.JSONDecodeError:
+            if i == len(lines) - 1:
+                warnings.warn(f"{p}: line {i + 1}: partial last event dropped", stacklevel=2)
+                break
+            raise DatasetError(p, f"line {i + 1}", "invalid JSON") from None
+    return out
