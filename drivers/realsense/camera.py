@@ -1,0 +1,183 @@
+"""The camera interface: colour + depth frames with timestamps, from a live RealSense or a file.
+
+A :class:`Camera` is a :class:`drivers.base.Device` (``connect`` / ``disconnect`` / context
+manager) that hands out :class:`Frame` objects: an RGB image, the depth image *aligned to the
+colour image* (same pixel grid, so ``depth[v, u]`` is the depth under colour pixel ``(u, v)``),
+the colour intrinsics, and timestamps. Two ways to read:
+
+- ``read(timeout_s)`` blocks for the *next* frame in order (raises :class:`EndOfRecording` at
+  the end of a recording);
+- ``read_latest()`` never blocks on a live camera: the newest frame, or ``None`` before the
+  first one. Frames a consumer never saw are counted in ``Frame.dropped_frames`` (from gaps in
+  the device's frame numbers), so a slow consumer or a lost USB frame is reported, not hidden.
+
+Implementations (one config dataclass each; :func:`make_camera_from_config` builds one and
+imports ``pyrealsense2`` only then):
+
+- :class:`RealSenseCameraConfig` -> ``drivers.realsense.pipeline.RealSenseCamera``: a live
+  D435i through ``rs.pipeline`` (resolution, fps, auto-exposure priority, optional recording to
+  a ``.db3`` file while streaming);
+- :class:`PlaybackCameraConfig` -> ``drivers.realsense.pipeline.PlaybackCamera``: a ``.db3``
+  (what pyrealsense2 2.59 records) or ``.bag`` (ROS1, older recordings) file, either in real
+  time (frames are dropped if the consumer is slow, like a live camera) or frame by frame
+  (every frame, in order, as fast as the consumer reads).
+
+Timestamps: ``Frame.t_s`` is the sensor timestamp in seconds (for recordings made by
+``sim_backends.synthetic_camera`` it starts at 0); ``Frame.host_t_s`` is ``time.monotonic()``
+when the frame reached this process (the clock that :class:`drivers.base.WallClock` uses).
+"""
+
+from __future__ import annotations
+
+import os
+from abc import abstractmethod
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from drivers.base import Device, DeviceError
+from drivers.perception.extrinsics import CameraIntrinsics
+
+
+class CameraError(DeviceError):
+    """The camera or recording failed; the message names the device or file and the cause."""
+
+
+class RecordingError(CameraError):
+    """A recording file is missing, unreadable, truncated or corrupt (names the file)."""
+
+
+class EndOfRecording(CameraError):
+    """Frame-by-frame playback reached the end of the file."""
+
+
+@dataclass(frozen=True)
+class Frame:
+    """One colour frame with its aligned depth."""
+
+    color: np.ndarray  # (H, W, 3) uint8, RGB
+    depth: np.ndarray | None  # (H, W) uint16 in depth units, aligned to color; None if absent
+    depth_scale_m: float  # metres per depth unit (0.001 on a D435i by default)
+    intrinsics: CameraIntrinsics  # of the colour stream (= of the aligned depth)
+    t_s: float  # sensor timestamp, seconds
+    frame_number: int  # colour frame number from the device / recording
+    host_t_s: float  # time.monotonic() when the frame reached this process
+    dropped_frames: int = 0  # frames lost between the previous frame handed out and this one
+
+    @property
+    def width(self) -> int:
+        return int(self.color.shape[1])
+
+    @property
+    def height(self) -> int:
+        return int(self.color.shape[0])
+
+    def depth_m(self) -> np.ndarray:
+        """The aligned depth in metres (float32); 0 where the sensor has no measurement."""
+        if self.depth is None:
+            raise CameraError("this frame has no depth image")
+        return self.depth.astype(np.float32) * np.float32(self.depth_scale_m)
+
+
+class Camera(Device):
+    """A colour + depth camera (see the module docstring)."""
+
+    name = "camera"
+
+    @abstractmethod
+    def read(self, timeout_s: float = 2.0) -> Frame:
+        """The next frame in order; blocks up to ``timeout_s``. Raises :class:`EndOfRecording`
+        at the end of a recording and :class:`CameraError` on a timeout or device failure."""
+
+    @abstractmethod
+    def read_latest(self) -> Frame | None:
+        """The newest frame without blocking (``None`` before the first frame). In
+        frame-by-frame playback there is no "newest": this is the next frame, like ``read``."""
+
+    @property
+    @abstractmethod
+    def intrinsics(self) -> CameraIntrinsics:
+        """Colour-stream intrinsics (valid once connected)."""
+
+    @property
+    def serial(self) -> str:
+        return ""
+
+
+# --------------------------------------------------------------------------- configs
+
+
+@dataclass(frozen=True)
+class RealSenseCameraConfig:
+    """A live RealSense (D435i) through ``rs.pipeline``."""
+
+    serial: str = ""  # "" = the first device found
+    width: int = 640
+    height: int = 480
+    fps: int = 30
+    enable_depth: bool = True
+    align_depth_to_color: bool = True
+    # RGB sensor: True lets auto-exposure lower the frame rate in dim light; False keeps the fps
+    auto_exposure_priority: bool = False
+    enable_auto_exposure: bool = True
+    emitter_enabled: bool | None = None  # None = leave the device default
+    record_to: str = ""  # if set, also record the streams to this .db3 file
+    warmup_frames: int = 0  # frames to discard after start (auto-exposure settling)
+    timeout_s: float = 5.0  # a wait longer than this for a frame is a device failure
+
+    def validate(self) -> None:
+        _check_positive("camera.width", self.width)
+        _check_positive("camera.height", self.height)
+        _check_positive("camera.fps", self.fps)
+        if self.record_to and not self.record_to.endswith(".db3"):
+            raise CameraError(
+                f"camera.record_to: {self.record_to!r}: pyrealsense2 2.59 records .db3 files "
+                "only; use a .db3 name"
+            )
+
+
+@dataclass(frozen=True)
+class PlaybackCameraConfig:
+    """Playback of a ``.db3`` or ``.bag`` recording."""
+
+    path: str = ""
+    real_time: bool = False  # False: every frame in order; True: paced, drops if slow
+    align_depth_to_color: bool = True
+    require_depth: bool = True  # framesets without a depth frame are skipped (and counted)
+    timeout_s: float = 5.0
+    verify: bool = True  # check a .db3 file's integrity (SQLite) before playing it
+
+    def validate(self) -> None:
+        if not self.path:
+            raise RecordingError("camera.path: no recording file given")
+
+
+CameraConfig = RealSenseCameraConfig | PlaybackCameraConfig
+
+
+def _check_positive(key: str, v: int) -> None:
+    if isinstance(v, bool) or not isinstance(v, int) or v <= 0:
+        raise CameraError(f"{key}: expected an integer > 0, got {v!r}")
+
+
+def make_camera_from_config(cfg: CameraConfig) -> Camera:
+    """Build the camera for ``cfg`` (imports ``pyrealsense2`` here, not at module import)."""
+    if isinstance(cfg, RealSenseCameraConfig):
+        cfg.validate()
+        from drivers.realsense.pipeline import RealSenseCamera
+
+        return RealSenseCamera(cfg)
+    if isinstance(cfg, PlaybackCameraConfig):
+        cfg.validate()
+        from drivers.realsense.pipeline import PlaybackCamera
+
+        return PlaybackCamera(cfg)
+    raise TypeError(f"unknown camera config type {type(cfg).__name__}")
+
+
+def playback(path: str | os.PathLike[str], real_time: bool = False, **kw: object) -> Camera:
+    """Shorthand: a playback camera for ``path``."""
+    return make_camera_from_config(
+        PlaybackCameraConfig(path=str(Path(path)), real_time=real_time, **kw)  # type: ignore[arg-type]
+    )

@@ -1,0 +1,454 @@
+"""The two pyrealsense2 cameras: a live D435i and playback of a recording.
+
+Both go through ``rs.pipeline`` and share the frame conversion (depth aligned to colour with
+``rs.align``, colour converted to RGB, frame-number gaps counted as dropped frames). A live
+camera and real-time playback run a reader thread that keeps the newest frame (so
+``read_latest`` never blocks and a slow consumer loses frames, which it is told about);
+frame-by-frame playback has no thread: ``read`` asks the file for the next frame, and every
+recorded frame comes out, in order.
+
+Facts this relies on (measured with pyrealsense2 2.59, see DESIGN.md): playback with
+``set_real_time(False)`` waits for the consumer, so no frame is dropped; the first frameset of a
+recording is sometimes not delivered (the synthetic writer starts with a throw-away frame);
+at the end of the file the playback status turns ``stopped``.
+
+Importing this module imports ``pyrealsense2``; use :func:`drivers.realsense.camera.
+make_camera_from_config` to keep that lazy.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import threading
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import pyrealsense2 as rs
+
+from drivers.perception.extrinsics import CameraIntrinsics
+from drivers.realsense.camera import (
+    Camera,
+    CameraError,
+    EndOfRecording,
+    Frame,
+    PlaybackCameraConfig,
+    RealSenseCameraConfig,
+    RecordingError,
+)
+from drivers.realsense.recording import RecordingInfo, inspect_recording
+
+_POLL_S = 0.05  # how often frame-by-frame playback checks whether the file has ended
+
+
+def _to_rgb(color_frame: Any) -> np.ndarray:
+    fmt = color_frame.profile.format()
+    img = np.asanyarray(color_frame.get_data())
+    if fmt == rs.format.rgb8:
+        return img.copy()
+    if fmt == rs.format.bgr8:
+        return np.ascontiguousarray(img[:, :, ::-1])
+    if fmt == rs.format.rgba8:
+        return np.ascontiguousarray(img[:, :, :3])
+    if fmt == rs.format.bgra8:
+        return np.ascontiguousarray(img[:, :, 2::-1])
+    if fmt == rs.format.yuyv:
+        import cv2
+
+        return cv2.cvtColor(img.reshape(img.shape[0], -1, 2), cv2.COLOR_YUV2RGB_YUYV)
+    raise CameraError(f"unsupported colour format {fmt} (expected rgb8, bgr8, rgba8, bgra8, yuyv)")
+
+
+class _PipelineCamera(Camera):
+    """What the live and the playback camera share."""
+
+    def __init__(self, align: bool, require_depth: bool, timeout_s: float) -> None:
+        self._want_align = align
+        self._require_depth = require_depth
+        self._timeout_s = float(timeout_s)
+        self._pipe: Any = None
+        self._profile: Any = None
+        self._align: Any = None
+        self._intr: CameraIntrinsics | None = None
+        self._serial = ""
+        self._depth_scale = 0.001
+        self._last_fn: int | None = None  # frame number of the last frame handed out
+        self._skipped_incomplete = 0
+        # reader thread (live / real-time playback)
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._cond = threading.Condition()
+        self._latest: Frame | None = None
+        self._latest_seq = 0
+        self._given_seq = 0
+        self._thread_error: BaseException | None = None
+        self._eof = False
+        self.frames_delivered = 0  # distinct frames handed out since connect
+
+    # ------------------------------------------------------------------ Device
+
+    @property
+    def is_connected(self) -> bool:
+        return self._pipe is not None
+
+    @property
+    def intrinsics(self) -> CameraIntrinsics:
+        if self._intr is None:
+            raise CameraError(f"{self._describe()}: not connected")
+        return self._intr
+
+    @property
+    def serial(self) -> str:
+        return self._serial
+
+    def disconnect(self) -> None:
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=max(2.0, self._timeout_s + 1.0))
+            self._thread = None
+        if self._pipe is not None:
+            try:
+                self._pipe.stop()
+            except RuntimeError:
+                pass  # already stopped (end of a recording)
+            self._pipe = None
+            self._profile = None
+
+    def _describe(self) -> str:
+        return self.name
+
+    # ------------------------------------------------------------------ set-up helpers
+
+    def _after_start(self, profile: Any) -> None:
+        self._profile = profile
+        streams = {s.stream_type(): s for s in profile.get_streams()}
+        if rs.stream.color not in streams:
+            raise CameraError(f"{self._describe()}: no colour stream")
+        if self._require_depth and rs.stream.depth not in streams:
+            raise CameraError(f"{self._describe()}: no depth stream")
+        cprof = streams[rs.stream.color].as_video_stream_profile()
+        self._intr = CameraIntrinsics.from_rs(cprof.get_intrinsics())
+        dev = profile.get_device()
+        try:
+            self._serial = dev.get_info(rs.camera_info.serial_number)
+        except RuntimeError:
+            self._serial = ""
+        if rs.stream.depth in streams:
+            try:
+                self._depth_scale = float(dev.first_depth_sensor().get_depth_scale())
+            except RuntimeError:
+                self._depth_scale = 0.001
+            if self._want_align:
+                self._align = rs.align(rs.stream.color)
+
+    def _convert(self, fs: Any) -> Frame | None:
+        """A frameset -> Frame; None if it lacks a stream we need (counted as dropped)."""
+        host_t = time.monotonic()
+        if self._align is not None:
+            fs = self._align.process(fs)
+        c = fs.get_color_frame()
+        d = fs.get_depth_frame()
+        if not c or (self._require_depth and not d):
+            self._skipped_incomplete += 1
+            return None
+        depth = None
+        scale = self._depth_scale
+        if d:
+            depth = np.asanyarray(d.get_data()).copy()
+            try:
+                scale = float(d.get_units())
+            except (AttributeError, RuntimeError):
+                pass
+        assert self._intr is not None
+        intr = self._intr
+        if c.get_width() != intr.width or c.get_height() != intr.height:
+            intr = CameraIntrinsics.from_rs(c.profile.as_video_stream_profile().get_intrinsics())
+        return Frame(
+            color=_to_rgb(c),
+            depth=depth,
+            depth_scale_m=scale,
+            intrinsics=intr,
+            t_s=float(c.get_timestamp()) / 1000.0,
+            frame_number=int(c.get_frame_number()),
+            host_t_s=host_t,
+        )
+
+    def _hand_out(self, frame: Frame) -> Frame:
+        """Stamp the number of frames lost since the previous frame handed out."""
+        dropped = 0
+        if self._last_fn is not None and frame.frame_number > self._last_fn + 1:
+            dropped = frame.frame_number - self._last_fn - 1
+        if frame.frame_number != self._last_fn:
+            self.frames_delivered += 1
+        self._last_fn = frame.frame_number
+        return dataclasses.replace(frame, dropped_frames=dropped)
+
+    # ------------------------------------------------------------------ reader thread
+
+    def _start_thread(self) -> None:
+        self._stop.clear()
+        self._thread = threading.Thread(target=self._run, name=f"{self.name}-reader", daemon=True)
+        self._thread.start()
+
+    def _is_eof(self) -> bool:
+        return False
+
+    def _run(self) -> None:
+        last_frame_t = time.monotonic()
+        while not self._stop.is_set():
+            try:
+                ok, fs = self._pipe.try_wait_for_frames(int(_POLL_S * 1000) * 4)
+            except RuntimeError as e:
+                with self._cond:
+                    self._thread_error = CameraError(f"{self._describe()}: {e}")
+                    self._cond.notify_all()
+                return
+            if not ok:
+                if self._is_eof():
+                    with self._cond:
+                        self._eof = True
+                        self._cond.notify_all()
+                    return
+                if time.monotonic() - last_frame_t > self._timeout_s:
+                    with self._cond:
+                        self._thread_error = CameraError(
+                            f"{self._describe()}: no frame for {self._timeout_s:.1f} s"
+                        )
+                        self._cond.notify_all()
+                    return
+                continue
+            last_frame_t = time.monotonic()
+            frame = self._convert(fs)
+            if frame is None:
+                continue
+            with self._cond:
+                self._latest = frame
+                self._latest_seq += 1
+                self._cond.notify_all()
+
+    def _threaded_read_latest(self) -> Frame | None:
+        with self._cond:
+            if self._thread_error is not None:
+                raise self._thread_error
+            if self._latest is None:
+                if self._eof:
+                    raise self._end_error()
+                return None
+            self._given_seq = self._latest_seq
+            return self._hand_out(self._latest)
+
+    def _threaded_read(self, timeout_s: float) -> Frame:
+        deadline = time.monotonic() + timeout_s
+        with self._cond:
+            while self._latest_seq <= self._given_seq:
+                if self._thread_error is not None:
+                    raise self._thread_error
+                if self._eof:
+                    raise self._end_error()
+                left = deadline - time.monotonic()
+                if left <= 0:
+                    raise CameraError(f"{self._describe()}: no frame within {timeout_s:.1f} s")
+                self._cond.wait(left)
+            self._given_seq = self._latest_seq
+            assert self._latest is not None
+            return self._hand_out(self._latest)
+
+    def _end_error(self) -> CameraError:
+        return EndOfRecording(f"{self._describe()}: end of recording")
+
+
+class RealSenseCamera(_PipelineCamera):
+    """A live RealSense (D435i) camera."""
+
+    name = "realsense"
+
+    def __init__(self, cfg: RealSenseCameraConfig) -> None:
+        cfg.validate()
+        super().__init__(cfg.align_depth_to_color, cfg.enable_depth, cfg.timeout_s)
+        self.cfg = cfg
+
+    def _describe(self) -> str:
+        return f"RealSense {self.cfg.serial or '(first device)'}"
+
+    def rs_config(self) -> Any:
+        """The ``rs.config`` this camera starts its pipeline with (for inspection/tests)."""
+        c = self.cfg
+        rc = rs.config()
+        if c.serial:
+            rc.enable_device(c.serial)
+        rc.enable_stream(rs.stream.color, c.width, c.height, rs.format.rgb8, c.fps)
+        if c.enable_depth:
+            rc.enable_stream(rs.stream.depth, c.width, c.height, rs.format.z16, c.fps)
+        if c.record_to:
+            Path(c.record_to).parent.mkdir(parents=True, exist_ok=True)
+            rc.enable_record_to_file(c.record_to)
+        return rc
+
+    def connect(self) -> None:
+        if self._pipe is not None:
+            return
+        c = self.cfg
+        devices = rs.context().query_devices()
+        serials = []
+        for d in devices:
+            try:
+                serials.append(d.get_info(rs.camera_info.serial_number))
+            except RuntimeError:
+                serials.append("?")
+        if not serials:
+            raise CameraError(
+                "RealSense: no device connected (pyrealsense2 lists none; check the USB 3 "
+                "cable, udev rules and that libusb-1.0 is installed)"
+            )
+        if c.serial and c.serial not in serials:
+            raise CameraError(
+                f"RealSense: camera.serial {c.serial!r} not connected (found {serials})"
+            )
+        pipe = rs.pipeline()
+        try:
+            profile = pipe.start(self.rs_config())
+        except RuntimeError as e:
+            raise CameraError(
+                f"{self._describe()}: cannot start {c.width}x{c.height} @ {c.fps} fps "
+                f"(camera.width/height/fps): {e}"
+            ) from None
+        self._pipe = pipe
+        try:
+            self._apply_options(profile)
+            self._after_start(profile)
+            for _ in range(c.warmup_frames):
+                pipe.wait_for_frames(int(c.timeout_s * 1000))
+        except BaseException:
+            self.disconnect()
+            raise
+        self._start_thread()
+
+    def _apply_options(self, profile: Any) -> None:
+        c = self.cfg
+        dev = profile.get_device()
+        for sensor in dev.query_sensors():
+            if sensor.is_color_sensor():
+                if sensor.supports(rs.option.enable_auto_exposure):
+                    sensor.set_option(rs.option.enable_auto_exposure, float(c.enable_auto_exposure))
+                if sensor.supports(rs.option.auto_exposure_priority):
+                    sensor.set_option(
+                        rs.option.auto_exposure_priority, float(c.auto_exposure_priority)
+                    )
+            if sensor.is_depth_sensor() and c.emitter_enabled is not None:
+                if sensor.supports(rs.option.emitter_enabled):
+                    sensor.set_option(rs.option.emitter_enabled, float(c.emitter_enabled))
+
+    def read(self, timeout_s: float = 2.0) -> Frame:
+        self._need_connected()
+        return self._threaded_read(timeout_s)
+
+    def read_latest(self) -> Frame | None:
+        self._need_connected()
+        return self._threaded_read_latest()
+
+    def _need_connected(self) -> None:
+        if self._pipe is None:
+            from drivers.base import DeviceNotConnectedError
+
+            raise DeviceNotConnectedError(f"{self._describe()}: not connected")
+
+
+class PlaybackCamera(_PipelineCamera):
+    """Playback of a ``.db3`` / ``.bag`` recording, real-time or frame by frame."""
+
+    name = "playback"
+
+    def __init__(self, cfg: PlaybackCameraConfig) -> None:
+        cfg.validate()
+        super().__init__(cfg.align_depth_to_color, cfg.require_depth, cfg.timeout_s)
+        self.cfg = cfg
+        self.info: RecordingInfo | None = None
+        self._playback: Any = None
+
+    def _describe(self) -> str:
+        return str(self.cfg.path)
+
+    @property
+    def frames_recorded(self) -> int | None:
+        """Colour frames in the file (.db3), or None if unknown (.bag)."""
+        return None if self.info is None else self.info.n_color_frames
+
+    def connect(self) -> None:
+        if self._pipe is not None:
+            return
+        self.info = inspect_recording(self.cfg.path, verify=self.cfg.verify)
+        pipe = rs.pipeline()
+        rc = rs.config()
+        try:
+            rc.enable_device_from_file(str(self.cfg.path), repeat_playback=False)
+            profile = pipe.start(rc)
+        except RuntimeError as e:
+            raise RecordingError(f"{self.cfg.path}: cannot play the recording: {e}") from None
+        self._pipe = pipe
+        try:
+            self._playback = profile.get_device().as_playback()
+            self._playback.set_real_time(bool(self.cfg.real_time))
+            self._after_start(profile)
+        except RuntimeError as e:
+            self.disconnect()
+            raise RecordingError(f"{self.cfg.path}: cannot play the recording: {e}") from None
+        except BaseException:
+            self.disconnect()
+            raise
+        self.frames_delivered = 0
+        self._last_fn = None
+        if self.cfg.real_time:
+            self._start_thread()
+
+    def _is_eof(self) -> bool:
+        return self._playback is not None and (
+            self._playback.current_status() == rs.playback_status.stopped
+        )
+
+    def _end_error(self) -> CameraError:
+        if self.frames_delivered == 0:
+            return RecordingError(
+                f"{self.cfg.path}: no frame could be decoded (corrupt recording: the file "
+                f"holds {self.frames_recorded} colour frames)"
+            )
+        rec = self.frames_recorded
+        of = f" of {rec} recorded" if rec is not None else ""
+        return EndOfRecording(
+            f"{self.cfg.path}: end of recording after {self.frames_delivered} frames{of}"
+        )
+
+    def read(self, timeout_s: float | None = None) -> Frame:
+        if self._pipe is None:
+            raise RecordingError(f"{self.cfg.path}: playback not connected")
+        timeout = self.cfg.timeout_s if timeout_s is None else timeout_s
+        if self.cfg.real_time:
+            return self._threaded_read(timeout)
+        return self._next_in_order(timeout)
+
+    def read_latest(self) -> Frame | None:
+        if self._pipe is None:
+            raise RecordingError(f"{self.cfg.path}: playback not connected")
+        if self.cfg.real_time:
+            return self._threaded_read_latest()
+        return self.read()
+
+    def _next_in_order(self, timeout_s: float) -> Frame:
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                ok, fs = self._pipe.try_wait_for_frames(int(_POLL_S * 1000))
+            except RuntimeError as e:
+                raise RecordingError(f"{self.cfg.path}: playback failed: {e}") from None
+            if ok:
+                frame = self._convert(fs)
+                if frame is None:
+                    continue  # incomplete frameset: the gap shows in the next frame's number
+                return self._hand_out(frame)
+            if self._is_eof():
+                raise self._end_error()
+            if time.monotonic() > deadline:
+                raise RecordingError(
+                    f"{self.cfg.path}: no frame within {timeout_s:.1f} s while the playback is "
+                    f"{self._playback.current_status()}"
+                )
