@@ -7,8 +7,11 @@ sleeping, so a run goes as fast as the CPU allows (see ``bench/sim.py`` for the 
 
 The robot TCP moves along straight segments at ``speed * s`` where s is the safety function of
 the current robot and human positions, evaluated every tick, as a UR controller applies its
-speed scaling. ``fork()`` copies the whole world, random state included, so that the oracle can
-try each candidate action against the true future.
+speed scaling. ``move_j`` interpolates the joints instead (the leading joint at ``speed * s``)
+and the TCP follows the forward kinematics; for UR models the reported joint angles are real
+(``drivers.ur.kinematics``: the analytic IK of the TCP pose, seeded with the previous answer).
+``fork()`` copies the whole world, random state included, so that the oracle can try each
+candidate action against the true future.
 """
 
 from __future__ import annotations
@@ -31,6 +34,12 @@ from drivers.base import (
     RobotState,
     TrackStatus,
 )
+from drivers.ur.kinematics import (
+    SeededIK,
+    kinematics_for_model,
+    matrix_to_rotvec,
+    rotvec_to_matrix,
+)
 from sim_backends.human import SimHuman
 from sim_backends.safety import make_safety
 
@@ -49,7 +58,11 @@ class VirtualClock(Clock):
 
 
 class SimRobot(Robot):
-    """Cartesian robot: the TCP follows straight segments at the commanded speed times s."""
+    """Cartesian robot: the TCP follows straight segments at the commanded speed times s.
+
+    ``move_l`` changes the orientation too when the target's differs (interpolated with the
+    same path fraction as the position). ``move_j`` moves in joint space: every joint reaches
+    its target together, the one with the largest travel at the commanded speed times s."""
 
     name = "sim_robot"
 
@@ -64,6 +77,10 @@ class SimRobot(Robot):
         self._done_len = 0.0
         self._speed = 0.0
         self._state = MotionState.IDLE
+        self._message = ""
+        self._rot: tuple[np.ndarray, np.ndarray] | None = None  # move_l: (R0, rotvec R0->R1)
+        self._joint: tuple[np.ndarray, np.ndarray] | None = None  # move_j: (q0, q1)
+        self.q: np.ndarray | None = None  # exact joint state when known (after a joint move)
         self.s = 1.0
         self.protective_stop = False
         self.emergency_stop = False
@@ -85,8 +102,9 @@ class SimRobot(Robot):
     def read_latest(self) -> RobotState:
         pose = np.concatenate([self.pos, self.orientation])
         s = 0.0 if (self.protective_stop or self.emergency_stop) else self.s
+        q = self.q.copy() if self.q is not None else self._cell.joint_positions(pose)
         return RobotState(
-            t_s=self._cell.t_s, q_rad=self._cell.joint_positions(pose), tcp_pose=pose,
+            t_s=self._cell.t_s, q_rad=q, tcp_pose=pose,
             x_r_m=self.pos.copy(), speed_scaling=s, speed_slider=self.speed_slider,
             speed_scaling_combined=s * self.speed_slider,
             protective_stop=self.protective_stop, emergency_stop=self.emergency_stop,
@@ -98,23 +116,77 @@ class SimRobot(Robot):
         if self.protective_stop or self.emergency_stop or not self.program_running:
             self._state = MotionState.FAILED
             return
+        self._leave_joint_state()
         target = np.array(pose[:3], dtype=float)
         self._start = self.pos.copy()
         self._target = target
+        self._joint = None
+        self._rot = None
+        if len(pose) >= 6:
+            r0 = rotvec_to_matrix(self.orientation)
+            r1 = rotvec_to_matrix(pose[3:6])
+            if not np.allclose(r0, r1, rtol=0.0, atol=1e-12):
+                self._rot = (r0, matrix_to_rotvec(r0.T @ r1))
         self._length = float(np.linalg.norm(target - self._start))
         self._done_len = 0.0
         self._speed = float(speed_mps)
+        if self._length <= 1e-9 and self._rot is not None:
+            # a pure re-orientation: paced as if the TCP were 0.1 m from the rotation axis
+            self._length = float(np.linalg.norm(self._rot[1])) * 0.1
+            self._target = self.pos.copy()
         self._state = MotionState.MOVING if self._length > 1e-9 else MotionState.DONE
         if self._state is MotionState.DONE:
             self.pos = target
 
     def move_j(self, q_rad: Sequence[float], speed_radps: float, accel_radps2: float) -> None:
-        raise NotImplementedError("the Cartesian simulator takes move_l only")
+        kin = self._cell.kinematics
+        if kin is None:
+            raise NotImplementedError(
+                f"robot model {self._cell.cfg.robot.model!r} has no kinematic model; "
+                "move_j needs a UR model (UR3e, UR5e, UR10e, UR16e)")
+        q1 = np.array(q_rad, dtype=float)
+        if q1.shape != (6,) or not np.all(np.isfinite(q1)):
+            raise ValueError(f"move_j needs 6 finite joint angles, got {q_rad!r}")
+        if self.protective_stop or self.emergency_stop or not self.program_running:
+            self._state = MotionState.FAILED
+            return
+        q0 = self.q if self.q is not None else self._cell.joint_positions(
+            np.concatenate([self.pos, self.orientation]))
+        if not np.all(np.isfinite(q0)):
+            self._state = MotionState.FAILED
+            self._message = "current joint angles unknown (pose out of reach)"
+            return
+        self._joint = (np.array(q0, dtype=float), q1)
+        self._rot = None
+        self.q = self._joint[0].copy()
+        self._start = self.pos.copy()
+        self._target = kin.fk_position(q1)
+        self._length = float(np.max(np.abs(q1 - self._joint[0])))
+        self._done_len = 0.0
+        self._speed = float(speed_radps)
+        self._state = MotionState.MOVING if self._length > 1e-12 else MotionState.DONE
+        if self._state is MotionState.DONE:
+            self._set_joints(q1)
+
+    def _set_joints(self, q: np.ndarray) -> None:
+        t = self._cell.kinematics.fk(q)
+        self.q = np.array(q, dtype=float)
+        self.pos = t[:3, 3].copy()
+        self.orientation = matrix_to_rotvec(t[:3, :3])
+
+    def _leave_joint_state(self) -> None:
+        """Before a Cartesian move: continue the IK from the exact joint state."""
+        if self.q is not None and self._cell.ik is not None and hasattr(self._cell.ik, "set_seed"):
+            self._cell.ik.set_seed(self.q)
+        self.q = None
 
     def motion_status(self) -> MotionStatus:
         prog = 1.0 if self._length <= 0 else min(1.0, self._done_len / self._length)
-        tgt = None if self._target is None else tuple(self._target)
-        return MotionStatus(self._state, prog, tgt)
+        if self._joint is not None:
+            tgt = tuple(float(v) for v in self._joint[1])
+        else:
+            tgt = None if self._target is None else tuple(self._target)
+        return MotionStatus(self._state, prog, tgt, self._message)
 
     def stop(self) -> None:
         if self._state is MotionState.MOVING:
@@ -127,12 +199,25 @@ class SimRobot(Robot):
         if self.protective_stop or self.emergency_stop:
             return
         self._done_len += self._speed * s * self.speed_slider * dt_s
+        if self._joint is not None:
+            q0, q1 = self._joint
+            if self._done_len >= self._length:
+                self._set_joints(q1)
+                self._state = MotionState.DONE
+            else:
+                self._set_joints(q0 + (self._done_len / self._length) * (q1 - q0))
+            return
         if self._done_len >= self._length:
             self.pos = self._target.copy()
+            if self._rot is not None:
+                self.orientation = matrix_to_rotvec(self._rot[0] @ rotvec_to_matrix(self._rot[1]))
             self._state = MotionState.DONE
         else:
             f = self._done_len / self._length
             self.pos = self._start + f * (self._target - self._start)
+            if self._rot is not None:
+                self.orientation = matrix_to_rotvec(
+                    self._rot[0] @ rotvec_to_matrix(f * self._rot[1]))
 
 
 class SimTracker(HumanTracker):
@@ -215,7 +300,9 @@ class SimCell:
         self.clock = VirtualClock(self)
         self._ramp = cfg.safety.ramp_up_s
         self.s = self.safety(self.robot.pos, self.human.pos)
-        self.ik = None  # optional callable pose -> q (set when a kinematic model is wired in)
+        # UR models: real joint angles from the analytic IK (None for a "generic" robot)
+        self.kinematics = kinematics_for_model(cfg.robot.model)
+        self.ik = None if self.kinematics is None else SeededIK(self.kinematics)
 
     def joint_positions(self, pose: np.ndarray) -> np.ndarray:
         if self.ik is None:
