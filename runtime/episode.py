@@ -44,12 +44,13 @@ class EpisodeRunner:
     """One simulated run: ``n_tasks`` pick-and-place tasks chosen by ``policy``.
 
     ``decide_at``: "end_of_pick" (greedy and the baselines: decide when the item is gripped,
-    with the state then) or "start_of_pick" (Monte Carlo: plan during the pick, as the paper).
+    with the state then) or "start_of_pick" (Monte Carlo: plan during the pick, as the paper);
+    by default the policy's own ``decide_at``.
     ``sink(t, x_r, x_h, g_r, h_op, s)`` receives every 10 Hz sample (the collect recorder).
     """
 
     def __init__(self, cfg, seed: int, policy_factory: Callable[[EpisodeRunner], Policy],
-                 decide_at: str = "end_of_pick", sink: SampleSink | None = None,
+                 decide_at: str | None = None, sink: SampleSink | None = None,
                  tracker_noise_m: float = 0.0) -> None:
         self.cfg = cfg
         self.cell = SimCell(cfg, seed=seed, tracker_noise_m=tracker_noise_m)
@@ -59,11 +60,11 @@ class EpisodeRunner:
         self.boxes = BoxState.from_config(cfg)
         self.h_op: int | None = cfg.human.start_area
         self.button_ops = {a.button: j for j, a in enumerate(cfg.human.areas)}
-        self.decide_at = decide_at
         self.sink = sink
         self.g_r = np.array(cfg.robot.pick_position_m, dtype=float)
         self.sample_every = max(1, round(0.1 / cfg.dt_s))
         self.policy = policy_factory(self)
+        self.decide_at = decide_at or getattr(self.policy, "decide_at", "end_of_pick")
 
     # ------------------------------------------------------------------ observation
     def context(self) -> DecisionContext:

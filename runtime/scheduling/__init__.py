@@ -1,0 +1,63 @@
+"""Scheduling policies: which placing box the robot takes next.
+
+``make_policy(name, cfg, model=...)`` builds one by name: random, round-robin, reactive, greedy,
+monte-carlo, oracle (evaluation only: needs ``simulate``, a fork of the simulated world).
+Each policy has ``decide_at``: "end_of_pick" (decide with the state when the item is gripped)
+or "start_of_pick" (Monte Carlo plans during the pick, as in the paper).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+
+from runtime.scheduling.base import (
+    BoxState,
+    Decision,
+    DecisionContext,
+    GoalTable,
+    NoActionAvailable,
+    Policy,
+)
+
+POLICIES = ("random", "round-robin", "reactive", "greedy", "monte-carlo", "oracle")
+
+__all__ = ["POLICIES", "BoxState", "Decision", "DecisionContext", "GoalTable",
+           "NoActionAvailable", "Policy", "make_policy"]
+
+
+def make_policy(name: str, cfg, model=None, seed: int = 0,
+                simulate: Callable[[int], float] | None = None,
+                mc_budget_s: float | None = None) -> Policy:
+    from runtime.scheduling.baselines import (
+        OraclePolicy,
+        RandomPolicy,
+        ReactivePolicy,
+        RoundRobinPolicy,
+    )
+
+    if name == "random":
+        p = RandomPolicy(seed)
+    elif name == "round-robin":
+        p = RoundRobinPolicy()
+    elif name == "reactive":
+        p = ReactivePolicy(None if model is None else model.goal_table.mu)
+    elif name in ("greedy", "monte-carlo"):
+        if model is None:
+            raise ValueError(f"policy {name!r} needs a trained model (--model DIR)")
+        from runtime.scheduling.learned import GreedyPolicy, MonteCarloPolicy
+
+        if name == "greedy":
+            p = GreedyPolicy(model)
+        else:
+            sc = cfg.scheduler
+            p = MonteCarloPolicy(model, budget_s=mc_budget_s or sc.mc_budget_s,
+                                 discount=sc.mc_discount, max_depth=sc.mc_max_depth, seed=seed)
+    elif name == "oracle":
+        if simulate is None:
+            raise ValueError("the oracle needs the simulated world (evaluation only)")
+        p = OraclePolicy(simulate)
+    else:
+        raise ValueError(f"unknown policy {name!r}; choose from {', '.join(POLICIES)}")
+    if not hasattr(p, "decide_at"):
+        p.decide_at = "end_of_pick"
+    return p

@@ -1,0 +1,220 @@
+"""Sub-commands of the learning pipeline: collect, train, evaluate, demo, paper, scenarios."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("scenarios", help="list the packaged scenarios")
+    p.set_defaults(func=cmd_scenarios)
+
+    p = sub.add_parser("collect", help="collect training data on the simulated cell (random "
+                       "policy)")
+    p.add_argument("--scenario", default="paper-real", help="packaged name or a TOML file")
+    p.add_argument("--minutes", type=float, required=True, help="minutes of cell time")
+    p.add_argument("--out", required=True, help="dataset directory (appended to if it exists)")
+    p.add_argument("--variant", type=int, choices=(1, 2))
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_collect)
+
+    p = sub.add_parser("train", help="train the slowdown predictor on a dataset")
+    p.add_argument("--data", required=True, help="dataset directory")
+    p.add_argument("--out", required=True, help="model directory to write")
+    p.add_argument("--scenario", help="scenario to check the model against (default: the "
+                   "dataset's)")
+    p.add_argument("--horizon-s", type=float, help="prediction window w in seconds "
+                   "(default: the scenario's learning.horizon_s)")
+    p.add_argument("--k", type=int, help="width of the Softmax layer (default: estimated by "
+                   "clustering the observed s)")
+    p.add_argument("--hidden-layers", type=int)
+    p.add_argument("--goal-sigma-m", type=float, default=0.1)
+    p.add_argument("--seed", type=int, default=0)
+    p.set_defaults(func=cmd_train)
+
+    p = sub.add_parser("evaluate", help="compare policies on the simulated cell")
+    p.add_argument("--scenario", default="paper-real")
+    p.add_argument("--variant", type=int, choices=(1, 2))
+    p.add_argument("--model", help="model directory (greedy; monte-carlo too without "
+                   "--mc-model)")
+    p.add_argument("--mc-model", help="model for monte-carlo (trained with its longer horizon)")
+    p.add_argument("--policies", default="random,round-robin,reactive,greedy,monte-carlo,oracle")
+    p.add_argument("--runs", type=int, default=20)
+    p.add_argument("--tasks", type=int, help="tasks per run (default: the scenario's)")
+    p.add_argument("--seed", type=int, default=1000)
+    p.add_argument("--mc-budget-s", type=float, default=0.1,
+                   help="Monte Carlo time budget per decision (wall clock)")
+    p.add_argument("--workers", type=int)
+    p.add_argument("--json", help="write the results as JSON")
+    p.add_argument("--plot", help="write the histogram of s per policy (PNG)")
+    p.set_defaults(func=cmd_evaluate)
+
+    p = sub.add_parser("demo", help="collect, train and evaluate on paper-real, end to end")
+    p.add_argument("--out", default="out/demo")
+    p.add_argument("--minutes", type=float, default=180.0, help="minutes of data to collect")
+    p.add_argument("--runs", type=int, default=20)
+    p.add_argument("--variant", type=int, default=1, choices=(1, 2))
+    p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("paper", help="regenerate the paper's Tables I-III into a report")
+    p.add_argument("--out", default="out/paper")
+    p.add_argument("--quick", action="store_true", help="fewer runs (a smoke test)")
+    p.set_defaults(func=cmd_paper)
+
+
+def cmd_scenarios(args) -> int:
+    from runtime.config import load_scenario, scenario_names
+
+    for n in scenario_names():
+        c = load_scenario(n)
+        print(f"{n:<14} {c.description}")
+    return 0
+
+
+def collect(cfg, minutes: float, out: str | Path, seed: int = 0, progress: bool = True) -> int:
+    """Random-policy runs on the simulated cell until ``minutes`` of cell time are recorded.
+    Returns the number of samples written."""
+    from runtime.dataset import DatasetWriter
+    from runtime.episode import EpisodeRunner
+    from runtime.scheduling import make_policy
+
+    target = int(minutes * 60 / 0.1)
+    w = DatasetWriter(out, cfg.name, cfg.dt_s, [a.button for a in cfg.human.areas],
+                      [b.name for b in cfg.robot.boxes])
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=target, desc=f"collect {cfg.name}", unit="sample")
+    try:
+        r = 0
+        while w.rows < target:
+            run = w.new_run()
+            run_seed = seed * 100_000 + run
+            w.event(0.0, "run_start", scenario=cfg.name, seed=run_seed, variant=cfg.variant)
+            before = w.rows
+            er = EpisodeRunner(cfg, seed=run_seed,
+                               policy_factory=lambda e, s=run_seed: make_policy("random", cfg,
+                                                                                seed=s),
+                               sink=w.sample)
+            er.run(cfg.tasks_per_run)
+            if bar is not None:
+                bar.update(w.rows - before)
+            r += 1
+    finally:
+        w.close()
+        if bar is not None:
+            bar.close()
+    return w.rows
+
+
+def cmd_collect(args) -> int:
+    from runtime.config import load_scenario
+
+    cfg = load_scenario(args.scenario)
+    if args.variant:
+        cfg = cfg.with_variant(args.variant)
+    t0 = time.perf_counter()
+    n = collect(cfg, args.minutes, args.out, args.seed)
+    print(f"collected {n} samples ({n * 0.1 / 60:.1f} min of cell time) into {args.out} in "
+          f"{time.perf_counter() - t0:.1f} s")
+    return 0
+
+
+def cmd_train(args) -> int:
+    from runtime.config import load_scenario
+    from runtime.dataset import read_meta
+    from runtime.learning.train import train_from_dataset
+
+    meta = read_meta(args.data)
+    cfg = load_scenario(args.scenario or meta["scenario"])
+    res = train_from_dataset(args.data, cfg, args.out, horizon_s=args.horizon_s, seed=args.seed,
+                             progress=True, k=args.k, hidden_layers=args.hidden_layers,
+                             goal_sigma_m=args.goal_sigma_m)
+    print(json.dumps({"model": str(args.out), "k": res.k, "horizon_s": res.model.horizon_s,
+                      "test_mse": round(res.test_mse, 6), "epochs": res.epochs,
+                      "train_s": round(res.train_s, 1), "n_train": res.n_train,
+                      "n_test": res.n_test}))
+    return 0
+
+
+def run_evaluation(cfg, policies: list[str], model: str | None, mc_model: str | None,
+                   runs: int, seed: int, tasks: int | None, mc_budget_s: float,
+                   workers: int | None = None, json_path: str | None = None,
+                   plot: str | None = None, title: str | None = None,
+                   model_for: dict | None = None, extra_models: dict | None = None,
+                   paper: dict | None = None, aliases: dict | None = None) -> tuple[dict, str]:
+    from runtime.evaluation import PAPER_REAL, evaluate, format_table, histogram_png, write_json
+
+    models = dict(extra_models or {})
+    if model:
+        models["main"] = model
+    if mc_model:
+        models["mc"] = mc_model
+    stats = evaluate(cfg, policies, models, runs=runs, seed=seed, tasks_per_run=tasks,
+                     mc_budget_s=mc_budget_s, workers=workers, model_for=model_for,
+                     aliases=aliases, progress=sys.stderr.isatty())
+    title = title or (f"{cfg.name}, variant {cfg.variant}: {runs} runs x "
+                      f"{tasks or cfg.tasks_per_run} tasks, seed {seed}")
+    ref = paper if paper is not None else (PAPER_REAL.get(cfg.variant)
+                                           if cfg.name == "paper-real" else None)
+    table = format_table(stats, ref, title)
+    if json_path:
+        write_json(stats, json_path, {"scenario": cfg.name, "variant": cfg.variant,
+                                      "runs": runs, "seed": seed, "mc_budget_s": mc_budget_s,
+                                      "models": models})
+    if plot:
+        histogram_png(stats, plot, title)
+    return stats, table
+
+
+def cmd_evaluate(args) -> int:
+    from runtime.config import load_scenario
+
+    cfg = load_scenario(args.scenario)
+    if args.variant:
+        cfg = cfg.with_variant(args.variant)
+    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    _, table = run_evaluation(cfg, policies, args.model, args.mc_model, args.runs, args.seed,
+                              args.tasks, args.mc_budget_s, args.workers, args.json, args.plot)
+    print(table)
+    return 0
+
+
+def cmd_demo(args) -> int:
+    from runtime.config import load_scenario
+    from runtime.learning.train import train_from_dataset
+
+    out = Path(args.out)
+    cfg = load_scenario("paper-real").with_variant(args.variant)
+    data = out / "data"
+    if (data / "samples.csv").exists():
+        print(f"demo: {data} exists; delete it to collect again")
+    else:
+        t0 = time.perf_counter()
+        n = collect(cfg, args.minutes, data, seed=0)
+        print(f"demo: collected {n} samples in {time.perf_counter() - t0:.1f} s")
+    models = {}
+    for name, h in (("model-greedy", cfg.learning.horizon_s),
+                    ("model-mc", cfg.learning.mc_horizon_s)):
+        res = train_from_dataset(data, cfg, out / name, horizon_s=h, progress=True)
+        models[name] = out / name
+        print(f"demo: {name}: K={res.k}, w={h:g} s, test MSE {res.test_mse * 1e3:.2f}e-3, "
+              f"{res.epochs} epochs in {res.train_s:.1f} s (heatmap: {out / name}/heatmap.png)")
+    _, table = run_evaluation(
+        cfg, ["random", "round-robin", "reactive", "greedy", "monte-carlo", "oracle"],
+        str(models["model-greedy"]), str(models["model-mc"]), args.runs, 1000, None, 0.1,
+        json_path=str(out / "evaluation.json"), plot=str(out / "scaling_hist.png"))
+    print(table)
+    print(f"demo: results in {out}/evaluation.json, {out}/scaling_hist.png")
+    return 0
+
+
+def cmd_paper(args) -> int:
+    from runtime.paper import reproduce
+
+    return reproduce(Path(args.out), quick=args.quick)

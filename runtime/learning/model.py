@@ -1,0 +1,176 @@
+"""A trained slowdown predictor on disk, and loading it for the runtime.
+
+A model directory holds::
+
+    model.safetensors   the SlowdownNet weights (safetensors: no pickle, nothing executes)
+    model.json          metadata: format, feature order, normalization, K, horizon, layers,
+                        the goal table, the scenario's operations and boxes, data fingerprint,
+                        test MSE, training figures
+    heatmap.png         actual vs predicted mean s on the test set (the paper's Fig. 5)
+
+``SlowdownModel.load(dir, cfg)`` checks the metadata against the scenario (operations, boxes,
+feature order) and the weights against the metadata, and names the file and the field of any
+mismatch. A loaded model is immutable and self-contained, so the runtime can load a new one in
+the background and swap it in at a task boundary.
+"""
+
+from __future__ import annotations
+
+import json
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from runtime.learning.features import FEATURES
+from runtime.scheduling.base import GoalTable
+
+FORMAT = "hrc-cell/slowdown-model"
+VERSION = 1
+WEIGHTS = "model.safetensors"
+META = "model.json"
+
+
+class ModelError(ValueError):
+    def __init__(self, path: Path | str, field: str, message: str) -> None:
+        self.path, self.field = str(path), field
+        super().__init__(f"{path}: {field}: {message}")
+
+
+@dataclass
+class SlowdownModel:
+    meta: dict
+    net: object  # SlowdownNet (torch), kept for the reference implementation and re-export
+    folded: object  # FoldedNet (numpy inference)
+    goal_table: GoalTable
+    path: Path | None = None
+
+    @property
+    def horizon_s(self) -> float:
+        return float(self.meta["horizon_s"])
+
+    @property
+    def k(self) -> int:
+        return int(self.meta["k"])
+
+    def predict(self, X: np.ndarray) -> np.ndarray:
+        """Predicted mean s over the horizon for each row of X (n, 12), numpy."""
+        return self.folded(X)
+
+    def predict_torch(self, X: np.ndarray) -> np.ndarray:
+        """The same prediction through torch (one call per batch; the paper's way)."""
+        import torch
+
+        x_mean = np.asarray(self.meta["x_mean"], dtype=np.float32)
+        x_std = np.asarray(self.meta["x_std"], dtype=np.float32)
+        with torch.no_grad():
+            t = torch.from_numpy((np.asarray(X, dtype=np.float32) - x_mean) / x_std)
+            return self.net(t).numpy()
+
+    # ------------------------------------------------------------------ files
+    def save(self, directory: str | Path) -> Path:
+        from safetensors.torch import save_file
+
+        d = Path(directory)
+        d.mkdir(parents=True, exist_ok=True)
+        state = {k: v.detach().contiguous() for k, v in self.net.state_dict().items()}
+        save_file(state, str(d / WEIGHTS))
+        meta = dict(self.meta)
+        meta["goal_table"] = self.goal_table.to_json()
+        tmp = d / (META + ".tmp")
+        tmp.write_text(json.dumps(meta, indent=2) + "\n")
+        tmp.replace(d / META)
+        self.path = d
+        return d
+
+    @classmethod
+    def load(cls, directory: str | Path, cfg=None) -> SlowdownModel:
+        """Load a model; with ``cfg`` (a CellConfig) check that it fits the scenario."""
+        import torch
+        from safetensors import SafetensorError
+        from safetensors.torch import load_file
+
+        from runtime.learning.network import FoldedNet, SlowdownNet
+
+        d = Path(directory)
+        mp = d / META
+        if not mp.exists():
+            raise ModelError(mp, "(file)", "missing: not a model directory")
+        try:
+            meta = json.loads(mp.read_text())
+        except json.JSONDecodeError as e:
+            raise ModelError(mp, f"line {e.lineno}", f"invalid JSON: {e.msg}") from None
+        _check_meta(mp, meta)
+        if cfg is not None:
+            check_fits(mp, meta, cfg)
+        wp = d / WEIGHTS
+        if not wp.exists():
+            raise ModelError(wp, "(file)", "missing weights file")
+        try:
+            state = load_file(str(wp))
+        except (SafetensorError, OSError, ValueError) as e:
+            raise ModelError(wp, "(file)", f"unreadable safetensors file: {e}") from None
+        net = SlowdownNet(len(meta["features"]), meta["k"], meta["hidden_layers"],
+                          meta["hidden_width"])
+        expected = net.state_dict()
+        for name, t in expected.items():
+            if name not in state:
+                raise ModelError(wp, name, "tensor missing (model built for other layers?)")
+            if tuple(state[name].shape) != tuple(t.shape):
+                raise ModelError(wp, name, f"shape {tuple(state[name].shape)} does not match "
+                                 f"{tuple(t.shape)} from {META} (k={meta['k']}, "
+                                 f"hidden_layers={meta['hidden_layers']})")
+        extra = sorted(set(state) - set(expected))
+        if extra:
+            raise ModelError(wp, extra[0], "unexpected tensor (model built for other layers?)")
+        net.load_state_dict({k: v.to(torch.float32) if v.is_floating_point() else v
+                             for k, v in state.items()})
+        net.eval()
+        folded = FoldedNet(net, np.asarray(meta["x_mean"]), np.asarray(meta["x_std"]))
+        goals = GoalTable.from_json(meta["goal_table"])
+        return cls(meta, net, folded, goals, d)
+
+
+_META_FIELDS = {"format": str, "version": int, "features": list, "x_mean": list, "x_std": list,
+                "k": int, "hidden_layers": int, "hidden_width": int, "horizon_s": (int, float),
+                "ops": list, "actions": list, "scenario": str, "goal_table": dict}
+
+
+def _check_meta(path: Path, meta: dict) -> None:
+    if not isinstance(meta, dict):
+        raise ModelError(path, "(root)", "expected a JSON object")
+    for k, typ in _META_FIELDS.items():
+        if k not in meta:
+            raise ModelError(path, k, "missing field")
+        if not isinstance(meta[k], typ) or isinstance(meta[k], bool):
+            raise ModelError(path, k, f"wrong type {type(meta[k]).__name__}")
+    if meta["format"] != FORMAT:
+        raise ModelError(path, "format", f"expected {FORMAT!r}, got {meta['format']!r}")
+    if meta["version"] != VERSION:
+        raise ModelError(path, "version", f"unsupported version {meta['version']}")
+    if tuple(meta["features"]) != FEATURES:
+        raise ModelError(path, "features", f"model was trained on {meta['features']}; this "
+                         f"runtime feeds {list(FEATURES)}")
+    for k in ("x_mean", "x_std"):
+        if len(meta[k]) != len(FEATURES):
+            raise ModelError(path, k, f"expected {len(FEATURES)} values, got {len(meta[k])}")
+    if any(v <= 0 for v in meta["x_std"]):
+        raise ModelError(path, "x_std", "standard deviations must be positive")
+    g = meta["goal_table"]
+    for k in ("names", "mu_m", "sigma_m"):
+        if k not in g:
+            raise ModelError(path, f"goal_table.{k}", "missing field")
+    if np.asarray(g["mu_m"]).shape != (len(g["names"]), 3):
+        raise ModelError(path, "goal_table.mu_m", f"expected {len(g['names'])}x3 values")
+
+
+def check_fits(path: Path | str, meta: dict, cfg) -> None:
+    """The model must have been trained for this cell's operations and boxes."""
+    ops = [a.button for a in cfg.human.areas]
+    if meta["ops"] != ops:
+        raise ModelError(path, "ops", f"model knows operations {meta['ops']}, scenario "
+                         f"{cfg.name!r} ({cfg.source}) has {ops}")
+    actions = [b.name for b in cfg.robot.boxes]
+    if meta["actions"] != actions:
+        raise ModelError(path, "actions", f"model knows boxes {meta['actions']}, scenario "
+                         f"{cfg.name!r} ({cfg.source}) has {actions}")

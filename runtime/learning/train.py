@@ -1,0 +1,170 @@
+"""Training the slowdown predictor: `hrc-cell train`.
+
+Dataset -> goal table (mean human position per operation) -> windowed targets -> K from
+clustering s -> SlowdownNet -> 80/20 train/test split (seeded, by sample), Adam on MSE with
+early stopping on a validation part of the training set -> test MSE, a heatmap, and the model
+directory (see :mod:`runtime.learning.model`).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from runtime.dataset import Dataset, load_dataset
+from runtime.learning.clusters import estimate_k
+from runtime.learning.features import FEATURES, build_features, goal_table_from_dataset
+from runtime.learning.model import FORMAT, VERSION, SlowdownModel
+
+
+@dataclass
+class TrainResult:
+    model: SlowdownModel
+    test_mse: float
+    train_s: float
+    epochs: int
+    n_train: int
+    n_test: int
+    k: int
+    test_actual: np.ndarray
+    test_pred: np.ndarray
+
+
+def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width: int = 64,
+                k: int | None = None, max_epochs: int = 200, batch_size: int = 512,
+                lr: float = 1e-3, patience: int = 15, seed: int = 0, goal_sigma_m: float = 0.1,
+                progress: bool = False, max_train_s: float | None = None) -> TrainResult:
+    import torch
+
+    from runtime.learning.network import FoldedNet, SlowdownNet
+
+    t_start = time.perf_counter()
+    torch.manual_seed(seed)
+    torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
+    goals = goal_table_from_dataset(ds, goal_sigma_m)
+    w = build_features(ds, goals, horizon_s)
+    if k is None:
+        k = estimate_k(ds.s, seed=seed)
+    n = len(w.y)
+    if n < 50:
+        raise ValueError(f"{ds.path}: only {n} usable samples; collect more data")
+    rng = np.random.default_rng(seed)
+    perm = rng.permutation(n)
+    n_test = max(1, int(round(0.2 * n)))
+    test_idx, train_all = perm[:n_test], perm[n_test:]
+    n_val = max(1, int(round(0.1 * len(train_all))))
+    val_idx, train_idx = train_all[:n_val], train_all[n_val:]
+
+    x_mean = w.X[train_all].mean(axis=0)
+    x_std = w.X[train_all].std(axis=0)
+    x_std[x_std < 1e-6] = 1.0  # constant features (e.g. fixed heights) pass through
+    Xn = ((w.X - x_mean) / x_std).astype(np.float32)
+    Xt = torch.from_numpy(Xn)
+    yt = torch.from_numpy(w.y.astype(np.float32))
+
+    net = SlowdownNet(len(FEATURES), k, hidden_layers, width)
+    opt = torch.optim.Adam(net.parameters(), lr=lr)
+    sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=5)
+    loss_fn = torch.nn.MSELoss()
+    best, best_state, bad, epochs_run = np.inf, None, 0, 0
+    tr = torch.from_numpy(train_idx)
+    bar = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=max_epochs, desc=f"train K={k} w={horizon_s:g}s", unit="epoch")
+    for epoch in range(1, max_epochs + 1):
+        epochs_run = epoch
+        net.train()
+        order = tr[torch.randperm(len(tr))]
+        for i in range(0, len(order), batch_size):
+            b = order[i:i + batch_size]
+            if len(b) < 2:
+                continue
+            opt.zero_grad()
+            loss = loss_fn(net(Xt[b]), yt[b])
+            loss.backward()
+            opt.step()
+        net.eval()
+        with torch.no_grad():
+            val = float(loss_fn(net(Xt[val_idx]), yt[val_idx]))
+        sched.step(val)
+        if val < best - 1e-7:
+            best, bad = val, 0
+            best_state = {kk: v.clone() for kk, v in net.state_dict().items()}
+        else:
+            bad += 1
+        if bar is not None:
+            bar.update(1)
+            bar.set_postfix(val_mse=f"{val:.2e}", best=f"{best:.2e}")
+        if bad >= patience:
+            break
+        if max_train_s is not None and time.perf_counter() - t_start > max_train_s:
+            break
+    if bar is not None:
+        bar.close()
+    net.load_state_dict(best_state)
+    net.eval()
+    with torch.no_grad():
+        pred_test = net(Xt[test_idx]).numpy()
+    test_mse = float(np.mean((pred_test - w.y[test_idx]) ** 2))
+    train_s = time.perf_counter() - t_start
+    meta = {
+        "format": FORMAT, "version": VERSION, "features": list(FEATURES),
+        "x_mean": x_mean.tolist(), "x_std": x_std.tolist(), "k": int(k),
+        "hidden_layers": hidden_layers, "hidden_width": width, "horizon_s": float(horizon_s),
+        "n_ahead": int(w.n_ahead), "dt_s": ds.dt_s, "scenario": ds.meta["scenario"],
+        "ops": list(ds.meta["ops"]), "actions": list(ds.meta["actions"]),
+        "data": {"path": str(ds.path), "fingerprint": ds.fingerprint(), "samples": len(ds),
+                 "usable": n},
+        "split": {"train": len(train_idx), "validation": len(val_idx), "test": n_test,
+                  "seed": seed, "kind": "random by sample"},
+        "test_mse": test_mse, "val_mse": float(best), "epochs": epochs_run,
+        "train_s": round(train_s, 2),
+    }
+    folded = FoldedNet(net, x_mean, x_std)
+    model = SlowdownModel(meta, net, folded, goals)
+    return TrainResult(model, test_mse, train_s, epochs_run, len(train_idx), n_test, int(k),
+                       w.y[test_idx], pred_test)
+
+
+def heatmap_png(actual: np.ndarray, predicted: np.ndarray, path: Path, title: str) -> None:
+    """The paper's Fig. 5: density of (actual, predicted) mean s on the test set."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(4.2, 3.6), dpi=120)
+    h = ax.hist2d(actual, predicted, bins=50, range=[[0, 1], [0, 1]], cmap="viridis", cmin=1)
+    fig.colorbar(h[3], ax=ax, label="samples")
+    ax.plot([0, 1], [0, 1], "w--", lw=0.8)
+    ax.set_xlabel("actual mean s")
+    ax.set_ylabel("predicted mean s")
+    ax.set_title(title, fontsize=9)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
+                       horizon_s: float | None = None, seed: int = 0, progress: bool = False,
+                       k: int | None = None, hidden_layers: int | None = None,
+                       goal_sigma_m: float = 0.1) -> TrainResult:
+    """Load a dataset, train, write the model directory (weights, metadata, heatmap)."""
+    ds = load_dataset(data_dir)
+    lc = cfg.learning
+    res = train_model(ds, horizon_s=horizon_s or lc.horizon_s,
+                      hidden_layers=hidden_layers or lc.hidden_layers, width=lc.hidden_width,
+                      k=k, max_epochs=lc.max_epochs, batch_size=lc.batch_size,
+                      lr=lc.learning_rate, patience=lc.patience, seed=seed,
+                      goal_sigma_m=goal_sigma_m, progress=progress)
+    out = Path(out_dir)
+    res.model.save(out)
+    heatmap_png(res.test_actual, res.test_pred, out / "heatmap.png",
+                f"{cfg.name}: K={res.k}, w={res.model.horizon_s:g} s, "
+                f"test MSE={res.test_mse * 1e3:.2f}e-3")
+    return res

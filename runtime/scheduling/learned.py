@@ -1,0 +1,231 @@
+"""The paper's learned schedulers: greedy (Alg. 1) and Monte Carlo (Alg. 2-4).
+
+Both ask the slowdown model for the mean s over the horizon that follows a candidate action,
+from the features [x_r, x_h, g_r, g_h.mu]. When the tracker has no fresh human estimate, both
+use the documented conservative substitute: the human is taken to be at the mean of the
+current operation's goal (mu[h_op]); with no operation known either, they fall back to
+round-robin. The decision's ``info["fallback"]`` says which.
+"""
+
+from __future__ import annotations
+
+import threading
+import time
+
+import numpy as np
+
+from runtime.learning.features import decision_features
+from runtime.scheduling.base import Decision, DecisionContext, require_available
+from runtime.scheduling.baselines import RoundRobinPolicy
+
+
+def _observed_human(ctx: DecisionContext, mu: np.ndarray) -> tuple[np.ndarray, np.ndarray,
+                                                                      str | None]:
+    """(x_h, g_h) to feed the model, and the fallback used (None when observed)."""
+    if ctx.h_op is None or not (0 <= ctx.h_op < len(mu)):
+        return None, None, "no operation known"
+    g_h = mu[ctx.h_op]
+    if ctx.x_h is None:
+        return g_h, g_h, "human estimate stale: assumed at the operation's goal"
+    return np.asarray(ctx.x_h, dtype=np.float32), g_h, None
+
+
+class GreedyPolicy:
+    """Alg. 1: predict the mean s of every available action in one batched call, take argmax."""
+
+    name = "greedy"
+    decide_at = "end_of_pick"
+
+    def __init__(self, model) -> None:
+        self.model = model
+        self._rr = RoundRobinPolicy()
+
+    def select(self, ctx: DecisionContext) -> Decision:
+        avail = require_available(ctx)
+        x_h, g_h, fallback = _observed_human(ctx, self.model.goal_table.mu)
+        if x_h is None:
+            d = self._rr.select(ctx)
+            d.info["fallback"] = f"round-robin ({fallback})"
+            return d
+        X = decision_features(ctx.x_r, x_h, ctx.action_goals[avail], g_h)
+        pred = self.model.predict(X)
+        scores = np.full(len(ctx.action_goals), np.nan)
+        scores[avail] = pred
+        d = Decision(avail[int(np.argmax(pred))], scores)
+        if fallback:
+            d.info["fallback"] = fallback
+        return d
+
+
+class MonteCarloPolicy:
+    """Alg. 2-4 with batched rollouts.
+
+    For every available first action a: reward r0 = NN(x_r, x_h, g_r(a), g_h) from the observed
+    state, then random rollouts: at each depth a random available action (variant 2's shrinking
+    set is tracked per rollout), a human goal j drawn uniformly from the goal table,
+    x_h ~ N(mu_j, sigma_j) in the horizontal plane, reward NN(x_r', x_h, g_r, mu_j); a rollout ends
+    when no action is left or at ``max_depth``. The value of a is r0 + sum_d gamma^d r_d averaged
+    over rollouts (the paper's Alg. 2 writes the discount over rollout iterations; we discount
+    over depth, the usual return, and say so). x_r' is where the robot starts each place action:
+    the pick point in this cell, since every place ends back above it.
+
+    All rollouts of all actions at one depth go through the network in ONE batched numpy call,
+    in chunks, until the time budget is spent (anytime); the best mean wins.
+    """
+
+    name = "monte-carlo"
+    decide_at = "start_of_pick"
+
+    def __init__(self, model, budget_s: float = 4.0, discount: float = 0.9, max_depth: int = 4,
+                 chunk: int = 512, seed: int = 0, max_rollouts: int | None = None) -> None:
+        self.model = model
+        self.budget_s = budget_s
+        self.discount = discount
+        self.max_depth = max_depth
+        self.chunk = chunk
+        self.max_rollouts = max_rollouts
+        self.rng = np.random.default_rng(seed)
+        self._rr = RoundRobinPolicy()
+        self.last_rollouts = 0
+
+    def select(self, ctx: DecisionContext) -> Decision:
+        avail = require_available(ctx)
+        gt = self.model.goal_table
+        x_h, g_h, fallback = _observed_human(ctx, gt.mu)
+        if x_h is None:
+            d = self._rr.select(ctx)
+            d.info["fallback"] = f"round-robin ({fallback})"
+            return d
+        goals = np.asarray(ctx.action_goals, dtype=np.float32)
+        A = len(avail)
+        root = self.model.predict(decision_features(ctx.x_r, x_h, goals[avail], g_h))
+        if A == 1:
+            s = np.full(len(goals), np.nan)
+            s[avail] = root
+            return Decision(avail[0], s, {"rollouts": 0})
+        x_start = np.asarray(ctx.pick_m, dtype=np.float32)
+        x_start = x_start + np.array([0, 0, 0], dtype=np.float32)
+        sums = np.zeros(A)
+        count = 0
+        deadline = time.perf_counter() + self.budget_s
+        while True:
+            sums += self._rollouts(avail, ctx, x_start, goals)
+            count += self.chunk
+            if time.perf_counter() >= deadline:
+                break
+            if self.max_rollouts is not None and count >= self.max_rollouts:
+                break
+        self.last_rollouts = count * A
+        value = root + sums / count
+        scores = np.full(len(goals), np.nan)
+        scores[avail] = value
+        d = Decision(avail[int(np.argmax(value))], scores, {"rollouts": count * A})
+        if fallback:
+            d.info["fallback"] = fallback
+        return d
+
+    def _rollouts(self, avail: list[int], ctx: DecisionContext, x_start: np.ndarray,
+                  goals: np.ndarray) -> np.ndarray:
+        """Sum over ``chunk`` rollouts of the discounted future reward, per first action."""
+        rng = self.rng
+        gt = self.model.goal_table
+        A, R = len(avail), self.chunk
+        n_act = len(goals)
+        boxes = ctx.boxes
+        cap = boxes.capacity
+        # fill state after the first action, per (first action, rollout)
+        fill = np.broadcast_to(boxes.fill, (A, R, n_act)).copy()
+        fill[np.arange(A), :, avail] += 1
+        if boxes.variant == 1:
+            fill[fill >= cap] = 0
+        alive = np.ones((A, R), dtype=bool)
+        total = np.zeros((A, R))
+        mu = gt.mu.astype(np.float32)
+        sig = gt.sigma.astype(np.float32)
+        gamma = 1.0
+        for _depth in range(self.max_depth):
+            gamma *= self.discount
+            open_ = fill < cap  # (A, R, n)
+            alive &= open_.any(axis=2)
+            if not alive.any():
+                break
+            keys = rng.random((A, R, n_act)) * open_ - (~open_)
+            act = keys.argmax(axis=2)  # random available action per rollout
+            j = rng.integers(0, len(mu), (A, R))
+            xh = mu[j].copy()
+            xh[..., :2] += rng.normal(0.0, 1.0, (A, R, 2)).astype(np.float32) * sig[j][..., None]
+            X = np.empty((A * R, 12), dtype=np.float32)
+            X[:, 0:3] = x_start
+            X[:, 3:6] = xh.reshape(-1, 3)
+            X[:, 6:9] = goals[act.reshape(-1)]
+            X[:, 9:12] = mu[j.reshape(-1)]
+            r = self.model.predict(X).reshape(A, R)
+            total += gamma * r * alive
+            np.add.at(fill, (np.arange(A)[:, None], np.arange(R)[None, :], act), alive)
+            if boxes.variant == 1:
+                fill[fill >= cap] = 0
+        return total.sum(axis=1)
+
+
+class ReferenceMonteCarlo:
+    """A straightforward implementation of the paper's Alg. 2-4, for the benchmark only: one
+    thread per action, one torch predict call per rollout step."""
+
+    name = "monte-carlo-reference"
+    decide_at = "start_of_pick"
+
+    def __init__(self, model, budget_s: float = 4.0, discount: float = 0.9, max_depth: int = 4,
+                 seed: int = 0) -> None:
+        self.model = model
+        self.budget_s = budget_s
+        self.discount = discount
+        self.max_depth = max_depth
+        self.seed = seed
+        self.last_rollouts = 0
+
+    def select(self, ctx: DecisionContext) -> Decision:
+        avail = require_available(ctx)
+        gt = self.model.goal_table
+        x_h, g_h, _ = _observed_human(ctx, gt.mu)
+        if x_h is None:
+            x_h = g_h = gt.mu[0]
+        goals = np.asarray(ctx.action_goals, dtype=np.float32)
+        results: dict[int, tuple[float, int]] = {}
+        deadline = time.perf_counter() + self.budget_s
+
+        def evaluate(a: int, seed: int) -> None:
+            rng = np.random.default_rng(seed)
+            r0 = float(self.model.predict_torch(decision_features(ctx.x_r, x_h, goals[a], g_h))[0])
+            boxes = ctx.boxes.copy()
+            boxes.place(a)
+            total, n = 0.0, 0
+            while time.perf_counter() < deadline:
+                b = boxes.copy()
+                ret, gamma = 0.0, 1.0
+                for _ in range(self.max_depth):
+                    av = b.available()
+                    if not av:
+                        break
+                    act = int(rng.choice(av))
+                    j = int(rng.integers(len(gt.mu)))
+                    xh = gt.mu[j].copy()
+                    xh[:2] += rng.normal(0.0, gt.sigma[j], 2)
+                    gamma *= self.discount
+                    x = decision_features(ctx.pick_m, xh, goals[act], gt.mu[j])
+                    ret += gamma * float(self.model.predict_torch(x)[0])
+                    b.place(act)
+                total += ret
+                n += 1
+            results[a] = (r0 + total / max(n, 1), n)
+
+        threads = [threading.Thread(target=evaluate, args=(a, self.seed + i))
+                   for i, a in enumerate(avail)]
+        for t in threads:
+            t.start()
+        for t in threads:
+            t.join()
+        self.last_rollouts = sum(n for _, n in results.values())
+        scores = np.full(len(goals), np.nan)
+        for a, (v, _) in results.items():
+            scores[a] = v
+        return Decision(int(np.nanargmax(scores)), scores, {"rollouts": self.last_rollouts})

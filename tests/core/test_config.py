@@ -1,0 +1,81 @@
+"""Config loading: the packaged scenarios load, and bad files name the file and the key."""
+
+from pathlib import Path
+
+import pytest
+
+from runtime.config import ConfigError, load_config, load_scenario, scenario_names
+
+
+def test_packaged_scenarios_load():
+    assert {"paper-real", "paper-sim"} <= set(scenario_names())
+    real = load_scenario("paper-real")
+    assert real.n_actions == 4 and len(real.human.areas) == 3
+    assert real.safety.levels == (0.0, 0.25, 0.5, 0.75, 1.0)
+    assert real.safety.thresholds_m == (0.6, 0.8, 1.2, 1.6)
+    assert real.human.goal_sigma_m == 0.1
+    sim = load_scenario("paper-sim")
+    assert sim.n_actions == 10
+    assert sim.safety.thresholds_m[-1] == 2.0 and sim.human.goal_sigma_m == 0.05
+    assert sim.human.path_midpoint_sigma_m == 0.25
+
+
+def _write(tmp_path: Path, text: str) -> Path:
+    p = tmp_path / "cell.toml"
+    p.write_text(text)
+    return p
+
+
+def _real_text() -> str:
+    from runtime.config import scenario_path
+
+    return scenario_path("paper-real").read_text()
+
+
+def test_missing_key_names_file_and_key(tmp_path):
+    text = _real_text().replace("speed_mps = 0.17", "")
+    p = _write(tmp_path, text)
+    with pytest.raises(ConfigError) as e:
+        load_config(p)
+    assert str(p) in str(e.value) and "robot.speed_mps" in str(e.value)
+    assert "missing" in str(e.value)
+
+
+def test_wrong_type_names_the_key(tmp_path):
+    text = _real_text().replace("capacity = 3", 'capacity = "three"', 1)
+    with pytest.raises(ConfigError, match=r"robot\.boxes\[0\]\.capacity: expected an integer"):
+        load_config(_write(tmp_path, text))
+
+
+def test_thresholds_must_match_levels(tmp_path):
+    text = _real_text().replace("thresholds_m = [0.6, 0.8, 1.2, 1.6]", "thresholds_m = [0.6, 0.8]")
+    with pytest.raises(ConfigError, match=r"safety\.thresholds_m: expected 4 thresholds"):
+        load_config(_write(tmp_path, text))
+
+
+def test_unknown_key_is_refused(tmp_path):
+    text = _real_text().replace("[safety]", "[safety]\nthreshold = 3")
+    with pytest.raises(ConfigError, match=r"safety\.threshold: unknown key"):
+        load_config(_write(tmp_path, text))
+
+
+def test_syntax_error_and_missing_file(tmp_path):
+    with pytest.raises(ConfigError, match=r"\(syntax\)"):
+        load_config(_write(tmp_path, "[cell\nname = 1"))
+    with pytest.raises(ConfigError, match="no such file"):
+        load_config(tmp_path / "nope.toml")
+    with pytest.raises(ConfigError, match="unknown scenario"):
+        load_scenario("no-such-scenario")
+
+
+def test_transition_matrix_validated(tmp_path):
+    text = _real_text().replace('transitions = "uniform-other"', "transitions = [[1.0, 0.0]]")
+    with pytest.raises(ConfigError, match=r"human\.transitions: expected a 3x3 matrix"):
+        load_config(_write(tmp_path, text))
+
+
+def test_variant_switch():
+    cfg = load_scenario("paper-real")
+    assert cfg.with_variant(2).variant == 2
+    with pytest.raises(ConfigError):
+        cfg.with_variant(3)
