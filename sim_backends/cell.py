@@ -26,6 +26,7 @@ from drivers.base import (
     ButtonEvent,
     ButtonSource,
     Clock,
+    DeviceError,
     HumanEstimate,
     HumanTracker,
     MotionState,
@@ -86,10 +87,18 @@ class SimRobot(Robot):
         self.emergency_stop = False
         self.program_running = True
         self.speed_slider = 1.0
+        # fault injection (SimCell.drop_connection / stall_robot)
+        self.frozen: RobotState | None = None  # the last reading, repeated while the link is down
+        self.refuse_connect_until_s = -math.inf
+        self.stalled = False
 
     # Device
     def connect(self) -> None:
+        if self._cell.t_s < self.refuse_connect_until_s:
+            raise DeviceError(f"{self.name}: link down until t={self.refuse_connect_until_s:.1f} "
+                              "s (fault injection)")
         self._connected = True
+        self.frozen = None
 
     def disconnect(self) -> None:
         self._connected = False
@@ -100,6 +109,8 @@ class SimRobot(Robot):
 
     # Robot
     def read_latest(self) -> RobotState:
+        if self.frozen is not None:
+            return self.frozen
         pose = np.concatenate([self.pos, self.orientation])
         s = 0.0 if (self.protective_stop or self.emergency_stop) else self.s
         q = self.q.copy() if self.q is not None else self._cell.joint_positions(pose)
@@ -196,7 +207,7 @@ class SimRobot(Robot):
         self.s = s
         if self._state is not MotionState.MOVING:
             return
-        if self.protective_stop or self.emergency_stop:
+        if self.protective_stop or self.emergency_stop or self.stalled:
             return
         self._done_len += self._speed * s * self.speed_slider * dt_s
         if self._joint is not None:
@@ -303,6 +314,7 @@ class SimCell:
         # UR models: real joint angles from the analytic IK (None for a "generic" robot)
         self.kinematics = kinematics_for_model(cfg.robot.model)
         self.ik = None if self.kinematics is None else SeededIK(self.kinematics)
+        self.bounce: tuple[int, float] | None = None  # fault injection: the next press bounces
 
     def joint_positions(self, pose: np.ndarray) -> np.ndarray:
         if self.ik is None:
@@ -317,6 +329,11 @@ class SimCell:
         self.human.step(self.t_s, dt)
         for ev in self.human.pop_events():
             self.buttons.push(ButtonEvent(ev.t_s, ev.button, "sim"))
+            if self.bounce is not None:
+                n, spacing = self.bounce
+                self.bounce = None
+                for k in range(1, n + 1):
+                    self.buttons.push(ButtonEvent(ev.t_s + k * spacing, ev.button, "sim"))
         s = self.safety(self.robot.pos, self.human.pos, self.human.speed_mps)
         if self._ramp > 0 and s > self.s:
             s = min(s, self.s + dt / self._ramp)
@@ -329,6 +346,48 @@ class SimCell:
 
     def true_distance_m(self) -> float:
         return self.safety.distance(self.robot.pos, self.human.pos)
+
+    # ------------------------------------------------------------------ fault injection
+    # For the controller's tests and bench/soak.py: each call makes the simulated cell behave
+    # as the named fault would on the real one. None of them is used by a normal run.
+    def inject_protective_stop(self) -> None:
+        """UR protective stop: the robot halts, reports s = 0 and refuses new motions until
+        :meth:`release_protective_stop` (the operator unlocking it on the teach pendant)."""
+        self.robot.protective_stop = True
+
+    def release_protective_stop(self) -> None:
+        self.robot.protective_stop = False
+
+    def inject_emergency_stop(self) -> None:
+        """Emergency stop: as a protective stop, reported as ``emergency_stop``."""
+        self.robot.emergency_stop = True
+
+    def release_emergency_stop(self) -> None:
+        self.robot.emergency_stop = False
+
+    def drop_connection(self, down_s: float = 0.0) -> None:
+        """The robot link is lost: readings freeze at the last one with ``connected=False``
+        (as ur_rtde's getters return stale values), the current motion stops, and
+        ``robot.connect()`` raises DeviceError for the next ``down_s`` seconds."""
+        r = self.robot
+        last = r.read_latest()
+        r.frozen = RobotState(**{**last.__dict__, "connected": False})
+        r.disconnect()
+        r.stop()
+        r.refuse_connect_until_s = self.t_s + down_s
+
+    def hide_human(self, hidden: bool = True) -> None:
+        """The tracker loses the person (reports NO_PERSON) until called with False."""
+        self.human.hidden = hidden
+
+    def inject_button_bounce(self, extra: int = 2, spacing_s: float = 0.004) -> None:
+        """The operator's next press bounces: ``extra`` more presses of the same button follow
+        it, ``spacing_s`` apart."""
+        self.bounce = (int(extra), float(spacing_s))
+
+    def stall_robot(self, stalled: bool = True) -> None:
+        """The robot reports its speed scaling but does not move (a motion that never ends)."""
+        self.robot.stalled = stalled
 
 
 def nominal_move_s(a: Sequence[float], b: Sequence[float], speed_mps: float) -> float:

@@ -1,0 +1,888 @@
+"""The cell controller: joins the robot, the human tracker, the operator buttons, the recorder
+and the scheduler, one non-blocking tick at a time.
+
+:class:`CellController` is the listener of :class:`~runtime.controller.machine.CellMachine`:
+it holds the guards (side-effect-free predicates) and the transition actions, and its
+:meth:`CellController.tick` reads the devices and sends the machine its events. The same code
+runs the simulated cell in virtual time and the hardware in real time; what differs is only
+the backend (``runtime.backends``): its clock, and whether blocking device calls (reconnect,
+a Monte Carlo decision) go to a worker thread.
+
+One tick, in order:
+
+1. read the robot; watch the link (lost: pause, reconnect, resume only after ``fresh_s`` of
+   fresh, advancing readings) and the safety state (protective or emergency stop, program not
+   running: pause until the robot reports the stop cleared *and* the operator acknowledges);
+2. read the human tracker; a missing or stale estimate (older than
+   ``scheduler.stale_human_s``) raises a warning and reaches the policy as ``x_h=None``
+   (see "Conservative fallback" below);
+3. take button presses (an operation button sets the current human operation h_op, hence
+   g_h = mu[h_op]) and commands (start, pause, resume/ack, stop, finish, boxes_replaced);
+4. run the current state's activity (advance the motion sequence, poll the decision...);
+   several zero-time steps can happen in one tick (the end of a pick, the decision, the first
+   place move);
+5. record the 10 Hz sample when in a recording state; keep the status the HMI reads.
+
+Conservative fallback without a fresh human estimate: the policy is asked with ``x_h=None``
+and the current operation ``h_op`` (policies that support it use the operation's learned goal
+mean instead of a measurement). If the policy cannot decide without the estimate (it raises),
+the controller decides by the *furthest from the goal* rule: the available box furthest from
+the current operation's goal mean (the model's goal table, else the scenario's nominal
+areas); with no operation known, the box whose nearest area is furthest (max-min distance).
+Such decisions carry ``info["fallback"]``, are recorded, and the HMI shows the warning.
+
+Motion watchdog: a move faults when its *progress time*, the integral over time of the speed
+scaling the robot reports, exceeds ``motion_timeout_factor`` x its nominal duration +
+``motion_timeout_margin_s``. Time during which the safety system holds the robot (s = 0, the
+human is close) does not count; a robot that reports s > 0 and does not arrive does.
+Independently, a move that lasts ``motion_timeout_max_s`` faults.
+
+Recording: every 0.1 s (10 Hz) in picking, selecting, placing and waiting_for_boxes, one row
+through ``DatasetWriter.sample`` (flushed per row), and every event (transitions with their
+cause, buttons, decisions, task ends, faults, warnings) through ``DatasetWriter.event``. Each
+continuous span of recording states gets its own ``run`` id, so learning targets never bridge
+a pause. Nothing is kept in memory without a bound (a shift can last days).
+"""
+
+from __future__ import annotations
+
+import logging
+import math
+import threading
+import traceback
+from collections import deque
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+from statemachine.exceptions import TransitionNotAllowed
+
+from drivers.base import DeviceError, RobotState
+from runtime.controller.machine import (
+    ACTIVE_STATES,
+    MOTION_STATES,
+    RECORDING_STATES,
+    CellMachine,
+)
+from runtime.controller.planner import DecisionRunner
+from runtime.controller.settings import COMMAND_BUTTONS, ControllerSettings
+from runtime.scheduling.base import BoxState, Decision, DecisionContext, GoalTable, Policy
+from runtime.tasks import CellGeometry, MotionFailed, Sequencer, Step, StepKind
+
+log = logging.getLogger("hrc_cell.controller")
+
+SAMPLE_PERIOD_S = 0.1  # the learning dataset is sampled at 10 Hz
+UR_ROBOT_MODE_RUNNING = 7
+#: pause reasons that need the operator's acknowledgement (the others clear by themselves)
+ACK_REASONS = frozenset({"operator", "protective_stop", "emergency_stop", "robot_not_running"})
+
+
+class ControllerError(RuntimeError):
+    """A programming or configuration error of the controller (not a cell fault)."""
+
+
+@dataclass
+class TaskSummary:
+    task: int
+    box: int
+    start_s: float
+    end_s: float
+    pick_s: float
+    scaling_mean: float
+    policy: str
+    fallback: str = ""
+
+    @property
+    def exec_time_s(self) -> float:
+        return self.end_s - self.start_s
+
+
+@dataclass
+class _Staged:
+    policy: Policy
+    model: Any
+    mode: str
+    label: str
+
+
+@dataclass
+class _Watch:
+    key: tuple[int, int]
+    label: str
+    started_s: float
+    nominal_s: float
+    progress_s: float = 0.0
+
+
+class FallbackPolicy:
+    """Wraps a policy with the conservative fallback for a missing human estimate (module doc).
+
+    It is what the controller calls; ``name`` and ``decide_at`` are the wrapped policy's."""
+
+    def __init__(self, policy: Policy, goal_mu: np.ndarray) -> None:
+        self.policy = policy
+        self.goal_mu = np.asarray(goal_mu, dtype=float)
+        self.name = getattr(policy, "name", type(policy).__name__)
+        self.decide_at = getattr(policy, "decide_at", "end_of_pick")
+
+    def select(self, ctx: DecisionContext) -> Decision:
+        if ctx.x_h is not None:
+            return self.policy.select(ctx)
+        try:
+            d = self.policy.select(ctx)
+        except Exception as e:  # the policy cannot decide without x_h: fall back
+            d = furthest_from_goal(ctx, self.goal_mu)
+            d.info["fallback"] = f"furthest from goal ({type(e).__name__}: {e})"
+            return d
+        d.info.setdefault("human", "no fresh estimate")
+        return d
+
+
+def furthest_from_goal(ctx: DecisionContext, goal_mu: np.ndarray) -> Decision:
+    """The available box furthest from the current operation's goal; with no operation known,
+    the box whose nearest goal is furthest."""
+    avail = ctx.available
+    if not avail:
+        raise ControllerError("no placing box can take an item (all full)")
+    g = ctx.action_goals[avail]
+    if ctx.h_op is not None and 0 <= ctx.h_op < len(goal_mu):
+        score = np.linalg.norm(g - goal_mu[ctx.h_op], axis=1)
+    else:
+        score = np.linalg.norm(g[:, None, :] - goal_mu[None, :, :], axis=2).min(axis=1)
+    return Decision(avail[int(np.argmax(score))])
+
+
+class CellController:
+    """Runs the cell. ``backend`` is a :class:`runtime.backends.Backend` (robot, tracker,
+    buttons, clock, ``realtime``); ``policy`` a :class:`runtime.scheduling.base.Policy`;
+    ``recorder`` a :class:`runtime.dataset.DatasetWriter` or None.
+
+    Thread safety: :meth:`tick` runs on one thread (the loop). :meth:`command`,
+    :meth:`stage_policy` and :meth:`snapshot` may be called from any thread (HMI)."""
+
+    def __init__(self, cfg, backend, policy: Policy, *, mode: str = "collect", model: Any = None,
+                 recorder=None, settings: ControllerSettings | None = None,
+                 max_tasks: int | None = None, initial_op: int | None = None,
+                 box_replacement: str | None = None, history_len: int = 600) -> None:
+        if mode not in ("collect", "execute"):
+            raise ControllerError(f"mode must be 'collect' or 'execute', got {mode!r}")
+        self.cfg = cfg
+        self.backend = backend
+        self.robot = backend.robot
+        self.tracker = backend.tracker
+        self.buttons = backend.buttons
+        self.clock = backend.clock
+        self.settings = settings or ControllerSettings()
+        st = self.settings
+        self.tick_s = st.tick_s or cfg.dt_s
+        self.sample_every = max(1, round(SAMPLE_PERIOD_S / self.tick_s))
+        self.recorder = recorder
+        self.max_tasks = max_tasks
+        self.box_replacement = box_replacement or st.box_replacement
+        self.geo = CellGeometry(cfg.robot)
+        self.boxes = BoxState.from_config(cfg)
+        self.seq = Sequencer(self.robot, cfg.robot.speed_mps, cfg.robot.accel_mps2,
+                             move_timeout_s=math.inf)
+        self.planner = DecisionRunner(threaded=bool(backend.realtime))
+        self.button_ops = {a.button: j for j, a in enumerate(cfg.human.areas)}
+        self.op_names = [a.name for a in cfg.human.areas]
+        self.box_names = [b.name for b in cfg.robot.boxes]
+        self._lock = threading.RLock()
+        self._commands: deque[tuple[str, str]] = deque()
+        self._staged: _Staged | None = None
+        self.mode = mode
+        self.policy: Policy = policy
+        self.model = model
+        self.goal_table = self._goal_table_of(model)
+        self._wrapped = FallbackPolicy(policy, self.goal_table.mu)
+        # world as observed
+        self.now_s = self.clock.now_s()
+        self.rs: RobotState | None = None
+        self.x_h: np.ndarray | None = None
+        self.h_op: int | None = initial_op
+        self.g_r = self.geo.pick.copy()
+        # safety and link
+        self.pause_reasons: set[str] = set()
+        self.link_ok = False
+        self.robot_healthy = False
+        self._prev_robot_t: float | None = None
+        self._fresh_since: float | None = None
+        self._reconnect_at = -math.inf
+        self._reconnect_thread: threading.Thread | None = None
+        self._reconnect_result: str | None = None
+        self._acked = False
+        self._clear_cause = ""
+        self.resume_to: str | None = None
+        self.fault_reason: str | None = None
+        self.warnings: dict[str, str] = {}
+        # task progress
+        self.task = -1  # index of the current task
+        self.tasks_done = 0
+        self.finish_requested = False
+        self.decision: Decision | None = None
+        self.last_decision: Decision | None = None
+        self._task_t0 = 0.0
+        self._pick_s = 0.0
+        self._task_s_sum = 0.0
+        self._task_s_n = 0
+        self._box_wait_until = math.inf
+        self._boxes_replaced_pressed = False
+        self._seq_gen = 0
+        self._watch: _Watch | None = None
+        self._autostart = st.autostart
+        # recording
+        self.samples = 0
+        self._rec_tick = 0
+        self.ticks = 0
+        # bounded views for the HMI
+        self.history: deque[tuple[float, float]] = deque(maxlen=history_len)
+        self.transitions: deque[dict] = deque(maxlen=50)
+        self.recent_events: deque[dict] = deque(maxlen=100)
+        self.recent_tasks: deque[TaskSummary] = deque(maxlen=50)
+        self.exec_time_sum_s = 0.0
+        self.scaling_sum = 0.0
+        self.machine = CellMachine(listeners=[self])
+
+    # ------------------------------------------------------------------ small helpers
+    @property
+    def state(self) -> str:
+        return self.machine.current_state_value
+
+    @property
+    def finished(self) -> bool:
+        return self.state == "stopped"
+
+    def _goal_table_of(self, model: Any) -> GoalTable:
+        gt = getattr(model, "goal_table", None) if model is not None else None
+        if gt is not None:
+            return gt
+        mu, sigma = self.cfg.nominal_goal_table()
+        return GoalTable(tuple(a.button for a in self.cfg.human.areas), mu, sigma)
+
+    def _event(self, kind: str, **data: Any) -> None:
+        rec = {"t_s": round(self.now_s, 3), "kind": kind, **data}
+        self.recent_events.append(rec)
+        log.info("%s %s", kind, data)
+        if self.recorder is not None:
+            self.recorder.event(self.now_s, kind, **data)
+
+    def _send(self, event: str, cause: str) -> bool:
+        try:
+            self.machine.send(event, cause=cause)
+            return True
+        except TransitionNotAllowed:
+            return False
+
+    def _warn(self, key: str, text: str | None) -> None:
+        """Set (text) or clear (None) a warning; records the change only."""
+        old = self.warnings.get(key)
+        if text is None:
+            if old is not None:
+                del self.warnings[key]
+                self._event("warning_cleared", warning=key)
+        elif old != text:
+            self.warnings[key] = text
+            self._event("warning", warning=key, text=text)
+
+    def _stop_robot(self) -> None:
+        try:
+            self.robot.stop()
+        except Exception as e:  # a disconnected robot cannot be told; it stops on its own
+            log.warning("robot.stop() failed: %s", e)
+
+    # ------------------------------------------------------------------ thread-safe API
+    def command(self, name: str, source: str = "api") -> None:
+        """Queue an operator command (any thread): one of ``COMMAND_BUTTONS``."""
+        if name not in COMMAND_BUTTONS:
+            raise ValueError(f"unknown command {name!r}; known: {', '.join(COMMAND_BUTTONS)}")
+        self._commands.append((name, source))
+
+    def stage_policy(self, policy: Policy, model: Any = None, mode: str | None = None,
+                     label: str = "") -> None:
+        """Switch policy (and model) at the next task boundary, without a restart (any thread).
+        The caller builds the policy and loads the model, off the tick thread."""
+        with self._lock:
+            self._staged = _Staged(policy, model, mode or self.mode,
+                                   label or getattr(policy, "name", "?"))
+
+    # ------------------------------------------------------------------ guards
+    def robot_ready(self) -> bool:
+        return self.link_ok and self.robot_healthy and not self.pause_reasons
+
+    def decision_ready(self) -> bool:
+        return self.decision is not None
+
+    def shift_complete(self) -> bool:
+        return self.finish_requested or (
+            self.max_tasks is not None and self.tasks_done >= self.max_tasks)
+
+    def boxes_all_full(self) -> bool:
+        return self.cfg.variant == 2 and self.boxes.all_full
+
+    def pause_cleared(self) -> bool:
+        return not self.pause_reasons and self.link_ok and self.robot_healthy
+
+    def paused_homing(self) -> bool:
+        return self.resume_to == "homing"
+
+    def paused_picking(self) -> bool:
+        return self.resume_to == "picking"
+
+    def paused_selecting(self) -> bool:
+        return self.resume_to == "selecting"
+
+    def paused_placing(self) -> bool:
+        return self.resume_to == "placing"
+
+    def paused_waiting_for_boxes(self) -> bool:
+        return self.resume_to == "waiting_for_boxes"
+
+    # ------------------------------------------------------------------ transition actions
+    def _start_steps(self, steps: list[Step]) -> None:
+        self._seq_gen += 1
+        self._watch = None
+        self.seq.start(steps, self.now_s)
+
+    def begin_homing(self) -> None:
+        self._apply_staged()
+        self.g_r = np.array(self.cfg.robot.home_position_m, dtype=float)
+        self._start_steps([Step(StepKind.MOVE, "home", self.geo.home_pose())])
+
+    def begin_task(self) -> None:
+        self._apply_staged()
+        self.task += 1
+        self._task_t0 = self.now_s
+        self._task_s_sum, self._task_s_n = 0.0, 0
+        self.decision = None
+        self.planner.cancel()
+        self.g_r = self.geo.pick.copy()
+        self._start_steps(self.geo.pick_steps())
+        self._event("task_start", task=self.task, policy=self._wrapped.name,
+                    fill=self.boxes.fill.tolist())
+        if self._wrapped.decide_at == "start_of_pick":
+            self._start_decision()
+
+    def begin_selection(self) -> None:
+        self._pick_s = self.now_s - self._task_t0
+        if self.decision is None and not self.planner.pending:
+            self._start_decision()
+
+    def begin_place(self) -> None:
+        d = self.decision
+        assert d is not None  # guarded by decision_ready
+        self.g_r = self.geo.boxes[d.action].copy()
+        self._start_steps(self.geo.place_steps(d.action))
+
+    def begin_box_wait(self) -> None:
+        self._boxes_replaced_pressed = False
+        self._box_wait_until = (self.now_s + self.cfg.box_replace_s
+                                if self.box_replacement == "timer" else math.inf)
+        self._event("boxes_full", replacement=self.box_replacement)
+
+    def resume_motion(self) -> None:
+        self._seq_gen += 1
+        self._watch = None
+        self.seq.restart_current(self.now_s)
+
+    def resume_selection(self) -> None:
+        if self.decision is None and not self.planner.pending:
+            self._start_decision()
+
+    # entry actions
+    def on_enter_paused(self, source) -> None:
+        self.resume_to = source.id
+        if source.id in MOTION_STATES and self.link_ok:
+            self._stop_robot()
+        if source.id in ("picking", "selecting"):
+            # the world changes during a pause: decide again afterwards
+            self.planner.cancel()
+            self.decision = None
+
+    def on_enter_faulted(self) -> None:
+        self._stop_robot()
+        self.planner.cancel()
+        self.decision = None
+
+    def on_enter_stopped(self) -> None:
+        if self.seq.current is not None:
+            self._stop_robot()
+        self.planner.cancel()
+
+    def after_transition(self, event, source, target, cause: str = "") -> None:
+        name = getattr(event, "id", None) or str(event)
+        rec = {"t_s": round(self.now_s, 3), "event": name, "from": source.id, "to": target.id,
+               "cause": cause}
+        self.transitions.append(rec)
+        self._event("transition", **{k: v for k, v in rec.items() if k != "t_s"})
+        if target.id in RECORDING_STATES and source.id not in RECORDING_STATES:
+            self._rec_tick = 0
+            if self.recorder is not None:
+                self.recorder.new_run()
+
+    # ------------------------------------------------------------------ policies
+    def _apply_staged(self) -> None:
+        with self._lock:
+            staged, self._staged = self._staged, None
+        if staged is None:
+            return
+        self.policy, self.model, self.mode = staged.policy, staged.model, staged.mode
+        self.goal_table = self._goal_table_of(staged.model)
+        self._wrapped = FallbackPolicy(staged.policy, self.goal_table.mu)
+        self._event("policy_switched", policy=self._wrapped.name, mode=self.mode,
+                    label=staged.label, decide_at=self._wrapped.decide_at)
+
+    def context(self) -> DecisionContext:
+        """What the policy sees now (copies, so a planning thread is never disturbed)."""
+        x_r = self.rs.x_r_m.copy() if self.rs is not None else self.geo.pick.copy()
+        return DecisionContext(
+            t_s=self.now_s, x_r=x_r, x_h=None if self.x_h is None else self.x_h.copy(),
+            h_op=self.h_op, boxes=self.boxes.copy(), action_goals=self.geo.boxes,
+            pick_m=self.geo.pick)
+
+    def _start_decision(self) -> None:
+        self.planner.start(self._wrapped, self.context())
+
+    # ------------------------------------------------------------------ the tick
+    def tick(self) -> None:
+        """One control step; never blocks (blocking calls go to worker threads)."""
+        with self._lock:
+            self.now_s = now = self.clock.now_s()
+            self.ticks += 1
+            rs = self._read_robot()
+            self._watch_link(rs, now)
+            if self.link_ok:
+                self._watch_safety(rs)
+            self._watch_human(now)
+            self._take_buttons()
+            self._take_commands()
+            self._update_pause()
+            self._run_state(now)
+            self._record(now)
+
+    def _read_robot(self) -> RobotState | None:
+        try:
+            rs = self.robot.read_latest()
+        except DeviceError as e:
+            self._warn("robot_read", f"robot reading failed: {e}")
+            return None
+        self.rs = rs
+        return rs
+
+    def _watch_link(self, rs: RobotState | None, now: float) -> None:
+        st = self.settings
+        ok = rs is not None and rs.connected and now - rs.t_s <= st.robot_stale_s
+        advancing = ok and (self._prev_robot_t is None or rs.t_s > self._prev_robot_t)
+        if rs is not None:
+            self._prev_robot_t = rs.t_s
+        if self._reconnect_result is not None:
+            self._event("reconnect_attempt", result=self._reconnect_result)
+            self._reconnect_result = None
+        if not ok:
+            if "connection_lost" not in self.pause_reasons:
+                self.pause_reasons.add("connection_lost")
+                age = None if rs is None else round(now - rs.t_s, 3)
+                self._event("connection_lost", connected=None if rs is None else rs.connected,
+                            reading_age_s=age)
+                self._warn("connection", "robot connection lost: reconnecting")
+            self._fresh_since = None
+            self._reconnect(now)
+        elif "connection_lost" in self.pause_reasons:
+            if not advancing:
+                self._fresh_since = None
+            elif self._fresh_since is None:
+                self._fresh_since = now
+            if self._fresh_since is not None and now - self._fresh_since + 1e-9 >= st.fresh_s:
+                self.pause_reasons.discard("connection_lost")
+                self._clear_cause = "connection restored"
+                self._event("connection_restored", fresh_s=st.fresh_s)
+                self._warn("connection", None)
+        self.link_ok = ok and "connection_lost" not in self.pause_reasons
+
+    def _reconnect(self, now: float) -> None:
+        if now - self._reconnect_at < self.settings.reconnect_interval_s:
+            return
+        self._reconnect_at = now
+        if self.backend.realtime:
+            t = self._reconnect_thread
+            if t is not None and t.is_alive():
+                self._warn("connection", "robot connection lost: a reconnect attempt is still "
+                           "running")
+                return
+            t = threading.Thread(target=self._do_reconnect, daemon=True, name="reconnect")
+            self._reconnect_thread = t
+            t.start()
+        else:
+            self._do_reconnect()
+
+    def _do_reconnect(self) -> None:
+        fn = getattr(self.robot, "reconnect", None) or self.robot.connect
+        try:
+            fn()
+            self._reconnect_result = "connected"
+        except Exception as e:
+            self._reconnect_result = f"failed: {type(e).__name__}: {e}"
+
+    def _watch_safety(self, rs: RobotState) -> None:
+        checks = (("emergency_stop", rs.emergency_stop), ("protective_stop", rs.protective_stop))
+        for reason, active in checks:
+            if active and reason not in self.pause_reasons:
+                self.pause_reasons.add(reason)
+                self._acked = False
+                self._event(reason, safety_mode=rs.safety_mode, robot_mode=rs.robot_mode)
+        running = rs.program_running and rs.robot_mode == UR_ROBOT_MODE_RUNNING
+        stopped = rs.emergency_stop or rs.protective_stop
+        if not running and not stopped and "robot_not_running" not in self.pause_reasons:
+            self.pause_reasons.add("robot_not_running")
+            self._acked = False
+            self._event("robot_not_running", program_running=rs.program_running,
+                        robot_mode=rs.robot_mode)
+        self.robot_healthy = running and not stopped
+        if self._acked and self.robot_healthy:
+            cleared = sorted(self.pause_reasons & ACK_REASONS)
+            self.pause_reasons -= ACK_REASONS
+            self._acked = False
+            if cleared:
+                self._clear_cause = "operator acknowledged " + ",".join(cleared)
+                self._event("acknowledged", reasons=cleared)
+
+    def _watch_human(self, now: float) -> None:
+        try:
+            est = self.tracker.read_latest()
+        except DeviceError as e:
+            est = None
+            self._warn("human", f"human tracker failed: {e}")
+        fresh = (est is not None and est.ok
+                 and now - est.t_s <= self.cfg.scheduler.stale_human_s)
+        self.x_h = est.position_m if fresh else None
+        if fresh:
+            self._warn("human", None)
+        elif est is not None:
+            why = est.status.value if not est.ok else f"{now - est.t_s:.1f} s old"
+            self._warn("human", f"no fresh human estimate ({why}): scheduling on the "
+                       "operation's goal (conservative fallback)")
+
+    def _take_buttons(self) -> None:
+        try:
+            events = self.buttons.poll()
+        except DeviceError as e:
+            self._warn("buttons", f"buttons failed: {e}")
+            return
+        for ev in events:
+            op = self.button_ops.get(ev.button)
+            if op is not None:
+                self.h_op = op
+                self._event("button", button=ev.button, op=op, source=ev.source,
+                            press_t_s=round(ev.t_s, 3))
+            elif ev.button in COMMAND_BUTTONS:
+                self._event("button", button=ev.button, source=ev.source,
+                            press_t_s=round(ev.t_s, 3))
+                self._command(ev.button, ev.source)
+            else:
+                self._event("button_ignored", button=ev.button, source=ev.source)
+
+    def _take_commands(self) -> None:
+        while self._commands:
+            name, source = self._commands.popleft()
+            self._command(name, source)
+
+    def _command(self, name: str, source: str) -> None:
+        st = self.state
+        cause = f"{name} ({source})"
+        if name == "start":
+            if st == "idle" and not self._send("start", cause):
+                self._event("command_refused", command=name, reason=self._not_ready_reason())
+        elif name == "pause":
+            if st in ACTIVE_STATES or st == "paused":
+                self.pause_reasons.add("operator")
+        elif name in ("resume", "ack"):
+            if st == "faulted":
+                if self._send("reset", cause):
+                    self.fault_reason = None
+                else:
+                    self._event("command_refused", command=name,
+                                reason=self._not_ready_reason())
+            elif self.pause_reasons & ACK_REASONS:
+                self._acknowledge(name)
+        elif name == "reset":
+            if st == "faulted" and self._send("reset", cause):
+                self.fault_reason = None
+        elif name == "stop":
+            self._send("stop", cause)
+        elif name == "finish":
+            self.finish_requested = True
+            self._event("finish_requested", source=source)
+            if st in ("idle", "faulted", "paused"):
+                self._send("stop", cause)
+        elif name == "boxes_replaced":
+            if st == "waiting_for_boxes":
+                self._boxes_replaced_pressed = True
+
+    def _acknowledge(self, name: str) -> None:
+        """The operator acknowledges the pause: it clears once the robot is healthy."""
+        rs = self.rs
+        if rs is not None and rs.protective_stop and not rs.emergency_stop:
+            unlock = getattr(self.robot, "unlock_protective_stop", None)
+            if unlock is not None:
+                try:
+                    unlock()
+                    self._event("protective_stop_unlock_requested")
+                except Exception as e:
+                    self._event("command_refused", command=name,
+                                reason=f"unlocking the protective stop failed: {e}")
+                    return
+            else:
+                self._event("command_refused", command=name,
+                            reason="the protective stop is still active: clear it on the "
+                            "teach pendant, then acknowledge again")
+                return
+        elif rs is not None and rs.emergency_stop:
+            self._event("command_refused", command=name,
+                        reason="the emergency stop is still active: release it and restart the "
+                        "robot, then acknowledge again")
+            return
+        self._acked = True
+        if self.link_ok and self.robot_healthy:
+            cleared = sorted(self.pause_reasons & ACK_REASONS)
+            self.pause_reasons -= ACK_REASONS
+            self._acked = False
+            self._clear_cause = f"operator {name}"
+            self._event("acknowledged", reasons=cleared)
+
+    def _not_ready_reason(self) -> str:
+        if not self.link_ok:
+            return "no fresh robot connection"
+        if not self.robot_healthy:
+            return "the robot is not running normally (stop active or program not running)"
+        if self.pause_reasons:
+            return "unacknowledged: " + ", ".join(sorted(self.pause_reasons))
+        return "not ready"
+
+    def _update_pause(self) -> None:
+        st = self.state
+        if st in ACTIVE_STATES and self.pause_reasons:
+            self._send("pause", ",".join(sorted(self.pause_reasons)))
+        elif st == "paused" and self.pause_cleared():
+            self._send("resume", self._clear_cause or "cleared")
+
+    # ------------------------------------------------------------------ state activities
+    def _run_state(self, now: float) -> None:
+        for _ in range(8):  # zero-time steps chained in one tick
+            st = self.state
+            if st in MOTION_STATES:
+                progressed = self._run_motion(st, now)
+            elif st == "selecting":
+                progressed = self._run_selecting()
+            elif st == "waiting_for_boxes":
+                progressed = self._run_box_wait(now)
+            elif st == "idle" and self._autostart:
+                self._autostart = False
+                progressed = self._send("start", "autostart")
+                if not progressed:
+                    self._event("command_refused", command="start (autostart)",
+                                reason=self._not_ready_reason())
+            else:
+                progressed = False
+            if not progressed:
+                return
+
+    def _fault(self, reason: str) -> None:
+        self.fault_reason = reason
+        self._event("fault", reason=reason, state=self.state, task=self.task)
+        self._send("fault", reason)
+
+    def _robot_problem(self) -> bool:
+        """Re-read the robot after a refused or failed motion: a stop or a lost link explains
+        it, and is a pause, not a fault."""
+        try:
+            rs = self.robot.read_latest()
+        except DeviceError:
+            rs = None
+        if rs is None or not rs.connected:
+            self.pause_reasons.add("connection_lost")
+            self.link_ok = False
+            return True
+        if rs.protective_stop or rs.emergency_stop or not rs.program_running:
+            self._watch_safety(rs)
+            return True
+        return False
+
+    def _run_motion(self, st: str, now: float) -> bool:
+        if not self._watchdog(now):
+            return False
+        try:
+            done = self.seq.tick(now)
+        except (MotionFailed, DeviceError) as e:
+            if self._robot_problem():
+                self._update_pause()
+            else:
+                self._fault(f"motion failed: {e}")
+            return False
+        if not done:
+            return False
+        if st == "homing":
+            return self._send("homed", "home reached")
+        if st == "picking":
+            return self._send("picked", "item gripped")
+        self._finish_task(now)
+        return self._send("placed", f"placed in {self.box_names[self.decision.action]}"
+                          if self.decision is not None else "placed")
+
+    def _watchdog(self, now: float) -> bool:
+        step = self.seq.current
+        if step is None or step.kind is not StepKind.MOVE or self.rs is None:
+            self._watch = None
+            return True
+        key = (self._seq_gen, self.seq.index)
+        w = self._watch
+        if w is None or w.key != key:
+            rc = self.cfg.robot
+            dist = float(np.linalg.norm(np.asarray(step.pose[:3]) - self.rs.x_r_m))
+            nominal = dist / rc.speed_mps + 2.0 * rc.speed_mps / rc.accel_mps2
+            self._watch = _Watch(key, step.label, now, nominal)
+            return True
+        st = self.settings
+        w.progress_s += self.tick_s * min(1.0, max(0.0, self.rs.speed_scaling_combined))
+        limit = st.motion_timeout_factor * w.nominal_s + st.motion_timeout_margin_s
+        if w.progress_s > limit:
+            self._fault(f"motion timeout: {w.label} not done after {w.progress_s:.1f} s of "
+                        f"progress time (nominal {w.nominal_s:.1f} s, limit {limit:.1f} s)")
+            return False
+        if now - w.started_s > st.motion_timeout_max_s:
+            self._fault(f"motion timeout: {w.label} not done after {now - w.started_s:.0f} s "
+                        f"(motion_timeout_max_s {st.motion_timeout_max_s:.0f} s)")
+            return False
+        return True
+
+    def _run_selecting(self) -> bool:
+        if self.decision is None:
+            try:
+                d = self.planner.poll()
+            except Exception as e:
+                self._fault(f"policy {self._wrapped.name} failed: {type(e).__name__}: {e}\n"
+                            + "".join(traceback.format_exception_only(e)).strip())
+                return False
+            if d is None:
+                if not self.planner.pending:
+                    self._start_decision()
+                return False
+            if d.action not in self.boxes.available():
+                self._fault(f"policy {self._wrapped.name} chose box {d.action}, which cannot "
+                            "take an item")
+                return False
+            self.decision = self.last_decision = d
+            scores = None if d.scores is None else [
+                None if not np.isfinite(v) else round(float(v), 4) for v in d.scores]
+            self._event("decision", task=self.task, box=int(d.action),
+                        box_name=self.box_names[d.action], policy=self._wrapped.name,
+                        scores=scores, human_fresh=self.x_h is not None, h_op=self.h_op,
+                        **{k: v for k, v in d.info.items() if isinstance(v, str | int | float)})
+        return self._send("selected", f"{self._wrapped.name} chose "
+                          f"{self.box_names[self.decision.action]}")
+
+    def _run_box_wait(self, now: float) -> bool:
+        if self._boxes_replaced_pressed or now + 1e-9 >= self._box_wait_until:
+            cause = ("operator: boxes replaced" if self._boxes_replaced_pressed
+                     else "box replacement time elapsed")
+            self.boxes.replace_all()
+            self._box_wait_until = math.inf
+            self._boxes_replaced_pressed = False
+            self._event("boxes_replaced", cause=cause)
+            return self._send("boxes_replaced", cause)
+        return False
+
+    def _finish_task(self, now: float) -> None:
+        d = self.decision
+        assert d is not None
+        self.boxes.place(d.action)
+        self.tasks_done += 1
+        mean_s = self._task_s_sum / self._task_s_n if self._task_s_n else 1.0
+        t = TaskSummary(self.task, int(d.action), self._task_t0, now, self._pick_s, mean_s,
+                        self._wrapped.name, str(d.info.get("fallback", "")))
+        self.recent_tasks.append(t)
+        self.exec_time_sum_s += t.exec_time_s
+        self.scaling_sum += mean_s
+        self._event("task_end", task=t.task, box=t.box, exec_time_s=round(t.exec_time_s, 3),
+                    pick_s=round(t.pick_s, 3), scaling_mean=round(mean_s, 4), policy=t.policy,
+                    fallback=t.fallback)
+        self.decision = None
+
+    # ------------------------------------------------------------------ recording
+    def _record(self, now: float) -> None:
+        if self.state not in RECORDING_STATES or self.rs is None:
+            return
+        s = float(self.rs.speed_scaling)
+        self._task_s_sum += s
+        self._task_s_n += 1
+        if self._rec_tick % self.sample_every == 0:
+            if self.recorder is not None:
+                self.recorder.sample(now, self.rs.x_r_m, self.x_h, self.g_r,
+                                     -1 if self.h_op is None else self.h_op, s)
+            self.samples += 1
+            self.history.append((now, s))
+        self._rec_tick += 1
+
+    # ------------------------------------------------------------------ crash
+    def abort(self, exc: BaseException) -> None:
+        """Called by the loop when a tick raised: stop the robot, record what happened."""
+        with self._lock:
+            self._stop_robot()
+            self._event("crash", error=f"{type(exc).__name__}: {exc}",
+                        traceback="".join(traceback.format_exception(exc))[-4000:])
+            self.fault_reason = f"crash: {type(exc).__name__}: {exc}"
+            try:
+                self._send("fault", self.fault_reason)
+            except Exception:  # the machine itself may be what failed
+                pass
+
+    # ------------------------------------------------------------------ status for the HMI
+    def snapshot(self, history: bool = True) -> dict:
+        """The status the terminal line and the web page show (any thread, JSON-ready)."""
+        with self._lock:
+            rs = self.rs
+            d = self.last_decision
+            preds = None
+            if d is not None and d.scores is not None:
+                preds = {n: (None if not np.isfinite(v) else round(float(v), 4))
+                         for n, v in zip(self.box_names, d.scores, strict=False)}
+            g_h = None
+            if self.h_op is not None and self.h_op < len(self.goal_table.mu):
+                g_h = [round(float(v), 4) for v in self.goal_table.mu[self.h_op]]
+            cur_box = None
+            if self.decision is not None:
+                cur_box = self.box_names[self.decision.action]
+            out = {
+                "t_s": round(self.now_s, 3),
+                "state": self.state,
+                "mode": self.mode,
+                "policy": self._wrapped.name,
+                "backend": getattr(self.backend, "name", "?"),
+                "pause_reasons": sorted(self.pause_reasons),
+                "fault": self.fault_reason,
+                "warnings": dict(self.warnings),
+                "s": None if rs is None else round(float(rs.speed_scaling), 4),
+                "x_r_m": None if rs is None else [round(float(v), 4) for v in rs.x_r_m],
+                "x_h_m": None if self.x_h is None else [round(float(v), 4) for v in self.x_h],
+                "h_op": self.h_op,
+                "h_op_name": None if self.h_op is None else self.op_names[self.h_op],
+                "g_h_m": g_h,
+                "task": self.task,
+                "tasks_done": self.tasks_done,
+                "max_tasks": self.max_tasks,
+                "box": cur_box,
+                "last_box": None if d is None else self.box_names[d.action],
+                "predictions": preds,
+                "boxes": [{"name": n, "fill": int(f), "capacity": int(c)} for n, f, c in
+                          zip(self.box_names, self.boxes.fill, self.boxes.capacity,
+                              strict=True)],
+                "samples": self.samples,
+                "staged_policy": None if self._staged is None else self._staged.label,
+                "operations": [{"name": a.name, "button": a.button}
+                               for a in self.cfg.human.areas],
+                "transitions": list(self.transitions)[-10:],
+                "mean_exec_time_s": (round(self.exec_time_sum_s / self.tasks_done, 3)
+                                     if self.tasks_done else None),
+            }
+            if history:
+                out["history"] = {"t_s": [round(t, 2) for t, _ in self.history],
+                                  "s": [round(v, 4) for _, v in self.history]}
+            return out

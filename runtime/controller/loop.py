@@ -1,0 +1,67 @@
+"""The tick loop: calls :meth:`CellController.tick` every ``tick_s`` on the backend's clock.
+
+On hardware the clock is the wall clock and the loop sleeps between ticks (the ticks
+themselves never block); a tick that starts late is not made up for (the next one is
+scheduled from now, and ``overruns`` counts them). In the simulator ``clock.sleep_until``
+advances the world, so the loop runs as fast as the CPU allows; ``pace`` > 0 slows it to
+``pace`` x real time (1.0 to watch a simulated shift on the web page).
+
+If a tick raises, the loop stops the robot and records the crash through
+:meth:`CellController.abort` and re-raises: every sample written before is already on disk.
+"""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from dataclasses import dataclass
+
+
+@dataclass
+class LoopResult:
+    ticks: int
+    virtual_s: float
+    wall_s: float
+    overruns: int
+    final_state: str
+
+
+def run_loop(controller, *, pace: float = 0.0, max_time_s: float | None = None,
+             should_stop: Callable[[], bool] | None = None,
+             on_tick: Callable[[], None] | None = None) -> LoopResult:
+    """Tick until the machine is stopped, ``max_time_s`` of clock time has passed (then the
+    controller is sent ``stop``), or ``should_stop()`` returns True (checked every tick)."""
+    clock = controller.clock
+    realtime = bool(controller.backend.realtime)
+    dt = controller.tick_s
+    t0 = clock.now_s()
+    w0 = time.monotonic()
+    t_next = t0
+    ticks = overruns = 0
+    stop_sent = False
+    try:
+        while not controller.finished:
+            t_next += dt
+            if realtime:
+                now = clock.now_s()
+                if now > t_next + dt:
+                    overruns += 1
+                    t_next = now
+            clock.sleep_until(t_next)
+            if pace > 0 and not realtime:
+                ahead = (t_next - t0) / pace - (time.monotonic() - w0)
+                if ahead > 0:
+                    time.sleep(ahead)
+            controller.tick()
+            ticks += 1
+            if on_tick is not None:
+                on_tick()
+            if not stop_sent and ((max_time_s is not None and t_next - t0 >= max_time_s)
+                                  or (should_stop is not None and should_stop())):
+                controller.command("stop", "loop")
+                stop_sent = True
+    except BaseException as e:
+        controller.abort(e)
+        raise
+    return LoopResult(ticks, clock.now_s() - t0, time.monotonic() - w0, overruns,
+                      controller.state)

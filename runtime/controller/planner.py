@@ -1,0 +1,75 @@
+"""Runs a scheduling decision without blocking the controller's tick.
+
+In virtual time (the simulator) a decision is computed at once, when it is asked for: the
+world does not move while the policy thinks, which makes runs reproducible. In real time
+(hardware, emulator) the policy runs in a worker thread, so that Monte Carlo can plan during
+the pick as the paper does, and the tick loop keeps reading the robot and the buttons; the
+controller polls :meth:`DecisionRunner.poll` each tick. A decision that is no longer wanted
+(pause, stop, fault) is cancelled: its result is dropped when it arrives.
+"""
+
+from __future__ import annotations
+
+import threading
+from dataclasses import dataclass
+
+from runtime.scheduling.base import Decision, DecisionContext, Policy
+
+
+@dataclass
+class _Job:
+    generation: int
+    policy_name: str
+    started_s: float
+    result: Decision | None = None
+    error: BaseException | None = None
+    done: bool = False
+
+
+class DecisionRunner:
+    def __init__(self, threaded: bool) -> None:
+        self.threaded = threaded
+        self._generation = 0
+        self._job: _Job | None = None
+        self._lock = threading.Lock()
+
+    @property
+    def pending(self) -> bool:
+        """A decision was asked for and not yet taken with :meth:`poll`."""
+        return self._job is not None
+
+    def start(self, policy: Policy, ctx: DecisionContext) -> None:
+        """Ask ``policy`` for a decision on ``ctx`` (replaces any pending one)."""
+        self._generation += 1
+        job = _Job(self._generation, getattr(policy, "name", type(policy).__name__), ctx.t_s)
+        self._job = job
+        if not self.threaded:
+            self._run(job, policy, ctx)
+            return
+        t = threading.Thread(target=self._run, args=(job, policy, ctx), daemon=True,
+                             name=f"decision-{job.generation}")
+        t.start()
+
+    def _run(self, job: _Job, policy: Policy, ctx: DecisionContext) -> None:
+        try:
+            result, error = policy.select(ctx), None
+        except BaseException as e:  # handed to the controller, which faults
+            result, error = None, e
+        with self._lock:
+            job.result, job.error, job.done = result, error, True
+
+    def poll(self) -> Decision | None:
+        """The decision once it is ready (then no longer pending); raises the policy's error."""
+        job = self._job
+        if job is None:
+            return None
+        with self._lock:
+            if not job.done:
+                return None
+        self._job = None
+        if job.error is not None:
+            raise job.error
+        return job.result
+
+    def cancel(self) -> None:
+        self._job = None

@@ -1,0 +1,252 @@
+"""The station file: how this site hooks the cell up (the cell file describes the cell itself).
+
+``cell.toml`` (``runtime.config``) holds the geometry, the human areas and the learning set-up,
+and is shared by `collect`, `train` and `evaluate`. ``station.toml`` (optional,
+``hrc-cell run --station``) holds what only the on-site controller needs; every key has a
+default, so a station file lists only what differs::
+
+    [controller]
+    tick_s = 0.1                 # control tick; default: cell.dt_s
+    robot_stale_s = 0.5          # an older robot reading means the connection is lost
+    fresh_s = 0.5                # fresh readings needed before resuming after a lost connection
+    reconnect_interval_s = 2.0   # between reconnect attempts
+    motion_timeout_factor = 3.0  # a move faults when its progress-time exceeds
+    motion_timeout_margin_s = 5.0  #   factor * nominal duration + margin (see core.py)
+    motion_timeout_max_s = 1800.0  # and in any case after this long (wall or virtual) time
+    debounce_s = 0.3             # presses of the same button closer than this count once
+    autostart = false            # start without the operator's start button
+    box_replacement = "button"   # variant 2: "button" (operator presses boxes_replaced) or
+                                 #   "timer" (cell.box_replace_s; the simulator's default)
+
+    [hmi]
+    web = true
+    host = "127.0.0.1"           # anything but a loopback address requires a token
+    port = 8765                  # 0 picks a free port
+    token = ""
+    status_line = true
+
+    [buttons]
+    keyboard = true              # keys on the terminal that runs `hrc-cell run`
+    ur_di = false                # UR digital inputs (emulator and real backends)
+    di_active_low = false
+    [buttons.keys]               # default: "1".."9" for the operations in area order, and
+    "1" = "op:packing"           #   s start, p pause, r resume, a ack, f finish, q stop,
+    "p" = "pause"                #   b boxes_replaced
+    [buttons.di]                 # default: DI 0..J-1 for the operations in area order
+    "0" = "op:packing"
+
+    [robot]                      # emulator and real backends
+    host = "127.0.0.1"
+
+    [perception]                 # real backend
+    calibration = "camera-to-robot.json"
+    serial = ""                  # RealSense serial; "" = the only one connected
+
+Errors name the file and the dotted key, as the cell file's do.
+"""
+
+from __future__ import annotations
+
+import ipaddress
+import tomllib
+from dataclasses import dataclass, field
+from pathlib import Path
+
+from runtime.config import CellConfig, ConfigError, _Reader
+
+COMMAND_BUTTONS = ("start", "pause", "resume", "ack", "stop", "finish", "reset", "boxes_replaced")
+DEFAULT_COMMAND_KEYS = {"s": "start", "p": "pause", "r": "resume", "a": "ack", "f": "finish",
+                        "q": "stop", "b": "boxes_replaced"}
+
+
+@dataclass(frozen=True)
+class ControllerSettings:
+    tick_s: float | None = None
+    robot_stale_s: float = 0.5
+    fresh_s: float = 0.5
+    reconnect_interval_s: float = 2.0
+    motion_timeout_factor: float = 3.0
+    motion_timeout_margin_s: float = 5.0
+    motion_timeout_max_s: float = 1800.0
+    debounce_s: float = 0.3
+    autostart: bool = False
+    box_replacement: str = "button"
+
+
+@dataclass(frozen=True)
+class HmiSettings:
+    web: bool = True
+    host: str = "127.0.0.1"
+    port: int = 8765
+    token: str = ""
+    status_line: bool = True
+
+
+@dataclass(frozen=True)
+class ButtonSettings:
+    keyboard: bool = True
+    ur_di: bool = False
+    di_active_low: bool = False
+    keys: dict[str, str] = field(default_factory=dict)  # empty = defaults for the cell
+    di: dict[int, str] = field(default_factory=dict)
+
+
+@dataclass(frozen=True)
+class RobotLinkSettings:
+    host: str = "127.0.0.1"
+
+
+@dataclass(frozen=True)
+class PerceptionSettings:
+    calibration: str = ""
+    serial: str = ""
+
+
+@dataclass(frozen=True)
+class StationConfig:
+    source: str = "(defaults)"
+    controller: ControllerSettings = field(default_factory=ControllerSettings)
+    hmi: HmiSettings = field(default_factory=HmiSettings)
+    buttons: ButtonSettings = field(default_factory=ButtonSettings)
+    robot: RobotLinkSettings = field(default_factory=RobotLinkSettings)
+    perception: PerceptionSettings = field(default_factory=PerceptionSettings)
+
+
+def is_loopback(host: str) -> bool:
+    if host in ("localhost", "localhost.localdomain"):
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def valid_buttons(cfg: CellConfig) -> list[str]:
+    """Every button name the controller understands for this cell."""
+    return [a.button for a in cfg.human.areas] + list(COMMAND_BUTTONS)
+
+
+def default_keys(cfg: CellConfig) -> dict[str, str]:
+    keys = {str(j + 1): a.button for j, a in enumerate(cfg.human.areas[:9])}
+    keys.update(DEFAULT_COMMAND_KEYS)
+    return keys
+
+
+def default_di(cfg: CellConfig) -> dict[int, str]:
+    return {j: a.button for j, a in enumerate(cfg.human.areas)}
+
+
+def key_map(station: StationConfig, cfg: CellConfig) -> dict[str, str]:
+    return dict(station.buttons.keys) or default_keys(cfg)
+
+
+def di_map(station: StationConfig, cfg: CellConfig) -> dict[int, str]:
+    return dict(station.buttons.di) or default_di(cfg)
+
+
+def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> StationConfig:
+    """Validate a parsed station TOML document. With ``cfg``, button names are checked against
+    the cell's operations and commands."""
+    root = _Reader(source, data)
+    root.unknown_keys({"controller", "hmi", "buttons", "robot", "perception"})
+    c = root.sub("controller", required=False)
+    c.unknown_keys({"tick_s", "robot_stale_s", "fresh_s", "reconnect_interval_s",
+                    "motion_timeout_factor", "motion_timeout_margin_s", "motion_timeout_max_s",
+                    "debounce_s", "autostart", "box_replacement"})
+    d = ControllerSettings()
+    tick = None
+    if c.has("tick_s"):
+        tick = c.float("tick_s", min=0.0, max=1.0, strict_min=True)
+    controller = ControllerSettings(
+        tick_s=tick,
+        robot_stale_s=c.float("robot_stale_s", default=d.robot_stale_s, min=0, strict_min=True),
+        fresh_s=c.float("fresh_s", default=d.fresh_s, min=0.0),
+        reconnect_interval_s=c.float("reconnect_interval_s", default=d.reconnect_interval_s,
+                                     min=0.0, strict_min=True),
+        motion_timeout_factor=c.float("motion_timeout_factor", default=d.motion_timeout_factor,
+                                      min=1.0),
+        motion_timeout_margin_s=c.float("motion_timeout_margin_s",
+                                        default=d.motion_timeout_margin_s, min=0.0),
+        motion_timeout_max_s=c.float("motion_timeout_max_s", default=d.motion_timeout_max_s,
+                                     min=0.0, strict_min=True),
+        debounce_s=c.float("debounce_s", default=d.debounce_s, min=0.0),
+        autostart=c.bool("autostart", default=d.autostart),
+        box_replacement=c.str("box_replacement", default=d.box_replacement,
+                              choices=("button", "timer")),
+    )
+    h = root.sub("hmi", required=False)
+    h.unknown_keys({"web", "host", "port", "token", "status_line"})
+    dh = HmiSettings()
+    hmi = HmiSettings(
+        web=h.bool("web", default=dh.web),
+        host=h.str("host", default=dh.host),
+        port=h.int("port", default=dh.port, min=0),
+        token=h.str("token", default=""),
+        status_line=h.bool("status_line", default=dh.status_line),
+    )
+    if hmi.port > 65535:
+        raise h.fail("port", f"expected a port number <= 65535, got {hmi.port}")
+    if hmi.web and not is_loopback(hmi.host) and len(hmi.token) < 16:
+        raise h.fail("token", f"the web page is bound to {hmi.host!r}, off this machine: set a "
+                     "token of at least 16 characters (or host = \"127.0.0.1\")")
+    b = root.sub("buttons", required=False)
+    b.unknown_keys({"keyboard", "ur_di", "di_active_low", "keys", "di"})
+    allowed = set(valid_buttons(cfg)) if cfg is not None else None
+
+    def _names(r: _Reader, table: str) -> dict[str, str]:
+        if not r.has(table):
+            return {}
+        sub = r.sub(table)
+        out = {}
+        for k in sub.table:
+            v = sub.str(k)
+            if allowed is not None and v not in allowed:
+                raise sub.fail(k, f"unknown button {v!r}; known: {', '.join(sorted(allowed))}")
+            out[k] = v
+        return out
+
+    keys = _names(b, "keys")
+    for k in keys:
+        if len(k) != 1:
+            raise b.sub("keys").fail(k, "a key must be a single character")
+    di_raw = _names(b, "di")
+    di: dict[int, str] = {}
+    for k, v in di_raw.items():
+        if not k.isdigit() or not 0 <= int(k) <= 63:
+            raise b.sub("di").fail(k, "expected a digital input bit number 0..63")
+        di[int(k)] = v
+    db = ButtonSettings()
+    buttons = ButtonSettings(
+        keyboard=b.bool("keyboard", default=db.keyboard),
+        ur_di=b.bool("ur_di", default=db.ur_di),
+        di_active_low=b.bool("di_active_low", default=db.di_active_low),
+        keys=keys, di=di,
+    )
+    r = root.sub("robot", required=False)
+    r.unknown_keys({"host"})
+    robot = RobotLinkSettings(host=r.str("host", default=RobotLinkSettings.host))
+    p = root.sub("perception", required=False)
+    p.unknown_keys({"calibration", "serial"})
+    perception = PerceptionSettings(
+        calibration=p.str("calibration", default=""),
+        serial=p.str("serial", default=""),
+    )
+    return StationConfig(source, controller, hmi, buttons, robot, perception)
+
+
+def load_station(path: str | Path | None, cfg: CellConfig | None = None) -> StationConfig:
+    """Load a station file, or the defaults when ``path`` is None."""
+    if path is None:
+        return StationConfig()
+    path = Path(path)
+    try:
+        text = path.read_text(encoding="utf-8")
+    except FileNotFoundError:
+        raise ConfigError(str(path), "(file)", "no such file") from None
+    except OSError as e:
+        raise ConfigError(str(path), "(file)", f"cannot read: {e.strerror}") from None
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as e:
+        raise ConfigError(str(path), "(syntax)", str(e)) from None
+    return parse_station(data, str(path), cfg)
