@@ -178,7 +178,7 @@ class CellController:
         self.sample_every = max(1, round(SAMPLE_PERIOD_S / self.tick_s))
         self.recorder = recorder
         self.max_tasks = max_tasks
-        self.box_replacement = box_replacement or st.box_replacement
+        self.box_replacement = box_replacement or st.box_replacement or "button"
         self.geo = CellGeometry(cfg.robot)
         self.boxes = BoxState.from_config(cfg)
         self.seq = Sequencer(self.robot, cfg.robot.speed_mps, cfg.robot.accel_mps2,
@@ -723,9 +723,9 @@ class CellController:
             return self._send("homed", "home reached")
         if st == "picking":
             return self._send("picked", "item gripped")
+        cause = f"placed in {self.box_names[self.decision.action]}"
         self._finish_task(now)
-        return self._send("placed", f"placed in {self.box_names[self.decision.action]}"
-                          if self.decision is not None else "placed")
+        return self._send("placed", cause)
 
     def _watchdog(self, now: float) -> bool:
         step = self.seq.current
@@ -852,6 +852,7 @@ class CellController:
                 cur_box = self.box_names[self.decision.action]
             out = {
                 "t_s": round(self.now_s, 3),
+                "cell": self.cfg.name,
                 "state": self.state,
                 "mode": self.mode,
                 "policy": self._wrapped.name,

@@ -16,7 +16,8 @@ default, so a station file lists only what differs::
     debounce_s = 0.3             # presses of the same button closer than this count once
     autostart = false            # start without the operator's start button
     box_replacement = "button"   # variant 2: "button" (operator presses boxes_replaced) or
-                                 #   "timer" (cell.box_replace_s; the simulator's default)
+                                 #   "timer" (cell.box_replace_s); default: timer on the
+                                 #   sim and emulator backends, button on the real one
 
     [hmi]
     web = true
@@ -70,7 +71,7 @@ class ControllerSettings:
     motion_timeout_max_s: float = 1800.0
     debounce_s: float = 0.3
     autostart: bool = False
-    box_replacement: str = "button"
+    box_replacement: str | None = None  # None: the backend's (sim: timer, hardware: button)
 
 
 @dataclass(frozen=True)
@@ -171,8 +172,8 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
                                      min=0.0, strict_min=True),
         debounce_s=c.float("debounce_s", default=d.debounce_s, min=0.0),
         autostart=c.bool("autostart", default=d.autostart),
-        box_replacement=c.str("box_replacement", default=d.box_replacement,
-                              choices=("button", "timer")),
+        box_replacement=(c.str("box_replacement", choices=("button", "timer"))
+                         if c.has("box_replacement") else None),
     )
     h = root.sub("hmi", required=False)
     h.unknown_keys({"web", "host", "port", "token", "status_line"})

@@ -1,0 +1,172 @@
+"""Builds the devices the cell controller runs on, from the cell and station configs.
+
+``make_backend("sim" | "emulator" | "real", cfg, station)`` returns a :class:`Backend`: the
+robot, the human tracker, the operator buttons (all behind the ``drivers.base`` interfaces),
+the clock, and whether it runs in real time. The controller cannot tell them apart.
+
+- ``sim``: :class:`sim_backends.cell.SimCell` in virtual time. The simulated operator presses
+  the operation buttons; boxes (variant 2) are replaced after ``cell.box_replace_s``. The
+  cell's fault-injection API is reachable as ``backend.sim``.
+- ``emulator``: the real ur_rtde client (``drivers.ur.URRobot``) against the UR controller
+  emulator (``sim_backends.ur_emulator``, a separate process at ``[robot] host``), with the
+  simulated operator; real time.
+- ``real``: the UR5e over RTDE and the RealSense human tracker with the camera-to-robot
+  calibration file (``[perception] calibration``); operator buttons on the UR digital inputs
+  (``[buttons] ur_di``), the keyboard and the web page; real time.
+
+Hardware drivers are imported only when their backend is built.
+"""
+
+from __future__ import annotations
+
+import sys
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import TextIO
+
+from drivers.base import ButtonSource, Clock, HumanTracker, Robot, WallClock
+from drivers.buttons import CombinedButtons, KeyboardButtons, URDigitalInputButtons, WebButtons
+from runtime.config import CellConfig, ConfigError
+from runtime.controller.settings import StationConfig, di_map, key_map, valid_buttons
+
+BACKENDS = ("sim", "emulator", "real")
+
+
+class BackendError(RuntimeError):
+    """A backend cannot be built (names what is missing)."""
+
+
+@dataclass
+class Backend:
+    name: str
+    robot: Robot
+    tracker: HumanTracker
+    buttons: CombinedButtons
+    clock: Clock
+    realtime: bool
+    box_replacement: str = "button"  # variant 2: how the controller learns boxes were replaced
+    initial_op: int | None = None  # operation known at start (the simulated operator's)
+    sim: object | None = None  # the SimCell (fault injection) when there is one
+    web_buttons: WebButtons | None = None
+    keyboard: KeyboardButtons | None = None
+    closers: list[Callable[[], None]] = field(default_factory=list)
+
+    def connect(self) -> None:
+        self.robot.connect()
+        self.tracker.connect()
+        self.buttons.connect()
+
+    def close(self) -> None:
+        """Disconnect everything (best effort: one failure does not keep the others open)."""
+        errors = []
+        for dev in (self.buttons, self.tracker, self.robot):
+            try:
+                if dev.is_connected:
+                    dev.disconnect()
+            except Exception as e:
+                errors.append(f"{dev.name}: {e}")
+        for fn in self.closers:
+            try:
+                fn()
+            except Exception as e:
+                errors.append(str(e))
+        if errors:
+            print("backend close: " + "; ".join(errors), file=sys.stderr)
+
+    def __enter__(self) -> Backend:
+        self.connect()
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def _extra_sources(cfg: CellConfig, station: StationConfig, clock: Clock, robot: Robot,
+                   web: bool, keyboard: bool | None, keyboard_stream: TextIO | None,
+                   ur_di: bool) -> tuple[list[ButtonSource], WebButtons | None,
+                                         KeyboardButtons | None]:
+    sources: list[ButtonSource] = []
+    web_src = kb = None
+    if web:
+        web_src = WebButtons(valid_buttons(cfg), clock.now_s)
+        sources.append(web_src)
+    use_kb = station.buttons.keyboard if keyboard is None else keyboard
+    if use_kb and (keyboard_stream is not None or sys.stdin.isatty()):
+        kb = KeyboardButtons(key_map(station, cfg), clock.now_s, keyboard_stream)
+        sources.append(kb)
+    if ur_di:
+        sources.append(URDigitalInputButtons(robot, di_map(station, cfg),
+                                             station.controller.debounce_s,
+                                             station.buttons.di_active_low))
+    return sources, web_src, kb
+
+
+def make_backend(name: str, cfg: CellConfig, station: StationConfig | None = None, *,
+                 seed: int = 0, web: bool | None = None, keyboard: bool | None = None,
+                 keyboard_stream: TextIO | None = None,
+                 tracker_noise_m: float = 0.0) -> Backend:
+    """Build (not connect) the backend ``name``. ``web``/``keyboard`` override the station."""
+    station = station or StationConfig()
+    use_web = station.hmi.web if web is None else web
+    debounce = station.controller.debounce_s
+    if name == "sim":
+        from sim_backends.cell import SimCell
+
+        cell = SimCell(cfg, seed=seed, tracker_noise_m=tracker_noise_m)
+        extra, web_src, kb = _extra_sources(cfg, station, cell.clock, cell.robot, use_web,
+                                            keyboard, keyboard_stream, ur_di=False)
+        buttons = CombinedButtons([cell.buttons, *extra], debounce)
+        return Backend("sim", cell.robot, cell.tracker, buttons, cell.clock, realtime=False,
+                       box_replacement="timer", initial_op=cfg.human.start_area, sim=cell,
+                       web_buttons=web_src, keyboard=kb)
+    if name == "emulator":
+        return _make_emulator(cfg, station, seed, use_web, keyboard, keyboard_stream, debounce)
+    if name == "real":
+        return _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce)
+    raise BackendError(f"unknown backend {name!r}; choose from {', '.join(BACKENDS)}")
+
+
+def _import_ur_robot():
+    try:
+        from drivers.ur import URRobot  # type: ignore[attr-defined]
+    except ImportError as e:
+        raise BackendError("the UR driver (drivers.ur.URRobot) is not available in this "
+                           f"installation: {e}") from None
+    return URRobot
+
+
+def _make_emulator(cfg, station, seed, use_web, keyboard, keyboard_stream, debounce) -> Backend:
+    URRobot = _import_ur_robot()
+    clock = WallClock()
+    robot = URRobot(station.robot.host)
+    try:
+        from sim_backends.ur_emulator import EmulatedHuman  # type: ignore[attr-defined]
+    except ImportError as e:
+        raise BackendError(f"the UR emulator's simulated human is not available: {e}") from None
+    human = EmulatedHuman(cfg, station.robot.host, seed=seed)
+    extra, web_src, kb = _extra_sources(cfg, station, clock, robot, use_web, keyboard,
+                                        keyboard_stream, ur_di=station.buttons.ur_di)
+    buttons = CombinedButtons([human.buttons, *extra], debounce)
+    return Backend("emulator", robot, human.tracker, buttons, clock, realtime=True,
+                   box_replacement="timer", initial_op=cfg.human.start_area,
+                   web_buttons=web_src, keyboard=kb)
+
+
+def _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce) -> Backend:
+    if not station.perception.calibration:
+        raise ConfigError(station.source, "perception.calibration",
+                          "the real backend needs the camera-to-robot calibration file")
+    URRobot = _import_ur_robot()
+    try:
+        from drivers.perception import make_tracker  # type: ignore[attr-defined]
+    except ImportError as e:
+        raise BackendError(f"the RealSense human tracker is not available: {e}") from None
+    clock = WallClock()
+    robot = URRobot(station.robot.host)
+    tracker = make_tracker(calibration=station.perception.calibration,
+                           serial=station.perception.serial or None)
+    extra, web_src, kb = _extra_sources(cfg, station, clock, robot, use_web, keyboard,
+                                        keyboard_stream, ur_di=station.buttons.ur_di)
+    buttons = CombinedButtons(extra, debounce)
+    return Backend("real", robot, tracker, buttons, clock, realtime=True,
+                   box_replacement="button", web_buttons=web_src, keyboard=kb)

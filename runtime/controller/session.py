@@ -1,0 +1,171 @@
+"""One run of the cell, put together: backend, recorder, policy (and model), controller, and
+optionally the web page and the status line. ``hrc-cell run`` and ``bench/soak.py`` both use
+:func:`open_session`; tests use it to run what the operator runs.
+"""
+
+from __future__ import annotations
+
+import datetime as _dt
+import secrets
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from runtime.backends import Backend, make_backend
+from runtime.config import CellConfig
+from runtime.controller.core import CellController
+from runtime.controller.loop import LoopResult, run_loop
+from runtime.controller.settings import StationConfig
+from runtime.dataset import DatasetWriter
+
+MODEL_POLICIES = ("greedy", "monte-carlo")
+
+
+class SessionError(ValueError):
+    """A run cannot be set up as asked (the message says which option to change)."""
+
+
+def load_model(model_dir: str | Path, cfg: CellConfig):
+    from runtime.learning.model import SlowdownModel
+
+    return SlowdownModel.load(model_dir, cfg)
+
+
+def build_policy(name: str, cfg: CellConfig, model: Any = None, seed: int = 0,
+                 mc_budget_s: float | None = None):
+    from runtime.scheduling import make_policy
+
+    if name == "oracle":
+        raise SessionError("the oracle is for evaluation only (it needs the future); "
+                           "choose random, round-robin, reactive, greedy or monte-carlo")
+    if name in MODEL_POLICIES and model is None:
+        raise SessionError(f"policy {name!r} needs a trained model: pass --model DIR")
+    return make_policy(name, cfg, model=model, seed=seed, mc_budget_s=mc_budget_s)
+
+
+def default_out(cfg: CellConfig) -> Path:
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    return Path("runs") / f"{cfg.name}-{stamp}"
+
+
+@dataclass
+class Session:
+    cfg: CellConfig
+    station: StationConfig
+    backend: Backend
+    controller: CellController
+    recorder: DatasetWriter | None
+    out: Path | None
+    hmi: Any = None  # runtime.hmi.web.HmiServer
+    seed: int = 0
+    mc_budget_s: float | None = None
+    closed: bool = field(default=False)
+
+    def run(self, *, pace: float = 0.0, max_time_s: float | None = None, should_stop=None,
+            on_tick=None) -> LoopResult:
+        return run_loop(self.controller, pace=pace, max_time_s=max_time_s,
+                        should_stop=should_stop, on_tick=on_tick)
+
+    def switch_policy(self, name: str, model_dir: str | None = None,
+                      mode: str | None = None) -> str:
+        """Build a policy (and load a model) here, in the caller's thread, and stage it for the
+        next task boundary. Returns a label. Used by the web page's policy form."""
+        ctl = self.controller
+        model = load_model(model_dir, self.cfg) if model_dir else None
+        if model is None and name in MODEL_POLICIES:
+            model = ctl.model
+        policy = build_policy(name, self.cfg, model, self.seed, self.mc_budget_s)
+        if mode is None:
+            mode = "collect" if name == "random" else "execute"
+        if mode not in ("collect", "execute"):
+            raise SessionError(f"mode must be collect or execute, got {mode!r}")
+        label = f"{name}" + (f" with {model_dir}" if model_dir else "")
+        ctl.stage_policy(policy, model, mode, label)
+        return label
+
+    def start_web(self) -> Any:
+        from runtime.hmi.web import HmiServer
+
+        h = self.station.hmi
+        if self.backend.web_buttons is None:
+            raise SessionError("the backend was built without web buttons")
+        self.hmi = HmiServer(self.controller, self.backend.web_buttons, host=h.host,
+                             port=h.port, token=h.token, policy_loader=self.switch_policy)
+        return self.hmi.start()
+
+    def close(self) -> None:
+        if self.closed:
+            return
+        self.closed = True
+        try:
+            if self.hmi is not None:
+                self.hmi.close()
+        finally:
+            try:
+                self.backend.close()
+            finally:
+                if self.recorder is not None:
+                    self.recorder.close()
+
+    def __enter__(self) -> Session:
+        return self
+
+    def __exit__(self, *exc) -> None:
+        self.close()
+
+
+def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
+                 backend: str | Backend = "sim", mode: str = "collect",
+                 policy: str | None = None, model_dir: str | Path | None = None,
+                 out: str | Path | None = None, record: bool = True,
+                 max_tasks: int | None = None, seed: int = 0, web: bool | None = None,
+                 keyboard: bool | None = None, autostart: bool | None = None,
+                 mc_budget_s: float | None = None, tracker_noise_m: float = 0.0) -> Session:
+    """Set up a run; the backend is connected, the web page not yet started."""
+    station = station or StationConfig()
+    if mode == "collect":
+        if policy not in (None, "random"):
+            raise SessionError(f"collect mode records with the random policy (got --policy "
+                               f"{policy}); use --mode execute for another policy")
+        policy = "random"
+    elif mode == "execute":
+        policy = policy or cfg.scheduler.policy
+    else:
+        raise SessionError(f"mode must be collect or execute, got {mode!r}")
+    model = load_model(model_dir, cfg) if model_dir else None
+    pol = build_policy(policy, cfg, model, seed, mc_budget_s)
+    be = backend if isinstance(backend, Backend) else make_backend(
+        backend, cfg, station, seed=seed, web=web, keyboard=keyboard,
+        tracker_noise_m=tracker_noise_m)
+    recorder = None
+    out_path = None
+    if record:
+        out_path = Path(out) if out is not None else default_out(cfg)
+        recorder = DatasetWriter(out_path, cfg.name, cfg.dt_s,
+                                 [a.button for a in cfg.human.areas],
+                                 [b.name for b in cfg.robot.boxes])
+    try:
+        be.connect()
+        settings = station.controller
+        if autostart is not None and autostart != settings.autostart:
+            from dataclasses import replace
+
+            settings = replace(settings, autostart=autostart)
+        ctl = CellController(cfg, be, pol, mode=mode, model=model, recorder=recorder,
+                             settings=settings, max_tasks=max_tasks, initial_op=be.initial_op,
+                             box_replacement=settings.box_replacement or be.box_replacement)
+        if recorder is not None:
+            recorder.event(ctl.now_s, "session_start", scenario=cfg.name, backend=be.name,
+                           mode=mode, policy=policy, model=None if model_dir is None
+                           else str(model_dir), seed=seed, variant=cfg.variant,
+                           max_tasks=max_tasks)
+    except BaseException:
+        be.close()
+        if recorder is not None:
+            recorder.close()
+        raise
+    return Session(cfg, station, be, ctl, recorder, out_path, seed=seed, mc_budget_s=mc_budget_s)
+
+
+def new_token() -> str:
+    return secrets.token_urlsafe(24)

@@ -1,0 +1,134 @@
+"""`hrc-cell run`: the operator's entry point.
+
+    hrc-cell run --config cell.toml [--station station.toml] [--backend sim|emulator|real]
+                 [--mode collect|execute] [--policy NAME] [--model DIR] [--out DATASET_DIR]
+
+Runs the cell controller until the operator stops it (or ``--tasks``/``--hours`` is reached),
+recording the 10 Hz dataset and every event into ``--out`` (appended to if it exists). A status
+line is shown in the terminal and the web page is served on localhost (the address is
+printed). Keys on the terminal: 1..9 operations, s start, p pause, r resume, a ack, f finish,
+q stop, b boxes replaced (the station file can change them). Ctrl-C stops the robot and ends
+the run; everything recorded until then is on disk.
+
+On the ``sim`` backend the run is in virtual time, as fast as the CPU allows, unless
+``--pace`` asks for a multiple of real time (``--pace 1`` to watch it on the web page); it
+starts by itself and stops after the cell's ``tasks_per_run`` unless told otherwise.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import signal
+import sys
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("run", help="run the cell: state machine, recorder, scheduler, HMI",
+                       description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    p.add_argument("--config", required=True,
+                   help="cell file (TOML) or the name of a packaged scenario")
+    p.add_argument("--station", help="station file (TOML): HMI, buttons, robot host, "
+                   "calibration file, timeouts (see runtime/controller/settings.py)")
+    p.add_argument("--backend", choices=("sim", "emulator", "real"), default="sim")
+    p.add_argument("--mode", choices=("collect", "execute"), default="collect",
+                   help="collect: random policy, for training data; execute: --policy with "
+                   "--model")
+    p.add_argument("--policy", help="execute mode: random, round-robin, reactive, greedy, "
+                   "monte-carlo (default: the cell's [scheduler] policy)")
+    p.add_argument("--model", help="model directory (needed by greedy and monte-carlo)")
+    p.add_argument("--out", help="dataset directory to record into "
+                   "(default: runs/<cell>-<UTC time>)")
+    p.add_argument("--tasks", type=int, help="stop after this many tasks "
+                   "(sim default: the cell's tasks_per_run; hardware: until stopped)")
+    p.add_argument("--hours", type=float, help="stop after this many hours of cell time")
+    p.add_argument("--variant", type=int, choices=(1, 2), help="override the cell's variant")
+    p.add_argument("--seed", type=int, default=0, help="seed of the simulator and the policy")
+    p.add_argument("--pace", type=float, default=0.0,
+                   help="sim: run at this multiple of real time (0: as fast as possible)")
+    p.add_argument("--mc-budget-s", type=float, help="Monte Carlo planning budget per decision")
+    p.add_argument("--autostart", action=argparse.BooleanOptionalAction, default=None,
+                   help="start without the operator's start button (default: on for sim)")
+    p.add_argument("--no-web", action="store_true", help="do not serve the web page")
+    p.add_argument("--port", type=int, help="web page port (default: the station's, 8765)")
+    p.add_argument("--no-status", action="store_true", help="no status line")
+    p.add_argument("--summary-json", help="write a JSON summary of the run to this file")
+    p.set_defaults(func=cmd_run)
+
+
+def cmd_run(args) -> int:
+    from dataclasses import replace
+
+    from runtime.config import ConfigError, load_scenario
+    from runtime.controller.session import SessionError, open_session
+    from runtime.controller.settings import load_station
+    from runtime.hmi.status import StatusLine
+
+    try:
+        cfg = load_scenario(args.config)
+        if args.variant:
+            cfg = cfg.with_variant(args.variant)
+        station = load_station(args.station, cfg)
+        if args.port is not None:
+            station = replace(station, hmi=replace(station.hmi, port=args.port))
+        if args.no_web:
+            station = replace(station, hmi=replace(station.hmi, web=False))
+        sim = args.backend == "sim"
+        max_tasks = args.tasks if args.tasks is not None else (
+            cfg.tasks_per_run if sim and args.hours is None else None)
+        autostart = args.autostart if args.autostart is not None else (True if sim else None)
+        session = open_session(cfg, station, backend=args.backend, mode=args.mode,
+                               policy=args.policy, model_dir=args.model, out=args.out,
+                               max_tasks=max_tasks, seed=args.seed, autostart=autostart,
+                               mc_budget_s=args.mc_budget_s)
+    except (ConfigError, SessionError, ValueError, OSError) as e:
+        print(f"hrc-cell run: {e}", file=sys.stderr)
+        return 2
+    ctl = session.controller
+    status = None if args.no_status or not station.hmi.status_line else StatusLine(sys.stderr)
+    stop_requested = []
+
+    def on_signal(signum, frame) -> None:
+        stop_requested.append(signum)
+        ctl.command("stop", "signal")
+        if len(stop_requested) > 2:  # the third Ctrl-C: leave now
+            raise KeyboardInterrupt
+
+    old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
+    try:
+        if station.hmi.web:
+            hmi = session.start_web()
+            print(f"web page: {hmi.url}", file=sys.stderr)
+        print(f"recording into {session.out} ({args.backend}, {args.mode}, "
+              f"policy {ctl.policy.name})", file=sys.stderr)
+        if not sim and not station.controller.autostart and not args.autostart:
+            print("press start (web page or 's') to begin", file=sys.stderr)
+        on_tick = None
+        if status is not None:
+            def on_tick() -> None:
+                if ctl.ticks % 5 == 0 or ctl.finished:
+                    status.update(ctl.snapshot(history=False))
+        res = session.run(pace=args.pace,
+                          max_time_s=None if args.hours is None else args.hours * 3600.0,
+                          on_tick=on_tick)
+    finally:
+        for s, h in old.items():
+            signal.signal(s, h)
+        if status is not None:
+            status.update(ctl.snapshot(history=False), force=True)
+            status.close()
+        session.close()
+    summary = {
+        "state": res.final_state, "tasks": ctl.tasks_done, "samples": ctl.samples,
+        "cell_time_s": round(res.virtual_s, 1), "wall_s": round(res.wall_s, 2),
+        "mean_exec_time_s": (round(ctl.exec_time_sum_s / ctl.tasks_done, 3)
+                             if ctl.tasks_done else None),
+        "mean_scaling": (round(ctl.scaling_sum / ctl.tasks_done, 4)
+                         if ctl.tasks_done else None),
+        "fault": ctl.fault_reason, "dataset": str(session.out),
+    }
+    if args.summary_json:
+        with open(args.summary_json, "w") as f:
+            json.dump(summary, f, indent=2)
+    print(json.dumps(summary))
+    return 0 if ctl.fault_reason is None else 1
