@@ -13,6 +13,7 @@ import sys
 
 COMMAND_MODULES: tuple[str, ...] = (
     "runtime.commands",
+    "runtime.run_cmd",
 )
 
 
