@@ -173,18 +173,43 @@ class URKinematics:
         self._d = np.array(self.params.d)
         self._a = np.array(self.params.a)
         self._alpha = np.array(self.params.alpha)
+        self._ca = [math.cos(v) for v in self.params.alpha]
+        self._sa = [math.sin(v) for v in self.params.alpha]
+        self._tcp_rows = self._tcp[:3].ravel().tolist()
+        self._tcp_inv_rows = self._tcp_inv[:3].ravel().tolist()
 
     # ------------------------------------------------------------------ forward
     def fk_flange(self, q: Sequence[float]) -> np.ndarray:
         """4x4 flange transform for joint angles ``q`` (6,)."""
+        rows = self._fk_rows(q)
+        return np.array([rows[0:4], rows[4:8], rows[8:12], (0.0, 0.0, 0.0, 1.0)])
+
+    def _fk_rows(self, q: Sequence[float]) -> list[float]:
+        """The flange transform's top 3x4 block, row-major, in plain floats (fast path)."""
         q = [float(v) for v in q]
         if len(q) != 6:
             raise ValueError(f"expected 6 joint angles, got {len(q)}")
         p = self.params
-        t = np.eye(4)
+        # running transform (rotation r, translation t)
+        r = [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0]
+        t = [0.0, 0.0, 0.0]
         for i in range(6):
-            t = t @ _dh(q[i], p.d[i], p.a[i], p.alpha[i])
-        return t
+            ct, st = math.cos(q[i]), math.sin(q[i])
+            ca, sa = self._ca[i], self._sa[i]
+            a, d = p.a[i], p.d[i]
+            # DH block: columns x=(ct, st, 0), y=(-st ca, ct ca, sa), z=(st sa, -ct sa, ca),
+            # translation (a ct, a st, d)
+            m = (ct, -st * ca, st * sa, st, ct * ca, -ct * sa, 0.0, sa, ca)
+            tx, ty, tz = a * ct, a * st, d
+            nr = [0.0] * 9
+            for row in range(3):
+                r0, r1, r2 = r[3 * row], r[3 * row + 1], r[3 * row + 2]
+                nr[3 * row] = r0 * m[0] + r1 * m[3] + r2 * m[6]
+                nr[3 * row + 1] = r0 * m[1] + r1 * m[4] + r2 * m[7]
+                nr[3 * row + 2] = r0 * m[2] + r1 * m[5] + r2 * m[8]
+                t[row] += r0 * tx + r1 * ty + r2 * tz
+            r = nr
+        return [r[0], r[1], r[2], t[0], r[3], r[4], r[5], t[1], r[6], r[7], r[8], t[2]]
 
     def fk(self, q: Sequence[float]) -> np.ndarray:
         """4x4 TCP transform for joint angles ``q``."""
@@ -223,21 +248,24 @@ class URKinematics:
         """Every analytic joint solution (each joint in (-pi, pi]) for a TCP pose (6 values or
         a 4x4 transform). Empty when the pose is out of reach. At a wrist singularity
         (q5 ~ 0) q6 is free and set to ``q6_default``."""
-        sols = self._ik_array(pose, q6_default)
-        return [row.copy() for row in sols]
+        sols = self._solutions(self._flange_rows(pose), q6_default)
+        return [np.array([_wrap_pi(v) for v in sol]) for sol in sols]
 
-    def _ik_array(self, pose: Sequence[float] | np.ndarray, q6_default: float) -> np.ndarray:
-        t_tcp = np.asarray(pose, dtype=float)
-        t_tcp = t_tcp if t_tcp.shape == (4, 4) else pose_to_matrix(t_tcp)
-        t = t_tcp @ self._tcp_inv  # flange
+    def _flange_rows(self, pose: Sequence[float] | np.ndarray) -> list[float]:
+        """Top 3x4 block of the flange transform for a TCP pose, in plain floats."""
+        t = np.asarray(pose, dtype=float)
+        rows = t[:3].ravel().tolist() if t.shape == (4, 4) else _pose_rows(t)
+        return _compose(rows, self._tcp_inv_rows)
+
+    def _solutions(self, t: list[float], q6_default: float) -> list[tuple[float, ...]]:
         d1, _, _, d4, d5, d6 = self.params.d
         a2, a3 = self.params.a[1], self.params.a[2]
-        (r00, r01, r02, px), (r10, r11, r12, py), (r20, r21, r22, pz) = t[:3].tolist()
+        r00, r01, r02, px, r10, r11, r12, py, r20, r21, r22, pz = t
         # wrist centre (origin of frame 5): the flange minus d6 along the tool axis
         p5x, p5y = px - d6 * r02, py - d6 * r12
         rho = math.hypot(p5x, p5y)
         if rho < abs(d4) - 1e-12 or rho < 1e-12:
-            return np.zeros((0, 6))
+            return []
         psi = math.atan2(p5y, p5x)
         phi = math.acos(max(-1.0, min(1.0, d4 / rho)))
         out: list[tuple[float, ...]] = []
@@ -276,31 +304,74 @@ class URKinematics:
                 for q3 in (a3c, -a3c):
                     q2 = math.atan2(y, x) - math.atan2(a3 * math.sin(q3), a2 + a3 * c3)
                     out.append((q1, q2, q3, q234 - q2 - q3, q5, q6))
-        if not out:
-            return np.zeros((0, 6))
-        sol = np.array(out)
-        return np.arctan2(np.sin(sol), np.cos(sol))
+        return out
 
     def ik(self, pose: Sequence[float] | np.ndarray, seed: Sequence[float] | None = None,
            tol_m: float = 1e-6) -> np.ndarray:
         """The joint solution for a TCP pose closest to ``seed`` (default: the UR home-like
         configuration with the tool down). Raises :class:`IKError` when out of reach."""
-        seed_a = np.array(HOME_Q if seed is None else seed, dtype=float)
-        if seed_a.shape != (6,) or not np.all(np.isfinite(seed_a)):
+        seed_l = [float(v) for v in (HOME_Q if seed is None else seed)]
+        if len(seed_l) != 6 or not all(math.isfinite(v) for v in seed_l):
             raise ValueError(f"seed must be 6 finite joint angles, got {seed!r}")
-        target = np.asarray(pose, dtype=float)
-        target = target if target.shape == (4, 4) else pose_to_matrix(target)
-        sols = self._ik_array(target, float(seed_a[5]))
-        if len(sols) == 0:
+        target = self._flange_rows(pose)
+        best, best_cost = None, math.inf
+        for sol in self._solutions(target, seed_l[5]):
+            q = []
+            cost = 0.0
+            for v, s0 in zip(sol, seed_l, strict=True):
+                u = _unwrap1(v, s0)
+                q.append(u)
+                cost += abs(u - s0)
+            if cost < best_cost:
+                best, best_cost = q, cost
+        if best is None:
             raise IKError(f"{self.model}: no joint solution for pose "
-                          f"{np.round(matrix_to_pose(target), 4).tolist()} (out of reach)")
-        cand = unwrap_towards(sols, seed_a)
-        best = cand[int(np.argmin(np.abs(cand - seed_a).sum(axis=1)))]
-        err = float(np.linalg.norm(self.fk(best)[:3, 3] - target[:3, 3]))
+                          f"{_fmt_pose(pose)} (out of reach)")
+        f = self._fk_rows(best)
+        err = math.sqrt((f[3] - target[3]) ** 2 + (f[7] - target[7]) ** 2
+                        + (f[11] - target[11]) ** 2)
         if err > tol_m:
             raise IKError(f"{self.model}: inverse kinematics residual {err:.2e} m for pose "
-                          f"{np.round(matrix_to_pose(target), 4).tolist()}")
-        return best
+                          f"{_fmt_pose(pose)}")
+        return np.array(best)
+
+
+def _wrap_pi(v: float) -> float:
+    return math.atan2(math.sin(v), math.cos(v))
+
+
+def _unwrap1(v: float, seed: float) -> float:
+    """``v`` shifted by a multiple of 2 pi to be closest to ``seed``, inside +/- 2 pi."""
+    out = v + round((seed - v) / TWO_PI) * TWO_PI
+    if out > JOINT_LIMIT_RAD:
+        out -= TWO_PI
+    elif out < -JOINT_LIMIT_RAD:
+        out += TWO_PI
+    return out
+
+
+def _pose_rows(pose: Sequence[float]) -> list[float]:
+    p = [float(v) for v in pose]
+    if len(p) != 6:
+        raise ValueError(f"a pose has 6 values [x, y, z, rx, ry, rz], got {len(p)}")
+    r = rotvec_to_matrix(p[3:]).ravel().tolist()
+    return [r[0], r[1], r[2], p[0], r[3], r[4], r[5], p[1], r[6], r[7], r[8], p[2]]
+
+
+def _compose(a: list[float], b: list[float]) -> list[float]:
+    """Product of two transforms given as top 3x4 blocks (row-major)."""
+    out = [0.0] * 12
+    for i in range(3):
+        a0, a1, a2, a3 = a[4 * i], a[4 * i + 1], a[4 * i + 2], a[4 * i + 3]
+        for j in range(4):
+            out[4 * i + j] = a0 * b[j] + a1 * b[4 + j] + a2 * b[8 + j]
+        out[4 * i + 3] += a3
+    return out
+
+
+def _fmt_pose(pose) -> list:
+    t = np.asarray(pose, dtype=float)
+    return np.round(matrix_to_pose(t) if t.shape == (4, 4) else t, 4).tolist()
 
 
 # A configuration with the upper arm up, the elbow bent and the tool pointing down: the usual
