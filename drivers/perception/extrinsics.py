@@ -168,6 +168,7 @@ class CameraExtrinsics:
     )
     n_samples: int = 0
     extra: dict[str, Any] = field(default_factory=dict)
+    source: str = field(default="", compare=False)  # file it was loaded from (for messages)
 
     def __post_init__(self) -> None:
         self.T_base_camera = _check_transform("<CameraExtrinsics>", self.T_base_camera)
@@ -274,7 +275,9 @@ class CameraExtrinsics:
             raise ExtrinsicsError(
                 src, "<json>", f"not valid JSON (line {e.lineno}, column {e.colno}: {e.msg})"
             ) from None
-        return _from_dict(src, data)
+        ext = _from_dict(src, data)
+        ext.source = src
+        return ext
 
 
 # --------------------------------------------------------------------------- validation

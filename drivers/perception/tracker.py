@@ -1,0 +1,324 @@
+"""The human tracker on a RealSense: camera -> MediaPipe pose -> torso centre -> robot base frame.
+
+:class:`CameraHumanTracker` implements :class:`drivers.base.HumanTracker`. Per frame:
+
+1. the camera hands out colour + depth aligned to colour (``drivers.realsense``);
+2. MediaPipe Pose finds the person's landmarks in the colour image (``pose``);
+3. the torso centre is measured in the camera frame from depth at the torso landmarks
+   (``centroid``: what the centroid is, and what happens when the hips are hidden);
+4. the camera-to-robot transform file (``extrinsics``) maps it into the robot base frame;
+5. a constant-velocity Kalman filter smooths it (``filter``: its latency cost).
+
+Every result is a :class:`drivers.base.HumanEstimate` with an explicit status: ``OK`` with a
+position and a confidence; ``NO_PERSON`` (no person found, or a person without usable depth:
+never a guessed point); ``STALE`` when no new frame has been processed for ``stale_after_s``
+(camera unplugged, the end of a recording) - it carries the last position and its original
+time, so ``age`` is visible, but ``ok`` is False. ``dropped_frames`` counts the camera frames
+between this estimate and the previous one handed out that were never turned into an
+estimate (lost on USB, skipped because processing was slower than the camera, or missing in a
+recording).
+
+**Two people in view: one operator is tracked.** MediaPipe Pose (solution API) returns one
+person per frame and, in video mode, keeps following the person it found (it only re-runs its
+detector when that person is lost). So while the operator stays in view, a second person
+walking in is ignored; when the operator leaves or is hidden, the next person detected becomes
+the tracked one. A position jump larger than a person can walk in the elapsed time restarts
+the filter at the new person (the estimate never slides across the space between two
+people), and the first ``new_track_frames`` estimates of a new track have their confidence
+multiplied by ``new_track_confidence``; ``track_id`` counts these restarts. Picking "the
+closest person to the robot" instead would need a multi-person detector and would make a
+visitor walking past the robot the operator, so it is not done.
+
+Two ways to run: frame by frame (``threaded=False``: ``read_latest`` reads and processes the
+next frame; for recordings and tests, every frame in order) or with a worker thread
+(``threaded=True``, the default for a live camera: the worker always processes the newest
+frame, ``read_latest`` never blocks).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import threading
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from drivers.base import DeviceError, HumanEstimate, HumanTracker, TrackStatus
+from drivers.perception.centroid import TorsoConfig, TorsoMeasurement, measure_torso
+from drivers.perception.extrinsics import CameraExtrinsics
+from drivers.perception.filter import ConstantVelocityKalman, KalmanConfig
+from drivers.perception.pose import MediaPipePoseConfig, Pose2D, PoseEstimator
+from drivers.realsense.camera import (
+    Camera,
+    CameraConfig,
+    CameraError,
+    EndOfRecording,
+    Frame,
+    PlaybackCameraConfig,
+    RealSenseCameraConfig,
+)
+
+log = logging.getLogger(__name__)
+
+
+@dataclass(frozen=True)
+class TrackerConfig:
+    camera: CameraConfig = field(default_factory=PlaybackCameraConfig)
+    extrinsics_path: str = ""
+    pose: MediaPipePoseConfig = field(default_factory=MediaPipePoseConfig)
+    torso: TorsoConfig = field(default_factory=TorsoConfig)
+    filter: KalmanConfig | None = field(default_factory=KalmanConfig)  # None: raw centroids
+    stale_after_s: float = 0.5
+    # "sensor": HumanEstimate.t_s = the frame's sensor timestamp; "host": time.monotonic() when
+    # the frame arrived (the clock of drivers.base.WallClock); "auto": host for a live camera,
+    # sensor for playback
+    time_base: str = "auto"
+    threaded: bool | None = None  # None: True for a live camera, False for playback
+    new_track_confidence: float = 0.5
+    new_track_frames: int = 3
+    check_serial: bool = True  # refuse a transform file calibrated for another camera
+
+
+@dataclass
+class FrameDiagnostics:
+    """What happened to the last processed frame (for logs, tests and the benchmark)."""
+
+    frame: Frame | None = None
+    pose: Pose2D | None = None
+    measurement: TorsoMeasurement | None = None
+    position_camera_m: np.ndarray | None = None  # filtered, camera frame
+    pose_ms: float = 0.0
+    total_ms: float = 0.0  # from the frame's arrival to the estimate
+    restarted: bool = False
+
+
+class CameraHumanTracker(HumanTracker):
+    """HumanTracker on a camera, a pose estimator and a camera-to-robot transform."""
+
+    name = "camera_human_tracker"
+
+    def __init__(
+        self,
+        camera: Camera,
+        estimator: PoseEstimator,
+        extrinsics: CameraExtrinsics,
+        cfg: TrackerConfig | None = None,
+    ) -> None:
+        self.camera = camera
+        self.estimator = estimator
+        self.extrinsics = extrinsics
+        self.cfg = cfg or TrackerConfig()
+        if self.cfg.time_base not in ("auto", "sensor", "host"):
+            raise ValueError(f"tracker.time_base: expected auto, sensor or host, got "
+                             f"{self.cfg.time_base!r}")  # fmt: skip
+        live = isinstance(getattr(camera, "cfg", None), RealSenseCameraConfig)
+        real_time = bool(getattr(getattr(camera, "cfg", None), "real_time", False))
+        self.time_base = (
+            ("host" if live else "sensor") if self.cfg.time_base == "auto" else self.cfg.time_base
+        )
+        self.threaded = (live or real_time) if self.cfg.threaded is None else self.cfg.threaded
+        self._R = extrinsics.T_base_camera[:3, :3]
+        self._up_cam = self._R.T @ np.array([0.0, 0.0, 1.0])
+        self._filter = ConstantVelocityKalman(self.cfg.filter) if self.cfg.filter else None
+        self.track_id = 0
+        self._frames_in_track = 0
+        self.last = FrameDiagnostics()
+        self._last_ok: HumanEstimate | None = None
+        self._last_given_fn: int | None = None
+        self._latest: HumanEstimate | None = None
+        self._latest_host_t = 0.0
+        self.finished = False  # end of a recording reached
+        self.error: BaseException | None = None
+        self._connected = False
+        self._lock = threading.Lock()
+        self._stop = threading.Event()
+        self._worker: threading.Thread | None = None
+        self.frames_processed = 0
+
+    # ------------------------------------------------------------------ Device
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+    def connect(self) -> None:
+        if self._connected:
+            return
+        ext = self.extrinsics
+        src = ext.source or "<camera-to-robot transform>"
+        if ext.setup != "eye-to-hand":
+            raise DeviceError(
+                f"{src}: setup: {ext.setup!r} is not supported by the human tracker (the camera "
+                "must be fixed in the cell: 'eye-to-hand')"
+            )
+        self.camera.connect()
+        try:
+            serial = self.camera.serial
+            if self.cfg.check_serial and ext.serial and serial and ext.serial != serial:
+                raise DeviceError(
+                    f"{src}: camera.serial: calibrated for camera {ext.serial!r}, but the camera "
+                    f"is {serial!r}; recalibrate or set tracker.check_serial = false"
+                )
+        except BaseException:
+            self.camera.disconnect()
+            raise
+        self._connected = True
+        self.finished = False
+        self.error = None
+        if self.threaded:
+            self._stop.clear()
+            self._worker = threading.Thread(target=self._run, name="human-tracker", daemon=True)
+            self._worker.start()
+
+    def disconnect(self) -> None:
+        self._stop.set()
+        if self._worker is not None:
+            self._worker.join(timeout=5.0)
+            self._worker = None
+        if self._connected:
+            self.camera.disconnect()
+        self.estimator.close()
+        self._connected = False
+
+    # ------------------------------------------------------------------ reading
+
+    def read_latest(self) -> HumanEstimate:
+        """Threaded: the newest estimate, never blocks. Frame by frame: processes the next frame
+        (``STALE`` once the recording has ended)."""
+        if not self._connected:
+            from drivers.base import DeviceNotConnectedError
+
+            raise DeviceNotConnectedError(f"{self.name}: not connected")
+        if not self.threaded:
+            return self.step()
+        with self._lock:
+            est = self._latest
+            host_t = self._latest_host_t
+        if est is None:
+            return HumanEstimate(self._now(), TrackStatus.NO_PERSON)
+        if self.error is not None or time.monotonic() - host_t > self.cfg.stale_after_s:
+            return self._stale(est)
+        return self._give(est)
+
+    def step(self, timeout_s: float | None = None) -> HumanEstimate:
+        """Read the next frame and process it (frame-by-frame use)."""
+        if self.finished or self.error is not None:
+            return self._stale(self._latest)
+        try:
+            frame = self.camera.read(timeout_s) if timeout_s else self.camera.read()
+        except EndOfRecording:
+            self.finished = True
+            return self._stale(self._latest)
+        except CameraError as e:
+            self.error = e
+            log.error("%s: %s", self.name, e)
+            return self._stale(self._latest)
+        est = self.process(frame)
+        self._latest = est
+        self._latest_host_t = time.monotonic()
+        return self._give(est)
+
+    def _run(self) -> None:
+        while not self._stop.is_set():
+            try:
+                frame = self.camera.read(max(0.2, self.cfg.stale_after_s))
+            except EndOfRecording:
+                self.finished = True
+                return
+            except CameraError as e:
+                if "no frame within" in str(e):
+                    continue  # staleness is reported by read_latest
+                self.error = e
+                log.error("%s: %s", self.name, e)
+                return
+            est = self.process(frame)
+            with self._lock:
+                self._latest = est
+                self._latest_host_t = time.monotonic()
+
+    def _give(self, est: HumanEstimate) -> HumanEstimate:
+        """Stamp the frames lost since the previous estimate handed out."""
+        dropped = 0
+        if self._last_given_fn is not None and est.frame_index > self._last_given_fn + 1:
+            dropped = est.frame_index - self._last_given_fn - 1
+        if self._last_given_fn is None:
+            dropped = est.dropped_frames
+        self._last_given_fn = est.frame_index
+        return dataclasses.replace(est, dropped_frames=dropped)
+
+    def _stale(self, est: HumanEstimate | None) -> HumanEstimate:
+        ref = self._last_ok or est
+        if ref is None:
+            return HumanEstimate(self._now(), TrackStatus.STALE)
+        return HumanEstimate(
+            ref.t_s, TrackStatus.STALE, ref.position_m, 0.0, ref.frame_index, 0
+        )
+
+    def _now(self) -> float:
+        return time.monotonic() if self.time_base == "host" else (
+            self.last.frame.t_s if self.last.frame is not None else 0.0
+        )
+
+    # ------------------------------------------------------------------ processing
+
+    def process(self, frame: Frame) -> HumanEstimate:
+        """Turn one frame into an estimate (also updates the filter and ``last``)."""
+        t0 = time.perf_counter()
+        t_est = frame.host_t_s if self.time_base == "host" else frame.t_s
+        diag = FrameDiagnostics(frame=frame)
+        if frame.depth is None:
+            raise CameraError(f"{self.camera.name}: frame {frame.frame_number} has no depth")
+        pose = self.estimator.estimate(frame.color)
+        t1 = time.perf_counter()
+        diag.pose = pose
+        diag.pose_ms = (t1 - t0) * 1000.0
+        self.frames_processed += 1
+        if pose is None:
+            meas = TorsoMeasurement(None, 0.0, "none", "no person detected")
+        else:
+            meas = measure_torso(
+                pose, frame.depth_m(), frame.intrinsics, self._up_cam, self.cfg.torso
+            )
+        diag.measurement = meas
+        if not meas.ok:
+            est = HumanEstimate(
+                t_est, TrackStatus.NO_PERSON, None, 0.0, frame.frame_number, frame.dropped_frames
+            )
+        else:
+            assert meas.centroid_camera_m is not None
+            p_base = self.extrinsics.camera_to_base(meas.centroid_camera_m)
+            conf = meas.confidence
+            if self._filter is not None:
+                p_base, restarted = self._filter.update(frame.t_s, p_base, max(conf, 0.05))
+                diag.restarted = restarted
+                if restarted:
+                    self.track_id += 1
+                    self._frames_in_track = 0
+            elif self._last_ok is None:
+                self.track_id += 1
+            self._frames_in_track += 1
+            if self.track_id > 1 and self._frames_in_track <= self.cfg.new_track_frames:
+                conf *= self.cfg.new_track_confidence
+            diag.position_camera_m = self.extrinsics.base_to_camera(p_base)
+            est = HumanEstimate(
+                t_est, TrackStatus.OK, np.asarray(p_base, float), float(conf),
+                frame.frame_number, frame.dropped_frames,
+            )  # fmt: skip
+            self._last_ok = est
+        diag.total_ms = (time.monotonic() - frame.host_t_s) * 1000.0
+        self.last = diag
+        return est
+
+
+def make_tracker_from_config(cfg: TrackerConfig) -> CameraHumanTracker:
+    """Camera, MediaPipe pose and the transform file from ``cfg`` (heavy imports happen here)."""
+    from drivers.perception.pose import MediaPipePoseEstimator
+    from drivers.realsense.camera import make_camera_from_config
+
+    if not cfg.extrinsics_path:
+        raise DeviceError("tracker.extrinsics_path: no camera-to-robot transform file given")
+    ext = CameraExtrinsics.load(cfg.extrinsics_path)
+    camera = make_camera_from_config(cfg.camera)
+    return CameraHumanTracker(camera, MediaPipePoseEstimator(cfg.pose), ext, cfg)
