@@ -188,3 +188,34 @@ class RealSenseColor:
 
     def __exit__(self, *exc: Any) -> None:
         self.close()
+
+
+def intrinsics_from_dict(d: Any, source: str, key: str = "camera.intrinsics") -> CameraIntrinsics:
+    """Checked :class:`CameraIntrinsics` from its JSON/TOML form (the result file's
+    ``camera.intrinsics`` object); errors name ``source`` and the field."""
+    if not isinstance(d, dict):
+        raise CameraModelError(f"{source}: {key}: expected an object, got {type(d).__name__}")
+
+    def num(name: str, positive: bool = False) -> float:
+        v = d.get(name)
+        if isinstance(v, bool) or not isinstance(v, int | float) or not np.isfinite(v):
+            raise CameraModelError(f"{source}: {key}.{name}: expected a number, got {v!r}")
+        if positive and v <= 0:
+            raise CameraModelError(f"{source}: {key}.{name}: expected a number > 0, got {v}")
+        return float(v)
+
+    for name in ("width", "height"):
+        v = d.get(name)
+        if isinstance(v, bool) or not isinstance(v, int) or v < 1:
+            raise CameraModelError(f"{source}: {key}.{name}: expected an integer >= 1, "
+                                   f"got {v!r}")
+    model = d.get("model", "brown_conrady")
+    if not isinstance(model, str) or not model:
+        raise CameraModelError(f"{source}: {key}.model: expected a model name, got {model!r}")
+    coeffs = d.get("coeffs", [0.0] * 5)
+    if not isinstance(coeffs, list) or len(coeffs) != 5 or any(
+            isinstance(c, bool) or not isinstance(c, int | float) for c in coeffs):
+        raise CameraModelError(f"{source}: {key}.coeffs: expected 5 numbers, got {coeffs!r}")
+    return CameraIntrinsics(int(d["width"]), int(d["height"]), num("fx", True), num("fy", True),
+                            num("ppx"), num("ppy"), model,
+                            tuple(float(c) for c in coeffs))  # type: ignore[arg-type]

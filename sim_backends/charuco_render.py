@@ -30,9 +30,19 @@ import cv2
 import numpy as np
 
 from calibration.board import BoardSpec
-from calibration.camera import undistort_pixels
-from calibration.geometry import inv, look_rotation, make_T, perturb, pose_to_T
-from drivers.base import Robot
+from calibration.camera import distort_pixels, project, undistort_pixels
+from calibration.geometry import (
+    T_to_pose,
+    inv,
+    look_rotation,
+    make_T,
+    matrix_to_rotvec,
+    perturb,
+    pose_to_T,
+    rotation_angle_deg,
+    rotvec_to_matrix,
+)
+from drivers.base import Clock, MotionState, MotionStatus, Robot, RobotState
 from drivers.perception.extrinsics import CameraIntrinsics
 
 
@@ -81,8 +91,6 @@ class BoardRenderer:
 
     def corner_pixels(self, T_cam_board: np.ndarray) -> np.ndarray:
         """Ideal-pixel positions of the ChArUco corners (no distortion, no noise)."""
-        from calibration.camera import project
-
         return project(self.intrinsics, T_cam_board, self.board.corner_points())
 
     def render(self, T_cam_board: np.ndarray, rng: np.random.Generator,
@@ -109,8 +117,6 @@ class BoardRenderer:
         drawn = self._drawn_corners(T_cam_board, offsets)
         if np.all(pc[:, 2] > 1e-3):
             uv = self._K @ (pc.T / pc[:, 2])
-            from calibration.camera import distort_pixels
-
             uvd = distort_pixels(intr, uv[:2].T)
             pad = 3 + 3 * noise.corner_noise_px
             x0 = int(max(0, math.floor(np.nanmin(uvd[:, 0]) - pad)))
@@ -275,8 +281,8 @@ def eye_in_hand_scene(board: BoardSpec | None = None,
     R_bb = np.diag([1.0, -1.0, -1.0])
     T_base_board = make_T(R_bb, np.array([0.50, 0.05, 0.0]) - R_bb @ c)
     return CalibrationScene("eye-in-hand", board, intrinsics, T_flange_camera=T_flange_camera,
-                            T_base_board=T_base_board, safe_box_min_m=(0.35, -0.15, 0.35),
-                            safe_box_max_m=(0.65, 0.25, 0.60), aim_at_m=(0.50, 0.05, 0.0))
+                            T_base_board=T_base_board, safe_box_min_m=(0.38, -0.10, 0.45),
+                            safe_box_max_m=(0.62, 0.20, 0.65), aim_at_m=(0.50, 0.05, 0.0))
 
 
 # --------------------------------------------------------------------------- camera
@@ -336,3 +342,118 @@ def render_views(scene: CalibrationScene, flange_poses: Sequence[np.ndarray], se
         img, _ = r.render(T_cb, rng, noise)
         out.append((img, T_cb))
     return out
+
+
+# --------------------------------------------------------------------------- a 6-DoF arm
+
+
+class ArmClock(Clock):
+    """Virtual time of a :class:`SimArm`: ``sleep_until`` advances the arm."""
+
+    def __init__(self, arm: SimArm) -> None:
+        self._arm = arm
+
+    def now_s(self) -> float:
+        return self._arm.t_s
+
+    def sleep_until(self, t_s: float) -> None:
+        while self._arm.t_s + 1e-9 < t_s:
+            self._arm.step()
+
+
+class SimArm(Robot):
+    """A 6-DoF Cartesian arm in virtual time for calibration scenes.
+
+    The simulated cell's robot (and the UR emulator built on it) keeps a fixed tool
+    orientation, which a hand-eye calibration cannot use (pure translations are degenerate).
+    This arm moves position and orientation together along a straight line and a slerp at
+    ``speed_mps`` (and at most ``max_rot_radps``), refuses targets beyond ``reach_m`` from the
+    base like a controller whose inverse kinematics fails, and reports its pose as
+    ``tcp_pose``. ``clock`` is its virtual clock.
+    """
+
+    name = "sim_arm"
+
+    def __init__(self, start_pose: Sequence[float], dt_s: float = 0.01, reach_m: float = 0.85,
+                 max_rot_radps: float = 1.0) -> None:
+        self.T = pose_to_T(start_pose)
+        self.dt_s = float(dt_s)
+        self.reach_m = float(reach_m)
+        self.max_rot_radps = float(max_rot_radps)
+        self.t_s = 0.0
+        self.clock = ArmClock(self)
+        self.protective_stop = False
+        self.emergency_stop = False
+        self._connected = False
+        self._state = MotionState.IDLE
+        self._from = self.T.copy()
+        self._to: np.ndarray | None = None
+        self._dur = 0.0
+        self._elapsed = 0.0
+        self._message = ""
+
+    def connect(self) -> None:
+        self._connected = True
+
+    def disconnect(self) -> None:
+        self._connected = False
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+    def read_latest(self) -> RobotState:
+        pose = T_to_pose(self.T)
+        return RobotState(t_s=self.t_s, q_rad=np.full(6, np.nan), tcp_pose=pose,
+                          x_r_m=pose[:3].copy(), speed_scaling=1.0,
+                          protective_stop=self.protective_stop,
+                          emergency_stop=self.emergency_stop, controller_time_s=self.t_s,
+                          connected=self._connected)
+
+    def move_l(self, pose: Sequence[float], speed_mps: float, accel_mps2: float) -> None:
+        if self.protective_stop or self.emergency_stop:
+            self._state, self._message = MotionState.FAILED, "robot is stopped"
+            return
+        if len(pose) == 3:
+            target = self.T.copy()
+            target[:3, 3] = pose
+        else:
+            target = pose_to_T(pose)
+        if np.linalg.norm(target[:3, 3]) > self.reach_m:
+            self._state = MotionState.FAILED
+            self._message = f"target out of reach ({np.linalg.norm(target[:3, 3]):.2f} m)"
+            return
+        dist = float(np.linalg.norm(target[:3, 3] - self.T[:3, 3]))
+        ang = math.radians(rotation_angle_deg(self.T[:3, :3].T @ target[:3, :3]))
+        self._from, self._to = self.T.copy(), target
+        self._dur = max(dist / max(speed_mps, 1e-6), ang / self.max_rot_radps)
+        self._elapsed = 0.0
+        self._message = ""
+        self._state = MotionState.MOVING if self._dur > 0 else MotionState.DONE
+        if self._state is MotionState.DONE:
+            self.T = target.copy()
+
+    def move_j(self, q_rad: Sequence[float], speed_radps: float, accel_radps2: float) -> None:
+        raise NotImplementedError("SimArm is Cartesian: use move_l")
+
+    def motion_status(self) -> MotionStatus:
+        prog = 1.0 if self._dur <= 0 else min(1.0, self._elapsed / self._dur)
+        tgt = None if self._to is None else tuple(self.read_latest().tcp_pose)
+        return MotionStatus(self._state, prog, tgt, self._message)
+
+    def stop(self) -> None:
+        if self._state is MotionState.MOVING:
+            self._state = MotionState.STOPPED
+
+    def step(self) -> None:
+        self.t_s += self.dt_s
+        if self._state is not MotionState.MOVING or self.protective_stop or self.emergency_stop:
+            return
+        self._elapsed += self.dt_s
+        f = min(1.0, self._elapsed / self._dur)
+        R0, R1 = self._from[:3, :3], self._to[:3, :3]
+        R = R0 @ rotvec_to_matrix(matrix_to_rotvec(R0.T @ R1) * f)
+        self.T = make_T(R, self._from[:3, 3] + f * (self._to[:3, 3] - self._from[:3, 3]))
+        if f >= 1.0:
+            self.T = self._to.copy()
+            self._state = MotionState.DONE
