@@ -14,6 +14,7 @@ import sys
 COMMAND_MODULES: tuple[str, ...] = (
     "runtime.commands",
     "runtime.run_cmd",
+    "calibration.cli",
 )
 
 
