@@ -28,9 +28,10 @@ proportional to depth; random pixels are invalid (0). Per frame one can also pun
 at the shoulders or over the whole person, drop the frame (its number is skipped, as when USB
 loses a frame), or show nobody.
 
-Timestamps start at 0 and the first frame written is a throw-away background frame (frame
-number 0), because pyrealsense2 playback sometimes does not deliver a recording's first
-frameset; the frames described by the caller are numbered 1, 2, ...
+Timestamps start at 0 and the first frames written are throw-away background frames (numbers
+0 .. :data:`LEAD_IN_FRAMES` - 1), because pyrealsense2 playback sometimes loses the first
+framesets of a recording; the frames described by the caller are numbered from
+:data:`LEAD_IN_FRAMES` on (``RecordingTruth.frames`` has their numbers).
 
 The returned :class:`RecordingTruth` (also written next to the recording as
 ``<name>.truth.json``) gives, per frame number, each person's true torso centre in the base and
@@ -392,6 +393,12 @@ class SceneRenderer:
 
 # --------------------------------------------------------------------------- recording
 
+#: Background-only frames written before the described ones (numbers 0 .. LEAD_IN_FRAMES-1):
+#: pyrealsense2 2.59 playback loses up to ~3 framesets at the start of a file (measured: 15
+#: playbacks of one file started at frame 0, 1, 2 or 3) and may pair a colour frame with the
+#: next depth frame there.
+LEAD_IN_FRAMES = 6
+
 
 class SyntheticRecordingWriter:
     """Writes colour + depth frames through ``rs.software_device`` and ``rs.recorder``.
@@ -509,6 +516,7 @@ def write_recording(
     options: SceneOptions | None = None,
     seed: int = 0,
     write_truth: bool = True,
+    lead_in_frames: int = LEAD_IN_FRAMES,
 ) -> RecordingTruth:
     """Render ``frames`` and record them to ``path`` (.db3). Returns the ground truth."""
     spec = spec or SyntheticCameraSpec()
@@ -522,9 +530,10 @@ def write_recording(
     dt = 1.0 / spec.fps
     with SyntheticRecordingWriter(path, spec) as w:
         color0, depth0, _ = renderer.render(FrameSpec())
-        w.write(color0, depth0, 0, 0.0)  # throw-away first frame (playback may lose it)
+        for n in range(lead_in_frames):  # throw-away frames (playback may lose the first ones)
+            w.write(color0, depth0, n, n * dt)
         for i, fs in enumerate(frames):
-            n = i + 1
+            n = i + lead_in_frames
             color, depth, people = renderer.render(fs)
             truth.frames.append(FrameTruth(n, n * dt, people, dropped=fs.drop))
             if not fs.drop:
@@ -545,4 +554,21 @@ def straight_walk(
         f = i / max(1, n_frames - 1)
         p = a + f * (b - a)
         out.append(FrameSpec(people=(Person(tuple(p)),), **frame_kw))
+    return out
+
+
+def eased_walk(
+    start_base_m: Any,
+    end_base_m: Any,
+    n_frames: int,
+    still_frames: int = 0,
+    **frame_kw: Any,
+) -> list[FrameSpec]:
+    """A person standing for ``still_frames`` at ``start``, then walking to ``end`` over
+    ``n_frames`` with a smooth start and stop (cosine easing: peak speed = pi/2 x mean)."""
+    a, b = np.asarray(start_base_m, float), np.asarray(end_base_m, float)
+    out = [FrameSpec(people=(Person(tuple(a)),), **frame_kw) for _ in range(still_frames)]
+    for i in range(n_frames):
+        f = (1.0 - np.cos(np.pi * i / max(1, n_frames - 1))) / 2.0
+        out.append(FrameSpec(people=(Person(tuple(a + f * (b - a))),), **frame_kw))
     return out
