@@ -84,9 +84,9 @@ class DatasetWriter:
             tmp.write_text(json.dumps(meta, indent=2) + "\n")
             tmp.replace(meta_path)
         new = not samples_path.exists() or samples_path.stat().st_size == 0
-        self._f = open(samples_path, "a", newline="", buffering=1)
         if not new:
-            _repair_tail(samples_path, self._f)
+            _repair_tail(samples_path)
+        self._f = open(samples_path, "a", newline="", buffering=1)
         if new:
             self._f.write(",".join(COLUMNS) + "\n")
             self._f.flush()
@@ -138,17 +138,24 @@ def _last_run(path: Path) -> int:
     return last
 
 
-def _repair_tail(path: Path, f) -> None:
-    """If the file ends in a partial row (a crash mid-write), end it with a newline so that new
-    rows start on their own line; the reader drops the partial one."""
-    with open(path, "rb") as r:
+def _repair_tail(path: Path) -> None:
+    """If the file ends in a partial row (a crash mid-write), move that fragment, byte for
+    byte, to ``samples.partial`` beside it and cut the file at its last complete row, so that
+    new rows start on their own line and the CSV stays valid."""
+    with open(path, "rb+") as r:
         r.seek(0, 2)
-        if r.tell() == 0:
+        size = r.tell()
+        if size == 0:
             return
-        r.seek(-1, 2)
-        if r.read(1) != b"\n":
-            f.write("\n")
-            f.flush()
+        r.seek(max(0, size - 65536))
+        tail = r.read()
+        if tail.endswith(b"\n"):
+            return
+        cut = tail.rfind(b"\n")
+        keep = size - len(tail) + cut + 1 if cut >= 0 else 0
+        with open(path.with_name(path.stem + ".partial"), "ab") as side:
+            side.write(tail[cut + 1:] + b"\n")
+        r.truncate(keep)
 
 
 def read_meta(directory: str | Path) -> dict:

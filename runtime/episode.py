@@ -95,6 +95,7 @@ class EpisodeRunner:
 
     def _run_steps(self, seq: Sequencer, res: EpisodeResult | None) -> None:
         while not seq.tick(self.cell.t_s):
+            self.g_r = seq.goal_m
             self._tick(res)
 
     # ------------------------------------------------------------------ one place action
@@ -123,14 +124,12 @@ class EpisodeRunner:
             decision = None
             if self.decide_at == "start_of_pick":
                 decision = self.policy.select(self.context())
-            self.g_r = self.geo.pick.copy()
             seq.start(self.geo.pick_steps(), c.t_s)
             self._run_steps(seq, res)
             t_pick = c.t_s - t0
             if decision is None:
                 decision = self.policy.select(self.context())
             box = decision.action
-            self.g_r = self.geo.boxes[box].copy()
             seq.start(self.geo.place_steps(box), c.t_s)
             self._run_steps(seq, res)
             self.boxes.place(box)

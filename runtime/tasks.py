@@ -1,8 +1,11 @@
 """The robot's pick and place actions as sequences of motions through the Robot interface.
 
 A task is a *pick* (above the pick point -> down -> grip -> up) followed by a *place* action
-into a chosen box (above the box -> down -> release -> up -> back above the pick point). The
-place action's goal g_r is the box; the pick's goal is the pick point. ``Sequencer.tick`` never
+into a chosen box (above the box -> down -> release -> up -> back above the pick point). Each
+step carries the robot goal g_r it belongs to, the learning feature: the box while the robot
+heads to it and releases, the pick point on the way back and during the pick. (With the box as
+goal on the way back too, the samples at "above the pick point, goal box a" would mix the start
+of a place into a with the end of one, and the model could not tell a good box from a bad one.) ``Sequencer.tick`` never
 blocks: it reads the motion status and the clock and issues the next motion when one is done.
 The robot controller applies its own speed scaling to every motion; nothing here changes it.
 """
@@ -28,6 +31,7 @@ class Step:
     label: str
     pose: tuple[float, ...] = ()  # MOVE: 6-value TCP pose
     duration_s: float = 0.0  # WAIT
+    goal_m: tuple[float, ...] = ()  # g_r while this step runs (x, y, z)
 
 
 class MotionFailed(RuntimeError):
@@ -57,24 +61,28 @@ class CellGeometry:
 
     def pick_steps(self) -> list[Step]:
         c = self.cfg
-        steps = [Step(StepKind.MOVE, "pick:above", self.pose(self.pick, True))]
+        g = tuple(float(v) for v in self.pick)
+        steps = [Step(StepKind.MOVE, "pick:above", self.pose(self.pick, True), goal_m=g)]
         if c.pick_feed_s > 0:
-            steps.append(Step(StepKind.WAIT, "pick:feed", duration_s=c.pick_feed_s))
+            steps.append(Step(StepKind.WAIT, "pick:feed", duration_s=c.pick_feed_s, goal_m=g))
         steps += [
-            Step(StepKind.MOVE, "pick:down", self.pose(self.pick)),
-            Step(StepKind.WAIT, "pick:grip", duration_s=c.grip_dwell_s),
-            Step(StepKind.MOVE, "pick:up", self.pose(self.pick, True)),
+            Step(StepKind.MOVE, "pick:down", self.pose(self.pick), goal_m=g),
+            Step(StepKind.WAIT, "pick:grip", duration_s=c.grip_dwell_s, goal_m=g),
+            Step(StepKind.MOVE, "pick:up", self.pose(self.pick, True), goal_m=g),
         ]
         return steps
 
     def place_steps(self, box: int) -> list[Step]:
         b = self.boxes[box]
+        g = tuple(float(v) for v in b)
+        gp = tuple(float(v) for v in self.pick)
         return [
-            Step(StepKind.MOVE, f"place{box}:above", self.pose(b, True)),
-            Step(StepKind.MOVE, f"place{box}:down", self.pose(b)),
-            Step(StepKind.WAIT, f"place{box}:release", duration_s=self.cfg.release_dwell_s),
-            Step(StepKind.MOVE, f"place{box}:up", self.pose(b, True)),
-            Step(StepKind.MOVE, f"place{box}:return", self.pose(self.pick, True)),
+            Step(StepKind.MOVE, f"place{box}:above", self.pose(b, True), goal_m=g),
+            Step(StepKind.MOVE, f"place{box}:down", self.pose(b), goal_m=g),
+            Step(StepKind.WAIT, f"place{box}:release", duration_s=self.cfg.release_dwell_s,
+                 goal_m=g),
+            Step(StepKind.MOVE, f"place{box}:up", self.pose(b, True), goal_m=g),
+            Step(StepKind.MOVE, f"place{box}:return", self.pose(self.pick, True), goal_m=gp),
         ]
 
     def home_pose(self) -> tuple[float, ...]:
@@ -108,6 +116,11 @@ class Sequencer:
     @property
     def current(self) -> Step | None:
         return None if self.done else self.steps[self.index]
+
+    @property
+    def goal_m(self) -> tuple[float, ...] | None:
+        """g_r of the running step (None when the list is done)."""
+        return None if self.done else self.steps[self.index].goal_m
 
     def restart_current(self, now_s: float) -> None:
         """Re-issue the current step (after a pause or a protective stop is cleared)."""

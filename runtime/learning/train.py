@@ -43,7 +43,7 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
 
     t_start = time.perf_counter()
     torch.manual_seed(seed)
-    torch.set_num_threads(max(1, min(2, torch.get_num_threads())))
+    torch.set_num_threads(1)  # a small MLP: one thread is fastest and never oversubscribes
     goals = goal_table_from_dataset(ds, goal_sigma_m)
     w = build_features(ds, goals, horizon_s)
     if k is None:

@@ -1,0 +1,90 @@
+"""Targets, K estimation, the network's shape, the numpy inference path, model files."""
+
+import json
+
+import numpy as np
+import pytest
+import torch
+
+from runtime.learning.clusters import estimate_k
+from runtime.learning.features import FEATURES, window_mean
+from runtime.learning.model import ModelError, SlowdownModel
+from runtime.learning.network import FoldedNet, SlowdownNet
+
+
+def test_window_mean_is_the_mean_of_the_next_n_plus_1_samples():
+    s = np.arange(10, dtype=float)
+    y = window_mean(s, 3)
+    assert y[0] == pytest.approx(np.mean([0, 1, 2, 3]))
+    assert y[6] == pytest.approx(np.mean([6, 7, 8, 9]))
+    assert np.isnan(y[7:]).all()
+
+
+@pytest.mark.parametrize("k", [3, 5, 10])
+def test_k_from_a_staircase(k):
+    rng = np.random.default_rng(0)
+    s = rng.choice(np.linspace(0, 1, k), 5000)
+    assert estimate_k(s) == k
+
+
+def test_k_from_continuous_values_is_small():
+    rng = np.random.default_rng(1)
+    s = np.clip(np.concatenate([rng.normal(0.2, 0.03, 2000), rng.normal(0.8, 0.03, 2000)]), 0, 1)
+    assert estimate_k(s) == 2
+
+
+def test_network_shape_follows_the_paper():
+    net = SlowdownNet(12, 5, hidden_layers=5, width=64)
+    lin = [m for m in net.modules() if isinstance(m, torch.nn.Linear)]
+    assert [m.out_features for m in lin] == [64, 64, 64, 64, 5, 1]
+    assert sum(isinstance(m, torch.nn.BatchNorm1d) for m in net.modules()) == 4
+    net.eval()
+    x = torch.randn(7, 12)
+    # the softmax layer output sums to one
+    h = torch.softmax(net.head(net.body(x)), -1)
+    assert torch.allclose(h.sum(-1), torch.ones(7))
+    assert net(x).shape == (7,)
+
+
+def test_folded_numpy_path_equals_torch():
+    torch.manual_seed(0)
+    net = SlowdownNet(12, 4, hidden_layers=3)
+    net.train()
+    for _ in range(3):  # give BatchNorm non-trivial running statistics
+        net(torch.randn(64, 12) * 2 + 1)
+    net.eval()
+    mean, std = np.full(12, 0.5), np.full(12, 2.0)
+    f = FoldedNet(net, mean, std)
+    x = np.random.default_rng(0).normal(size=(20, 12)).astype(np.float32)
+    with torch.no_grad():
+        ref = net(torch.from_numpy((x - mean.astype(np.float32)) / std.astype(np.float32)))
+    np.testing.assert_allclose(f(x), ref.numpy(), atol=1e-5)
+
+
+def test_model_load_errors(trained_model, tmp_path):
+    from runtime.config import load_scenario
+
+    model_dir, cfg = trained_model
+    m = SlowdownModel.load(model_dir, cfg)
+    assert tuple(m.meta["features"]) == FEATURES
+    # a model for other features
+    meta = json.loads((model_dir / "model.json").read_text())
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    (bad / "model.safetensors").write_bytes((model_dir / "model.safetensors").read_bytes())
+    meta2 = dict(meta, features=list(FEATURES[:9]) + ["v_h_x", "v_h_y", "v_h_z"])
+    (bad / "model.json").write_text(json.dumps(meta2))
+    with pytest.raises(ModelError, match="features: model was trained on"):
+        SlowdownModel.load(bad, cfg)
+    # metadata that does not match the weights
+    (bad / "model.json").write_text(json.dumps(dict(meta, k=meta["k"] + 2)))
+    with pytest.raises(ModelError, match=r"model\.safetensors: head\.weight: shape"):
+        SlowdownModel.load(bad, cfg)
+    # a model for another scenario
+    with pytest.raises(ModelError, match="ops: model knows operations"):
+        SlowdownModel.load(model_dir, load_scenario("paper-sim"))
+    # corrupt weights
+    (bad / "model.json").write_text(json.dumps(meta))
+    (bad / "model.safetensors").write_bytes(b"garbage")
+    with pytest.raises(ModelError, match="unreadable safetensors"):
+        SlowdownModel.load(bad, cfg)
