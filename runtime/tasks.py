@@ -5,9 +5,10 @@ into a chosen box (above the box -> down -> release -> up -> back above the pick
 step carries the robot goal g_r it belongs to, the learning feature: the box while the robot
 heads to it and releases, the pick point on the way back and during the pick. (With the box as
 goal on the way back too, the samples at "above the pick point, goal box a" would mix the start
-of a place into a with the end of one, and the model could not tell a good box from a bad one.) ``Sequencer.tick`` never
-blocks: it reads the motion status and the clock and issues the next motion when one is done.
-The robot controller applies its own speed scaling to every motion; nothing here changes it.
+of a place into a with the end of one, and the model could not tell a good box from a bad one.)
+``Sequencer.tick`` never blocks: it reads the motion status and the clock and issues the next
+motion when one is done. The robot controller applies its own speed scaling to every motion;
+nothing here changes it.
 """
 
 from __future__ import annotations
