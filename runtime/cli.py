@@ -15,6 +15,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "runtime.commands",
     "runtime.run_cmd",
     "calibration.cli",
+    "sim_backends.ur_emulator.cli",
 )
 
 

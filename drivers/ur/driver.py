@@ -159,6 +159,7 @@ class URRobotConfig:
     default_joint_speed_radps: float = 1.05
     default_joint_accel_radps2: float = 1.4
     poll_interval_s: float = 0.0004  # reader thread period (must be well below 2 ms)
+    keep_readings: int = 0  # keep the last N readings for recent_readings() (0: off)
     named_poses: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
     source: str = "URRobotConfig"
 
@@ -180,6 +181,9 @@ class URRobotConfig:
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
                     or v <= 0:
                 raise fail(name, f"expected a positive number, got {v!r}")
+        if isinstance(self.keep_readings, bool) or not isinstance(self.keep_readings, int) \
+                or self.keep_readings < 0:
+            raise fail("keep_readings", f"expected an integer >= 0, got {self.keep_readings!r}")
         if self.lost_after_s < self.stale_after_s:
             raise fail("lost_after_s", f"must be >= stale_after_s ({self.stale_after_s})")
         if self.frequency_hz is not None and not (0 < self.frequency_hz <= 500):
@@ -546,6 +550,8 @@ class URRobot(Robot):
         self._latest: RobotState | None = None
         self._last_new_t: float | None = None
         self._first_reading = threading.Event()
+        self._readings: collections.deque[RobotState] | None = (
+            collections.deque(maxlen=config.keep_readings) if config.keep_readings else None)
         self._packages = 0
         self._state = ConnectionState.DISCONNECTED
         self._control_ready = False
@@ -634,6 +640,8 @@ class URRobot(Robot):
             safety_mode=int(smode), runtime_state=int(runtime), digital_inputs=int(di),
             controller_time_s=float(ts), connected=True)
         self._latest = state
+        if self._readings is not None:
+            self._readings.append(state)
         self._last_new_t = t_obs
         self._packages += 1
         self.stats["packages"] = self._packages
@@ -650,6 +658,13 @@ class URRobot(Robot):
         if self._state in (ConnectionState.LOST, ConnectionState.DISCONNECTED):
             return dataclasses.replace(st, connected=False)
         return st
+
+    def recent_readings(self) -> list[RobotState]:
+        """Every reading kept (one per distinct RTDE package, oldest first); needs
+        ``keep_readings`` > 0."""
+        if self._readings is None:
+            raise URConfigError(self.cfg.source, "keep_readings", "is 0: no readings are kept")
+        return list(self._readings)
 
     def read_fresh(self, max_age_s: float | None = None) -> RobotState:
         """The newest reading, or URStaleDataError if it is older than ``max_age_s``
