@@ -53,7 +53,7 @@ class EpisodeRunner:
                  decide_at: str | None = None, sink: SampleSink | None = None,
                  tracker_noise_m: float = 0.0) -> None:
         self.cfg = cfg
-        self.cell = SimCell(cfg, seed=seed, tracker_noise_m=tracker_noise_m)
+        self.cell = SimCell(cfg, seed=seed, tracker_noise_m=tracker_noise_m, joint_model=False)
         for dev in (self.cell.robot, self.cell.tracker, self.cell.buttons):
             dev.connect()
         self.geo = CellGeometry(cfg.robot)

@@ -292,7 +292,8 @@ class SimButtons(ButtonSource):
 class SimCell:
     """The whole simulated world. ``cfg`` is a :class:`runtime.config.CellConfig`."""
 
-    def __init__(self, cfg, seed: int = 0, tracker_noise_m: float = 0.0) -> None:
+    def __init__(self, cfg, seed: int = 0, tracker_noise_m: float = 0.0,
+                 joint_model: bool = True) -> None:
         self.cfg = cfg
         self.dt_s = cfg.dt_s
         self.t_s = 0.0
@@ -314,6 +315,8 @@ class SimCell:
         # UR models: real joint angles from the analytic IK (None for a "generic" robot)
         self.kinematics = kinematics_for_model(cfg.robot.model)
         self.ik = None if self.kinematics is None else SeededIK(self.kinematics)
+        if not joint_model:  # fast evaluation loops need no joint angles (q_rad is nan)
+            self.ik = None
         self.bounce: tuple[int, float] | None = None  # fault injection: the next press bounces
 
     def joint_positions(self, pose: np.ndarray) -> np.ndarray:
