@@ -93,6 +93,7 @@ class SolveOptions:
     outlier_factor: float = 3.0  # x median per-sample reprojection error
     outlier_floor_px: float = 1.0  # never reject below this per-sample reprojection error
     max_outlier_fraction: float = 0.3
+    max_reproj_rms_px: float = 10.0  # above this the data does not fit the model at all
     jackknife: bool = True
 
     def __post_init__(self) -> None:
@@ -416,8 +417,9 @@ def solve(observations: Sequence[Observation], setup: str, board: BoardSpec,
             break
         if len(rejected) >= max_reject or len(keep) - 1 < opts.min_samples:
             raise CalibrationError(
-                f"the samples disagree: after rejecting {len(rejected)} outlier(s) sample "
-                f"{res[worst].id} still has a reprojection error of {rp[worst]:.1f} px "
+                f"the samples do not fit one {setup} transform: after rejecting "
+                f"{len(rejected)} outlier(s) sample {res[worst].id} still has a reprojection "
+                f"error of {rp[worst]:.1f} px "
                 f"(limit {limit:.1f} px, median {np.median(rp):.1f} px). Check that the "
                 f"set-up is really {setup}, the board is rigidly mounted, and the robot "
                 "reports the pose of the same TCP for every sample")
@@ -429,7 +431,14 @@ def solve(observations: Sequence[Observation], setup: str, board: BoardSpec,
         keep.pop(worst)
     sol = Solution(setup, best.X, best.Z, best.name, res, cands,
                    [o.id for o in ch.obs], rejected)
-    if sol.reproj_rms_px > 5.0:
+    if sol.reproj_rms_px > opts.max_reproj_rms_px:
+        raise CalibrationError(
+            f"the samples do not fit one {setup} transform: residuals {sol.reproj_rms_px:.1f} px"
+            f" RMS ({sol.translation_rms_mm:.1f} mm, {sol.rotation_rms_deg:.2f} deg) with the "
+            f"best method ({best.name}). Check that the set-up is really {setup}, that the "
+            "board settings match the printed board, and that the robot reports the pose of "
+            "the TCP the board (or camera) is mounted on")
+    if sol.reproj_rms_px > 3.0:
         sol.warnings.append(
             f"large residuals ({sol.reproj_rms_px:.1f} px RMS, {sol.translation_rms_mm:.1f} "
             f"mm): check the set-up ({setup}), the board dimensions and the robot TCP")

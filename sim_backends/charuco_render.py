@@ -152,21 +152,32 @@ class BoardRenderer:
         us = (np.arange(x0 * s, x1 * s, dtype=np.float64) + 0.5) / s - 0.5
         vs = (np.arange(y0 * s, y1 * s, dtype=np.float64) + 0.5) / s - 0.5
         uu, vv = np.meshgrid(us, vs)
-        pix = np.stack([uu.ravel(), vv.ravel()], axis=-1)
-        ideal = undistort_pixels(intr, pix)
+        shape = uu.shape
+        if _check_model_is_none(intr):
+            iu, iv = uu.ravel(), vv.ravel()
+        else:
+            ideal = undistort_pixels(intr, np.stack([uu.ravel(), vv.ravel()], axis=-1))
+            iu, iv = ideal[:, 0], ideal[:, 1]
         Hm = self._K @ np.column_stack([T_cam_board[:3, 0], T_cam_board[:3, 1],
                                         T_cam_board[:3, 3]])
-        Hinv = np.linalg.inv(Hm)
+        Hi = np.linalg.inv(Hm)
 
-        def to_board(q: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-            h = np.column_stack([q, np.ones(len(q))]) @ Hinv.T
-            return h[:, 0] / h[:, 2], h[:, 1] / h[:, 2], h[:, 2]
+        def to_board(u: np.ndarray, v: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+            w = Hi[2, 0] * u + Hi[2, 1] * v + Hi[2, 2]
+            return ((Hi[0, 0] * u + Hi[0, 1] * v + Hi[0, 2]) / w,
+                    (Hi[1, 0] * u + Hi[1, 1] * v + Hi[1, 2]) / w, w)
 
-        X, Y, w = to_board(ideal)
+        X, Y, w = to_board(iu, iv)
         if np.any(offsets):
-            for _ in range(2):  # fixed point of  H(p) + d(p) = x
-                d = self._offset_at(offsets, X / L, Y / L)
-                X, Y, w = to_board(ideal - d)
+            # one fixed-point step of H(p) + d(p) = x (d is sub-pixel and smooth); the
+            # vertex offsets are interpolated bilinearly by remap on the vertex grid
+            gx = (X / L).astype(np.float32).reshape(shape)
+            gy = (Y / L).astype(np.float32).reshape(shape)
+            dx = cv2.remap(offsets[..., 0].astype(np.float32), gx, gy, cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE).ravel()
+            dy = cv2.remap(offsets[..., 1].astype(np.float32), gx, gy, cv2.INTER_LINEAR,
+                           borderMode=cv2.BORDER_REPLICATE).ravel()
+            X, Y, w = to_board(iu - dx, iv - dy)
         # points seen from behind the board plane or behind the camera have w <= 0
         tex, ppm, m = self._texture(s * intr.fx / max(T_cam_board[2, 3], 0.05))
         mapx = ((X + m) * ppm - 0.5).astype(np.float32)
@@ -174,29 +185,15 @@ class BoardRenderer:
         th, tw = tex.shape
         valid = (w > 0) & (mapx >= -0.5) & (mapy >= -0.5) & (mapx <= tw - 0.5) & (
             mapy <= th - 0.5)
-        shape = (vv.shape[0], vv.shape[1])
         vals = cv2.remap(tex, mapx.reshape(shape), mapy.reshape(shape), cv2.INTER_LINEAR,
                          borderMode=cv2.BORDER_REPLICATE)
         region = out[y0 * s:y1 * s, x0 * s:x1 * s]
         valid = valid.reshape(shape)
         region[valid] = vals[valid]
 
-    @staticmethod
-    def _offset_at(offsets: np.ndarray, gx: np.ndarray, gy: np.ndarray) -> np.ndarray:
-        """Bilinear interpolation of the vertex offsets at grid coordinates (clamped)."""
-        rows, cols = offsets.shape[:2]
-        gx = np.clip(gx, 0.0, cols - 1.0)
-        gy = np.clip(gy, 0.0, rows - 1.0)
-        c0 = np.minimum(np.floor(gx).astype(int), cols - 2)
-        r0 = np.minimum(np.floor(gy).astype(int), rows - 2)
-        fx = (gx - c0)[:, None]
-        fy = (gy - r0)[:, None]
-        o00 = offsets[r0, c0]
-        o01 = offsets[r0, c0 + 1]
-        o10 = offsets[r0 + 1, c0]
-        o11 = offsets[r0 + 1, c0 + 1]
-        return (o00 * (1 - fx) * (1 - fy) + o01 * fx * (1 - fy) + o10 * (1 - fx) * fy
-                + o11 * fx * fy)
+
+def _check_model_is_none(intr: CameraIntrinsics) -> bool:
+    return all(c == 0.0 for c in intr.coeffs)
 
 
 # --------------------------------------------------------------------------- scenes
