@@ -535,8 +535,14 @@ class URRobot(Robot):
 
     name = "ur_robot"
 
-    def __init__(self, config: URRobotConfig,
-                 on_event: Callable[[URRobotEvent], None] | None = None) -> None:
+    def __init__(self, config: URRobotConfig | str,
+                 on_event: Callable[[URRobotEvent], None] | None = None, **overrides) -> None:
+        """``config`` is a :class:`URRobotConfig` or just the controller's host (then
+        ``overrides`` are its other fields)."""
+        if isinstance(config, str):
+            config = URRobotConfig(host=config, **overrides)
+        elif overrides:
+            config = dataclasses.replace(config, **overrides)
         self.cfg = config
         self.host = config.host
         self.kin = URKinematics(config.model, config.tcp_offset)

@@ -14,3 +14,8 @@ Modules: ``protocol`` (framing and types), ``controller`` (the controller model,
 ``server`` (sockets and the real-time loop), ``process`` (launch and control-channel client),
 ``cli`` (the command).
 """
+
+from sim_backends.ur_emulator.human import EmulatedHuman
+from sim_backends.ur_emulator.process import EmulatorControl, EmulatorError, EmulatorProcess
+
+__all__ = ["EmulatedHuman", "EmulatorControl", "EmulatorError", "EmulatorProcess"]
