@@ -98,20 +98,19 @@ def matrix_to_rotvec(rot: np.ndarray) -> np.ndarray:
     r = np.asarray(rot, dtype=float)
     cos_t = (r[0, 0] + r[1, 1] + r[2, 2] - 1.0) / 2.0
     cos_t = min(1.0, max(-1.0, cos_t))
-    theta = math.acos(cos_t)
+    w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+    theta = math.atan2(0.5 * float(np.linalg.norm(w)), cos_t)  # better than acos near 0, pi
     if theta < 1e-9:
-        return np.zeros(3)
-    if math.pi - theta < 1e-5:
-        # near pi the antisymmetric part vanishes: take the axis from the symmetric part
-        b = (r + np.eye(3)) / 2.0
+        return w / 2.0  # first order: R ~ I + [rotvec]x
+    if math.pi - theta < 1e-4:
+        # near pi the antisymmetric part vanishes: k k^T = (sym(R) - cos(t) I) / (1 - cos(t))
+        b = ((r + r.T) / 2.0 - cos_t * np.eye(3)) / (1.0 - cos_t)
         i = int(np.argmax(np.diag(b)))
         axis = b[:, i] / math.sqrt(max(b[i, i], 1e-300))
-        # refine the sign with what is left of the antisymmetric part
-        w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
+        # the sign: what is left of the antisymmetric part (none at exactly pi)
         if float(np.dot(axis, w)) < 0.0:
             axis = -axis
         return axis / np.linalg.norm(axis) * theta
-    w = np.array([r[2, 1] - r[1, 2], r[0, 2] - r[2, 0], r[1, 0] - r[0, 1]])
     return w / (2.0 * math.sin(theta)) * theta
 
 

@@ -1,0 +1,140 @@
+"""Fixtures for the UR driver and emulator tests.
+
+``emulator_factory(*args)`` starts a UR controller emulator process on its own loopback address
+(127.<pid-derived>.x.y, so test sessions and tests can run side by side; port 30004 is fixed
+in ur_rtde) and always stops it after the test, even when the test fails or times out (the
+emulator also exits when this process dies). ``robot_factory(emu, **cfg)`` connects a
+``URRobot`` to it with test-friendly timings and always disconnects it.
+"""
+
+from __future__ import annotations
+
+import itertools
+import os
+import socket
+import time
+from collections.abc import Callable
+
+import pytest
+
+from drivers.ur import URRobot, URRobotConfig
+from sim_backends.ur_emulator.process import EmulatorProcess
+
+_counter = itertools.count()
+_SECOND_OCTET = 100 + os.getpid() % 120
+
+
+def _free(host: str) -> bool:
+    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+    try:
+        s.bind((host, 30004))
+        return True
+    except OSError:
+        return False
+    finally:
+        s.close()
+
+
+def next_address() -> str:
+    """A loopback address nobody listens on (port 30004)."""
+    for _ in range(500):
+        n = next(_counter)
+        host = f"127.{_SECOND_OCTET}.{n // 250}.{2 + n % 250}"
+        if _free(host):
+            return host
+    raise RuntimeError("no free loopback address for an emulator")
+
+
+@pytest.fixture
+def emulator_factory():
+    started: list[EmulatorProcess] = []
+
+    def start(*args: str, controller_version: str = "5.15.0.0") -> EmulatorProcess:
+        emu = EmulatorProcess(next_address(), controller_version=controller_version,
+                              extra_args=list(args))
+        started.append(emu)
+        return emu.start()
+
+    yield start
+    for emu in started:
+        emu.stop()
+
+
+@pytest.fixture
+def emulator(emulator_factory) -> EmulatorProcess:
+    """An e-Series (5.15, 500 Hz) emulator, quick to unlock protective stops."""
+    return emulator_factory("--pstop-unlock-delay-s", "0.3")
+
+
+FAST = dict(reconnect_interval_s=0.2, probe_timeout_s=0.5, reconnect_timeout_s=3.0,
+            connect_timeout_s=3.0)
+
+
+@pytest.fixture
+def robot_factory():
+    robots: list[URRobot] = []
+
+    def make(emu: EmulatorProcess, connect: bool = True, **fields) -> URRobot:
+        cfg = URRobotConfig(host=emu.host, **{**FAST, **fields})
+        robot = URRobot(cfg)
+        robots.append(robot)
+        if connect:
+            robot.connect()
+        return robot
+
+    yield make
+    for r in robots:
+        r.disconnect()
+
+
+@pytest.fixture
+def robot(emulator, robot_factory) -> URRobot:
+    return robot_factory(emulator)
+
+
+def _wait_until(pred: Callable[[], object], timeout_s: float = 5.0, what: str = "condition",
+                poll_s: float = 0.005):
+    deadline = time.monotonic() + timeout_s
+    while True:
+        v = pred()
+        if v:
+            return v
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what}: not true within {timeout_s} s")
+        time.sleep(poll_s)
+
+
+@pytest.fixture
+def wait_until():
+    """``wait_until(pred, timeout_s, what)``: poll until ``pred()`` is truthy (bounded)."""
+    return _wait_until
+
+
+@pytest.fixture
+def wait_motion(wait_until):
+    """Wait until the robot's motion is no longer MOVING; returns the final status."""
+    from drivers.base import MotionState
+
+    def wait(robot: URRobot, timeout_s: float = 10.0):
+        st = wait_until(lambda: (s := robot.motion_status()).state is not MotionState.MOVING
+                        and s, timeout_s, "motion to end")
+        return st
+
+    return wait
+
+
+@pytest.fixture
+def events_until(wait_until):
+    """Collect a robot's events until one of ``kind`` arrives; returns all collected."""
+
+    def collect(robot: URRobot, kind: str, timeout_s: float = 10.0, seen: list | None = None):
+        seen = [] if seen is None else seen
+
+        def got():
+            seen.extend(robot.poll_events())
+            return any(e.kind == kind for e in seen)
+
+        wait_until(got, timeout_s, f"event {kind!r} (got {[e.kind for e in seen]})")
+        return seen
+
+    return collect
