@@ -645,7 +645,7 @@ class CellController:
             cleared = sorted(self.pause_reasons & ACK_REASONS)
             self.pause_reasons -= ACK_REASONS
             self._acked = False
-            self._clear_cause = f"operator {name}"
+            self._clear_cause = f"operator {name}: acknowledged {','.join(cleared)}"
             self._event("acknowledged", reasons=cleared)
 
     def _not_ready_reason(self) -> str:

@@ -1,0 +1,76 @@
+"""Shared set-up of the controller tests: a session on the simulated cell (virtual time), and
+a helper that ticks it until something happens."""
+
+from __future__ import annotations
+
+from dataclasses import replace
+
+import pytest
+
+from runtime.config import load_scenario
+from runtime.controller.session import open_session
+from runtime.controller.settings import ControllerSettings, StationConfig
+
+
+@pytest.fixture
+def cfg():
+    return load_scenario("paper-real")
+
+
+def station(**controller) -> StationConfig:
+    return replace(StationConfig(), controller=replace(ControllerSettings(), **controller))
+
+
+@pytest.fixture
+def make_session(tmp_path, cfg):
+    """``make_session(**kw)``: a recorded sim session (closed at teardown)."""
+    made = []
+
+    def make(*configs, **kw):
+        """Positional arguments: a CellConfig and/or a StationConfig, in any order."""
+        cfg_ = next((c for c in configs if not isinstance(c, StationConfig)), cfg)
+        st = next((c for c in configs if isinstance(c, StationConfig)), station())
+        kw.setdefault("web", False)
+        kw.setdefault("keyboard", False)
+        kw.setdefault("out", tmp_path / f"data{len(made)}")
+        s = open_session(cfg_, st, **kw)
+        made.append(s)
+        return s
+
+    yield make
+    for s in made:
+        s.close()
+
+
+def step(ctl, n: int = 1) -> None:
+    """Advance the simulated world by ``n`` ticks and tick the controller after each."""
+    for _ in range(n):
+        ctl.clock.sleep_until(ctl.now_s + ctl.tick_s)
+        ctl.tick()
+
+
+def run_until(ctl, pred, max_s: float = 600.0, what: str = "condition") -> None:
+    """Tick until ``pred()``; fails (naming ``what``) after ``max_s`` of virtual time."""
+    t_end = ctl.now_s + max_s
+    while not pred():
+        if ctl.now_s > t_end:
+            raise AssertionError(f"{what} not reached within {max_s} s of cell time; state "
+                                 f"{ctl.state}, reasons {sorted(ctl.pause_reasons)}, "
+                                 f"fault {ctl.fault_reason}")
+        step(ctl)
+
+
+def events(ctl, kind: str | None = None) -> list[dict]:
+    from runtime.dataset import read_events
+
+    ctl.recorder._ev.flush()
+    ev = read_events(ctl.recorder.dir)
+    return ev if kind is None else [e for e in ev if e["kind"] == kind]
+
+
+@pytest.fixture
+def h():
+    """The helpers above, for the test modules (importlib mode cannot import conftest)."""
+    import types
+
+    return types.SimpleNamespace(step=step, run_until=run_until, events=events, station=station)
