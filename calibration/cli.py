@@ -206,10 +206,8 @@ class _Rig:
 
 def _make_ur_robot(host: str):
     """The UR5e (or the emulator) through the UR driver."""
-    try:
-        from drivers.ur.robot import URRobot
-    except ImportError as e:
-        raise RuntimeError(f"the UR driver is not available ({e})") from None
+    from drivers.ur import URRobot
+
     return URRobot(host)
 
 

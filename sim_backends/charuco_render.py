@@ -74,6 +74,9 @@ class BoardRenderer:
         per square so the drawn corners sit exactly on the board geometry."""
         L = self.board.square_length_m
         level = max(4, int(math.ceil(math.log2(max(px_per_m * L, 1.0) * 2.0))))
+        # OpenCV's remap takes images below 32767 pixels a side
+        level = min(level, int(math.log2(30000 / (max(self.board.squares_x,
+                                                       self.board.squares_y) + 2))))
         if level not in self._textures:
             n = 2 ** level  # texels per square
             ppm = n / L
