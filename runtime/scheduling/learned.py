@@ -69,16 +69,24 @@ class MonteCarloPolicy:
     over depth, the usual return, and say so). x_r' is where the robot starts each place action:
     the pick point in this cell, since every place ends back above it.
 
-    All rollouts of all actions at one depth go through the network in ONE batched numpy call,
-    in chunks, until the time budget is spent (anytime); the best mean wins.
+    Speed: the reward of a rollout step depends only on (x_h, g_h = mu_j, g_r) because every
+    place action starts at the pick point, so each decision first draws a pool of ``pool``
+    human states per goal, x_h ~ N(mu_j, sigma_j), and evaluates the network ONCE on the whole
+    pool x every box (one batched numpy call). A rollout step then draws (j, pool index, random
+    available box) and looks its reward up: rollouts cost integer indexing, not network calls,
+    and run in vectorized chunks until the time budget is spent (anytime); the best mean wins.
+    Rollout r uses the same random numbers under every first action (common random numbers),
+    so a short budget already separates actions whose values differ little.
     """
 
     name = "monte-carlo"
     decide_at = "start_of_pick"
 
     def __init__(self, model, budget_s: float = 4.0, discount: float = 0.9, max_depth: int = 4,
-                 chunk: int = 512, seed: int = 0, max_rollouts: int | None = None) -> None:
+                 chunk: int = 2048, seed: int = 0, max_rollouts: int | None = None,
+                 pool: int = 512) -> None:
         self.model = model
+        self.pool = pool
         self.budget_s = budget_s
         self.discount = discount
         self.max_depth = max_depth
@@ -103,13 +111,12 @@ class MonteCarloPolicy:
             s = np.full(len(goals), np.nan)
             s[avail] = root
             return Decision(avail[0], s, {"rollouts": 0})
-        x_start = np.asarray(ctx.pick_m, dtype=np.float32)
-        x_start = x_start + np.array([0, 0, 0], dtype=np.float32)
+        deadline = time.perf_counter() + self.budget_s
+        table = self._reward_table(np.asarray(ctx.pick_m, dtype=np.float32), goals)
         sums = np.zeros(A)
         count = 0
-        deadline = time.perf_counter() + self.budget_s
         while True:
-            sums += self._rollouts(avail, ctx, x_start, goals)
+            sums += self._rollouts(avail, ctx, table)
             count += self.chunk
             if time.perf_counter() >= deadline:
                 break
@@ -124,13 +131,28 @@ class MonteCarloPolicy:
             d.info["fallback"] = fallback
         return d
 
-    def _rollouts(self, avail: list[int], ctx: DecisionContext, x_start: np.ndarray,
-                  goals: np.ndarray) -> np.ndarray:
+    def _reward_table(self, x_start: np.ndarray, goals: np.ndarray) -> np.ndarray:
+        """(J, pool, n_boxes) predicted reward of placing into each box with the human at each
+        pooled state x_h ~ N(mu_j, sigma_j) (horizontal plane) working on goal j."""
+        gt = self.model.goal_table
+        mu = gt.mu.astype(np.float32)
+        J, P, n = len(mu), self.pool, len(goals)
+        xh = np.repeat(mu[:, None, :], P, axis=1)
+        xh[..., :2] += (self.rng.normal(0.0, 1.0, (J, P, 2))
+                        * gt.sigma[:, None, None]).astype(np.float32)
+        X = np.empty((J, P, n, 12), dtype=np.float32)
+        X[..., 0:3] = x_start
+        X[..., 3:6] = xh[:, :, None, :]
+        X[..., 6:9] = goals[None, None, :, :]
+        X[..., 9:12] = mu[:, None, None, :]
+        return self.model.predict(X.reshape(-1, 12)).reshape(J, P, n)
+
+    def _rollouts(self, avail: list[int], ctx: DecisionContext,
+                  table: np.ndarray) -> np.ndarray:
         """Sum over ``chunk`` rollouts of the discounted future reward, per first action."""
         rng = self.rng
-        gt = self.model.goal_table
         A, R = len(avail), self.chunk
-        n_act = len(goals)
+        J, P, n_act = table.shape
         boxes = ctx.boxes
         cap = boxes.capacity
         # fill state after the first action, per (first action, rollout)
@@ -140,28 +162,22 @@ class MonteCarloPolicy:
             fill[fill >= cap] = 0
         alive = np.ones((A, R), dtype=bool)
         total = np.zeros((A, R))
-        mu = gt.mu.astype(np.float32)
-        sig = gt.sigma.astype(np.float32)
         gamma = 1.0
+        ia = np.arange(A)[:, None]
+        ir = np.arange(R)[None, :]
         for _depth in range(self.max_depth):
             gamma *= self.discount
             open_ = fill < cap  # (A, R, n)
             alive &= open_.any(axis=2)
             if not alive.any():
                 break
-            keys = rng.random((A, R, n_act)) * open_ - (~open_)
-            act = keys.argmax(axis=2)  # random available action per rollout
-            j = rng.integers(0, len(mu), (A, R))
-            xh = mu[j].copy()
-            xh[..., :2] += rng.normal(0.0, 1.0, (A, R, 2)).astype(np.float32) * sig[j][..., None]
-            X = np.empty((A * R, 12), dtype=np.float32)
-            X[:, 0:3] = x_start
-            X[:, 3:6] = xh.reshape(-1, 3)
-            X[:, 6:9] = goals[act.reshape(-1)]
-            X[:, 9:12] = mu[j.reshape(-1)]
-            r = self.model.predict(X).reshape(A, R)
-            total += gamma * r * alive
-            np.add.at(fill, (np.arange(A)[:, None], np.arange(R)[None, :], act), alive)
+            # common random numbers: rollout r draws the same numbers under every first action
+            keys = rng.random((1, R, n_act)) * open_ - (~open_)
+            act = keys.argmax(axis=2)  # a random available box per rollout
+            j = rng.integers(0, J, (1, R))
+            p = rng.integers(0, P, (1, R))
+            total += gamma * table[j, p, act] * alive
+            fill[ia, ir, act] += alive
             if boxes.variant == 1:
                 fill[fill >= cap] = 0
         return total.sum(axis=1)

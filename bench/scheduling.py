@@ -1,0 +1,118 @@
+"""Scheduler speed and Monte Carlo convergence.
+
+    .venv/bin/python bench/scheduling.py [--model MODEL_DIR] [--decisions N]
+Without --model it collects 30 min of paper-real data and trains a model first.
+Last line of stdout: {"greedy_decision_ms": ..., "mc_rollouts_per_s": ...,
+"mc_reference_rollouts_per_s": ..., "mc_speedup": ..., "mc_decision_agreement": ...}
+- greedy_decision_ms: median time of one greedy decision over 4 boxes (one batched forward).
+- mc_rollouts_per_s: rollouts (each to terminal or max depth) per second, batched Monte Carlo.
+- mc_reference_rollouts_per_s: the same for a straightforward Alg. 2-4 (one thread per action,
+  one torch predict call per rollout step), same model and budget, same run.
+- mc_decision_agreement: fraction of decisions (variant 2, states from simulated runs) where a
+  0.1 s budget picks the same box as a 4 s budget.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from runtime.commands import collect  # noqa: E402
+from runtime.config import load_scenario  # noqa: E402
+from runtime.episode import EpisodeRunner  # noqa: E402
+from runtime.learning.model import SlowdownModel  # noqa: E402
+from runtime.learning.train import train_from_dataset  # noqa: E402
+from runtime.scheduling import make_policy  # noqa: E402
+from runtime.scheduling.learned import (  # noqa: E402
+    GreedyPolicy,
+    MonteCarloPolicy,
+    ReferenceMonteCarlo,
+)
+
+
+def decision_states(cfg, n: int, seed: int = 0) -> list:
+    """Decision contexts met in simulated variant-2 runs (random policy), copied."""
+    out = []
+
+    class Grab:
+        decide_at = "start_of_pick"
+
+        def __init__(self, er):
+            self.er = er
+            self.rand = make_policy("random", cfg, seed=seed)
+
+        def select(self, ctx):
+            ctx.boxes = ctx.boxes.copy()
+            out.append(ctx)
+            return self.rand.select(ctx)
+
+    r = 0
+    while len(out) < n:
+        EpisodeRunner(cfg, seed=seed + r, policy_factory=Grab).run(12)
+        r += 1
+    return out[:n]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model")
+    ap.add_argument("--decisions", type=int, default=30)
+    args = ap.parse_args()
+    cfg = load_scenario("paper-real").with_variant(2)
+    tmp = None
+    if args.model:
+        model = SlowdownModel.load(args.model, cfg)
+    else:
+        tmp = tempfile.TemporaryDirectory()
+        collect(cfg, 30.0, Path(tmp.name) / "data", seed=5, progress=False)
+        train_from_dataset(Path(tmp.name) / "data", cfg, Path(tmp.name) / "model",
+                           horizon_s=cfg.learning.mc_horizon_s)
+        model = SlowdownModel.load(Path(tmp.name) / "model", cfg)
+    states = decision_states(cfg, args.decisions)
+
+    greedy = GreedyPolicy(model)
+    full = [c for c in states if len(c.available) == 4] or states
+    times = []
+    for _ in range(20):
+        for c in full:
+            t0 = time.perf_counter()
+            greedy.select(c)
+            times.append(time.perf_counter() - t0)
+    greedy_ms = float(np.median(times) * 1e3)
+
+    budget = 1.0
+    fast = MonteCarloPolicy(model, budget_s=budget, seed=1)
+    ref = ReferenceMonteCarlo(model, budget_s=budget, seed=1)
+    fast.select(states[0])
+    fast_rate = fast.last_rollouts / budget
+    ref.select(states[0])
+    ref_rate = ref.last_rollouts / budget
+
+    agree = 0
+    for i, c in enumerate(states):
+        a = MonteCarloPolicy(model, budget_s=0.1, seed=100 + i).select(c).action
+        b = MonteCarloPolicy(model, budget_s=4.0, seed=200 + i).select(c).action
+        agree += a == b
+    if tmp is not None:
+        tmp.cleanup()
+    print(json.dumps({
+        "greedy_decision_ms": round(greedy_ms, 4),
+        "mc_rollouts_per_s": round(fast_rate),
+        "mc_reference_rollouts_per_s": round(ref_rate),
+        "mc_speedup": round(fast_rate / max(ref_rate, 1e-9), 1),
+        "mc_decision_agreement": round(agree / len(states), 3),
+        "decisions": len(states),
+        "mc_budget_s": budget,
+    }))
+
+
+if __name__ == "__main__":
+    main()
