@@ -126,29 +126,33 @@ def make_backend(name: str, cfg: CellConfig, station: StationConfig | None = Non
     raise BackendError(f"unknown backend {name!r}; choose from {', '.join(BACKENDS)}")
 
 
-def _import_ur_robot():
-    try:
-        from drivers.ur import URRobot  # type: ignore[attr-defined]
-    except ImportError as e:
-        raise BackendError("the UR driver (drivers.ur.URRobot) is not available in this "
-                           f"installation: {e}") from None
-    return URRobot
+def _ur_robot(cfg: CellConfig, station: StationConfig, default_host: str | None):
+    from drivers.ur import URRobotConfig, named_poses_from_robot_config
+    from drivers.ur.driver import URRobot
+
+    host = station.robot.host or default_host
+    if host is None:
+        raise ConfigError(station.source, "robot.host",
+                          "the real backend needs the UR controller's address")
+    fields = dict(station.robot.fields)
+    fields.setdefault("model", cfg.robot.model)
+    poses = named_poses_from_robot_config(cfg.robot)
+    poses.update(fields.pop("named_poses", {}) or {})
+    table = {"host": host, **fields, "named_poses": poses}
+    return URRobot(URRobotConfig.from_mapping(table, station.source, prefix="robot."))
 
 
 def _make_emulator(cfg, station, seed, use_web, keyboard, keyboard_stream, debounce) -> Backend:
-    URRobot = _import_ur_robot()
-    clock = WallClock()
-    robot = URRobot(station.robot.host)
-    try:
-        from sim_backends.ur_emulator import EmulatedHuman  # type: ignore[attr-defined]
-    except ImportError as e:
-        raise BackendError(f"the UR emulator's simulated human is not available: {e}") from None
-    human = EmulatedHuman(cfg, station.robot.host, seed=seed)
+    from sim_backends.ur_emulator.human import EmulatedHuman
+
+    clock = WallClock()  # URRobot and EmulatedHuman stamp readings with time.monotonic()
+    robot = _ur_robot(cfg, station, "127.0.0.2")
+    human = EmulatedHuman(cfg, robot.host, seed=seed, control_port=station.emulator_control_port)
     extra, web_src, kb = _extra_sources(cfg, station, clock, robot, use_web, keyboard,
-                                        keyboard_stream, ur_di=station.buttons.ur_di)
+                                        keyboard_stream, ur_di=bool(station.buttons.ur_di))
     buttons = CombinedButtons([human.buttons, *extra], debounce)
     return Backend("emulator", robot, human.tracker, buttons, clock, realtime=True,
-                   box_replacement="timer", initial_op=cfg.human.start_area,
+                   box_replacement="timer", initial_op=cfg.human.start_area, sim=human,
                    web_buttons=web_src, keyboard=kb)
 
 
@@ -156,17 +160,16 @@ def _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce) -> Ba
     if not station.perception.calibration:
         raise ConfigError(station.source, "perception.calibration",
                           "the real backend needs the camera-to-robot calibration file")
-    URRobot = _import_ur_robot()
-    try:
-        from drivers.perception import make_tracker  # type: ignore[attr-defined]
-    except ImportError as e:
-        raise BackendError(f"the RealSense human tracker is not available: {e}") from None
+    from drivers.perception.tracker import TrackerConfig, make_tracker_from_config
+    from drivers.realsense.camera import RealSenseCameraConfig
+
     clock = WallClock()
-    robot = URRobot(station.robot.host)
-    tracker = make_tracker(calibration=station.perception.calibration,
-                           serial=station.perception.serial or None)
+    robot = _ur_robot(cfg, station, None)
+    tracker = make_tracker_from_config(TrackerConfig(
+        camera=RealSenseCameraConfig(serial=station.perception.serial),
+        extrinsics_path=station.perception.calibration, time_base="host"))
     extra, web_src, kb = _extra_sources(cfg, station, clock, robot, use_web, keyboard,
-                                        keyboard_stream, ur_di=station.buttons.ur_di)
+                                        keyboard_stream, ur_di=station.buttons.ur_di is not False)
     buttons = CombinedButtons(extra, debounce)
     return Backend("real", robot, tracker, buttons, clock, realtime=True,
                    box_replacement="button", web_buttons=web_src, keyboard=kb)

@@ -211,6 +211,8 @@ class CellController:
         self._reconnect_thread: threading.Thread | None = None
         self._reconnect_result: str | None = None
         self._acked = False
+        self._recovery_thread: threading.Thread | None = None
+        self._recovery_result: str | None = None
         self._clear_cause = ""
         self.resume_to: str | None = None
         self.fault_reason: str | None = None
@@ -230,6 +232,8 @@ class CellController:
         self._seq_gen = 0
         self._watch: _Watch | None = None
         self._autostart = st.autostart
+        self._poll_robot_events = getattr(self.robot, "poll_events", None)
+        self._goal_src: tuple | None = None
         # recording
         self.samples = 0
         self._rec_tick = 0
@@ -364,6 +368,7 @@ class CellController:
 
     def begin_selection(self) -> None:
         self._pick_s = self.now_s - self._task_t0
+        self.g_r = self.geo.pick.copy()  # the robot waits above the pick point
         if self.decision is None and not self.planner.pending:
             self._start_decision()
 
@@ -374,6 +379,7 @@ class CellController:
         self._start_steps(self.geo.place_steps(d.action))
 
     def begin_box_wait(self) -> None:
+        self.g_r = self.geo.pick.copy()
         self._boxes_replaced_pressed = False
         self._box_wait_until = (self.now_s + self.cfg.box_replace_s
                                 if self.box_replacement == "timer" else math.inf)
@@ -466,6 +472,9 @@ class CellController:
             self._warn("robot_read", f"robot reading failed: {e}")
             return None
         self.rs = rs
+        if self._poll_robot_events is not None:
+            for ev in self._poll_robot_events():
+                self._event("robot_event", event=ev.kind, message=ev.message)
         return rs
 
     def _watch_link(self, rs: RobotState | None, now: float) -> None:
@@ -532,18 +541,18 @@ class CellController:
         running = rs.program_running and rs.robot_mode == UR_ROBOT_MODE_RUNNING
         stopped = rs.emergency_stop or rs.protective_stop
         if not running and not stopped and "robot_not_running" not in self.pause_reasons:
-            self.pause_reasons.add("robot_not_running")
-            self._acked = False
+            self.pause_reasons.add("robot_not_running")  # (an ack given stays valid)
             self._event("robot_not_running", program_running=rs.program_running,
                         robot_mode=rs.robot_mode)
         self.robot_healthy = running and not stopped
-        if self._acked and self.robot_healthy:
-            cleared = sorted(self.pause_reasons & ACK_REASONS)
-            self.pause_reasons -= ACK_REASONS
-            self._acked = False
-            if cleared:
-                self._clear_cause = "operator acknowledged " + ",".join(cleared)
-                self._event("acknowledged", reasons=cleared)
+        if self._recovery_result is not None:
+            result, self._recovery_result = self._recovery_result, None
+            self._event("recovery", result=result)
+            if result != "ok":
+                self._acked = False
+                self._event("command_refused", command="ack", reason=f"recovery {result}")
+        if self._acked and self.robot_healthy and self.pause_reasons & ACK_REASONS:
+            self._clear_acked("operator (after recovery)")
 
     def _watch_human(self, now: float) -> None:
         try:
@@ -618,35 +627,55 @@ class CellController:
                 self._boxes_replaced_pressed = True
 
     def _acknowledge(self, name: str) -> None:
-        """The operator acknowledges the pause: it clears once the robot is healthy."""
+        """The operator acknowledges the pause. With the robot healthy, the reasons that need an
+        acknowledgement clear at once. Otherwise a driver with ``recover()`` (the UR driver:
+        unlock the protective stop, restart the control script) is asked to recover, off the
+        tick in real time, and the reasons clear when the robot reports healthy. A robot without
+        it, or in an emergency stop, must be cleared at the robot first: the ack is refused."""
         rs = self.rs
-        if rs is not None and rs.protective_stop and not rs.emergency_stop:
-            unlock = getattr(self.robot, "unlock_protective_stop", None)
-            if unlock is not None:
-                try:
-                    unlock()
-                    self._event("protective_stop_unlock_requested")
-                except Exception as e:
-                    self._event("command_refused", command=name,
-                                reason=f"unlocking the protective stop failed: {e}")
-                    return
-            else:
-                self._event("command_refused", command=name,
-                            reason="the protective stop is still active: clear it on the "
-                            "teach pendant, then acknowledge again")
-                return
-        elif rs is not None and rs.emergency_stop:
+        if self.link_ok and self.robot_healthy:
+            self._clear_acked(f"operator {name}")
+            return
+        if rs is not None and rs.emergency_stop:
             self._event("command_refused", command=name,
-                        reason="the emergency stop is still active: release it and restart the "
-                        "robot, then acknowledge again")
+                        reason="the emergency stop is still active: release it and power the "
+                        "robot on, then acknowledge again")
+            return
+        recover = getattr(self.robot, "recover", None)
+        if recover is None:
+            what = ("the protective stop is still active: clear it on the teach pendant"
+                    if rs is not None and rs.protective_stop
+                    else "the robot program is not running: start it on the teach pendant")
+            self._event("command_refused", command=name,
+                        reason=f"{what}, then acknowledge again")
             return
         self._acked = True
-        if self.link_ok and self.robot_healthy:
-            cleared = sorted(self.pause_reasons & ACK_REASONS)
-            self.pause_reasons -= ACK_REASONS
-            self._acked = False
-            self._clear_cause = f"operator {name}: acknowledged {','.join(cleared)}"
-            self._event("acknowledged", reasons=cleared)
+        t = self._recovery_thread
+        if t is not None and t.is_alive():
+            self._event("command_refused", command=name, reason="a recovery is under way")
+            return
+        self._event("recovery_requested", command=name)
+        if self.backend.realtime:
+            t = threading.Thread(target=self._do_recover, args=(recover,), daemon=True,
+                                 name="robot-recover")
+            self._recovery_thread = t
+            t.start()
+        else:
+            self._do_recover(recover)
+
+    def _do_recover(self, recover) -> None:
+        try:
+            recover(unlock_protective_stop=True)
+            self._recovery_result = "ok"
+        except Exception as e:
+            self._recovery_result = f"failed: {type(e).__name__}: {e}"
+
+    def _clear_acked(self, by: str) -> None:
+        cleared = sorted(self.pause_reasons & ACK_REASONS)
+        self.pause_reasons -= ACK_REASONS
+        self._acked = False
+        self._clear_cause = f"{by}: acknowledged {','.join(cleared)}"
+        self._event("acknowledged", reasons=cleared, by=by)
 
     def _not_ready_reason(self) -> str:
         if not self.link_ok:
@@ -718,6 +747,10 @@ class CellController:
                 self._fault(f"motion failed: {e}")
             return False
         if not done:
+            goal = self.seq.goal_m
+            if goal and goal is not self._goal_src:
+                self._goal_src = goal
+                self.g_r = np.array(goal, dtype=float)
             return False
         if st == "homing":
             return self._send("homed", "home reached")

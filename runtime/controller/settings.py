@@ -28,7 +28,7 @@ default, so a station file lists only what differs::
 
     [buttons]
     keyboard = true              # keys on the terminal that runs `hrc-cell run`
-    ur_di = false                # UR digital inputs (emulator and real backends)
+    ur_di = true                 # UR digital inputs (default: on for the real backend only)
     di_active_low = false
     [buttons.keys]               # default: "1".."9" for the operations in area order, and
     "1" = "op:packing"           #   s start, p pause, r resume, a ack, f finish, q stop,
@@ -36,8 +36,12 @@ default, so a station file lists only what differs::
     [buttons.di]                 # default: DI 0..J-1 for the operations in area order
     "0" = "op:packing"
 
-    [robot]                      # emulator and real backends
-    host = "127.0.0.1"
+    [robot]                      # emulator and real backends: drivers.ur.URRobotConfig fields
+    host = "192.168.1.10"        # default: 127.0.0.2 for the emulator; required for real
+    tcp_offset = [0, 0, 0.12, 0, 0, 0]
+
+    [emulator]
+    control_port = 30100         # the emulator's control channel (the simulated operator)
 
     [perception]                 # real backend
     calibration = "camera-to-robot.json"
@@ -86,7 +90,7 @@ class HmiSettings:
 @dataclass(frozen=True)
 class ButtonSettings:
     keyboard: bool = True
-    ur_di: bool = False
+    ur_di: bool | None = None  # None: on for the real backend, off for sim and emulator
     di_active_low: bool = False
     keys: dict[str, str] = field(default_factory=dict)  # empty = defaults for the cell
     di: dict[int, str] = field(default_factory=dict)
@@ -94,7 +98,10 @@ class ButtonSettings:
 
 @dataclass(frozen=True)
 class RobotLinkSettings:
-    host: str = "127.0.0.1"
+    """The UR driver's settings (``drivers.ur.URRobotConfig`` fields, validated at load)."""
+
+    host: str | None = None
+    fields: dict = field(default_factory=dict)  # everything but host
 
 
 @dataclass(frozen=True)
@@ -111,6 +118,7 @@ class StationConfig:
     buttons: ButtonSettings = field(default_factory=ButtonSettings)
     robot: RobotLinkSettings = field(default_factory=RobotLinkSettings)
     perception: PerceptionSettings = field(default_factory=PerceptionSettings)
+    emulator_control_port: int = 30100
 
 
 def is_loopback(host: str) -> bool:
@@ -149,7 +157,7 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
     """Validate a parsed station TOML document. With ``cfg``, button names are checked against
     the cell's operations and commands."""
     root = _Reader(source, data)
-    root.unknown_keys({"controller", "hmi", "buttons", "robot", "perception"})
+    root.unknown_keys({"controller", "hmi", "buttons", "robot", "perception", "emulator"})
     c = root.sub("controller", required=False)
     c.unknown_keys({"tick_s", "robot_stale_s", "fresh_s", "reconnect_interval_s",
                     "motion_timeout_factor", "motion_timeout_margin_s", "motion_timeout_max_s",
@@ -219,20 +227,29 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
     db = ButtonSettings()
     buttons = ButtonSettings(
         keyboard=b.bool("keyboard", default=db.keyboard),
-        ur_di=b.bool("ur_di", default=db.ur_di),
+        ur_di=b.bool("ur_di") if b.has("ur_di") else None,
         di_active_low=b.bool("di_active_low", default=db.di_active_low),
         keys=keys, di=di,
     )
     r = root.sub("robot", required=False)
-    r.unknown_keys({"host"})
-    robot = RobotLinkSettings(host=r.str("host", default=RobotLinkSettings.host))
+    host = r.str("host") if r.has("host") else None
+    fields_ = {k: v for k, v in r.table.items() if k != "host"}
+    if fields_:  # checked now (URConfigError names this file and robot.<field>)
+        from drivers.ur import URRobotConfig
+
+        URRobotConfig.from_mapping({"host": host or "127.0.0.2", **fields_}, source,
+                                   prefix="robot.")
+    robot = RobotLinkSettings(host=host, fields=fields_)
+    em = root.sub("emulator", required=False)
+    em.unknown_keys({"control_port"})
+    control_port = em.int("control_port", default=30100, min=1)
     p = root.sub("perception", required=False)
     p.unknown_keys({"calibration", "serial"})
     perception = PerceptionSettings(
         calibration=p.str("calibration", default=""),
         serial=p.str("serial", default=""),
     )
-    return StationConfig(source, controller, hmi, buttons, robot, perception)
+    return StationConfig(source, controller, hmi, buttons, robot, perception, control_port)
 
 
 def load_station(path: str | Path | None, cfg: CellConfig | None = None) -> StationConfig:
