@@ -489,6 +489,7 @@ class EmulatorServer:
         tick = self.ctl.tick_count
         value = self.ctl.value
         any_sent = False
+        t_send = time.monotonic()  # before the first byte goes out
         for c in list(self.conns.values()):
             if not isinstance(c, RTDESession) or not c.started:
                 continue
@@ -503,7 +504,7 @@ class EmulatorServer:
                     self.stats["packages_dropped"] += 1
         if any_sent:
             self.stats["sent_ticks"] += 1
-            return time.monotonic()
+            return t_send
         return None
 
     def _record(self, sent: float | None) -> None:

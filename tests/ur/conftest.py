@@ -46,6 +46,12 @@ def next_address() -> str:
 
 
 @pytest.fixture
+def free_host() -> str:
+    """A loopback address where nothing listens (a controller that is not there)."""
+    return next_address()
+
+
+@pytest.fixture
 def emulator_factory():
     started: list[EmulatorProcess] = []
 
