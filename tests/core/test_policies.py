@@ -1,0 +1,124 @@
+"""Each policy: choices within the available set, variant 2's shrinking set, the empty set,
+the learned policies' use of the model, and the fallbacks without a human estimate."""
+
+import numpy as np
+import pytest
+
+from runtime.config import load_scenario
+from runtime.scheduling import NoActionAvailable, make_policy
+from runtime.scheduling.base import BoxState, DecisionContext, GoalTable
+from runtime.scheduling.learned import GreedyPolicy, MonteCarloPolicy, ReferenceMonteCarlo
+
+GOALS = np.array([[0.25, 0.6, 0.05], [0.75, 0.69, 0.05], [0.75, -0.69, 0.05],
+                  [0.25, -0.6, 0.05]])
+PICK = np.array([0.6, 0.0, 0.05])
+
+
+def ctx(x_h=(0.2, 1.0, 0.25), h_op=0, fill=(0, 0, 0, 0), variant=2):
+    boxes = BoxState(np.array([3, 3, 3, 3]), variant, np.array(fill))
+    return DecisionContext(0.0, PICK + [0, 0, 0.15], None if x_h is None else np.array(x_h),
+                           h_op, boxes, GOALS, PICK)
+
+
+class DistanceModel:
+    """A stand-in predictor for unit tests of the policies: mean s grows with the distance
+    between the candidate box and the human (x_h), as a staircase would."""
+
+    def __init__(self):
+        mu = np.array([[0.2, 1.0, 0.25], [0.2, -1.0, 0.25], [-0.9, -0.9, 0.25]])
+        self.goal_table = GoalTable(("a", "b", "c"), mu, np.full(3, 0.1))
+        self.calls = 0
+
+    def predict(self, X):
+        self.calls += 1
+        return np.clip(np.linalg.norm(X[:, 6:9] - X[:, 3:6], axis=1) / 2.0, 0, 1)
+
+    predict_torch = predict
+
+
+def test_box_state_variants():
+    b = BoxState(np.array([1, 2]), 2)
+    b.place(0)
+    assert b.available() == [1]
+    b.place(1)
+    b.place(1)
+    assert b.available() == [] and b.all_full
+    with pytest.raises(ValueError):
+        b.place(0)
+    b.replace_all()
+    assert b.available() == [0, 1]
+    v1 = BoxState(np.array([1, 1]), 1)
+    v1.place(0)
+    assert v1.available() == [0, 1]  # replaced at once
+
+
+@pytest.mark.parametrize("name", ["random", "round-robin", "reactive", "greedy", "monte-carlo"])
+def test_choices_stay_in_the_shrinking_set(name):
+    cfg = load_scenario("paper-real")
+    p = make_policy(name, cfg, model=DistanceModel(), seed=0, mc_budget_s=0.01)
+    c = ctx(fill=(3, 0, 3, 0))
+    for _ in range(10):
+        assert p.select(c).action in (1, 3)
+    c = ctx(fill=(3, 3, 3, 0))
+    assert p.select(c).action == 3
+    with pytest.raises(NoActionAvailable):
+        p.select(ctx(fill=(3, 3, 3, 3)))
+
+
+def test_round_robin_order_skips_full_boxes():
+    p = make_policy("round-robin", load_scenario("paper-real"))
+    assert [p.select(ctx()).action for _ in range(5)] == [0, 1, 2, 3, 0]
+    assert p.select(ctx(fill=(0, 3, 3, 0))).action == 3
+
+
+def test_reactive_takes_the_box_furthest_from_the_human():
+    p = make_policy("reactive", load_scenario("paper-real"))
+    assert p.select(ctx(x_h=(0.2, 1.0, 0.25))).action in (2, 3)
+    assert p.select(ctx(x_h=(0.2, -1.0, 0.25))).action in (0, 1)
+
+
+def test_greedy_one_batched_call_and_argmax():
+    m = DistanceModel()
+    g = GreedyPolicy(m)
+    d = g.select(ctx(x_h=(0.2, 1.0, 0.25)))
+    assert m.calls == 1
+    assert d.action == int(np.nanargmax(d.scores)) and d.action in (2, 3)
+    assert np.isnan(g.select(ctx(fill=(3, 0, 0, 0))).scores[0])
+
+
+def test_greedy_without_human_estimate_uses_the_goal_then_round_robin():
+    g = GreedyPolicy(DistanceModel())
+    d = g.select(ctx(x_h=None, h_op=1))  # operation b: the human is on the right
+    assert d.action in (0, 1) and "goal" in d.info["fallback"]
+    d = g.select(ctx(x_h=None, h_op=None))
+    assert "round-robin" in d.info["fallback"]
+
+
+def test_monte_carlo_is_deterministic_for_a_seed():
+    """Human on the left: the right boxes are worth more; the estimate is reproducible."""
+    m = DistanceModel()
+    mc = MonteCarloPolicy(m, budget_s=10.0, max_rollouts=20000, seed=3)
+    d1 = mc.select(ctx(fill=(0, 0, 2, 0)))
+    d2 = MonteCarloPolicy(m, budget_s=10.0, max_rollouts=20000, seed=3).select(
+        ctx(fill=(0, 0, 2, 0)))
+    assert d1.action == d2.action and np.allclose(d1.scores, d2.scores)
+    assert d1.info["rollouts"] >= 20000
+    assert d1.action in (2, 3)
+
+
+def test_reference_and_fast_monte_carlo_agree_on_values():
+    m = DistanceModel()
+    c = ctx(fill=(1, 0, 2, 0))
+    fast = MonteCarloPolicy(m, budget_s=5.0, max_rollouts=40000, seed=1).select(c)
+    ref = ReferenceMonteCarlo(m, budget_s=0.5, seed=1).select(c)
+    ok = ~np.isnan(fast.scores)
+    np.testing.assert_allclose(fast.scores[ok], ref.scores[ok], atol=0.05)
+
+
+def test_learned_policies_need_a_model():
+    cfg = load_scenario("paper-real")
+    for name in ("greedy", "monte-carlo"):
+        with pytest.raises(ValueError, match="needs a trained model"):
+            make_policy(name, cfg)
+    with pytest.raises(ValueError, match="unknown policy"):
+        make_policy("psychic", cfg)
