@@ -704,6 +704,7 @@ class URRobot(Robot):
             self._teardown()
             raise
         self._state = ConnectionState.CONNECTED
+        self._reset_transitions()
         self._wd_stop.clear()
         self._watchdog = threading.Thread(target=self._watch_loop, name="ur-watchdog",
                                           daemon=True)
@@ -1076,13 +1077,19 @@ class URRobot(Robot):
         log.warning("UR %s: rtde_receive %s did not return within %g s; interface abandoned",
                     self.host, what, self.cfg.reconnect_timeout_s)
 
+    @staticmethod
+    def _observed(st: RobotState) -> dict:
+        return {"protective_stop": st.protective_stop, "emergency_stop": st.emergency_stop,
+                "program_running": st.program_running, "robot_mode": st.robot_mode}
+
     def _reset_transitions(self) -> None:
-        self._prev = {}
+        """Changes are reported relative to the newest reading from now on."""
+        st = self._latest
+        self._prev = self._observed(st) if st is not None else {}
 
     def _transitions(self, st: RobotState) -> None:
         prev = self._prev
-        cur = {"protective_stop": st.protective_stop, "emergency_stop": st.emergency_stop,
-               "program_running": st.program_running, "robot_mode": st.robot_mode}
+        cur = self._observed(st)
         if not prev:
             self._prev = cur
             return

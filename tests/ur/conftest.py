@@ -136,11 +136,14 @@ def events_until(wait_until):
     def collect(robot: URRobot, kind: str, timeout_s: float = 10.0, seen: list | None = None):
         seen = [] if seen is None else seen
 
-        def got():
+        deadline = time.monotonic() + timeout_s
+        while True:
             seen.extend(robot.poll_events())
-            return any(e.kind == kind for e in seen)
-
-        wait_until(got, timeout_s, f"event {kind!r} (got {[e.kind for e in seen]})")
-        return seen
+            if any(e.kind == kind for e in seen):
+                return seen
+            if time.monotonic() > deadline:
+                raise AssertionError(f"no {kind!r} event within {timeout_s} s; got "
+                                     f"{[(e.kind, e.message) for e in seen]}")
+            time.sleep(0.005)
 
     return collect

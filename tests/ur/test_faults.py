@@ -1,0 +1,198 @@
+"""Each injected fault ends in the documented driver state and events, without a hang (every
+test is time-bounded), and the driver works again once the fault is cleared.
+
+- protective stop: motion FAILED "protective stop"; events protective_stop, program_stopped;
+  recover() refuses until unlocked, then restarts the control script.
+- emergency stop: motion FAILED "emergency stop"; events emergency_stop, robot_mode POWER_OFF;
+  recover() refuses until released and powered on.
+- connection drop: LOST, motion FAILED "connection lost", reading connected=False; events
+  disconnected, reconnecting, (reconnect_failed,) reconnected; CONNECTED again by itself.
+- frozen stream: STALE (read_fresh raises, motions refused), then LOST; reconnect attempts
+  fail ("sent nothing") until it thaws, then reconnected.
+- program stopped: motion FAILED "program not running"; event program_stopped; recover().
+- rejected variable: reconnect attempts fail naming the variable until it is accepted.
+"""
+
+from __future__ import annotations
+
+import time
+
+import pytest
+
+from drivers.base import MotionState
+from drivers.ur import (
+    ConnectionState,
+    UREmergencyStopError,
+    URProtectiveStopError,
+    URRobotNotReadyError,
+    URStaleDataError,
+)
+
+pytestmark = pytest.mark.timeout(60)
+
+DOWN = [3.14159, 0.0, 0.0]
+A = [0.6, 0.15, 0.2] + DOWN
+B = [0.6, -0.15, 0.2] + DOWN
+
+
+def _kinds(events):
+    return [e.kind for e in events]
+
+
+def _moving(robot, wait_until, target=A, speed=0.05):
+    robot.move_l(target, speed, 1.2)
+    wait_until(lambda: robot.motion_status().progress > 0.05, 5, "motion under way")
+
+
+def _works(robot, wait_motion, target=B):
+    robot.move_l(target, 0.25, 1.2)
+    st = wait_motion(robot)
+    assert st.state is MotionState.DONE, st
+
+
+def _fails_with(robot, wait_until, text):
+    st = wait_until(lambda: (s := robot.motion_status()).state is not MotionState.MOVING and s,
+                    5, "motion to end")
+    assert st.state is MotionState.FAILED and text in st.message, st
+    return st
+
+
+def test_protective_stop(emulator, robot, wait_until, wait_motion, events_until):
+    ctl = emulator.control
+    robot.poll_events()
+    _moving(robot, wait_until)
+    ctl.protective_stop()
+    _fails_with(robot, wait_until, "protective stop")
+    seen = events_until(robot, "program_stopped")
+    assert "protective_stop" in _kinds(seen)
+    r = robot.read_latest()
+    assert r.protective_stop and r.speed_scaling == 0.0 and not r.program_running
+    robot.move_l(B, 0.25, 1.2)  # refused at once, not sent
+    assert robot.motion_status().state is MotionState.FAILED
+    with pytest.raises(URProtectiveStopError, match="protective stop"):
+        robot.recover()
+    # unlocking through the dashboard is refused for pstop_unlock_delay_s (0.3 s here, 5 s on
+    # an e-Series), then works; recover() then restarts the control script
+    with pytest.raises(URProtectiveStopError, match="Cannot unlock"):
+        robot.recover(unlock_protective_stop=True)
+    time.sleep(0.35)
+    robot.recover(unlock_protective_stop=True)
+    seen = events_until(robot, "program_running")
+    assert "protective_stop_cleared" in _kinds(seen)
+    _works(robot, wait_motion)
+
+
+def test_protective_stop_unlocked_on_the_pendant(emulator, robot, wait_until, wait_motion,
+                                                 events_until):
+    emulator.control.protective_stop()
+    events_until(robot, "protective_stop")
+    emulator.control.unlock_protective_stop()  # the operator, after checking the cell
+    events_until(robot, "protective_stop_cleared")
+    assert not robot.read_latest().program_running  # unlocking does not restart the program
+    robot.recover()
+    _works(robot, wait_motion)
+
+
+def test_emergency_stop(emulator, robot, wait_until, wait_motion, events_until):
+    ctl = emulator.control
+    robot.poll_events()
+    _moving(robot, wait_until)
+    ctl.emergency_stop()
+    _fails_with(robot, wait_until, "emergency stop")
+    seen = events_until(robot, "emergency_stop")
+    seen = events_until(robot, "robot_mode", seen=seen)
+    assert [e.message for e in seen if e.kind == "robot_mode"] == ["POWER_OFF"]
+    with pytest.raises(UREmergencyStopError):
+        robot.recover()
+    ctl.release_emergency_stop()
+    events_until(robot, "emergency_stop_cleared")
+    with pytest.raises(URRobotNotReadyError, match="POWER_OFF"):
+        robot.recover()
+    ctl.power_on()  # on the pendant: power on, release the brakes
+    wait_until(lambda: robot.read_latest().robot_mode == 7, 5, "robot running")
+    robot.recover()
+    _works(robot, wait_motion)
+
+
+def test_connection_drop_reconnects_by_itself(emulator, robot, wait_until, wait_motion,
+                                              events_until):
+    robot.poll_events()
+    _moving(robot, wait_until)
+    emulator.control.drop()
+    _fails_with(robot, wait_until, "connection lost")
+    seen = events_until(robot, "reconnected", timeout_s=15)
+    assert _kinds(seen)[:2] == ["disconnected", "reconnecting"]
+    assert robot.connection_state is ConnectionState.CONNECTED and robot.control_ready
+    assert robot.read_latest().connected
+    _works(robot, wait_motion)
+    scripts = emulator.control.status()["scripts_received"]
+    time.sleep(1.0)  # no leftover reconnect loop of the old interface restarts the program
+    assert emulator.control.status()["scripts_received"] == scripts
+
+
+def test_connection_down_for_a_while(emulator, robot, wait_until, wait_motion, events_until):
+    robot.poll_events()
+    emulator.control.drop(refuse_s=1.5)
+    seen = events_until(robot, "disconnected")
+    wait_until(lambda: not robot.read_latest().connected, 2, "reading marked disconnected")
+    with pytest.raises(URStaleDataError):
+        robot.read_fresh()
+    robot.move_l(B, 0.25, 1.2)
+    assert robot.motion_status().state is MotionState.FAILED
+    seen = events_until(robot, "reconnected", timeout_s=15, seen=seen)
+    assert "reconnect_failed" in _kinds(seen)
+    _works(robot, wait_motion)
+
+
+def test_frozen_stream(emulator, robot, wait_until, wait_motion, events_until):
+    ctl = emulator.control
+    robot.poll_events()
+    _moving(robot, wait_until)
+    ctl.freeze()  # sockets stay open, no data: ur_rtde's getters keep the last values
+    seen = events_until(robot, "stale", timeout_s=5)
+    assert robot.connection_state in (ConnectionState.STALE, ConnectionState.LOST)
+    with pytest.raises(URStaleDataError, match="ms old"):
+        robot.read_fresh()
+    seen = events_until(robot, "disconnected", timeout_s=5, seen=seen)
+    _fails_with(robot, wait_until, "connection lost")
+    seen = events_until(robot, "reconnect_failed", timeout_s=5, seen=seen)
+    assert any("sent nothing" in e.message for e in seen if e.kind == "reconnect_failed")
+    ctl.unfreeze()
+    events_until(robot, "reconnected", timeout_s=15, seen=seen)
+    _works(robot, wait_motion)
+    scripts = ctl.status()["scripts_received"]
+    time.sleep(1.0)
+    assert ctl.status()["scripts_received"] == scripts
+
+
+def test_program_stopped(emulator, robot, wait_until, wait_motion, events_until):
+    robot.poll_events()
+    _moving(robot, wait_until)
+    emulator.control.stop_program()  # someone pressed stop on the pendant
+    _fails_with(robot, wait_until, "program not running")
+    events_until(robot, "program_stopped")
+    assert robot.connection_state is ConnectionState.CONNECTED
+    robot.recover()
+    assert robot.read_latest().program_running
+    _works(robot, wait_motion)
+
+
+def test_variable_rejected_after_a_reconnect(emulator, robot, wait_motion, events_until):
+    emulator.control.reject_variable("actual_TCP_pose")
+    emulator.control.drop()
+    seen = events_until(robot, "reconnect_failed", timeout_s=10)
+    failed = [e.message for e in seen if e.kind == "reconnect_failed"]
+    assert any("actual_TCP_pose" in m for m in failed), failed
+    assert robot.connection_state is ConnectionState.LOST
+    emulator.control.accept_variable("actual_TCP_pose")
+    events_until(robot, "reconnected", timeout_s=10, seen=seen)
+    _works(robot, wait_motion)
+
+
+def test_disconnect_during_a_frozen_stream_does_not_hang(emulator, robot, events_until):
+    emulator.control.freeze()
+    events_until(robot, "disconnected", timeout_s=5)
+    t0 = time.monotonic()
+    robot.disconnect()
+    assert time.monotonic() - t0 < robot.cfg.reconnect_timeout_s + 3
+    assert robot.connection_state is ConnectionState.DISCONNECTED
