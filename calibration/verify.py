@@ -132,10 +132,30 @@ def verify_session(result: CameraExtrinsics, data: SessionData,
                         warnings)
 
 
+def _crop_to(img: np.ndarray, pts: list[np.ndarray], zoom: bool) -> np.ndarray:
+    """The region around the board (4:3, 40 % margin), or the whole image."""
+    h, w = img.shape[:2]
+    if not zoom or not pts:
+        return img
+    p = np.concatenate(pts)
+    p = p[np.all(np.isfinite(p), axis=1)]
+    if not len(p):
+        return img
+    c = (p.min(axis=0) + p.max(axis=0)) / 2
+    half_w = max((p[:, 0].max() - p[:, 0].min()) * 0.7, (p[:, 1].max() - p[:, 1].min())
+                 * 0.7 * 4 / 3, 60.0)
+    half_w = min(half_w, w / 2, h / 2 * 4 / 3)
+    half_h = half_w * 3 / 4
+    x0 = int(np.clip(c[0] - half_w, 0, w - 2 * half_w))
+    y0 = int(np.clip(c[1] - half_h, 0, h - 2 * half_h))
+    return img[y0:y0 + int(2 * half_h), x0:x0 + int(2 * half_w)]
+
+
 def overlay_png(path: str | os.PathLike[str], data: SessionData, report: VerifyReport,
-                max_images: int = 12, tile_width: int = 640) -> Path:
+                max_images: int = 12, tile_width: int = 480, zoom: bool = True,
+                zoom_factor: float = 3.0) -> Path:
     """Draw detected (green) and predicted (red) corners on the verification images and
-    write them as one tiled PNG."""
+    write them as one tiled PNG; ``zoom`` crops each image to the board."""
     by_id = {r.id: r for r in report.residuals}
     ids = [i for i in sorted(data.images) if i in by_id or i in report.excluded][:max_images]
     tiles = []
@@ -145,12 +165,15 @@ def overlay_png(path: str | os.PathLike[str], data: SessionData, report: VerifyR
     for sid in ids:
         img = read_image(data, data.images[sid])
         vis = cv2.cvtColor(img, cv2.COLOR_GRAY2BGR) if img.ndim == 2 else img.copy()
-        scale = tile_width / vis.shape[1]
+        pts: list[np.ndarray] = []
+        # the marks are drawn at the size they will have in the tile
+        scale = tile_width / vis.shape[1] * (zoom_factor if zoom else 1.0)
         pose = data.poses.get(sid)
         det = report.detections.get(sid)
         if det is not None and det.n_corners:
+            pts.append(det.corners_px)
             for p in det.corners_px:
-                cv2.circle(vis, (int(round(p[0])), int(round(p[1]))), max(2, int(3 / scale)),
+                cv2.circle(vis, (int(round(p[0])), int(round(p[1]))), max(2, int(5 / scale)),
                            (0, 200, 0), max(1, int(1.5 / scale)))
         text = f"#{sid}"
         if pose is not None:
@@ -160,9 +183,10 @@ def overlay_png(path: str | os.PathLike[str], data: SessionData, report: VerifyR
             pc = distort_pixels(data.intrinsics, project(data.intrinsics, T_pred, corners))
             po = distort_pixels(data.intrinsics, project(data.intrinsics, T_pred, outline))
             if np.all(np.isfinite(po)):
+                pts.append(po)
                 cv2.polylines(vis, [np.round(po).astype(np.int32)], True, (0, 0, 255),
                               max(1, int(1.5 / scale)))
-            d = max(3, int(4 / scale))
+            d = max(3, int(7 / scale))
             for p in pc:
                 if np.all(np.isfinite(p)):
                     x, y = int(round(p[0])), int(round(p[1]))
@@ -173,8 +197,10 @@ def overlay_png(path: str | os.PathLike[str], data: SessionData, report: VerifyR
             text += f"  {r.translation_mm:.1f} mm  {r.rotation_deg:.2f} deg  {r.reproj_px:.1f} px"
         else:
             text += "  " + report.excluded.get(sid, "")[:60]
+        vis = _crop_to(vis, pts, zoom)
+        scale = tile_width / vis.shape[1]
         tile = cv2.resize(vis, (tile_width, int(round(vis.shape[0] * scale))),
-                          interpolation=cv2.INTER_AREA)
+                          interpolation=cv2.INTER_AREA if scale < 1 else cv2.INTER_NEAREST)
         cv2.rectangle(tile, (0, 0), (tile_width, 22), (0, 0, 0), -1)
         cv2.putText(tile, text, (6, 16), cv2.FONT_HERSHEY_SIMPLEX, 0.5, (255, 255, 255), 1,
                     cv2.LINE_AA)

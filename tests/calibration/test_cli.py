@@ -49,7 +49,7 @@ def test_calibrate_solve_verify_with_sim_arm(sim_session, capsys, tmp_path):
     dt, dr = transform_error(ext.T_base_camera, eye_to_hand_scene().T_base_camera)
     assert dt < 3.0 and dr < 0.3
     png = cv2.imread(str(d / "verify_overlay.png"))
-    assert png is not None and png.shape[1] == 3 * 640
+    assert png is not None and png.shape[1] == 3 * 480
     data = load_session(d)
     assert len(data.images) == 15 and sum(p.role == "holdout" for p in data.poses.values()) == 3
 
@@ -196,3 +196,17 @@ def test_calibrate_against_the_ur_emulator(tmp_path):
     data = load_session(tmp_path / "s")
     rots = np.array([p.tcp_pose[3:] for p in data.poses.values()])
     assert np.ptp(rots, axis=0).max() > 0.2
+
+
+def test_manual_mode_from_the_keyboard(tmp_path):
+    """Manual mode through the console script: each space takes a sample, q finishes. The
+    simulated arm is not free-driven, so all samples share one pose: too few to solve."""
+    exe = Path(sys.executable).parent / "hrc-cell"
+    cmd = [str(exe)] if exe.exists() else [sys.executable, "-m", "runtime.cli"]
+    p = subprocess.run(cmd + ["calibrate", "--robot", "sim", "--camera", "synthetic", "--mode",
+                              "manual", "--holdout", "0", "--session", str(tmp_path / "m")],
+                       input="   q", capture_output=True, text=True, timeout=120, cwd=ROOT)
+    assert "manual mode: free-drive the robot" in p.stdout
+    assert "3 samples taken (3 with the board)" in p.stdout
+    assert p.returncode == 2 and "too few samples: 3 usable" in p.stderr
+    assert len(load_session(tmp_path / "m").images) == 3
