@@ -210,3 +210,30 @@ def test_manual_mode_from_the_keyboard(tmp_path):
     assert "3 samples taken (3 with the board)" in p.stdout
     assert p.returncode == 2 and "too few samples: 3 usable" in p.stderr
     assert len(load_session(tmp_path / "m").images) == 3
+
+
+def test_verify_refuses_a_bad_result_file(sim_session, tmp_path, capsys):
+    """Wrong shape, non-orthonormal rotation, missing field: a clear error naming the file
+    and the field (the file format is drivers.perception.extrinsics)."""
+    good = sim_session / "camera_to_robot.json"
+    if not good.exists():
+        assert main(["calibrate", "--robot", "sim", "--camera", "synthetic", "--yes",
+                     "--session", str(sim_session), "--poses", "12", "--holdout", "3"]) == 0
+        capsys.readouterr()
+    doc = json.loads(good.read_text())
+    cases = []
+    d = json.loads(json.dumps(doc))
+    d["T_base_camera"] = d["T_base_camera"][:3]
+    cases.append((d, "T_base_camera: expected a list of 4 rows, got 3"))
+    d = json.loads(json.dumps(doc))
+    d["T_base_camera"][0][0] *= 1.5
+    cases.append((d, "T_base_camera: rotation is not orthonormal"))
+    d = json.loads(json.dumps(doc))
+    del d["camera"]["intrinsics"]["fx"]
+    cases.append((d, "camera.intrinsics.fx: missing"))
+    for i, (d, msg) in enumerate(cases):
+        bad = tmp_path / f"bad{i}.json"
+        bad.write_text(json.dumps(d))
+        rc, out, err = _run(["calibrate", "verify", "--from-session", str(sim_session),
+                             "--result", str(bad)], capsys)
+        assert rc == 1 and f"{bad}: {msg}" in err, err
