@@ -59,6 +59,7 @@ def register(sub: argparse._SubParsersAction) -> None:
 def cmd_run(args) -> int:
     from dataclasses import replace
 
+    from drivers.base import DeviceError
     from runtime.config import ConfigError, load_scenario
     from runtime.controller.session import SessionError, open_session
     from runtime.controller.settings import load_station
@@ -81,7 +82,7 @@ def cmd_run(args) -> int:
                                policy=args.policy, model_dir=args.model, out=args.out,
                                max_tasks=max_tasks, seed=args.seed, autostart=autostart,
                                mc_budget_s=args.mc_budget_s)
-    except (ConfigError, SessionError, ValueError, OSError) as e:
+    except (ConfigError, SessionError, ValueError, OSError, DeviceError) as e:
         print(f"hrc-cell run: {e}", file=sys.stderr)
         return 2
     ctl = session.controller

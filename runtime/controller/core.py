@@ -508,6 +508,8 @@ class CellController:
         self.link_ok = ok and "connection_lost" not in self.pause_reasons
 
     def _reconnect(self, now: float) -> None:
+        if getattr(getattr(self.robot, "cfg", None), "reconnect", False):
+            return  # the driver reconnects by itself (the UR driver's watchdog)
         if now - self._reconnect_at < self.settings.reconnect_interval_s:
             return
         self._reconnect_at = now

@@ -1,0 +1,154 @@
+"""The controller against the UR controller emulator with the real ur_rtde client (separate
+process, real time): ten pick-and-place tasks with a protective stop in the middle and its
+recovery; a connection drop and its recovery. The scenario is ``fast-cell.toml`` (a fast robot
+and short operations), so that the real-time runs take seconds."""
+
+from __future__ import annotations
+
+import os
+import socket
+import threading
+import time
+from pathlib import Path
+
+import pytest
+
+from runtime.config import load_config
+from runtime.controller.session import open_session
+from runtime.controller.settings import parse_station
+from runtime.dataset import load_dataset, read_events
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
+
+CELL = Path(__file__).with_name("fast-cell.toml")
+
+
+def _free_address() -> str:
+    """A loopback address where nothing listens on RTDE's fixed port 30004."""
+    base = 100 + (os.getpid() + 60) % 120
+    for n in range(200, 250):
+        host = f"127.{base}.250.{n}"
+        s = socket.socket()
+        try:
+            s.bind((host, 30004))
+            return host
+        except OSError:
+            continue
+        finally:
+            s.close()
+    raise RuntimeError("no free loopback address")
+
+
+@pytest.fixture
+def emulator():
+    from sim_backends.ur_emulator.process import EmulatorProcess
+
+    emu = EmulatorProcess(_free_address(), scenario=str(CELL),
+                          extra_args=["--pstop-unlock-delay-s", "0.3"])
+    emu.start()
+    yield emu
+    emu.stop()
+
+
+@pytest.fixture
+def session(emulator, tmp_path):
+    cfg = load_config(CELL)
+    station = parse_station({"robot": {"host": emulator.host, "reconnect_interval_s": 0.2,
+                                       "connect_timeout_s": 3.0}}, "test-station", cfg)
+    made = []
+
+    def make(max_tasks: int):
+        s = open_session(cfg, station, backend="emulator", out=tmp_path / "data",
+                         max_tasks=max_tasks, web=False, keyboard=False, autostart=True)
+        made.append(s)
+        return s
+
+    yield make
+    for s in made:
+        s.close()
+
+
+def _wait(pred, timeout_s: float, what: str) -> None:
+    deadline = time.monotonic() + timeout_s
+    while not pred():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what}: not within {timeout_s} s")
+        time.sleep(0.01)
+
+
+def _start(s):
+    result = {}
+
+    def run():
+        try:
+            result["loop"] = s.run()
+        except BaseException as e:  # reported by the test
+            result["error"] = e
+
+    th = threading.Thread(target=run, daemon=True)
+    th.start()
+    return th, result
+
+
+def test_ten_tasks_with_a_protective_stop_and_its_recovery(session, emulator):
+    s = session(10)
+    ctl = s.controller
+    th, result = _start(s)
+    _wait(lambda: ctl.tasks_done >= 4 and ctl.state == "placing", 90, "fifth place")
+    time.sleep(0.3)
+    task = ctl.task
+    emulator.control.protective_stop()
+    _wait(lambda: ctl.state == "paused", 5, "pause on the protective stop")
+    assert "protective_stop" in ctl.pause_reasons
+    time.sleep(0.5)  # the emulated controller accepts the unlock 0.3 s after the stop
+    ctl.command("ack", "test")
+    _wait(lambda: ctl.state == "placing", 15, "resume after the acknowledgement")
+    assert ctl.task == task  # the same place action continues
+    th.join(120)
+    assert "error" not in result, result.get("error")
+    assert ctl.state == "stopped" and ctl.tasks_done == 10 and ctl.fault_reason is None
+    s.close()
+    ev = read_events(s.out)
+    kinds = [e["kind"] for e in ev]
+    assert "protective_stop" in kinds and "recovery" in kinds
+    rec = [e for e in ev if e["kind"] == "recovery"]
+    assert rec[-1]["result"] == "ok"
+    pauses = [e for e in ev if e["kind"] == "transition" and e["to"] == "paused"]
+    assert [p["cause"] for p in pauses] == ["protective_stop"]
+    # the robot really went to each chosen box: the emulator's motion log has the box poses
+    boxes = {b.name: b.position_m for b in ctl.cfg.robot.boxes}
+    chosen = [e["box_name"] for e in ev if e["kind"] == "decision"]
+    assert len(chosen) == 10
+    targets = [tuple(round(v, 3) for v in m["target"][:3])
+               for m in emulator.control.motion_log() if m["command"] == "moveL"]
+    for name in set(chosen):
+        assert tuple(round(v, 3) for v in boxes[name]) in targets
+    ds = load_dataset(s.out)
+    assert len(ds) == ctl.samples > 0
+    assert len(set(ds.run)) == 2  # the pause split the recording
+
+
+def test_a_connection_drop_and_its_recovery(session, emulator):
+    s = session(4)
+    ctl = s.controller
+    th, result = _start(s)
+    _wait(lambda: ctl.tasks_done >= 1 and ctl.state == "placing", 60, "second place")
+    time.sleep(0.3)
+    emulator.control.drop(refuse_s=1.0)
+    _wait(lambda: ctl.state == "paused", 5, "pause on the lost connection")
+    assert "connection_lost" in ctl.pause_reasons
+    t_lost = time.monotonic()
+    _wait(lambda: ctl.state == "placing", 30, "resume after reconnection")
+    assert time.monotonic() - t_lost >= 1.0  # not before the controller took connections again
+    th.join(90)
+    assert "error" not in result, result.get("error")
+    assert ctl.state == "stopped" and ctl.tasks_done == 4 and ctl.fault_reason is None
+    s.close()
+    ev = read_events(s.out)
+    kinds = [e["kind"] for e in ev]
+    assert kinds.index("connection_lost") < kinds.index("connection_restored")
+    robot_ev = [e["event"] for e in ev if e["kind"] == "robot_event"]
+    assert "reconnected" in robot_ev
+    resume = [e for e in ev if e["kind"] == "transition" and e["event"] == "resume"]
+    assert resume and resume[-1]["cause"] == "connection restored"
+    assert len(load_dataset(s.out)) == ctl.samples
