@@ -76,6 +76,7 @@ class _PipelineCamera(Camera):
         self._last_fn: int | None = None  # frame number of the last frame handed out
         self._skipped_incomplete = 0
         self._max_skew_ms = 1000.0
+        self._last_seen_fn: int | None = None  # highest colour frame number seen (incl. skipped)
         # reader thread (live / real-time playback)
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
@@ -152,6 +153,8 @@ class _PipelineCamera(Camera):
             fs = self._align.process(fs)
         c = fs.get_color_frame()
         d = fs.get_depth_frame()
+        if c:
+            self._last_seen_fn = max(self._last_seen_fn or 0, int(c.get_frame_number()))
         if not c or (self._require_depth and not d):
             self._skipped_incomplete += 1
             return None
@@ -406,14 +409,7 @@ class PlaybackCamera(_PipelineCamera):
         self.frames_delivered = 0
         self._skipped_incomplete = 0
         self._last_fn = None
-        self._last_pos_ns: int | None = None
-        self._pos_steps: list[int] = []
-        try:
-            self._duration_ns: int | None = int(
-                self._playback.get_duration().total_seconds() * 1e9
-            )
-        except (RuntimeError, AttributeError):
-            self._duration_ns = None
+        self._last_seen_fn = None
         if self.cfg.real_time:
             self._start_thread()
 
@@ -432,28 +428,21 @@ class PlaybackCamera(_PipelineCamera):
         if not self.cfg.real_time and self._stopped_early():
             # pyrealsense2 stops a playback silently at a frame it cannot decode
             of = f" of {rec}" if rec is not None else ""
+            assert self.info is not None
             return RecordingError(
                 f"{self.cfg.path}: playback stopped after {self.frames_delivered}{of} recorded "
-                f"frames, {self._gap_to_end_s():.2f} s before the end of the file (last frame "
-                f"number {self._last_fn}): corrupt frame data"
+                f"frames, at frame number {self._last_seen_fn} of "
+                f"{self.info.last_color_frame_number}: corrupt frame data"
             )
         of = f" of {rec} recorded" if rec is not None else ""
         return EndOfRecording(
             f"{self.cfg.path}: end of recording after {self.frames_delivered} frames{of}"
         )
 
-    def _gap_to_end_s(self) -> float:
-        if self._duration_ns is None or self._last_pos_ns is None:
-            return 0.0
-        return (self._duration_ns - self._last_pos_ns) / 1e9
-
     def _stopped_early(self) -> bool:
-        """The file's last frame was not reached: the last delivered frame's position in the
-        file is more than a few frame periods before the file's end."""
-        if self._duration_ns is None or self._last_pos_ns is None or not self._pos_steps:
-            return False
-        step = float(np.median(self._pos_steps))
-        return self._gap_to_end_s() * 1e9 > max(3.0 * step, 1e6)
+        """The file's last colour frame (its number is in the frames' metadata) never came."""
+        last = None if self.info is None else self.info.last_color_frame_number
+        return last is not None and (self._last_seen_fn is None or self._last_seen_fn < last)
 
     def read(self, timeout_s: float | None = None) -> Frame:
         if self._pipe is None:
@@ -478,10 +467,6 @@ class PlaybackCamera(_PipelineCamera):
             except RuntimeError as e:
                 raise RecordingError(f"{self.cfg.path}: playback failed: {e}") from None
             if ok:
-                pos = int(self._playback.get_position())
-                if self._last_pos_ns is not None and pos > self._last_pos_ns:
-                    self._pos_steps.append(pos - self._last_pos_ns)
-                self._last_pos_ns = pos
                 frame = self._convert(fs)
                 if frame is None:
                     continue  # incomplete frameset: the gap shows in the next frame's number

@@ -13,6 +13,7 @@ the file.
 from __future__ import annotations
 
 import os
+import re
 import sqlite3
 from dataclasses import dataclass
 from pathlib import Path
@@ -20,6 +21,7 @@ from pathlib import Path
 from drivers.realsense.camera import RecordingError
 
 BAG_MAGIC = b"#ROSBAG V2.0\n"
+_FRAME_NUMBER = re.compile(rb"Frame number=(\d+)")
 
 
 @dataclass(frozen=True)
@@ -30,6 +32,8 @@ class RecordingInfo:
     n_color_frames: int | None  # None when unknown (.bag files are not indexed here)
     n_depth_frames: int | None
     topics: tuple[str, ...] = ()
+    # frame number of the last colour frame (from the frames' metadata); None when unknown
+    last_color_frame_number: int | None = None
 
 
 def inspect_recording(path: str | os.PathLike[str], verify: bool = True) -> RecordingInfo:
@@ -79,6 +83,14 @@ def inspect_recording(path: str | os.PathLike[str], verify: bool = True) -> Reco
             "SELECT topics.name, COUNT(messages.id) FROM topics LEFT JOIN messages "
             "ON messages.topic_id = topics.id GROUP BY topics.id"
         ).fetchall()
+        last_fn = None
+        for (blob,) in con.execute(
+            "SELECT messages.data FROM messages JOIN topics ON messages.topic_id = topics.id "
+            "WHERE topics.name LIKE '%/Color\\_%/image/metadata' ESCAPE '\\'"
+        ):
+            m = _FRAME_NUMBER.search(bytes(blob))
+            if m:
+                last_fn = max(last_fn or 0, int(m.group(1)))
     except sqlite3.DatabaseError as e:
         raise RecordingError(f"{src}: corrupt or truncated .db3 recording (SQLite: {e})") from None
     finally:
@@ -88,4 +100,4 @@ def inspect_recording(path: str | os.PathLike[str], verify: bool = True) -> Reco
     n_depth = sum(n for name, n in rows if "/Depth_" in name and "/image/data" in name)
     if n_color == 0:
         raise RecordingError(f"{src}: the recording has no colour frames")
-    return RecordingInfo(src, "db3", size, n_color, n_depth, topics)
+    return RecordingInfo(src, "db3", size, n_color, n_depth, topics, last_fn)
