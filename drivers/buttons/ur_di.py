@@ -5,7 +5,9 @@ The buttons are read from the robot reading the cell controller already takes ev
 second connection to the controller. Bit ``i`` is standard digital input ``DI i`` (0-7), then
 configurable inputs (8-15) and tool inputs (16-17), as RTDE numbers them.
 
-A press is the rising edge of a bit, debounced by :class:`drivers.base.Debouncer`. A reading
+A press is the rising edge of a bit, debounced by :class:`drivers.base.Debouncer` (a rise
+within ``min_interval_s`` of the previous accepted press of that input is a bounce). A button
+already held when the source connects is not a press (its level seeds the debouncer). A reading
 that is not connected, or older than the previous one, is ignored (a stale reading must not
 look like a held button). Polling happens at the controller's tick rate, so a press must be
 held at least one tick (100 ms at 10 Hz; a human press lasts 100-300 ms).
@@ -57,7 +59,9 @@ class URDigitalInputButtons(ButtonSource):
         out = []
         for bit, name in self.bits.items():
             level = bool((rs.digital_inputs >> bit) & 1) != self.active_low
-            pressed = self.debouncer.update(f"DI{bit}", level, rs.t_s)
-            if pressed and not first:  # a button already held when we connect is no press
+            key = f"DI{bit}"
+            if first:
+                self.debouncer._last_level[key] = level
+            elif self.debouncer.update(key, level, rs.t_s):
                 out.append(ButtonEvent(rs.t_s, name, "ur_di"))
         return out

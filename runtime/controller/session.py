@@ -120,7 +120,8 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
                  out: str | Path | None = None, record: bool = True,
                  max_tasks: int | None = None, seed: int = 0, web: bool | None = None,
                  keyboard: bool | None = None, autostart: bool | None = None,
-                 mc_budget_s: float | None = None, tracker_noise_m: float = 0.0) -> Session:
+                 mc_budget_s: float | None = None, tracker_noise_m: float = 0.0,
+                 keyboard_stream=None) -> Session:
     """Set up a run; the backend is connected, the web page not yet started."""
     station = station or StationConfig()
     if mode == "collect":
@@ -136,7 +137,7 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
     pol = build_policy(policy, cfg, model, seed, mc_budget_s)
     be = backend if isinstance(backend, Backend) else make_backend(
         backend, cfg, station, seed=seed, web=web, keyboard=keyboard,
-        tracker_noise_m=tracker_noise_m)
+        keyboard_stream=keyboard_stream, tracker_noise_m=tracker_noise_m)
     recorder = None
     out_path = None
     if record:
