@@ -303,23 +303,35 @@ def _retire(obj) -> None:
         pass
 
 
-def _bounded(fn: Callable, timeout_s: float,
-             name: str) -> tuple[bool, object, BaseException | None]:
+def _bounded(fn: Callable, timeout_s: float, name: str,
+             on_late: Callable[[object], None] | None = None
+             ) -> tuple[bool, object, BaseException | None]:
     """Run ``fn`` in a daemon thread; (finished, result, exception). An unfinished call is left
-    behind (it cannot be cancelled)."""
+    behind (it cannot be cancelled); if it returns later, ``on_late(result)`` runs in its
+    thread (to close what it opened)."""
     box: dict = {}
+    lock = threading.Lock()
 
     def run() -> None:
         try:
             box["result"] = fn()
         except BaseException as e:  # noqa: BLE001 - reported to the caller
             box["exc"] = e
+        with lock:
+            late = box.get("abandoned", False)
+        if late and on_late is not None and "exc" not in box:
+            try:
+                on_late(box.get("result"))
+            except Exception:  # noqa: BLE001
+                log.exception("cleanup after a late %s", name)
 
     th = threading.Thread(target=run, name=f"ur-{name}", daemon=True)
     th.start()
     th.join(timeout_s)
-    if th.is_alive():
-        return False, None, None
+    with lock:
+        if th.is_alive():
+            box["abandoned"] = True
+            return False, None, None
     return True, box.get("result"), box.get("exc")
 
 
@@ -417,7 +429,7 @@ class _Reader(threading.Thread):
                     r.getActualDigitalInputBits())
             if r.getTimestamp() == ts:
                 return ts, vals
-        return ts, vals
+        return ts, vals  # still changing after 4 tries: the newest, possibly mixed
 
     def run(self) -> None:
         r = self.r
@@ -428,12 +440,15 @@ class _Reader(threading.Thread):
                 return
             try:
                 ts = r.getTimestamp()
-                if ts != self.last_ts:
+                # ts 0: the client's empty state (no package since it (re)connected; its
+                # getters then return zeros), never a reading
+                if ts != self.last_ts and ts > 0.0:
                     t_obs = time.monotonic()
                     ts, vals = self.read_package()
                     combined = r.getSpeedScalingCombined()
-                    self.last_ts = ts
-                    robot._publish(ts, vals, combined, t_obs)
+                    if ts > 0.0:
+                        self.last_ts = ts
+                        robot._publish(ts, vals, combined, t_obs)
                 n += 1
                 if n % 64 == 0:
                     self.connected = bool(r.isConnected())
@@ -1010,19 +1025,28 @@ class URRobot(Robot):
             self._reconnect_failed(probe.detail)
             return
         self._dispose_control()
+        t_attempt = time.monotonic()
         try:
             self._restore_receive()
         except URError as e:
             self._reconnect_failed(str(e))
             return
-        if not self._wait(lambda s: True, cfg.connect_timeout_s):
-            self._reconnect_failed("no fresh RTDE data after reconnecting")
+        if not self._wait(lambda s: s.t_s >= t_attempt, cfg.connect_timeout_s):
+            self._reconnect_failed("reconnected, but no RTDE data arrived within "
+                                   f"{cfg.connect_timeout_s:g} s")
             return
         self._reset_transitions()
         msg = ""
         if not cfg.read_only:
             err = self._open_control()
+            if isinstance(err, URConnectionError):
+                # transient (e.g. IN_USE: the old interface's connection is not gone yet)
+                self._dispose_control()
+                self._reconnect_failed(f"control interface: {err}")
+                return
             if err is not None:
+                # the robot's state blocks motion (a stop, powered off...): the operator acts,
+                # then recover() builds the control interface
                 msg = f"; no control: {err}"
                 self._emit("control_unavailable", str(err))
         self._state = ConnectionState.CONNECTED
@@ -1052,7 +1076,9 @@ class URRobot(Robot):
                     self._abandon_receive("disconnect()")
                     r = None
             if r is not None:
-                done, ok, exc = _bounded(r.reconnect, cfg.reconnect_timeout_s, "r.reconnect")
+                late_r = r
+                done, ok, exc = _bounded(r.reconnect, cfg.reconnect_timeout_s, "r.reconnect",
+                                         on_late=lambda _res: late_r.disconnect())
                 if done and exc is None and ok:
                     self._start_reader(r)
                     return
@@ -1068,6 +1094,9 @@ class URRobot(Robot):
         except RuntimeError as e:
             raise _map_rtde_error(self.host, e, "RTDE receive interface") from None
         self._r = r
+        if not r.isConnected():  # the constructor gave up waiting for data (after ~2.5 s)
+            raise URConnectionError(self.host, "a new RTDE receive interface connected but got "
+                                               "no data")
         self._start_reader(r)
 
     def _abandon_receive(self, what: str) -> None:

@@ -132,6 +132,9 @@ class EmulatorControl:
     def freeze(self) -> dict:
         return self.call("freeze")
 
+    def freeze_new(self, unless_recipe: Sequence[str] = ()) -> dict:
+        return self.call("freeze_new", unless_recipe=list(unless_recipe))
+
     def unfreeze(self) -> dict:
         return self.call("unfreeze")
 

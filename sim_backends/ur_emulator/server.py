@@ -14,8 +14,8 @@ RTDE port 30004 is fixed in ur_rtde):
 - the control channel (default port 30100): JSON lines for tests, benchmarks and the lead's
   tools: status, the stream history, the motion log, the human position, digital inputs and
   the pendant's speed slider, and fault injection (protective stop and release, emergency stop,
-  power on, connection drop, frozen stream, program stopped, a rejected variable, local
-  control, refused scripts).
+  power on, connection drop, frozen stream, frozen new connections, program stopped, a
+  rejected variable, local control, refused scripts).
 
 Each control cycle: inputs received so far are applied, the program steps, the world steps,
 and every started output recipe is packed and sent. When the process falls behind it runs the
@@ -112,6 +112,7 @@ class RTDESession(_Conn):
         self.started = False
         self.claimed: set[str] = set()
         self.packages_in = 0
+        self.frozen = False  # this connection gets no data packages (fault injection)
 
     def on_data(self, data: bytes) -> None:
         self.inbuf += data
@@ -191,6 +192,8 @@ class RTDESession(_Conn):
             rid = len(self.outputs) + 1
             period = max(1, round(srv.frequency_hz / min(freq, srv.frequency_hz)))
             self.outputs[rid] = _RecipeOut(P.Recipe.build(rid, names, tuple(types)), period)
+            if srv.freeze_new_except is not None and names != srv.freeze_new_except:
+                self.frozen = True
         else:
             missing = [n for n, t in zip(names, types, strict=True) if t == "NOT_FOUND"]
             srv.note(f"rtde {self.peer}: output setup refused, not found: {missing}")
@@ -326,6 +329,9 @@ class EmulatorServer:
         self.conns: dict[socket.socket, _Conn] = {}
         self.rejected: set[str] = set()
         self.frozen = False
+        # fault injection: new RTDE connections whose output recipe differs from this one
+        # handshake but never get data
+        self.freeze_new_except: tuple[str, ...] | None = None
         self.refuse_until = 0.0
         self.stopping = False
         self.on_note = on_note
@@ -491,7 +497,7 @@ class EmulatorServer:
         any_sent = False
         t_send = time.monotonic()  # before the first byte goes out
         for c in list(self.conns.values()):
-            if not isinstance(c, RTDESession) or not c.started:
+            if not isinstance(c, RTDESession) or not c.started or c.frozen:
                 continue
             for ro in c.outputs.values():
                 if tick % ro.period:
@@ -650,8 +656,18 @@ class EmulatorServer:
         if cmd == "freeze":
             self.frozen = True
             return {}
+        if cmd == "freeze_new":
+            # RTDE connections set up from now on handshake but get no data (a controller that
+            # hangs half-way), except those whose output recipe is exactly ``unless_recipe``;
+            # existing connections keep streaming
+            self.freeze_new_except = tuple(req.get("unless_recipe", ()))
+            return {}
         if cmd == "unfreeze":
             self.frozen = False
+            self.freeze_new_except = None
+            for c in self.conns.values():
+                if isinstance(c, RTDESession):
+                    c.frozen = False
             return {}
         if cmd == "stop_program":
             ctl.stop_program(req.get("reason", "stopped on the teach pendant"))

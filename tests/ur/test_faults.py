@@ -196,3 +196,20 @@ def test_disconnect_during_a_frozen_stream_does_not_hang(emulator, robot, events
     robot.disconnect()
     assert time.monotonic() - t0 < robot.cfg.reconnect_timeout_s + 3
     assert robot.connection_state is ConnectionState.DISCONNECTED
+
+
+@pytest.mark.slow  # ~10 s: ur_rtde's own 2.5 s timeouts, and the abandoned call's bound
+def test_reconnect_that_never_returns_is_abandoned(emulator, robot_factory, wait_motion,
+                                                   events_until):
+    # After a drop the controller answers the watchdog's small probe recipe but hangs half-way
+    # (handshake, no data) for the driver's full recipe: ur_rtde's reconnect() blocks forever.
+    robot = robot_factory(emulator, reconnect_timeout_s=2.0, connect_timeout_s=2.0)
+    ctl = emulator.control
+    ctl.freeze_new(unless_recipe=["timestamp"])
+    ctl.drop()
+    seen = events_until(robot, "reconnect_failed", timeout_s=20)
+    assert robot.stats["abandoned_calls"] >= 1  # the hung reconnect() was left behind
+    assert robot.connection_state is ConnectionState.LOST
+    ctl.unfreeze()
+    events_until(robot, "reconnected", timeout_s=20, seen=seen)
+    _works(robot, wait_motion)
