@@ -605,6 +605,8 @@ class CellController:
         elif name == "pause":
             if st in ACTIVE_STATES or st == "paused":
                 self.pause_reasons.add("operator")
+            else:
+                self._event("command_ignored", command=name, state=st)
         elif name in ("resume", "ack"):
             if st == "faulted":
                 if self._send("reset", cause):
