@@ -812,6 +812,8 @@ class CellController:
             self._event("decision", task=self.task, box=int(d.action),
                         box_name=self.box_names[d.action], policy=self._wrapped.name,
                         scores=scores, human_fresh=self.x_h is not None, h_op=self.h_op,
+                        context_t_s=round(self.planner.last_context_t_s, 3),
+                        policy_wall_s=round(self.planner.last_wall_s, 4),
                         **{k: v for k, v in d.info.items() if isinstance(v, str | int | float)})
         return self._send("selected", f"{self._wrapped.name} chose "
                           f"{self.box_names[self.decision.action]}")

@@ -11,6 +11,7 @@ controller polls :meth:`DecisionRunner.poll` each tick. A decision that is no lo
 from __future__ import annotations
 
 import threading
+import time
 from dataclasses import dataclass
 
 from runtime.scheduling.base import Decision, DecisionContext, Policy
@@ -24,6 +25,7 @@ class _Job:
     result: Decision | None = None
     error: BaseException | None = None
     done: bool = False
+    wall_s: float = 0.0
 
 
 class DecisionRunner:
@@ -32,6 +34,8 @@ class DecisionRunner:
         self._generation = 0
         self._job: _Job | None = None
         self._lock = threading.Lock()
+        self.last_context_t_s: float | None = None  # when the state of the last decision was seen
+        self.last_wall_s: float | None = None  # how long the policy took (wall clock)
 
     @property
     def pending(self) -> bool:
@@ -51,12 +55,14 @@ class DecisionRunner:
         t.start()
 
     def _run(self, job: _Job, policy: Policy, ctx: DecisionContext) -> None:
+        t0 = time.perf_counter()
         try:
             result, error = policy.select(ctx), None
         except BaseException as e:  # handed to the controller, which faults
             result, error = None, e
         with self._lock:
             job.result, job.error, job.done = result, error, True
+            job.wall_s = time.perf_counter() - t0
 
     def poll(self) -> Decision | None:
         """The decision once it is ready (then no longer pending); raises the policy's error."""
@@ -67,6 +73,7 @@ class DecisionRunner:
             if not job.done:
                 return None
         self._job = None
+        self.last_context_t_s, self.last_wall_s = job.started_s, job.wall_s
         if job.error is not None:
             raise job.error
         return job.result
