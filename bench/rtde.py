@@ -13,7 +13,9 @@ connects ``drivers.ur.URRobot`` and measures, while the arm moves back and forth
 - ``movel_roundtrip_ms`` (p50): a moveL command from ur_rtde's send to the controller's
   acknowledgement (done-with-command register), as the driver's worker measures it;
 - ``movel_1mm_done_ms_p50``: from ``move_l()`` to ``motion_status()`` DONE for a 1 mm move
-  (4 ms of motion at 0.25 m/s plus everything around it).
+  (4 ms of motion at 0.25 m/s plus everything around it);
+- ``driver_process_cpu_percent``: CPU of this process (ur_rtde's threads, the driver's reader,
+  worker and watchdog, and this loop) per wall-clock second, in percent of one core.
 
 The last line of stdout is one JSON object.
 """
@@ -75,6 +77,7 @@ def main() -> int:
             t_end = time.monotonic() + args.seconds
             y = 0.15
             w_start = time.monotonic()
+            cpu0 = time.process_time()
             while time.monotonic() < t_end:
                 robot.move_l([0.6, y, 0.2, 3.14159, 0.0, 0.0], 0.25, 1.2)
                 while robot.motion_status().state is MotionState.MOVING and \
@@ -82,6 +85,7 @@ def main() -> int:
                     time.sleep(0.005)
                 y = -y
             w_end = time.monotonic()
+            cpu_percent = (time.process_time() - cpu0) / (w_end - w_start) * 100
             readings = [r for r in robot.recent_readings()
                         if r.controller_time_s > start_ts and w_start <= r.t_s <= w_end]
             rows = {row["timestamp"]: row for row in emu.control.history(start_ts)}
@@ -124,6 +128,7 @@ def main() -> int:
         "emulator_sent_per_s": round(sent_per_s, 1),
         "emulator_late_ticks_total": emu_stats["late_ticks"],
         "emulator_max_late_ms": round(emu_stats["max_late_ms"], 2),
+        "driver_process_cpu_percent": round(cpu_percent, 1),
         "connect_s": round(connect_s, 3),
         "window_s": round(window, 2),
         "moves_done": len(done),

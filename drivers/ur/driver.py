@@ -42,8 +42,12 @@ it dispose of the old control interface, reconnect the receiver (bounded; an int
 call does not return is abandoned and replaced) and build a new control interface. Objects
 that were disconnected are kept alive forever (their C++ destructor would sleep or block with
 the GIL held). Every change is an event: connected, stale, fresh, disconnected,
-reconnecting, reconnect_failed, reconnected, protective_stop(_cleared), emergency_stop(_cleared),
-program_stopped, program_running, robot_mode, tcp_mismatch, closed.
+reconnecting, reconnect_failed, reconnected, control_unavailable, protective_stop(_cleared),
+emergency_stop(_cleared), program_stopped, program_running, robot_mode, tcp_mismatch, closed.
+A reconnect whose control interface fails for a connection reason (e.g. IN_USE while the
+old interface's connection lingers) is retried; one blocked by the robot's state (a stop,
+powered off) completes read-only with ``control_unavailable``, and :meth:`recover` builds the
+control interface once the operator has cleared it.
 
 Recovery after a safety stop is explicit (:meth:`recover`): the driver never unlocks a
 protective stop or restarts the program on its own.
@@ -87,7 +91,7 @@ from drivers.ur.errors import (
     URStaleDataError,
     URUnknownVariableError,
 )
-from drivers.ur.kinematics import DH_PARAMETERS, URKinematics
+from drivers.ur.kinematics import DH_PARAMETERS, URKinematics, matrix_to_pose
 
 __all__ = [
     "ConnectionState",
@@ -585,6 +589,7 @@ class URRobot(Robot):
         self._attempts = 0
         self._tcp_error_m = float("nan")
         self._tcp_mismatch_reported = False
+        self._robot_status_bits = self._safety_status_bits = 0
         self.frequency_hz: float | None = None
         self.controller_version: tuple[int, ...] | None = None
         self.stats = {"packages": 0, "reconnects": 0, "reconnect_failures": 0,
@@ -613,6 +618,13 @@ class URRobot(Robot):
     def packages_received(self) -> int:
         """Distinct RTDE packages seen by the reader since connect()."""
         return self._packages
+
+    @property
+    def status_bits(self) -> dict[str, int]:
+        """``robot_status_bits`` and ``safety_status_bits`` of the newest reading (RobotState
+        carries what is derived from them: protective_stop, emergency_stop)."""
+        return {"robot_status_bits": self._robot_status_bits,
+                "safety_status_bits": self._safety_status_bits}
 
     @property
     def tcp_check_error_m(self) -> float:
@@ -667,6 +679,7 @@ class URRobot(Robot):
         self._packages += 1
         self.stats["packages"] = self._packages
         self._robot_status_bits = int(rbits)
+        self._safety_status_bits = int(sbits)
         self._first_reading.set()
 
     def read_latest(self) -> RobotState:
@@ -702,7 +715,6 @@ class URRobot(Robot):
     def flange_pose(self, state: RobotState | None = None) -> np.ndarray:
         """Flange pose [x, y, z, rx, ry, rz] from FK of the measured joints (nominal DH)."""
         st = state or self.read_latest()
-        from drivers.ur.kinematics import matrix_to_pose
         return matrix_to_pose(self.kin.fk_flange(st.q_rad))
 
     # ------------------------------------------------------------------ connect

@@ -108,12 +108,12 @@ def test_move_j_and_named_poses(emulator, wait_motion):
     robot.connect()
     try:
         assert {"home", "pick", "pick:above", "box1", "box4:above"} <= set(robot.cfg.named_poses)
-        robot.move_to("box1:above")
+        robot.move_to("box1:above", speed=1.0)
         assert wait_motion(robot).state is MotionState.DONE
         b = cfg.robot.boxes[0].position_m
         np.testing.assert_allclose(robot.read_latest().tcp_pose[:3],
                                    [b[0], b[1], b[2] + cfg.robot.approach_height_m], atol=1e-9)
-        robot.move_to("pick:above", joint=True)  # moveJ with the controller's IK
+        robot.move_to("pick:above", joint=True, speed=3.0)  # moveJ, the controller's IK
         assert wait_motion(robot).state is MotionState.DONE
         p = cfg.robot.pick_position_m
         np.testing.assert_allclose(robot.read_latest().x_r_m,
@@ -220,6 +220,19 @@ def test_read_fresh_and_ages(robot):
     r = robot.read_fresh()
     assert 0 <= time.monotonic() - r.t_s < robot.cfg.stale_after_s
     assert robot.control_ready and robot.packages_received > 0
+    assert robot.status_bits == {"robot_status_bits": 0b11, "safety_status_bits": 0b1}
+    np.testing.assert_allclose(robot.flange_pose(r)[:3], r.tcp_pose[:3], atol=1e-9)
+
+
+def test_cb3_controller_at_125_hz(emulator_factory, robot_factory, wait_motion):
+    emu = emulator_factory(controller_version="3.15.0.0")
+    robot = robot_factory(emu, keep_readings=200)
+    assert robot.frequency_hz == 125.0
+    time.sleep(0.3)
+    ts = np.array([r.controller_time_s for r in robot.recent_readings()])
+    assert np.allclose(np.diff(ts) / 0.008, np.round(np.diff(ts) / 0.008), atol=1e-6)
+    robot.move_l([0.6, 0.05, 0.2] + DOWN, 0.25, 1.2)
+    assert wait_motion(robot).state is MotionState.DONE
 
 
 # ---------------------------------------------------------------- connect-time errors
