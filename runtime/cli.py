@@ -16,6 +16,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "runtime.run_cmd",
     "calibration.cli",
     "sim_backends.ur_emulator.cli",
+    "drivers.realsense.cli",
 )
 
 

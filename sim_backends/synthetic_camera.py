@@ -43,6 +43,7 @@ from __future__ import annotations
 import gc
 import json
 import os
+import time
 from dataclasses import dataclass, field
 from functools import lru_cache
 from pathlib import Path
@@ -517,8 +518,14 @@ def write_recording(
     seed: int = 0,
     write_truth: bool = True,
     lead_in_frames: int = LEAD_IN_FRAMES,
+    pace: bool = False,
 ) -> RecordingTruth:
-    """Render ``frames`` and record them to ``path`` (.db3). Returns the ground truth."""
+    """Render ``frames`` and record them to ``path`` (.db3). Returns the ground truth.
+
+    The recorder stamps messages with the wall-clock time they are written, and real-time
+    playback follows those stamps; ``pace=True`` writes one frame per 1/fps of wall time, so
+    real-time playback runs at the frame rate (otherwise it runs as fast as frames were
+    rendered). Frame-by-frame playback is the same either way."""
     spec = spec or SyntheticCameraSpec()
     T = DEFAULT_T_BASE_CAMERA if T_base_camera is None else np.asarray(T_base_camera, float)
     renderer = SceneRenderer(spec, T, options, seed)
@@ -528,14 +535,24 @@ def write_recording(
     )  # fmt: skip
     truth = RecordingTruth(str(path), spec, ext)
     dt = 1.0 / spec.fps
+    t0 = time.monotonic()
+
+    def wait(n: int) -> None:
+        if pace:
+            delay = t0 + n * dt - time.monotonic()
+            if delay > 0:
+                time.sleep(delay)
+
     with SyntheticRecordingWriter(path, spec) as w:
         color0, depth0, _ = renderer.render(FrameSpec())
         for n in range(lead_in_frames):  # throw-away frames (playback may lose the first ones)
+            wait(n)
             w.write(color0, depth0, n, n * dt)
         for i, fs in enumerate(frames):
             n = i + lead_in_frames
             color, depth, people = renderer.render(fs)
             truth.frames.append(FrameTruth(n, n * dt, people, dropped=fs.drop))
+            wait(n)
             if not fs.drop:
                 w.write(color, depth, n, n * dt)
     if write_truth:
@@ -572,3 +589,66 @@ def eased_walk(
         f = (1.0 - np.cos(np.pi * i / max(1, n_frames - 1))) / 2.0
         out.append(FrameSpec(people=(Person(tuple(a + f * (b - a))),), **frame_kw))
     return out
+
+
+# --------------------------------------------------------------------------- command line
+
+SCENES = ("walk", "two-people", "empty", "holes")
+
+
+def scene_frames(scene: str, n_frames: int, fps: int = 30) -> list[FrameSpec]:
+    """Frame lists for the command line (all in view of :data:`DEFAULT_T_BASE_CAMERA`)."""
+    if scene == "walk":
+        # at most ~1.2 m/s peak (a brisk walk): short clips walk part of the way
+        still = min(8, n_frames // 4)
+        a, b = np.array([-0.1, 0.65, 0.25]), np.array([0.3, -0.6, 0.28])
+        reach = 1.2 * ((n_frames - still) / fps) / (np.pi / 2)
+        b = a + (b - a) * min(1.0, reach / float(np.linalg.norm(b - a)))
+        return eased_walk(a, b, n_frames - still, still)
+    if scene == "two-people":
+        a = Person((0.1, 0.45, 0.25))
+        b = Person((0.0, -0.5, 0.25), mirrored=True)
+        k = n_frames // 3
+        return [FrameSpec(people=(a,))] * k + [FrameSpec(people=(a, b))] * k + [
+            FrameSpec(people=(b,))
+        ] * (n_frames - 2 * k)
+    if scene == "empty":
+        return [FrameSpec()] * n_frames
+    if scene == "holes":
+        a = Person((0.1, 0.3, 0.25))
+        return [FrameSpec(people=(a,), holes_at_shoulders=True)] * n_frames
+    raise ValueError(f"unknown scene {scene!r} (known: {', '.join(SCENES)})")
+
+
+def main(argv: list[str] | None = None) -> int:
+    import argparse
+
+    p = argparse.ArgumentParser(
+        prog="python -m sim_backends.synthetic_camera",
+        description="Write a synthetic RealSense recording (.db3) of the astronaut photograph "
+        "with its ground truth (<out>.truth.json) and camera-to-robot transform file.",
+    )
+    p.add_argument("out", help="output .db3 file")
+    p.add_argument("--scene", choices=SCENES, default="walk")
+    p.add_argument("--frames", type=int, default=60)
+    p.add_argument("--width", type=int, default=640)
+    p.add_argument("--height", type=int, default=480)
+    p.add_argument("--fps", type=int, default=30)
+    p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--extrinsics-out", help="also write the camera-to-robot transform file here")
+    p.add_argument("--real-time", action="store_true",
+                   help="write at the frame rate, so that real-time playback runs at it too")
+    args = p.parse_args(argv)
+    spec = SyntheticCameraSpec(width=args.width, height=args.height, fps=args.fps)
+    frames = scene_frames(args.scene, args.frames, args.fps)
+    truth = write_recording(args.out, frames, spec, seed=args.seed, pace=args.real_time)
+    if args.extrinsics_out:
+        truth.extrinsics.save(args.extrinsics_out)
+    print(json.dumps({"recording": args.out, "truth": args.out + ".truth.json",
+                      "extrinsics": args.extrinsics_out, "frames": len(truth.frames),
+                      "first_frame_number": truth.frames[0].frame_number}))  # fmt: skip
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
