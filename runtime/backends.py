@@ -103,16 +103,18 @@ def _extra_sources(cfg: CellConfig, station: StationConfig, clock: Clock, robot:
 
 def make_backend(name: str, cfg: CellConfig, station: StationConfig | None = None, *,
                  seed: int = 0, web: bool | None = None, keyboard: bool | None = None,
-                 keyboard_stream: TextIO | None = None,
-                 tracker_noise_m: float = 0.0) -> Backend:
-    """Build (not connect) the backend ``name``. ``web``/``keyboard`` override the station."""
+                 keyboard_stream: TextIO | None = None, tracker_noise_m: float = 0.0,
+                 joint_model: bool = False) -> Backend:
+    """Build (not connect) the backend ``name``. ``web``/``keyboard`` override the station.
+    ``joint_model`` (sim): report real joint angles (analytic IK on every reading, ~10x
+    slower); the controller does not need them, so they are off by default."""
     station = station or StationConfig()
     use_web = station.hmi.web if web is None else web
     debounce = station.controller.debounce_s
     if name == "sim":
         from sim_backends.cell import SimCell
 
-        cell = SimCell(cfg, seed=seed, tracker_noise_m=tracker_noise_m)
+        cell = SimCell(cfg, seed=seed, tracker_noise_m=tracker_noise_m, joint_model=joint_model)
         extra, web_src, kb = _extra_sources(cfg, station, cell.clock, cell.robot, use_web,
                                             keyboard, keyboard_stream, ur_di=False)
         buttons = CombinedButtons([cell.buttons, *extra], debounce)

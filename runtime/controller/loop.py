@@ -36,16 +36,19 @@ def run_loop(controller, *, pace: float = 0.0, max_time_s: float | None = None,
     dt = controller.tick_s
     t0 = clock.now_s()
     w0 = time.monotonic()
+    anchor, k = t0, 0  # tick k is due at anchor + k * dt (no accumulated rounding)
     t_next = t0
     ticks = overruns = 0
     stop_sent = False
     try:
         while not controller.finished:
-            t_next += dt
+            k += 1
+            t_next = anchor + k * dt
             if realtime:
                 now = clock.now_s()
-                if now > t_next + dt:
+                if now > t_next + dt:  # late by more than a tick: start again from now
                     overruns += 1
+                    anchor, k = now, 0
                     t_next = now
             clock.sleep_until(t_next)
             if pace > 0 and not realtime:

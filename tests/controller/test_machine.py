@@ -156,3 +156,21 @@ def test_samples_are_recorded_at_10_hz_in_the_recording_states(make_session, h):
     allowed = {tuple(np.round(b.position_m, 3)) for b in ctl.cfg.robot.boxes}
     allowed.add(tuple(np.round(ctl.cfg.robot.pick_position_m, 3)))
     assert goals <= allowed and len(goals) >= 2
+
+
+def test_ticks_stay_on_the_grid_late_in_a_long_shift(make_session, h):
+    """Far into a shift (t = 100000 s) the loop still ticks exactly every 0.1 s: no tick is
+    repeated or skipped by accumulated rounding of the tick time."""
+    from runtime.controller.loop import run_loop
+
+    s = make_session(max_tasks=1000, autostart=True)
+    ctl, cell = s.controller, s.backend.sim
+    cell.tick = 1_000_000
+    cell.t_s = cell.tick * cell.dt_s
+    ctl.now_s = cell.t_s
+    run_loop(ctl, max_time_s=600.0)
+    ds = load_dataset(ctl.recorder.dir)
+    assert ds.t_s[0] > 99_999
+    assert len(ds) == ctl.samples > 5000
+    d = np.diff(ds.t_s)
+    assert np.abs(d - 0.1).max() < 1e-6
