@@ -3,13 +3,13 @@ import pytest
 
 @pytest.fixture(scope="session")
 def trained_model(tmp_path_factory):
-    """A small model trained on 20 minutes of simulated paper-real data (seeded)."""
+    """A model trained on 60 minutes of simulated paper-real data (seeded)."""
     from runtime.commands import collect
     from runtime.config import load_scenario
     from runtime.learning.train import train_from_dataset
 
     cfg = load_scenario("paper-real")
     d = tmp_path_factory.mktemp("model")
-    collect(cfg, 20.0, d / "data", seed=3, progress=False)
+    collect(cfg, 60.0, d / "data", seed=3, progress=False)
     train_from_dataset(d / "data", cfg, d / "model", horizon_s=14.0)
     return d / "model", cfg

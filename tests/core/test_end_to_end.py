@@ -1,0 +1,56 @@
+"""Collect a little data, train, and check that greedy beats random on seeded runs; the CLI
+commands on the same path."""
+
+import json
+import subprocess
+import sys
+
+from runtime.config import load_scenario
+from runtime.evaluation import evaluate
+
+
+def test_greedy_beats_random_on_a_seeded_run(trained_model):
+    model_dir, cfg = trained_model
+    stats = evaluate(cfg, ["random", "greedy"], {"main": str(model_dir)}, runs=6, seed=2000,
+                     tasks_per_run=15, workers=1)
+    r = stats["random"].to_json()
+    g = stats["greedy"].to_json()
+    assert r["selections"] == g["selections"] == 90
+    assert g["exec_time_s_mean"] < r["exec_time_s_mean"]
+    assert g["scaling_mean"] > r["scaling_mean"]
+
+
+def test_cli_collect_train_evaluate(tmp_path, trained_model):
+    model_dir, _ = trained_model
+    py = [sys.executable, "-m", "runtime.cli"]
+    out = subprocess.run(py + ["collect", "--scenario", "paper-real", "--minutes", "3",
+                               "--out", str(tmp_path / "d")], capture_output=True, text=True,
+                         timeout=120)
+    assert out.returncode == 0, out.stderr
+    assert "collected 1800 samples" in out.stdout
+    js = tmp_path / "e.json"
+    out = subprocess.run(py + ["evaluate", "--scenario", "paper-real", "--variant", "2",
+                               "--model", str(model_dir), "--policies",
+                               "random,round-robin,reactive,greedy,monte-carlo,oracle",
+                               "--runs", "2", "--tasks", "6", "--mc-budget-s", "0.02",
+                               "--json", str(js), "--plot", str(tmp_path / "h.png")],
+                         capture_output=True, text=True, timeout=300)
+    assert out.returncode == 0, out.stderr
+    doc = json.loads(js.read_text())
+    assert set(doc["policies"]) == {"random", "round-robin", "reactive", "greedy",
+                                    "monte-carlo", "oracle"}
+    for v in doc["policies"].values():
+        assert v["selections"] == 12 and 0 < v["scaling_mean"] <= 1
+        assert v["exec_time_s_mean"] > 0 and v["exec_time_s_std"] >= 0
+    assert "paper: exec" in out.stdout and (tmp_path / "h.png").stat().st_size > 1000
+
+
+def test_evaluate_refuses_a_model_for_another_scenario(trained_model):
+    import pytest
+
+    from runtime.learning.model import ModelError
+
+    model_dir, _ = trained_model
+    with pytest.raises(ModelError, match="ops"):
+        evaluate(load_scenario("paper-sim"), ["greedy"], {"main": str(model_dir)}, runs=1,
+                 workers=1)
