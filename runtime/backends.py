@@ -11,8 +11,9 @@ the clock, and whether it runs in real time. The controller cannot tell them apa
   emulator (``sim_backends.ur_emulator``, a separate process at ``[robot] host``), with the
   simulated operator; real time.
 - ``real``: the UR5e over RTDE and the RealSense human tracker with the camera-to-robot
-  calibration file (``[perception] calibration``); operator buttons on the UR digital inputs
-  (``[buttons] ur_di``), the keyboard and the web page; real time.
+  calibration file (``[perception] calibration``; ``recording`` replays a recorded session
+  instead of the live camera); operator buttons on the UR digital inputs (``[buttons] ur_di``,
+  on by default), the keyboard and the web page; real time.
 
 Hardware drivers are imported only when their backend is built.
 """
@@ -163,13 +164,15 @@ def _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce) -> Ba
         raise ConfigError(station.source, "perception.calibration",
                           "the real backend needs the camera-to-robot calibration file")
     from drivers.perception.tracker import TrackerConfig, make_tracker_from_config
-    from drivers.realsense.camera import RealSenseCameraConfig
+    from drivers.realsense.camera import PlaybackCameraConfig, RealSenseCameraConfig
 
     clock = WallClock()
     robot = _ur_robot(cfg, station, None)
+    pc = station.perception
+    camera = (PlaybackCameraConfig(path=pc.recording, real_time=True) if pc.recording
+              else RealSenseCameraConfig(serial=pc.serial))
     tracker = make_tracker_from_config(TrackerConfig(
-        camera=RealSenseCameraConfig(serial=station.perception.serial),
-        extrinsics_path=station.perception.calibration, time_base="host"))
+        camera=camera, extrinsics_path=pc.calibration, time_base="host", threaded=True))
     extra, web_src, kb = _extra_sources(cfg, station, clock, robot, use_web, keyboard,
                                         keyboard_stream, ur_di=station.buttons.ur_di is not False)
     buttons = CombinedButtons(extra, debounce)

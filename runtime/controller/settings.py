@@ -46,6 +46,8 @@ default, so a station file lists only what differs::
     [perception]                 # real backend
     calibration = "camera-to-robot.json"
     serial = ""                  # RealSense serial; "" = the only one connected
+    recording = ""               # replay this .db3/.bag in real time instead of the live camera
+                                 #   (hardware-in-the-loop replay of a recorded session)
 
 Errors name the file and the dotted key, as the cell file's do.
 """
@@ -108,6 +110,7 @@ class RobotLinkSettings:
 class PerceptionSettings:
     calibration: str = ""
     serial: str = ""
+    recording: str = ""
 
 
 @dataclass(frozen=True)
@@ -244,10 +247,11 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
     em.unknown_keys({"control_port"})
     control_port = em.int("control_port", default=30100, min=1)
     p = root.sub("perception", required=False)
-    p.unknown_keys({"calibration", "serial"})
+    p.unknown_keys({"calibration", "serial", "recording"})
     perception = PerceptionSettings(
         calibration=p.str("calibration", default=""),
         serial=p.str("serial", default=""),
+        recording=p.str("recording", default=""),
     )
     return StationConfig(source, controller, hmi, buttons, robot, perception, control_port)
 

@@ -3,7 +3,10 @@ a helper that ticks it until something happens."""
 
 from __future__ import annotations
 
+import os
+import socket
 from dataclasses import replace
+from pathlib import Path
 
 import pytest
 
@@ -74,3 +77,34 @@ def h():
     import types
 
     return types.SimpleNamespace(step=step, run_until=run_until, events=events, station=station)
+
+
+def _free_address() -> str:
+    """A loopback address where nothing listens on RTDE's fixed port 30004."""
+    base = 100 + (os.getpid() + 60) % 120
+    for n in range(200, 250):
+        host = f"127.{base}.250.{n}"
+        s = socket.socket()
+        try:
+            s.bind((host, 30004))
+            return host
+        except OSError:
+            continue
+        finally:
+            s.close()
+    raise RuntimeError("no free loopback address")
+
+
+FAST_CELL = Path(__file__).with_name("fast-cell.toml")
+
+
+@pytest.fixture
+def emulator():
+    """The UR controller emulator (separate process) on the fast-cell scenario."""
+    from sim_backends.ur_emulator.process import EmulatorProcess
+
+    emu = EmulatorProcess(_free_address(), scenario=str(FAST_CELL),
+                          extra_args=["--pstop-unlock-delay-s", "0.3"])
+    emu.start()
+    yield emu
+    emu.stop()

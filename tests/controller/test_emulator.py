@@ -5,8 +5,6 @@ and short operations), so that the real-time runs take seconds."""
 
 from __future__ import annotations
 
-import os
-import socket
 import threading
 import time
 from pathlib import Path
@@ -21,33 +19,6 @@ from runtime.dataset import load_dataset, read_events
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
 CELL = Path(__file__).with_name("fast-cell.toml")
-
-
-def _free_address() -> str:
-    """A loopback address where nothing listens on RTDE's fixed port 30004."""
-    base = 100 + (os.getpid() + 60) % 120
-    for n in range(200, 250):
-        host = f"127.{base}.250.{n}"
-        s = socket.socket()
-        try:
-            s.bind((host, 30004))
-            return host
-        except OSError:
-            continue
-        finally:
-            s.close()
-    raise RuntimeError("no free loopback address")
-
-
-@pytest.fixture
-def emulator():
-    from sim_backends.ur_emulator.process import EmulatorProcess
-
-    emu = EmulatorProcess(_free_address(), scenario=str(CELL),
-                          extra_args=["--pstop-unlock-delay-s", "0.3"])
-    emu.start()
-    yield emu
-    emu.stop()
 
 
 @pytest.fixture
