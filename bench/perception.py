@@ -2,14 +2,18 @@
 
 Writes a synthetic 640x480 recording of a walking person (not timed), then:
 
-1. **frame by frame** (every frame, in order, as fast as possible): ``fps``, per-frame
-   ``latency_ms_p50/p99`` (from the frame reaching this process - before depth alignment - to
-   the estimate), ``pose_ms_p50/p99`` (MediaPipe alone), and the accuracy against the ground
-   truth (``error_m_mean``/``max``);
-2. **real time** (a paced recording played at 30 fps through the threaded tracker, as with a
-   live camera): ``realtime_processed_fraction`` = frames turned into estimates / frames the
-   camera delivered, and ``realtime_dropped_frames``;
-3. ``peak_rss_mb`` of the process.
+1. **frame by frame** (every frame, in order, as fast as possible; decoding and alignment of
+   the next frames overlap with pose estimation): ``fps``, ``pose_ms_p50/p99`` (MediaPipe
+   alone), and the accuracy against the ground truth (``error_m_mean``/``max``);
+2. **real time** (a recording written at 30 fps, played in real time through the threaded
+   tracker, as with a live camera): ``latency_ms_p50/p99`` from a frame reaching this process
+   (before depth alignment) to its estimate, and ``realtime_processed_fraction`` = frames
+   turned into estimates / frames recorded (the rest were skipped to stay current);
+3. ``peak_rss_mb`` of the process, and ``cpu_ms_per_frame`` (process CPU time, all threads,
+   per frame of the frame-by-frame run): on a machine shared with other work the wall-clock
+   figures drop, this one does not; the 1-minute load average before and after is printed so
+   a reader can tell. Keeping up with 30 fps on 2 cores needs cpu_ms_per_frame < ~66 and the
+   longest sequential stage (MediaPipe, ``pose_ms``) < 33.
 
 Prints progress, then ONE JSON object as the last line of stdout.
 
@@ -20,6 +24,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import os
 import resource
 import sys
 import tempfile
@@ -44,29 +49,29 @@ def frame_by_frame(truth, cfg: TrackerConfig) -> dict:
     cam = make_camera_from_config(PlaybackCameraConfig(path=truth.path))
     tracker = CameraHumanTracker(cam, MediaPipePoseEstimator(cfg.pose), truth.extrinsics, cfg)
     by_n = truth.by_frame_number()
-    lat, pose, errs = [], [], []
+    pose, errs = [], []
     n = 0
     with tracker:
         tracker.read_latest()  # warm-up: first frame (model initialisation)
         t0 = time.perf_counter()
+        c0 = os.times()
         while True:
             est = tracker.read_latest()
             if tracker.finished or tracker.error is not None:
                 break
             n += 1
-            lat.append(tracker.last.total_ms)
             pose.append(tracker.last.pose_ms)
             ft = by_n.get(est.frame_index)
             if ft is not None and ft.people and est.ok:
                 errs.append(np.linalg.norm(est.position_m - ft.people[0].torso_centre_base_m))
         dt = time.perf_counter() - t0
+        c1 = os.times()
     if tracker.error is not None:
         raise SystemExit(f"tracker failed: {tracker.error}")
     return {
         "frames": n,
         "fps": n / dt,
-        "latency_ms_p50": float(np.percentile(lat, 50)),
-        "latency_ms_p99": float(np.percentile(lat, 99)),
+        "cpu_ms_per_frame": ((c1.user - c0.user) + (c1.system - c0.system)) * 1000.0 / n,
         "pose_ms_p50": float(np.percentile(pose, 50)),
         "pose_ms_p99": float(np.percentile(pose, 99)),
         "error_m_mean": float(np.mean(errs)) if errs else None,
@@ -87,13 +92,14 @@ def real_time(truth, cfg: TrackerConfig) -> dict:
         while not tracker.finished and tracker.error is None and time.monotonic() < deadline:
             time.sleep(0.05)
         processed = tracker.frames_processed
-        delivered_numbers = cam.frames_delivered
+        lat = list(tracker.latency_ms_history)
     recorded = truth.frames[-1].frame_number + 1
     return {
         "realtime_frames_recorded": recorded,
         "realtime_frames_processed": processed,
         "realtime_processed_fraction": processed / recorded,
-        "realtime_camera_frames_handed_out": delivered_numbers,
+        "latency_ms_p50": float(np.percentile(lat, 50)),
+        "latency_ms_p99": float(np.percentile(lat, 99)),
     }
 
 
@@ -106,6 +112,7 @@ def main() -> int:
     args = ap.parse_args()
     spec = SyntheticCameraSpec(width=args.width, height=args.height)
     cfg = TrackerConfig()
+    load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as d:
         t = time.perf_counter()
         truth = write_recording(Path(d) / "walk.db3", scene_frames("walk", args.frames), spec)
@@ -122,11 +129,15 @@ def main() -> int:
     out = {
         "width": args.width, "height": args.height,
         "fps": round(fbf["fps"], 2),
-        "latency_ms_p50": round(fbf["latency_ms_p50"], 2),
-        "latency_ms_p99": round(fbf["latency_ms_p99"], 2),
+        "latency_ms_p50": round(rt["latency_ms_p50"], 2),
+        "latency_ms_p99": round(rt["latency_ms_p99"], 2),
         "pose_ms_p50": round(fbf["pose_ms_p50"], 2),
         "pose_ms_p99": round(fbf["pose_ms_p99"], 2),
         "peak_rss_mb": round(resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0, 1),
+        "cpu_ms_per_frame": round(fbf["cpu_ms_per_frame"], 2),
+        "cpu_cores": os.cpu_count(),
+        "load_avg_1min_before": round(load_before, 2),
+        "load_avg_1min_after": round(os.getloadavg()[0], 2),
         "frames": fbf["frames"],
         "error_m_mean": None if fbf["error_m_mean"] is None else round(fbf["error_m_mean"], 4),
         "error_m_max": None if fbf["error_m_max"] is None else round(fbf["error_m_max"], 4),

@@ -41,6 +41,7 @@ import dataclasses
 import logging
 import threading
 import time
+from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -90,7 +91,9 @@ class FrameDiagnostics:
     measurement: TorsoMeasurement | None = None
     position_camera_m: np.ndarray | None = None  # filtered, camera frame
     pose_ms: float = 0.0
-    total_ms: float = 0.0  # from the frame's arrival to the estimate
+    # from the frame's arrival in this process (before depth alignment) to the estimate; with
+    # frame-by-frame prefetching this includes the time the frame waited in the queue
+    total_ms: float = 0.0
     restarted: bool = False
 
 
@@ -136,6 +139,9 @@ class CameraHumanTracker(HumanTracker):
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
         self.frames_processed = 0
+        # recent per-frame timings (bounded), for monitoring and the benchmark
+        self.pose_ms_history: deque[float] = deque(maxlen=5000)
+        self.latency_ms_history: deque[float] = deque(maxlen=5000)
 
     # ------------------------------------------------------------------ Device
 
@@ -308,6 +314,8 @@ class CameraHumanTracker(HumanTracker):
             )  # fmt: skip
             self._last_ok = est
         diag.total_ms = (time.monotonic() - frame.host_t_s) * 1000.0
+        self.pose_ms_history.append(diag.pose_ms)
+        self.latency_ms_history.append(diag.total_ms)
         self.last = diag
         return est
 

@@ -147,6 +147,8 @@ class PlaybackCameraConfig:
     require_depth: bool = True  # framesets without a depth frame are skipped (and counted)
     timeout_s: float = 5.0
     verify: bool = True  # check a .db3 file's integrity (SQLite) before playing it
+    # frame by frame: decode + align up to this many frames ahead in a thread (0: no thread)
+    prefetch_frames: int = 2
 
     def validate(self) -> None:
         if not self.path:

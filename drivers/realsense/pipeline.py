@@ -4,8 +4,9 @@ Both go through ``rs.pipeline`` and share the frame conversion (depth aligned to
 ``rs.align``, colour converted to RGB, frame-number gaps counted as dropped frames). A live
 camera and real-time playback run a reader thread that keeps the newest frame (so
 ``read_latest`` never blocks and a slow consumer loses frames, which it is told about);
-frame-by-frame playback has no thread: ``read`` asks the file for the next frame, and every
-recorded frame comes out, in order.
+frame-by-frame playback hands out every recorded frame, in order; by default a prefetch
+thread decodes and aligns the next frames (a bounded queue, so nothing is dropped) while the
+consumer works on the current one, which uses the second core.
 
 Facts this relies on (measured with pyrealsense2 2.59, see DESIGN.md): playback with
 ``set_real_time(False)`` waits for the consumer, so no frame is dropped; the first frameset of a
@@ -19,6 +20,7 @@ make_camera_from_config` to keep that lazy.
 from __future__ import annotations
 
 import dataclasses
+import queue
 import threading
 import time
 from pathlib import Path
@@ -40,6 +42,7 @@ from drivers.realsense.camera import (
 from drivers.realsense.recording import RecordingInfo, inspect_recording
 
 _POLL_S = 0.05  # how often frame-by-frame playback checks whether the file has ended
+_EOF = object()  # end-of-file marker in the prefetch queue
 
 
 def _to_rgb(color_frame: Any) -> np.ndarray:
@@ -375,6 +378,9 @@ class PlaybackCamera(_PipelineCamera):
         self.cfg = cfg
         self.info: RecordingInfo | None = None
         self._playback: Any = None
+        self._queue: queue.Queue | None = None
+        self._prefetcher: threading.Thread | None = None
+        self._final: BaseException | None = None
 
     def _describe(self) -> str:
         return str(self.cfg.path)
@@ -410,8 +416,11 @@ class PlaybackCamera(_PipelineCamera):
         self._skipped_incomplete = 0
         self._last_fn = None
         self._last_seen_fn = None
+        self._final = None
         if self.cfg.real_time:
             self._start_thread()
+        elif self.cfg.prefetch_frames > 0:
+            self._start_prefetch()
 
     def _is_eof(self) -> bool:
         return self._playback is not None and (
@@ -450,7 +459,12 @@ class PlaybackCamera(_PipelineCamera):
         timeout = self.cfg.timeout_s if timeout_s is None else timeout_s
         if self.cfg.real_time:
             return self._threaded_read(timeout)
-        return self._next_in_order(timeout)
+        if self._queue is not None:
+            return self._hand_out(self._from_queue(timeout))
+        item = self._fetch(timeout)
+        if item is _EOF:
+            raise self._end_error()
+        return self._hand_out(item)  # type: ignore[arg-type]
 
     def read_latest(self) -> Frame | None:
         if self._pipe is None:
@@ -459,7 +473,23 @@ class PlaybackCamera(_PipelineCamera):
             return self._threaded_read_latest()
         return self.read()
 
-    def _next_in_order(self, timeout_s: float) -> Frame:
+    def disconnect(self) -> None:
+        self._stop.set()
+        if self._prefetcher is not None:
+            while self._prefetcher.is_alive():  # unblock a put() on a full queue
+                try:
+                    self._queue.get_nowait()  # type: ignore[union-attr]
+                except queue.Empty:
+                    pass
+                self._prefetcher.join(timeout=0.05)
+            self._prefetcher = None
+        self._queue = None
+        super().disconnect()
+
+    # ------------------------------------------------------------------ frame by frame
+
+    def _fetch(self, timeout_s: float) -> Frame | object:
+        """The next complete frame from the file, or ``_EOF``."""
         deadline = time.monotonic() + timeout_s
         while True:
             try:
@@ -470,11 +500,52 @@ class PlaybackCamera(_PipelineCamera):
                 frame = self._convert(fs)
                 if frame is None:
                     continue  # incomplete frameset: the gap shows in the next frame's number
-                return self._hand_out(frame)
+                return frame
             if self._is_eof():
-                raise self._end_error()
+                return _EOF
             if time.monotonic() > deadline:
                 raise RecordingError(
                     f"{self.cfg.path}: no frame within {timeout_s:.1f} s while the playback is "
                     f"{self._playback.current_status()}"
                 )
+
+    def _start_prefetch(self) -> None:
+        self._queue = queue.Queue(maxsize=max(1, self.cfg.prefetch_frames))
+        self._stop.clear()
+        self._prefetcher = threading.Thread(
+            target=self._prefetch_run, name=f"{self.name}-prefetch", daemon=True
+        )
+        self._prefetcher.start()
+
+    def _prefetch_run(self) -> None:
+        q = self._queue
+        assert q is not None
+        while not self._stop.is_set():
+            try:
+                item: object = self._fetch(self.cfg.timeout_s)
+            except BaseException as e:  # handed to the consumer, in order
+                item = e
+            while not self._stop.is_set():
+                try:
+                    q.put(item, timeout=0.1)
+                    break
+                except queue.Full:
+                    continue
+            if item is _EOF or isinstance(item, BaseException):
+                return
+
+    def _from_queue(self, timeout_s: float) -> Frame:
+        if self._final is not None:
+            raise self._final
+        assert self._queue is not None
+        try:
+            item = self._queue.get(timeout=timeout_s + self.cfg.timeout_s)
+        except queue.Empty:
+            raise RecordingError(f"{self.cfg.path}: no frame within {timeout_s:.1f} s") from None
+        if item is _EOF:
+            self._final = self._end_error()
+            raise self._final
+        if isinstance(item, BaseException):
+            self._final = item
+            raise item
+        return item  # type: ignore[return-value]
