@@ -95,11 +95,17 @@ def cmd_run(args) -> int:
         if len(stop_requested) > 2:  # the third Ctrl-C: leave now
             raise KeyboardInterrupt
 
+    if station.hmi.web:
+        try:
+            hmi = session.start_web()
+        except OSError as e:
+            session.close()
+            print(f"hrc-cell run: the web page cannot listen on {station.hmi.host}:"
+                  f"{station.hmi.port}: {e.strerror} (use --port, or --no-web)", file=sys.stderr)
+            return 2
+        print(f"web page: {hmi.url}", file=sys.stderr)
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
-        if station.hmi.web:
-            hmi = session.start_web()
-            print(f"web page: {hmi.url}", file=sys.stderr)
         print(f"recording into {session.out} ({args.backend}, {args.mode}, "
               f"policy {ctl.policy.name})", file=sys.stderr)
         if not sim and not station.controller.autostart and not args.autostart:

@@ -911,6 +911,9 @@ class CellController:
                 "box": cur_box,
                 "last_box": None if d is None else self.box_names[d.action],
                 "predictions": preds,
+                # greedy: the predicted mean s per box; Monte Carlo: its value per first box
+                "prediction_kind": ("value" if self._wrapped.decide_at == "start_of_pick"
+                                    else "mean_s"),
                 "boxes": [{"name": n, "fill": int(f), "capacity": int(c)} for n, f, c in
                           zip(self.box_names, self.boxes.fill, self.boxes.capacity,
                               strict=True)],

@@ -29,8 +29,13 @@ class _Job:
 
 
 class DecisionRunner:
-    def __init__(self, threaded: bool) -> None:
+    """``threaded``: run policies in a worker thread. ``quick_wait_s``: after starting one,
+    wait at most this long for it (a greedy decision takes well under a millisecond, so it is
+    taken in the same tick instead of 100 ms later; Monte Carlo runs on in the background)."""
+
+    def __init__(self, threaded: bool, quick_wait_s: float = 0.005) -> None:
         self.threaded = threaded
+        self.quick_wait_s = quick_wait_s
         self._generation = 0
         self._job: _Job | None = None
         self._lock = threading.Lock()
@@ -53,6 +58,8 @@ class DecisionRunner:
         t = threading.Thread(target=self._run, args=(job, policy, ctx), daemon=True,
                              name=f"decision-{job.generation}")
         t.start()
+        if self.quick_wait_s > 0:
+            t.join(self.quick_wait_s)
 
     def _run(self, job: _Job, policy: Policy, ctx: DecisionContext) -> None:
         t0 = time.perf_counter()

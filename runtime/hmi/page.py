@@ -63,7 +63,8 @@ PAGE = """<!doctype html>
   <canvas id="plot" width="560" height="180"></canvas>
  </div>
  <div class="card">
-  <table id="preds"><thead><tr><th>box</th><th>predicted s</th><th>fill</th></tr></thead>
+  <table id="preds"><thead><tr><th>box</th><th id="pred-head">predicted s</th><th>fill</th>
+   </tr></thead>
    <tbody></tbody></table>
  </div>
  <div class="card">
@@ -149,6 +150,8 @@ function render(st) {
   if (!opsBuilt && st.operations) buildOps(st.operations);
   document.querySelectorAll("button.op").forEach(
     b => b.classList.toggle("current", b.textContent === st.h_op_name));
+  document.getElementById("pred-head").textContent =
+    st.prediction_kind === "value" ? "Monte Carlo value" : "predicted s";
   const tb = document.querySelector("#preds tbody"); tb.innerHTML = "";
   for (const b of st.boxes) {
     const tr = document.createElement("tr");

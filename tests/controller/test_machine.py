@@ -174,3 +174,47 @@ def test_ticks_stay_on_the_grid_late_in_a_long_shift(make_session, h):
     assert len(ds) == ctl.samples > 5000
     d = np.diff(ds.t_s)
     assert np.abs(d - 0.1).max() < 1e-6
+
+
+def test_decisions_run_off_the_tick_in_real_time():
+    """In real time a slow policy (Monte Carlo) runs in a worker thread: the controller keeps
+    ticking and takes the result when it is there; a quick one is taken at once."""
+    import threading
+
+    from runtime.controller.planner import DecisionRunner
+    from runtime.scheduling.base import BoxState, Decision, DecisionContext
+
+    gate = threading.Event()
+
+    class Slow:
+        name = "slow"
+
+        def select(self, ctx):
+            gate.wait(10)
+            return Decision(2)
+
+    class Quick:
+        name = "quick"
+
+        def select(self, ctx):
+            return Decision(1)
+
+    ctx = DecisionContext(0.0, np.zeros(3), None, 0, BoxState(np.array([3, 3, 3]), 1),
+                          np.zeros((3, 3)), np.zeros(3))
+    r = DecisionRunner(threaded=True)
+    r.start(Slow(), ctx)
+    assert r.pending and r.poll() is None  # not blocked: no result yet
+    gate.set()
+    for _ in range(1000):
+        d = r.poll()
+        if d is not None:
+            break
+        threading.Event().wait(0.005)
+    assert d.action == 2 and not r.pending
+    r.start(Quick(), ctx)
+    assert r.poll().action == 1  # within the quick wait
+    gate.clear()
+    r.start(Slow(), ctx)
+    r.cancel()  # a decision no longer wanted: its result is dropped
+    gate.set()
+    assert r.poll() is None and not r.pending
