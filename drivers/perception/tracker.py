@@ -202,8 +202,8 @@ class CameraHumanTracker(HumanTracker):
         with self._lock:
             est = self._latest
             host_t = self._latest_host_t
-        if est is None:
-            return HumanEstimate(self._now(), TrackStatus.NO_PERSON)
+        if est is None:  # nothing processed yet: no information, not "nobody there"
+            return HumanEstimate(self._now(), TrackStatus.STALE)
         if self.error is not None or time.monotonic() - host_t > self.cfg.stale_after_s:
             return self._stale(est)
         return self._give(est)

@@ -43,6 +43,7 @@ from drivers.realsense.recording import RecordingInfo, inspect_recording
 
 _POLL_S = 0.05  # how often frame-by-frame playback checks whether the file has ended
 _EOF = object()  # end-of-file marker in the prefetch queue
+_MAX_PAIR_SKEW_PERIODS = 0.75
 
 
 def _to_rgb(color_frame: Any) -> np.ndarray:
@@ -125,7 +126,18 @@ class _PipelineCamera(Camera):
 
     # ------------------------------------------------------------------ set-up helpers
 
+    def _reset_state(self) -> None:
+        self._last_fn = None
+        self._last_seen_fn = None
+        self._skipped_incomplete = 0
+        self.frames_delivered = 0
+        self._latest = None
+        self._latest_seq = self._given_seq = 0
+        self._thread_error = None
+        self._eof = False
+
     def _after_start(self, profile: Any) -> None:
+        self._reset_state()
         self._profile = profile
         streams = {s.stream_type(): s for s in profile.get_streams()}
         if rs.stream.color not in streams:
@@ -135,7 +147,10 @@ class _PipelineCamera(Camera):
         cprof = streams[rs.stream.color].as_video_stream_profile()
         self._intr = CameraIntrinsics.from_rs(cprof.get_intrinsics())
         fps = max(1, int(cprof.fps()))
-        self._max_skew_ms = 0.5 * 1000.0 / fps  # colour and depth of one frameset
+        # colour and depth of one frameset: a recording's playback can pair a colour frame with
+        # the next depth frame (one period apart); a live camera's unsynchronised sensors can be
+        # up to half a period apart
+        self._max_skew_ms = _MAX_PAIR_SKEW_PERIODS * 1000.0 / fps
         dev = profile.get_device()
         try:
             self._serial = dev.get_info(rs.camera_info.serial_number)
@@ -412,10 +427,6 @@ class PlaybackCamera(_PipelineCamera):
         except BaseException:
             self.disconnect()
             raise
-        self.frames_delivered = 0
-        self._skipped_incomplete = 0
-        self._last_fn = None
-        self._last_seen_fn = None
         self._final = None
         if self.cfg.real_time:
             self._start_thread()

@@ -191,3 +191,15 @@ def test_live_camera_config_errors() -> None:
         make_camera_from_config(PlaybackCameraConfig())
     with pytest.raises(TypeError):
         make_camera_from_config("camera.db3")  # type: ignore[arg-type]
+
+
+def test_reconnect_plays_from_the_start(short_clip: RecordingTruth) -> None:
+    cam = playback(short_clip.path)
+    firsts = []
+    for _ in range(2):
+        with cam:
+            f = [cam.read() for _ in range(8)]
+            firsts.append(f[-1].frame_number)
+            assert cam.frames_delivered == 8
+        assert not cam.is_connected
+    assert firsts[0] == firsts[1] or abs(firsts[0] - firsts[1]) <= 3  # lead-in losses vary
