@@ -1,7 +1,8 @@
 """The cell's state machine: states and transitions only.
 
-Declared with python-statemachine as class attributes, so the diagram it can draw is the
-documentation (``CellMachine(listeners=[...])._graph()``). Guards (``cond=``) and transition
+Declared with python-statemachine as class attributes; the picture below is the whole machine
+(python-statemachine can also draw it, ``statemachine.contrib.diagram``, with pydot, which is
+not a dependency of this project). Guards (``cond=``) and transition
 actions (``on=``) are names resolved on the listener, the :class:`~runtime.controller.core.
 CellController`: guards there are side-effect-free predicates of the controller's state;
 actions start motions. Every event is sent with a ``cause`` (who or what asked for it), and
