@@ -23,7 +23,16 @@ viewing ray (the joints are that far behind the skin and clothes the camera sees
 rejected; ``None`` when the patch is mostly holes). Depths must agree: the reference is the
 depth at the 2D shoulder midpoint (on the chest for a person facing the camera) or else the
 median shoulder depth, and a landmark more than ``torso_depth_tolerance_m`` away from it is
-dropped (a hip "seen" on the bench in front, a shoulder patch on the wall behind).
+dropped (a shoulder patch on the wall behind, a hip far off). The hips are also dropped when
+the depth along the torso's midline, from the shoulder midpoint to the hip midpoint, steps by
+more than a body surface can (``midline_step_m`` / ``midline_step_rel``): something is in front
+of the lower torso (a bench, a box, an arm), and MediaPipe's hips are then a guess on that
+object. And they are dropped when the 3D shoulder-to-hip distance is not an adult's
+(``torso_length_range_m``): MediaPipe, shown an upper body whose lower part is hidden, may fit
+a smaller whole body and put the "hips" just above the occluder. Measured on the synthetic
+scenes with a cart in front of the hips: MediaPipe reports the hips as visible (on the cart or
+just above it); accepting them put the centroid 14-27 cm off, rejecting them leaves
+MediaPipe's shoulder error (a few cm upwards).
 
 **Confidence** in [0, 1]: mean MediaPipe visibility of the landmarks used x the mean valid
 fraction of their depth patches (scaled so that >= 60 % valid counts as 1) x the factors above.
@@ -55,6 +64,13 @@ class TorsoConfig:
     torso_half_length_m: float = 0.25
     surface_offset_m: float = 0.08
     extrapolation_confidence: float = 0.8
+    # occlusion test between shoulders and hips: depth sampled at this many points along the
+    # midline may not step by more than max(midline_step_m, midline_step_rel * depth)
+    midline_samples: int = 6
+    midline_step_m: float = 0.12
+    midline_step_rel: float = 0.06
+    # shoulder-midpoint to hip-midpoint distance an adult can have (3D, so bending is fine)
+    torso_length_range_m: tuple[float, float] = (0.42, 0.75)
     one_shoulder_confidence: float = 0.6
     depth: DepthSamplingConfig = field(default_factory=DepthSamplingConfig)
     # patch radius as a fraction of the image width (None: use depth.patch_radius_px as is)
@@ -88,6 +104,36 @@ _NAMES = {
 def _behind_surface(p: np.ndarray, offset_m: float) -> np.ndarray:
     n = float(np.linalg.norm(p))
     return p if n == 0 else p + offset_m * p / n
+
+
+def _midline_step(
+    pose: Pose2D,
+    depth_m: np.ndarray,
+    dcfg: DepthSamplingConfig,
+    cfg: TorsoConfig,
+    hip_depths: list[float],
+) -> float | None:
+    """The largest depth step along the torso's midline (shoulder midpoint -> hip midpoint, then
+    to each hip landmark's own depth), if it is larger than a continuous body surface allows
+    (something in front of the body), else None. Points without depth are skipped."""
+    s = pose.landmarks_px[[LEFT_SHOULDER, RIGHT_SHOULDER]].mean(axis=0)
+    h = pose.landmarks_px[[LEFT_HIP, RIGHT_HIP]].mean(axis=0)
+    zs = []
+    for f in np.linspace(0.0, 1.0, cfg.midline_samples):
+        u, v = s + f * (h - s)
+        smp = sample_depth(depth_m, float(u), float(v), dcfg)
+        if smp is not None:
+            zs.append(smp.z_m)
+    if not zs:
+        return None
+    steps = [(b - a, a) for a, b in zip(zs[:-1], zs[1:], strict=True)]
+    steps += [(z - zs[-1], zs[-1]) for z in hip_depths]
+    worst = None
+    for dz, z in steps:
+        if abs(dz) > max(cfg.midline_step_m, cfg.midline_step_rel * z):
+            if worst is None or abs(dz) > abs(worst):
+                worst = dz
+    return worst
 
 
 def measure_torso(
@@ -170,6 +216,21 @@ def measure_torso(
         return TorsoMeasurement(
             None, 0.0, "none", "shoulders without consistent depth", pts, rejected
         )
+    if len(hips) == 2 and method == "shoulders":
+        step = _midline_step(pose, depth_m, dcfg, cfg, [samples[n].z_m for n in hips])
+        if step is not None:
+            for n in hips:
+                rejected[n] = f"occluded: depth steps by {step:+.2f} m between shoulders and hips"
+                del pts[n]
+            hips = []
+    if len(hips) == 2 and method == "shoulders":
+        length = float(np.linalg.norm((pts["left_hip"] + pts["right_hip"]) / 2.0 - S))
+        lo, hi = cfg.torso_length_range_m
+        if not lo <= length <= hi:
+            for n in hips:
+                rejected[n] = f"implausible torso: shoulders to hips {length:.2f} m"
+                del pts[n]
+            hips = []
     if len(hips) == 2 and method == "shoulders":
         H = (pts["left_hip"] + pts["right_hip"]) / 2.0
         C = (S + H) / 2.0

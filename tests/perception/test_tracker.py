@@ -260,3 +260,37 @@ def test_built_from_config_files(tmp_path: Path, short_clip: RecordingTruth) -> 
         t.connect()
     with pytest.raises(DeviceError, match="tracker.extrinsics_path"):
         make_tracker_from_config(TrackerConfig(camera=cfg.camera))
+
+
+def test_hips_guessed_on_an_occluder_are_not_used(tmp_path: Path) -> None:
+    """A cart hides the lower body. MediaPipe then reports 'visible' hips on the cart or just
+    above it (a smaller whole body fitted to the upper body); used, they put the centroid
+    14-27 cm off (measured). The occlusion and torso-length checks drop them, and what is left
+    is MediaPipe's shoulder error in this scene (a few cm, up to ~9 cm measured)."""
+    from sim_backends.synthetic_camera import SceneOptions
+
+    T = look_at([2.3, 0.0, 1.3], [0.0, 0.0, 0.6])
+    frames = eased_walk((0.1, 0.5, 0.25), (0.3, -0.4, 0.25), 30, still_frames=5)
+    truth = write_recording(tmp_path / "cart.db3", frames, SMALL, T, SceneOptions(cart=True),
+                            seed=1)  # fmt: skip
+    cfg = TrackerConfig(filter=None)
+    tracker = CameraHumanTracker(
+        playback(truth.path), MediaPipePoseEstimator(cfg.pose), truth.extrinsics, cfg
+    )
+    by_n = truth.by_frame_number()
+    methods, errs, hip_visible = [], [], 0
+    with tracker:
+        while not tracker.finished:
+            est = tracker.read_latest()
+            assert tracker.error is None, tracker.error
+            ft = by_n.get(est.frame_index)
+            if ft is None or tracker.finished:
+                continue
+            assert est.ok
+            m = tracker.last.measurement
+            methods.append(m.method)
+            hip_visible += int(tracker.last.pose.visibility[23] >= 0.5)
+            errs.append(np.linalg.norm(est.position_m - ft.people[0].torso_centre_base_m))
+    assert hip_visible >= 0.8 * len(methods)  # MediaPipe does claim to see the hips
+    assert methods.count("shoulders+hips") <= 0.1 * len(methods)
+    assert max(errs) < 0.12 and float(np.mean(errs)) < 0.06
