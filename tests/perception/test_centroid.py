@@ -115,3 +115,24 @@ def test_shoulder_on_the_wall_behind_is_rejected() -> None:
     m = measure_torso(_pose(px={LEFT_SHOULDER: (225.0, 100.0)}), _depth(), INTR, cfg=CFG)
     assert m.ok and "off the torso" in m.rejected["left_shoulder"]
     assert m.method == "one_shoulder" and abs(m.centroid_camera_m[2] - 2.0) < 0.15
+
+
+def test_hips_on_a_bench_just_in_front_are_rejected_by_the_midline_step() -> None:
+    d = _depth()
+    d[150:240, 100:220] = 1.75  # 0.25 m in front: within the depth tolerance, but a step
+    m = measure_torso(_pose(), d, INTR, cfg=CFG)
+    assert m.method == "shoulders"
+    assert m.rejected["left_hip"].startswith("occluded: depth steps by -0.25 m")
+    # a body bending towards the camera changes depth smoothly: the hips are kept
+    d = _depth()
+    rows = np.arange(240, dtype=np.float32)[:, None]
+    d[60:240, 110:211] = (2.0 - 0.2 * np.clip((rows[60:240] - 100) / 70, 0, 1)).repeat(101, 1)
+    m = measure_torso(_pose(), d, INTR, cfg=CFG)
+    assert m.method == "shoulders+hips"
+
+
+def test_implausibly_short_torso_is_not_used() -> None:
+    # hips 30 px (0.2 m) below the shoulders: MediaPipe fitting a small body to an upper body
+    m = measure_torso(_pose(px={LEFT_HIP: (180.0, 130.0), RIGHT_HIP: (140.0, 130.0)}),
+                      _depth(), INTR, cfg=CFG)  # fmt: skip
+    assert m.method == "shoulders" and "implausible torso" in m.rejected["left_hip"]
