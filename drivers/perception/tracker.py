@@ -135,6 +135,7 @@ class CameraHumanTracker(HumanTracker):
         self.finished = False  # end of a recording reached
         self.error: BaseException | None = None
         self._connected = False
+        self._ever_connected = False
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
@@ -170,6 +171,14 @@ class CameraHumanTracker(HumanTracker):
         except BaseException:
             self.camera.disconnect()
             raise
+        if self._ever_connected:
+            # a fresh start: MediaPipe's tracking state and the filter belong to the old stream
+            self.estimator.reset()
+            if self._filter is not None:
+                self._filter.reset()
+            self._latest = self._last_ok = None
+            self._last_given_fn = None
+        self._ever_connected = True
         self._connected = True
         self.finished = False
         self.error = None
@@ -204,7 +213,11 @@ class CameraHumanTracker(HumanTracker):
             host_t = self._latest_host_t
         if est is None:  # nothing processed yet: no information, not "nobody there"
             return HumanEstimate(self._now(), TrackStatus.STALE)
-        if self.error is not None or time.monotonic() - host_t > self.cfg.stale_after_s:
+        if (
+            self.error is not None
+            or self.finished
+            or time.monotonic() - host_t > self.cfg.stale_after_s
+        ):
             return self._stale(est)
         return self._give(est)
 

@@ -294,3 +294,14 @@ def test_hips_guessed_on_an_occluder_are_not_used(tmp_path: Path) -> None:
     assert hip_visible >= 0.8 * len(methods)  # MediaPipe does claim to see the hips
     assert methods.count("shoulders+hips") <= 0.1 * len(methods)
     assert max(errs) < 0.12 and float(np.mean(errs)) < 0.06
+
+
+def test_reconnect_starts_afresh(short_clip: RecordingTruth) -> None:
+    tracker = CameraHumanTracker(
+        playback(short_clip.path), MediaPipePoseEstimator(), short_clip.extrinsics
+    )
+    for _ in range(2):
+        with tracker:
+            ests = [tracker.read_latest() for _ in range(10)]
+            assert any(e.ok for e in ests) and not tracker.finished
+        assert not tracker.is_connected
