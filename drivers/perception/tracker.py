@@ -57,6 +57,7 @@ from drivers.realsense.camera import (
     CameraError,
     EndOfRecording,
     Frame,
+    FrameTimeout,
     PlaybackCameraConfig,
     RealSenseCameraConfig,
 )
@@ -230,6 +231,8 @@ class CameraHumanTracker(HumanTracker):
         except EndOfRecording:
             self.finished = True
             return self._stale(self._latest)
+        except FrameTimeout:
+            return self._stale(self._latest)  # the camera may come back
         except CameraError as e:
             self.error = e
             log.error("%s: %s", self.name, e)
@@ -246,13 +249,18 @@ class CameraHumanTracker(HumanTracker):
             except EndOfRecording:
                 self.finished = True
                 return
+            except FrameTimeout:
+                continue  # staleness is reported by read_latest
             except CameraError as e:
-                if "no frame within" in str(e):
-                    continue  # staleness is reported by read_latest
                 self.error = e
                 log.error("%s: %s", self.name, e)
                 return
-            est = self.process(frame)
+            try:
+                est = self.process(frame)
+            except Exception as e:  # noqa: BLE001 - reported through error + STALE
+                self.error = e
+                log.exception("%s: processing frame %d failed", self.name, frame.frame_number)
+                return
             with self._lock:
                 self._latest = est
                 self._latest_host_t = time.monotonic()

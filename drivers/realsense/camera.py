@@ -48,6 +48,10 @@ class RecordingError(CameraError):
     """A recording file is missing, unreadable, truncated or corrupt (names the file)."""
 
 
+class FrameTimeout(CameraError):
+    """No frame arrived within the time asked for (the camera may recover)."""
+
+
 class EndOfRecording(CameraError):
     """Frame-by-frame playback reached the end of the file."""
 

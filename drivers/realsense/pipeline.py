@@ -35,6 +35,7 @@ from drivers.realsense.camera import (
     CameraError,
     EndOfRecording,
     Frame,
+    FrameTimeout,
     PlaybackCameraConfig,
     RealSenseCameraConfig,
     RecordingError,
@@ -276,7 +277,7 @@ class _PipelineCamera(Camera):
                     raise self._end_error()
                 left = deadline - time.monotonic()
                 if left <= 0:
-                    raise CameraError(f"{self._describe()}: no frame within {timeout_s:.1f} s")
+                    raise FrameTimeout(f"{self._describe()}: no frame within {timeout_s:.1f} s")
                 self._cond.wait(left)
             self._given_seq = self._latest_seq
             assert self._latest is not None
@@ -552,7 +553,7 @@ class PlaybackCamera(_PipelineCamera):
         try:
             item = self._queue.get(timeout=timeout_s + self.cfg.timeout_s)
         except queue.Empty:
-            raise RecordingError(f"{self.cfg.path}: no frame within {timeout_s:.1f} s") from None
+            raise FrameTimeout(f"{self.cfg.path}: no frame within {timeout_s:.1f} s") from None
         if item is _EOF:
             self._final = self._end_error()
             raise self._final
