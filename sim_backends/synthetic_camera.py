@@ -20,7 +20,11 @@ model that links ``C`` to the pixels is the one ``drivers.perception.centroid`` 
 the shoulder-joint midpoint ``S`` is ``TORSO_HALF_LENGTH_M`` above ``C`` (along base +z), and
 the body surface that the depth camera sees at the shoulders is ``SURFACE_OFFSET_M`` in front of
 ``S`` along the viewing ray. The billboard is placed so that the annotated shoulder midpoint of
-the photo lands on that surface point, at that depth.
+the photo lands on that surface point, at that depth. Because the synthetic person is built on
+the tracker's own body model, tests against this truth check the measurement chain (MediaPipe
+landmarks, depth sampling, alignment, deprojection, the transform, the filter), not whether
+0.25 m and 0.08 m suit a given operator; the hand annotation itself is good to about +-10 photo
+pixels (+-2 cm).
 
 The depth image is rendered *in the depth camera* (its own intrinsics, ``baseline_m`` to the
 colour camera, like a D435i), so playback's ``rs.align`` has real work to do. Depth noise is
@@ -35,7 +39,8 @@ framesets of a recording; the frames described by the caller are numbered from
 
 The returned :class:`RecordingTruth` (also written next to the recording as
 ``<name>.truth.json``) gives, per frame number, each person's true torso centre in the base and
-camera frames.
+camera frames. From the shell: ``python -m sim_backends.synthetic_camera OUT.db3 --scene walk
+--frames 90 --extrinsics-out camera_to_robot.json`` (see ``--help``).
 """
 
 from __future__ import annotations
