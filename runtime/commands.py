@@ -76,8 +76,8 @@ def cmd_scenarios(args) -> int:
 
 
 def collect(cfg, minutes: float, out: str | Path, seed: int = 0, progress: bool = True) -> int:
-    """Random-policy runs on the simulated cell until ``minutes`` of cell time are recorded.
-    Returns the number of samples written."""
+    """Random-policy runs on the simulated cell until ``minutes`` of cell time are recorded
+    (the last run stops at the first task boundary past that). Returns the samples written."""
     from runtime.dataset import DatasetWriter
     from runtime.episode import EpisodeRunner
     from runtime.scheduling import make_policy
@@ -87,9 +87,9 @@ def collect(cfg, minutes: float, out: str | Path, seed: int = 0, progress: bool 
                       [b.name for b in cfg.robot.boxes])
     bar = None
     if progress:
-        from tqdm import tqdm
+        from runtime.progress import progress_bar
 
-        bar = tqdm(total=target, desc=f"collect {cfg.name}", unit="sample")
+        bar = progress_bar(target, f"collect {cfg.name}", "sample")
     try:
         r = 0
         while w.rows < target:
@@ -101,7 +101,7 @@ def collect(cfg, minutes: float, out: str | Path, seed: int = 0, progress: bool 
                                policy_factory=lambda e, s=run_seed: make_policy("random", cfg,
                                                                                 seed=s),
                                sink=w.sample)
-            er.run(cfg.tasks_per_run)
+            er.run(cfg.tasks_per_run, stop=lambda: w.rows >= target)
             if bar is not None:
                 bar.update(w.rows - before)
             r += 1

@@ -113,7 +113,8 @@ class EpisodeRunner:
         return fork.cell.t_s - t0
 
     # ------------------------------------------------------------------ the run
-    def run(self, n_tasks: int) -> EpisodeResult:
+    def run(self, n_tasks: int, stop: Callable[[], bool] | None = None) -> EpisodeResult:
+        """Run ``n_tasks`` tasks, or fewer when ``stop()`` turns true (checked after each)."""
         res = EpisodeResult()
         c = self.cell
         rc = self.cfg.robot
@@ -142,4 +143,6 @@ class EpisodeRunner:
                 while c.t_s + 1e-9 < t_end:
                     self._tick(None)
                 self.boxes.replace_all()
+            if stop is not None and stop():
+                break
         return res

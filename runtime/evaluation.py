@@ -124,9 +124,9 @@ def evaluate(cfg, policies: list[str], models: dict[str, str], runs: int = 20, s
     workers = workers or min(2, os.cpu_count() or 1)
     bar = None
     if progress:
-        from tqdm import tqdm
+        from runtime.progress import progress_bar
 
-        bar = tqdm(total=len(jobs), desc="evaluate", unit="run")
+        bar = progress_bar(len(jobs), "evaluate", "run")
     if workers > 1 and len(jobs) > 1:
         ctx = mp.get_context("fork")
         with ctx.Pool(workers) as pool:

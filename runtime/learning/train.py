@@ -73,9 +73,9 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
     tr = torch.from_numpy(train_idx)
     bar = None
     if progress:
-        from tqdm import tqdm
+        from runtime.progress import progress_bar
 
-        bar = tqdm(total=max_epochs, desc=f"train K={k} w={horizon_s:g}s", unit="epoch")
+        bar = progress_bar(max_epochs, f"train K={k} w={horizon_s:g}s", "epoch")
     for epoch in range(1, max_epochs + 1):
         epochs_run = epoch
         net.train()

@@ -84,7 +84,10 @@ class MonteCarloPolicy:
 
     def __init__(self, model, budget_s: float = 4.0, discount: float = 0.9, max_depth: int = 4,
                  chunk: int = 2048, seed: int = 0, max_rollouts: int | None = None,
-                 pool: int = 512) -> None:
+                 pool: int = 512, decide_at: str = "start_of_pick") -> None:
+        if decide_at not in ("start_of_pick", "end_of_pick"):
+            raise ValueError(f"decide_at must be start_of_pick or end_of_pick, not {decide_at!r}")
+        self.decide_at = decide_at
         self.model = model
         self.pool = pool
         self.budget_s = budget_s

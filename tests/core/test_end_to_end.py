@@ -27,7 +27,8 @@ def test_cli_collect_train_evaluate(tmp_path, trained_model):
                                "--out", str(tmp_path / "d")], capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr
-    assert "collected 1800 samples" in out.stdout
+    n = int(out.stdout.split("collected ")[1].split()[0])
+    assert 1800 <= n < 1800 + 600  # 3 min at 10 Hz, ending at a task boundary
     js = tmp_path / "e.json"
     out = subprocess.run(py + ["evaluate", "--scenario", "paper-real", "--variant", "2",
                                "--model", str(model_dir), "--policies",
