@@ -305,3 +305,43 @@ def test_reconnect_starts_afresh(short_clip: RecordingTruth) -> None:
             ests = [tracker.read_latest() for _ in range(10)]
             assert any(e.ok for e in ests) and not tracker.finished
         assert not tracker.is_connected
+
+
+class _SlowPose(MediaPipePoseEstimator):
+    """The real model, made slower than the camera (as on an overloaded machine)."""
+
+    def estimate(self, rgb):
+        import time
+
+        time.sleep(0.08)
+        return super().estimate(rgb)
+
+
+def test_frames_skipped_by_a_slow_tracker_are_reported(tmp_path: Path) -> None:
+    """Real-time playback at 30 fps, processing at ~10 fps: the tracker keeps up by working on
+    the newest frame, and every frame it never turned into an estimate shows up in
+    ``dropped_frames`` of the estimates handed out."""
+    import time
+
+    frames = [FrameSpec(people=(Person((0.1, 0.3, 0.25)),))] * 30
+    truth = write_recording(tmp_path / "paced.db3", frames, SMALL, seed=9, pace=True)
+    cfg = TrackerConfig(camera=PlaybackCameraConfig(path=truth.path, real_time=True))
+    from drivers.realsense.camera import make_camera_from_config
+
+    tracker = CameraHumanTracker(
+        make_camera_from_config(cfg.camera), _SlowPose(), truth.extrinsics, cfg
+    )
+    got = {}
+    with tracker:
+        deadline = time.monotonic() + 30.0
+        while not tracker.finished and time.monotonic() < deadline:
+            est = tracker.read_latest()
+            if est.status is not TrackStatus.STALE and est.frame_index not in got:
+                got[est.frame_index] = est
+            time.sleep(0.005)
+    assert tracker.finished and tracker.error is None
+    numbers = sorted(got)
+    assert len(numbers) < 0.6 * (numbers[-1] - numbers[0] + 1)  # many frames were skipped
+    # every frame between the first and the last estimate is either estimated or reported
+    reported = sum(got[n].dropped_frames for n in numbers[1:])
+    assert reported == (numbers[-1] - numbers[0] + 1) - len(numbers)
