@@ -42,7 +42,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", help="model directory (greedy; monte-carlo too without "
                    "--mc-model)")
     p.add_argument("--mc-model", help="model for monte-carlo (trained with its longer horizon)")
-    p.add_argument("--policies", default="random,round-robin,reactive,greedy,monte-carlo,oracle")
+    p.add_argument("--policies", default="random,round-robin,reactive,greedy,monte-carlo,"
+                   "monte-carlo-fresh,oracle")
     p.add_argument("--runs", type=int, default=20)
     p.add_argument("--tasks", type=int, help="tasks per run (default: the scenario's)")
     p.add_argument("--seed", type=int, default=1000)
@@ -206,7 +207,8 @@ def cmd_demo(args) -> int:
         print(f"demo: {name}: K={res.k}, w={h:g} s, test MSE {res.test_mse * 1e3:.2f}e-3, "
               f"{res.epochs} epochs in {res.train_s:.1f} s (heatmap: {out / name}/heatmap.png)")
     _, table = run_evaluation(
-        cfg, ["random", "round-robin", "reactive", "greedy", "monte-carlo", "oracle"],
+        cfg, ["random", "round-robin", "reactive", "greedy", "monte-carlo", "monte-carlo-fresh",
+              "oracle"],
         str(models["model-greedy"]), str(models["model-mc"]), args.runs, 1000, None, 0.1,
         json_path=str(out / "evaluation.json"), plot=str(out / "scaling_hist.png"))
     print(table)

@@ -112,7 +112,7 @@ def evaluate(cfg, policies: list[str], models: dict[str, str], runs: int = 20, s
     for label in policies:
         policy = aliases.get(label, label)
         key = model_for.get(label)
-        if key is None and policy in ("greedy", "monte-carlo", "reactive"):
+        if key is None and policy in ("greedy", "monte-carlo", "monte-carlo-fresh", "reactive"):
             key = "mc" if policy == "monte-carlo" and "mc" in models else "main"
             if key not in models:
                 if policy != "reactive":

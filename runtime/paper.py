@@ -106,7 +106,8 @@ def reproduce(out: Path, quick: bool = False) -> int:
     for v in (1, 2):
         cfg = real.with_variant(v)
         stats, table = run_evaluation(
-            cfg, ["random", "round-robin", "reactive", "greedy", "monte-carlo", "oracle"],
+            cfg, ["random", "round-robin", "reactive", "greedy", "monte-carlo",
+                  "monte-carlo-fresh", "oracle"],
             str(out / "real" / "model-greedy"), str(out / "real" / "model-mc"), runs, 1000,
             None, 0.1, json_path=str(out / f"table3_v{v}.json"),
             plot=str(out / f"table3_v{v}_scaling_hist.png"), paper=PAPER_REAL[v])

@@ -1,9 +1,15 @@
 """Scheduling policies: which placing box the robot takes next.
 
 ``make_policy(name, cfg, model=...)`` builds one by name: random, round-robin, reactive, greedy,
-monte-carlo, oracle (evaluation only: needs ``simulate``, a fork of the simulated world).
-Each policy has ``decide_at``: "end_of_pick" (decide with the state when the item is gripped)
-or "start_of_pick" (Monte Carlo plans during the pick, as in the paper).
+monte-carlo, monte-carlo-fresh, oracle (evaluation only: needs ``simulate``, a fork of the
+simulated world). Each policy has ``decide_at``: "end_of_pick" (decide with the state when the
+item is gripped) or "start_of_pick".
+
+``monte-carlo`` is the paper's way: it plans during the pick (masked time), from the state at
+the start of the pick, with a model of the longer horizon (18 s). ``monte-carlo-fresh`` runs the
+same algorithm when the item is gripped, from the state then, with the greedy horizon (14 s):
+the batched planner needs ~0.05 s, so it no longer has to hide in the pick, and the state it
+plans from is not 4-5 s old.
 """
 
 from __future__ import annotations
@@ -19,7 +25,8 @@ from runtime.scheduling.base import (
     Policy,
 )
 
-POLICIES = ("random", "round-robin", "reactive", "greedy", "monte-carlo", "oracle")
+POLICIES = ("random", "round-robin", "reactive", "greedy", "monte-carlo", "monte-carlo-fresh",
+            "oracle")
 
 __all__ = ["POLICIES", "BoxState", "Decision", "DecisionContext", "GoalTable",
            "NoActionAvailable", "Policy", "make_policy"]
@@ -41,7 +48,7 @@ def make_policy(name: str, cfg, model=None, seed: int = 0,
         p = RoundRobinPolicy()
     elif name == "reactive":
         p = ReactivePolicy(None if model is None else model.goal_table.mu)
-    elif name in ("greedy", "monte-carlo"):
+    elif name in ("greedy", "monte-carlo", "monte-carlo-fresh"):
         if model is None:
             raise ValueError(f"policy {name!r} needs a trained model (--model DIR)")
         from runtime.scheduling.learned import GreedyPolicy, MonteCarloPolicy
@@ -51,7 +58,10 @@ def make_policy(name: str, cfg, model=None, seed: int = 0,
         else:
             sc = cfg.scheduler
             p = MonteCarloPolicy(model, budget_s=mc_budget_s or sc.mc_budget_s,
-                                 discount=sc.mc_discount, max_depth=sc.mc_max_depth, seed=seed)
+                                 discount=sc.mc_discount, max_depth=sc.mc_max_depth, seed=seed,
+                                 decide_at="start_of_pick" if name == "monte-carlo"
+                                 else "end_of_pick")
+            p.name = name
     elif name == "oracle":
         if simulate is None:
             raise ValueError("the oracle needs the simulated world (evaluation only)")
