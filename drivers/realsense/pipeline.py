@@ -8,10 +8,13 @@ frame-by-frame playback hands out every recorded frame, in order; by default a p
 thread decodes and aligns the next frames (a bounded queue, so nothing is dropped) while the
 consumer works on the current one, which uses the second core.
 
-Facts this relies on (measured with pyrealsense2 2.59, see DESIGN.md): playback with
-``set_real_time(False)`` waits for the consumer, so no frame is dropped; the first frameset of a
-recording is sometimes not delivered (the synthetic writer starts with a throw-away frame);
-at the end of the file the playback status turns ``stopped``.
+Facts this relies on (measured with pyrealsense2 2.59): playback with ``set_real_time(False)``
+waits for the consumer, so no frame is dropped after the start; the first 0-3 framesets of a
+file are sometimes not delivered, and there a colour frame can come paired with the next depth
+frame (such pairs, more than 0.75 frame periods apart, are skipped); at the end of the file
+the playback status turns ``stopped``; a frame whose data cannot be decoded makes playback stop
+*silently* there, so the end of a ``.db3`` file is checked against the last frame number in
+its metadata and an early stop is a :class:`RecordingError`.
 
 Importing this module imports ``pyrealsense2``; use :func:`drivers.realsense.camera.
 make_camera_from_config` to keep that lazy.
