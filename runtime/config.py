@@ -98,8 +98,8 @@ class LearningConfig:
     hidden_layers: int = 5
     hidden_width: int = 64
     max_epochs: int = 200
-    batch_size: int = 512
-    learning_rate: float = 1e-3
+    batch_size: int = 2048  # with lr 3e-3: same or lower test MSE in half the time of 512/1e-3
+    learning_rate: float = 3e-3
     patience: int = 15
     seed: int = 0
 

@@ -64,12 +64,18 @@ class PolicyStats:
 _MODELS: dict = {}
 
 
-def _load_models(cfg, specs: dict[str, str]) -> None:
+def _load_models(cfg, specs: dict[str, str]) -> dict:
+    """The models of ``specs`` (key -> directory), checked against ``cfg``; cached per process
+    by (directory, scenario source)."""
     from runtime.learning.model import SlowdownModel
 
+    out = {}
     for key, path in specs.items():
-        if key not in _MODELS:
-            _MODELS[key] = SlowdownModel.load(path, cfg)
+        ck = (str(path), cfg.source, cfg.name)
+        if ck not in _MODELS:
+            _MODELS[ck] = SlowdownModel.load(path, cfg)
+        out[key] = _MODELS[ck]
+    return out
 
 
 def _run_one(job: tuple) -> tuple:
@@ -80,8 +86,7 @@ def _run_one(job: tuple) -> tuple:
         torch.set_num_threads(1)
     except ImportError:
         pass
-    _load_models(cfg, model_specs)
-    model = _MODELS.get(model_key) if model_key else None
+    model = _load_models(cfg, model_specs).get(model_key) if model_key else None
 
     def factory(er: EpisodeRunner):
         return make_policy(policy, cfg, model=model, seed=run_seed,
@@ -120,6 +125,7 @@ def evaluate(cfg, policies: list[str], models: dict[str, str], runs: int = 20, s
                 key = None
         for r in range(runs):
             jobs.append((cfg, label, policy, key, seed + r, tasks, mc_budget_s, models))
+    _load_models(cfg, models)  # a model that does not fit fails here, before any run
     stats = {p: PolicyStats(p) for p in policies}
     workers = workers or min(2, os.cpu_count() or 1)
     bar = None

@@ -34,8 +34,8 @@ class TrainResult:
 
 
 def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width: int = 64,
-                k: int | None = None, max_epochs: int = 200, batch_size: int = 512,
-                lr: float = 1e-3, patience: int = 15, seed: int = 0, goal_sigma_m: float = 0.1,
+                k: int | None = None, max_epochs: int = 200, batch_size: int = 2048,
+                lr: float = 3e-3, patience: int = 15, seed: int = 0, goal_sigma_m: float = 0.1,
                 progress: bool = False, max_train_s: float | None = None) -> TrainResult:
     import torch
 

@@ -28,14 +28,21 @@ def test_ssm_is_continuous_and_monotone():
     assert f.of_distance(1.0, human_speed_mps=1.0) < f.of_distance(1.0)
 
 
+def _park_human(cell, pos):
+    """Put the simulated operator at ``pos`` and keep them there (no jitter, no next task)."""
+    cell.human.pos = np.array(pos, dtype=float)
+    cell.human.goal = cell.human.pos.copy()
+    cell.human.walking = False
+    cell.human.work_end_s = 1e9
+    cell.human.cfg = cell.human.cfg.__class__(**{**cell.human.cfg.__dict__, "jitter_m": 0.0})
+
+
 def test_robot_moves_at_speed_times_s():
     cfg = load_scenario("paper-real")
     cell = SimCell(cfg, seed=0)
     cell.robot.connect()
     cell.human.hidden = False
-    # park the human far away: s = 1
-    cell.human.pos = np.array([-5.0, 0.0, 0.25])
-    cell.human.work_end_s = 1e9
+    _park_human(cell, [-5.0, 0.0, 0.25])  # far away: s = 1
     start = cell.robot.pos.copy()
     target = start + np.array([0.0, 0.34, 0.0])
     cell.robot.move_l(list(target) + [3.14, 0, 0], 0.17, 1.0)
@@ -45,9 +52,7 @@ def test_robot_moves_at_speed_times_s():
     np.testing.assert_allclose(cell.robot.pos, target)
     # now at s = 0.5: twice as long
     cell2 = SimCell(cfg, seed=0)
-    cell2.human.pos = cell2.robot.pos + np.array([1.0, 0.0, 0.0])
-    cell2.human.work_end_s = 1e9
-    cell2.human.cfg = cell2.human.cfg.__class__(**{**cell2.human.cfg.__dict__, "jitter_m": 0.0})
+    _park_human(cell2, cell2.robot.pos + np.array([1.0, 0.0, 0.0]))  # 1 m: s = 0.5
     cell2.robot.move_l(list(cell2.robot.pos + np.array([0.0, 0.0, -0.05])) + [3.14, 0, 0],
                        0.17, 1.0)
     n = 0
@@ -102,10 +107,7 @@ def test_task_sequence_nominal_duration():
     """With the human far away, a pick + place takes its nominal time."""
     cfg = load_scenario("paper-real")
     cell = SimCell(cfg, seed=0)
-    cell.human.pos = np.array([-9.0, 0.0, 0.25])
-    cell.human.work_end_s = 1e9
-    cell.human.cfg = cell.human.cfg.__class__(**{**cell.human.cfg.__dict__, "jitter_m": 0.0})
-    cell.human.goal = cell.human.pos.copy()
+    _park_human(cell, [-9.0, 0.0, 0.25])
     geo = CellGeometry(cfg.robot)
     seq = Sequencer(cell.robot, cfg.robot.speed_mps, cfg.robot.accel_mps2)
     seq.start(geo.pick_steps() + geo.place_steps(0), cell.t_s)

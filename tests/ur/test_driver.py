@@ -36,11 +36,11 @@ def test_every_reading_equals_what_the_emulator_sent(emulator, robot_factory, wa
     ctl = emulator.control
     robot = robot_factory(emulator, keep_readings=5000)
     t_start = robot.read_latest().controller_time_s
-    robot.move_l([0.6, 0.15, 0.25] + DOWN, 0.25, 1.2)  # q and the pose change throughout
+    robot.move_l([0.45, 0.15, 0.25] + DOWN, 0.25, 1.2)  # q and the pose change throughout
     time.sleep(0.15)
     ctl.set_digital_inputs((1 << 63) | 0b101)
     time.sleep(0.15)
-    ctl.set_human([0.6, 1.2, 0.25])  # s drops as the arm approaches
+    ctl.set_human([0.45, 1.2, 0.25])  # s drops as the arm approaches
     time.sleep(0.15)
     ctl.set_speed_slider(0.8)
     time.sleep(0.3)
@@ -75,7 +75,7 @@ def test_every_reading_equals_what_the_emulator_sent(emulator, robot_factory, wa
 
 
 def test_move_l_reaches_the_pose_with_progress(robot, emulator, wait_until):
-    target = [0.6, 0.1, 0.2] + DOWN
+    target = [0.45, 0.1, 0.2] + DOWN
     robot.move_l(target, 0.1, 1.2)
     progress = []
     st = robot.motion_status()
@@ -94,10 +94,10 @@ def test_move_l_reaches_the_pose_with_progress(robot, emulator, wait_until):
 
 def test_move_l_position_only_keeps_the_orientation(robot, wait_motion):
     before = robot.read_latest().tcp_pose.copy()
-    robot.move_l([0.55, 0.0, 0.25], 0.25, 1.2)
+    robot.move_l([0.40, 0.0, 0.25], 0.25, 1.2)
     assert wait_motion(robot).state is MotionState.DONE
     after = robot.read_latest().tcp_pose
-    np.testing.assert_allclose(after[:3], [0.55, 0.0, 0.25], atol=1e-9)
+    np.testing.assert_allclose(after[:3], [0.40, 0.0, 0.25], atol=1e-9)
     np.testing.assert_allclose(rotvec_to_matrix(after[3:]), rotvec_to_matrix(before[3:]),
                                atol=1e-9)
 
@@ -134,7 +134,7 @@ def test_move_j_and_named_poses(emulator, wait_motion):
 
 
 def test_stop_ends_an_async_motion_short_of_the_target(robot, emulator, wait_until):
-    robot.move_l([0.6, -0.2, 0.2] + DOWN, 0.1, 1.2)
+    robot.move_l([0.45, -0.2, 0.2] + DOWN, 0.1, 1.2)
     wait_until(lambda: robot.motion_status().progress > 0.2, 5, "motion under way")
     robot.stop()
     st = wait_until(lambda: (s := robot.motion_status()).state is not MotionState.MOVING and s,
@@ -147,7 +147,7 @@ def test_stop_ends_an_async_motion_short_of_the_target(robot, emulator, wait_unt
 
 
 def _timed_move(robot, emulator, wait_motion, y):
-    robot.move_l([0.6, y, 0.2] + DOWN, 0.25, 1.2)
+    robot.move_l([0.45, y, 0.2] + DOWN, 0.25, 1.2)
     assert wait_motion(robot).state is MotionState.DONE
     m = emulator.control.motion_log()[-1]
     return m["end_timestamp"] - m["start_timestamp"]
@@ -159,7 +159,7 @@ def test_speed_scaling_lengthens_the_motion(emulator, robot_factory, wait_motion
     ctl.set_human(FAR)
     t_full = _timed_move(robot, emulator, wait_motion, 0.2)
     # the operator 0.9-1.1 m from the whole path: the staircase gives s = 0.5
-    ctl.set_human([0.6, -0.9, 0.2])
+    ctl.set_human([0.45, -0.9, 0.2])
     t0 = robot.read_latest().controller_time_s
     t_half = _timed_move(robot, emulator, wait_motion, 0.0)
     assert t_full == pytest.approx(0.2 / 0.25, abs=0.01)
@@ -231,7 +231,7 @@ def test_cb3_controller_at_125_hz(emulator_factory, robot_factory, wait_motion):
     time.sleep(0.3)
     ts = np.array([r.controller_time_s for r in robot.recent_readings()])
     assert np.allclose(np.diff(ts) / 0.008, np.round(np.diff(ts) / 0.008), atol=1e-6)
-    robot.move_l([0.6, 0.05, 0.2] + DOWN, 0.25, 1.2)
+    robot.move_l([0.45, 0.05, 0.2] + DOWN, 0.25, 1.2)
     assert wait_motion(robot).state is MotionState.DONE
 
 

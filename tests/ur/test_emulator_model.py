@@ -91,7 +91,7 @@ def test_async_movel_register_protocol(ctl):
     assert ctl.out_int[0] == 1  # ready
     reg0 = ctl.out_int[2]
     assert not reg0 & ASYNC_RUNNING_BIT
-    target = [0.6, 0.1, 0.2, 3.14159, 0.0, 0.0]
+    target = [0.45, 0.1, 0.2, 3.14159, 0.0, 0.0]
     _cmd(ctl, 3, target + [0.25, 1.2])
     ctl.tick()
     assert ctl.out_int[0] == 2  # done with the command (the move runs on)
@@ -115,7 +115,7 @@ def test_async_movel_register_protocol(ctl):
 
 def test_sync_movel_signals_done_only_at_the_end(ctl):
     _start(ctl)
-    _cmd(ctl, 3, [0.6, 0.05, 0.2, 3.14159, 0.0, 0.0, 0.25, 1.2], asynchronous=0)
+    _cmd(ctl, 3, [0.45, 0.05, 0.2, 3.14159, 0.0, 0.0, 0.25, 1.2], asynchronous=0)
     ticks = 0
     while ctl.out_int[0] != 2:
         ctl.tick()
@@ -127,7 +127,7 @@ def test_sync_movel_signals_done_only_at_the_end(ctl):
 
 def test_stopl_and_stop_script(ctl):
     _start(ctl)
-    _cmd(ctl, 3, [0.6, 0.2, 0.2, 3.14159, 0.0, 0.0, 0.1, 1.2])
+    _cmd(ctl, 3, [0.45, 0.2, 0.2, 3.14159, 0.0, 0.0, 0.1, 1.2])
     for _ in range(50):
         ctl.tick()
     _cmd(ctl, 0)

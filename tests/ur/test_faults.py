@@ -31,8 +31,8 @@ from drivers.ur import (
 pytestmark = pytest.mark.timeout(60)
 
 DOWN = [3.14159, 0.0, 0.0]
-A = [0.6, 0.15, 0.2] + DOWN
-B = [0.6, -0.15, 0.2] + DOWN
+A = [0.45, 0.15, 0.2] + DOWN
+B = [0.45, -0.15, 0.2] + DOWN
 
 
 def _kinds(events):
