@@ -30,6 +30,12 @@ def _observed_human(ctx: DecisionContext, mu: np.ndarray) -> tuple[np.ndarray, n
     return np.asarray(ctx.x_h, dtype=np.float32), g_h, None
 
 
+def _round_robin_fallback(rr: RoundRobinPolicy, ctx: DecisionContext, why: str) -> Decision:
+    d = rr.select(ctx)
+    d.info["fallback"] = f"round-robin ({why})"
+    return d
+
+
 class GreedyPolicy:
     """Alg. 1: predict the mean s of every available action in one batched call, take argmax."""
 
@@ -44,9 +50,7 @@ class GreedyPolicy:
         avail = require_available(ctx)
         x_h, g_h, fallback = _observed_human(ctx, self.model.goal_table.mu)
         if x_h is None:
-            d = self._rr.select(ctx)
-            d.info["fallback"] = f"round-robin ({fallback})"
-            return d
+            return _round_robin_fallback(self._rr, ctx, fallback)
         X = decision_features(ctx.x_r, x_h, ctx.action_goals[avail], g_h)
         pred = self.model.predict(X)
         scores = np.full(len(ctx.action_goals), np.nan)
@@ -104,9 +108,7 @@ class MonteCarloPolicy:
         gt = self.model.goal_table
         x_h, g_h, fallback = _observed_human(ctx, gt.mu)
         if x_h is None:
-            d = self._rr.select(ctx)
-            d.info["fallback"] = f"round-robin ({fallback})"
-            return d
+            return _round_robin_fallback(self._rr, ctx, fallback)
         goals = np.asarray(ctx.action_goals, dtype=np.float32)
         A = len(avail)
         root = self.model.predict(decision_features(ctx.x_r, x_h, goals[avail], g_h))
