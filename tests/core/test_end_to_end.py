@@ -55,3 +55,20 @@ def test_evaluate_refuses_a_model_for_another_scenario(trained_model):
     with pytest.raises(ModelError, match="ops"):
         evaluate(load_scenario("paper-sim"), ["greedy"], {"main": str(model_dir)}, runs=1,
                  workers=1)
+
+
+def test_the_method_does_not_need_a_staircase(tmp_path):
+    """The same pipeline on a cell whose safety logic is a continuous speed-and-separation
+    function: K comes out small, and greedy still beats random."""
+    from runtime.commands import collect
+    from runtime.learning.train import train_from_dataset
+
+    cfg = load_scenario("paper-real").with_safety(kind="ssm", d_stop_m=0.5, d_full_m=1.6,
+                                                  reaction_time_s=0.3)
+    collect(cfg, 60.0, tmp_path / "data", seed=4, progress=False)
+    res = train_from_dataset(tmp_path / "data", cfg, tmp_path / "model", horizon_s=14.0)
+    assert res.k <= 4
+    stats = evaluate(cfg, ["random", "greedy"], {"main": str(tmp_path / "model")}, runs=6,
+                     seed=3000, tasks_per_run=15, workers=1)
+    assert (stats["greedy"].to_json()["exec_time_s_mean"]
+            < stats["random"].to_json()["exec_time_s_mean"])
