@@ -129,8 +129,9 @@ class EmulatedHuman:
         return out
 
 
-class _Tracker(HumanTracker):
-    name = "emulated_human_tracker"
+class _OwnerLease:
+    """connect/disconnect for a device that is one user of the shared :class:`EmulatedHuman`:
+    the first connect starts the walk, the last disconnect stops it."""
 
     def __init__(self, owner: EmulatedHuman) -> None:
         self.owner = owner
@@ -149,31 +150,17 @@ class _Tracker(HumanTracker):
     @property
     def is_connected(self) -> bool:
         return self._connected
+
+
+class _Tracker(_OwnerLease, HumanTracker):
+    name = "emulated_human_tracker"
 
     def read_latest(self) -> HumanEstimate:
         return self.owner.estimate()
 
 
-class _Buttons(ButtonSource):
+class _Buttons(_OwnerLease, ButtonSource):
     name = "emulated_human_buttons"
-
-    def __init__(self, owner: EmulatedHuman) -> None:
-        self.owner = owner
-        self._connected = False
-
-    def connect(self) -> None:
-        if not self._connected:
-            self.owner._acquire()
-            self._connected = True
-
-    def disconnect(self) -> None:
-        if self._connected:
-            self._connected = False
-            self.owner._release()
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
 
     def poll(self) -> list[ButtonEvent]:
         return self.owner.pop_presses() if self._connected else []
