@@ -41,6 +41,7 @@ from drivers.ur.kinematics import (
     matrix_to_rotvec,
     rotvec_to_matrix,
 )
+from sim_backends.device import FlagConnection
 from sim_backends.human import SimHuman
 from sim_backends.safety import make_safety
 
@@ -58,7 +59,7 @@ class VirtualClock(Clock):
             cell.step()
 
 
-class SimRobot(Robot):
+class SimRobot(FlagConnection, Robot):
     """Cartesian robot: the TCP follows straight segments at the commanded speed times s.
 
     ``move_l`` changes the orientation too when the target's differs (interpolated with the
@@ -99,13 +100,6 @@ class SimRobot(Robot):
                               "s (fault injection)")
         self._connected = True
         self.frozen = None
-
-    def disconnect(self) -> None:
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
 
     # Robot
     def read_latest(self) -> RobotState:
@@ -231,7 +225,7 @@ class SimRobot(Robot):
                     self._rot[0] @ rotvec_to_matrix(f * self._rot[1]))
 
 
-class SimTracker(HumanTracker):
+class SimTracker(FlagConnection, HumanTracker):
     """The operator's true centroid, optionally with Gaussian measurement noise."""
 
     name = "sim_tracker"
@@ -240,16 +234,6 @@ class SimTracker(HumanTracker):
         self._cell = cell
         self.noise_m = noise_m
         self._connected = False
-
-    def connect(self) -> None:
-        self._connected = True
-
-    def disconnect(self) -> None:
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
 
     def read_latest(self) -> HumanEstimate:
         c = self._cell
@@ -261,7 +245,7 @@ class SimTracker(HumanTracker):
         return HumanEstimate(c.t_s, TrackStatus.OK, p, 1.0, c.tick)
 
 
-class SimButtons(ButtonSource):
+class SimButtons(FlagConnection, ButtonSource):
     """The operator's button presses, emitted when the simulated human starts an operation."""
 
     name = "sim_buttons"
@@ -270,16 +254,6 @@ class SimButtons(ButtonSource):
         self._cell = cell
         self._connected = False
         self._queue: list[ButtonEvent] = []
-
-    def connect(self) -> None:
-        self._connected = True
-
-    def disconnect(self) -> None:
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
 
     def push(self, ev: ButtonEvent) -> None:
         self._queue.append(ev)

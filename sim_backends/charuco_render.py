@@ -44,6 +44,7 @@ from calibration.geometry import (
 )
 from drivers.base import Clock, MotionState, MotionStatus, Robot, RobotState
 from drivers.perception.extrinsics import CameraIntrinsics
+from sim_backends.device import FlagConnection
 
 
 @dataclass
@@ -361,7 +362,7 @@ class ArmClock(Clock):
             self._arm.step()
 
 
-class SimArm(Robot):
+class SimArm(FlagConnection, Robot):
     """A 6-DoF Cartesian arm in virtual time for calibration scenes.
 
     The simulated cell's robot (and the UR emulator built on it) keeps a fixed tool
@@ -391,16 +392,6 @@ class SimArm(Robot):
         self._dur = 0.0
         self._elapsed = 0.0
         self._message = ""
-
-    def connect(self) -> None:
-        self._connected = True
-
-    def disconnect(self) -> None:
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
 
     def read_latest(self) -> RobotState:
         pose = T_to_pose(self.T)
