@@ -62,7 +62,6 @@ Example (every table optional except ``[safe_box]`` with a real robot)::
 
 from __future__ import annotations
 
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -72,6 +71,7 @@ from calibration.poses import PosePlan, SafeBox
 from calibration.runner import MotionSettings
 from calibration.solver import METHODS, SolveOptions
 from drivers.perception.extrinsics import SETUPS
+from runtime.config import read_toml
 
 
 class CalibConfigError(ValueError):
@@ -253,15 +253,4 @@ def parse_config(data: dict[str, Any], source: str) -> CalibConfig:
 
 
 def load_config(path: str | Path) -> CalibConfig:
-    p = Path(path)
-    try:
-        text = p.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise CalibConfigError(str(p), "(file)", "no such file") from None
-    except OSError as e:
-        raise CalibConfigError(str(p), "(file)", f"cannot read: {e.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise CalibConfigError(str(p), "(syntax)", str(e)) from None
-    return parse_config(data, str(p))
+    return parse_config(read_toml(path, CalibConfigError), str(Path(path)))

@@ -11,6 +11,7 @@ reads it: the scheduler and the learner never see it (the method is agnostic to 
 from __future__ import annotations
 
 import tomllib
+from collections.abc import Callable
 from dataclasses import dataclass, field, replace
 from importlib import resources
 from pathlib import Path
@@ -426,20 +427,27 @@ def parse_config(data: dict, source: str) -> CellConfig:
     )
 
 
-def load_config(path: str | Path) -> CellConfig:
-    """Load and validate a cell configuration file."""
+def read_toml(path: str | Path,
+              error: Callable[[str, str, str], Exception] = ConfigError) -> dict[str, Any]:
+    """Read and parse a TOML file. A missing or unreadable file raises
+    ``error(path, "(file)", ...)``, a syntax error ``error(path, "(syntax)", ...)``; ``error``
+    is the caller's exception class, called as ``(source, key, message)``."""
     path = Path(path)
     try:
         text = path.read_text(encoding="utf-8")
     except FileNotFoundError:
-        raise ConfigError(str(path), "(file)", "no such file") from None
+        raise error(str(path), "(file)", "no such file") from None
     except OSError as e:
-        raise ConfigError(str(path), "(file)", f"cannot read: {e.strerror}") from None
+        raise error(str(path), "(file)", f"cannot read: {e.strerror}") from None
     try:
-        data = tomllib.loads(text)
+        return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
-        raise ConfigError(str(path), "(syntax)", str(e)) from None
-    return parse_config(data, str(path))
+        raise error(str(path), "(syntax)", str(e)) from None
+
+
+def load_config(path: str | Path) -> CellConfig:
+    """Load and validate a cell configuration file."""
+    return parse_config(read_toml(path), str(Path(path)))
 
 
 def scenario_names() -> list[str]:

@@ -55,11 +55,10 @@ Errors name the file and the dotted key, as the cell file's do.
 from __future__ import annotations
 
 import ipaddress
-import tomllib
 from dataclasses import dataclass, field
 from pathlib import Path
 
-from runtime.config import CellConfig, ConfigError, _Reader
+from runtime.config import CellConfig, _Reader, read_toml
 
 COMMAND_BUTTONS = ("start", "pause", "resume", "ack", "stop", "finish", "reset", "boxes_replaced")
 DEFAULT_COMMAND_KEYS = {"s": "start", "p": "pause", "r": "resume", "a": "ack", "f": "finish",
@@ -260,15 +259,4 @@ def load_station(path: str | Path | None, cfg: CellConfig | None = None) -> Stat
     """Load a station file, or the defaults when ``path`` is None."""
     if path is None:
         return StationConfig()
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise ConfigError(str(path), "(file)", "no such file") from None
-    except OSError as e:
-        raise ConfigError(str(path), "(file)", f"cannot read: {e.strerror}") from None
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise ConfigError(str(path), "(syntax)", str(e)) from None
-    return parse_station(data, str(path), cfg)
+    return parse_station(read_toml(path), str(Path(path)), cfg)
