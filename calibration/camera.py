@@ -91,39 +91,33 @@ def _pixels(intr: CameraIntrinsics, x: np.ndarray, y: np.ndarray) -> np.ndarray:
     return np.stack([x * intr.fx + intr.ppx, y * intr.fy + intr.ppy], axis=-1)
 
 
-def undistort_pixels(intr: CameraIntrinsics, px: np.ndarray) -> np.ndarray:
-    """(N, 2) image pixels -> (N, 2) ideal pinhole pixels (same K, no distortion)."""
+def _remap(intr: CameraIntrinsics, px: np.ndarray, to_image: bool) -> np.ndarray:
+    """Ideal -> image pixels (``to_image``) or back. Each model's polynomial is closed-form in
+    one direction (ideal -> image, but image -> ideal for ``inverse_brown_conrady``) and is
+    inverted by fixed-point iteration in the other."""
     px = np.asarray(px, dtype=float).reshape(-1, 2)
     model = _check_model(intr)
     if model == "none":
         return px.copy()
     c = np.asarray(intr.coeffs, dtype=float)
     x, y = _normalise(intr, px)
-    if model == "inverse_brown_conrady":
-        x, y = _poly(c, x, y)
-    elif model == "brown_conrady":
-        x, y = _invert(_poly, c, x, y)
+    fwd = _modified if model == "modified_brown_conrady" else _poly
+    if (model != "inverse_brown_conrady") == to_image:
+        x, y = fwd(c, x, y)
     else:
-        x, y = _invert(_modified, c, x, y)
+        x, y = _invert(fwd, c, x, y)
     return _pixels(intr, x, y)
+
+
+def undistort_pixels(intr: CameraIntrinsics, px: np.ndarray) -> np.ndarray:
+    """(N, 2) image pixels -> (N, 2) ideal pinhole pixels (same K, no distortion)."""
+    return _remap(intr, px, to_image=False)
 
 
 def distort_pixels(intr: CameraIntrinsics, px: np.ndarray) -> np.ndarray:
     """(N, 2) ideal pinhole pixels -> (N, 2) image pixels (the inverse of
     :func:`undistort_pixels`)."""
-    px = np.asarray(px, dtype=float).reshape(-1, 2)
-    model = _check_model(intr)
-    if model == "none":
-        return px.copy()
-    c = np.asarray(intr.coeffs, dtype=float)
-    x, y = _normalise(intr, px)
-    if model == "inverse_brown_conrady":
-        x, y = _invert(_poly, c, x, y)
-    elif model == "brown_conrady":
-        x, y = _poly(c, x, y)
-    else:
-        x, y = _modified(c, x, y)
-    return _pixels(intr, x, y)
+    return _remap(intr, px, to_image=True)
 
 
 def project(intr: CameraIntrinsics, T_cam_obj: np.ndarray, pts_obj: np.ndarray,
