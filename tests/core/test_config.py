@@ -33,7 +33,7 @@ def _real_text() -> str:
 
 
 def test_missing_key_names_file_and_key(tmp_path):
-    text = _real_text().replace("speed_mps = 0.25", "")
+    text = _real_text().replace("speed_mps = 0.23", "")
     p = _write(tmp_path, text)
     with pytest.raises(ConfigError) as e:
         load_config(p)
