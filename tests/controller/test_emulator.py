@@ -39,14 +39,6 @@ def session(emulator, tmp_path):
         s.close()
 
 
-def _wait(pred, timeout_s: float, what: str) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what}: not within {timeout_s} s")
-        time.sleep(0.01)
-
-
 def _start(s):
     result = {}
 
@@ -61,19 +53,19 @@ def _start(s):
     return th, result
 
 
-def test_ten_tasks_with_a_protective_stop_and_its_recovery(session, emulator):
+def test_ten_tasks_with_a_protective_stop_and_its_recovery(session, emulator, wait_until):
     s = session(10)
     ctl = s.controller
     th, result = _start(s)
-    _wait(lambda: ctl.tasks_done >= 4 and ctl.state == "placing", 90, "fifth place")
+    wait_until(lambda: ctl.tasks_done >= 4 and ctl.state == "placing", 90, "fifth place")
     time.sleep(0.3)
     task = ctl.task
     emulator.control.protective_stop()
-    _wait(lambda: ctl.state == "paused", 5, "pause on the protective stop")
+    wait_until(lambda: ctl.state == "paused", 5, "pause on the protective stop")
     assert "protective_stop" in ctl.pause_reasons
     time.sleep(0.5)  # the emulated controller accepts the unlock 0.3 s after the stop
     ctl.command("ack", "test")
-    _wait(lambda: ctl.state == "placing", 15, "resume after the acknowledgement")
+    wait_until(lambda: ctl.state == "placing", 15, "resume after the acknowledgement")
     assert ctl.task == task  # the same place action continues
     th.join(120)
     assert "error" not in result, result.get("error")
@@ -99,17 +91,17 @@ def test_ten_tasks_with_a_protective_stop_and_its_recovery(session, emulator):
     assert len(set(ds.run)) == 2  # the pause split the recording
 
 
-def test_a_connection_drop_and_its_recovery(session, emulator):
+def test_a_connection_drop_and_its_recovery(session, emulator, wait_until):
     s = session(4)
     ctl = s.controller
     th, result = _start(s)
-    _wait(lambda: ctl.tasks_done >= 1 and ctl.state == "placing", 60, "second place")
+    wait_until(lambda: ctl.tasks_done >= 1 and ctl.state == "placing", 60, "second place")
     time.sleep(0.3)
     emulator.control.drop(refuse_s=1.0)
-    _wait(lambda: ctl.state == "paused", 5, "pause on the lost connection")
+    wait_until(lambda: ctl.state == "paused", 5, "pause on the lost connection")
     assert "connection_lost" in ctl.pause_reasons
     t_lost = time.monotonic()
-    _wait(lambda: ctl.state == "placing", 30, "resume after reconnection")
+    wait_until(lambda: ctl.state == "placing", 30, "resume after reconnection")
     assert time.monotonic() - t_lost >= 1.0  # not before the controller took connections again
     th.join(90)
     assert "error" not in result, result.get("error")

@@ -10,18 +10,7 @@ import pytest
 pytestmark = pytest.mark.timeout(120)
 
 
-def _wait(pred, timeout_s: float, what: str):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        v = pred()
-        if v:
-            return v
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what}: not within {timeout_s} s")
-        time.sleep(0.02)
-
-
-def test_pressing_an_operation_button_reaches_the_controller(live, browser):
+def test_pressing_an_operation_button_reaches_the_controller(live, browser, wait_until):
     s = live(pace=3.0)
     ctl = s.controller
     page = browser.new_page()
@@ -32,7 +21,7 @@ def test_pressing_an_operation_button_reaches_the_controller(live, browser):
     assert page.locator("button.op").all_inner_texts() == ops
     j = (ctl.h_op + 1) % len(ops) if ctl.h_op is not None else 0
     page.click(f"#op-{ops[j]}")
-    _wait(lambda: ctl.h_op == j, 5, "the press to reach the controller")
+    wait_until(lambda: ctl.h_op == j, 5, "the press to reach the controller")
     page.wait_for_function(f"document.getElementById('op').textContent === '{ops[j]}'",
                            timeout=5_000)
     ev = [e for e in ctl.recent_events if e["kind"] == "button" and e.get("source") == "web"]
@@ -45,21 +34,21 @@ def test_pressing_an_operation_button_reaches_the_controller(live, browser):
     page.wait_for_function("document.getElementById('s').textContent !== '-'", timeout=5_000)
 
 
-def test_pause_and_resume_from_the_page_and_the_live_plot(live, browser):
+def test_pause_and_resume_from_the_page_and_the_live_plot(live, browser, wait_until):
     s = live(pace=4.0)
     ctl = s.controller
     page = browser.new_page()
     page.goto(s.hmi.url)
-    _wait(lambda: ctl.state in ("picking", "placing"), 10, "the cell to work")
+    wait_until(lambda: ctl.state in ("picking", "placing"), 10, "the cell to work")
     page.click("#btn-pause")
-    _wait(lambda: ctl.state == "paused", 5, "pause")
+    wait_until(lambda: ctl.state == "paused", 5, "pause")
     page.wait_for_function("document.getElementById('state').textContent === 'paused'",
                            timeout=5_000)
     assert "operator" in page.inner_text("#reasons")
     page.click("#btn-resume")
-    _wait(lambda: ctl.state != "paused", 5, "resume")
+    wait_until(lambda: ctl.state != "paused", 5, "resume")
     # the s plot has been drawn: a green curve on the canvas
-    _wait(lambda: len(ctl.history) > 20, 20, "some history")
+    wait_until(lambda: len(ctl.history) > 20, 20, "some history")
     time.sleep(0.5)
     green = page.evaluate("""() => {
         const c = document.getElementById('plot');
@@ -71,7 +60,7 @@ def test_pause_and_resume_from_the_page_and_the_live_plot(live, browser):
     assert green > 50
 
 
-def test_the_page_with_a_token(live, browser):
+def test_the_page_with_a_token(live, browser, wait_until):
     token = "t0ken-for-the-test-123456"
     s = live(pace=3.0, token=token)
     page = browser.new_page()
@@ -81,4 +70,4 @@ def test_the_page_with_a_token(live, browser):
     page.wait_for_function("document.getElementById('state').textContent !== '\u2026'",
                            timeout=10_000)
     page.click("#btn-pause")
-    _wait(lambda: s.controller.state == "paused", 5, "pause with the token")
+    wait_until(lambda: s.controller.state == "paused", 5, "pause with the token")

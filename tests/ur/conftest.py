@@ -13,7 +13,6 @@ import itertools
 import os
 import socket
 import time
-from collections.abc import Callable
 
 import pytest
 
@@ -96,24 +95,6 @@ def robot_factory():
 @pytest.fixture
 def robot(emulator, robot_factory) -> URRobot:
     return robot_factory(emulator)
-
-
-def _wait_until(pred: Callable[[], object], timeout_s: float = 5.0, what: str = "condition",
-                poll_s: float = 0.005):
-    deadline = time.monotonic() + timeout_s
-    while True:
-        v = pred()
-        if v:
-            return v
-        if time.monotonic() > deadline:
-            raise AssertionError(f"{what}: not true within {timeout_s} s")
-        time.sleep(poll_s)
-
-
-@pytest.fixture
-def wait_until():
-    """``wait_until(pred, timeout_s, what)``: poll until ``pred()`` is truthy (bounded)."""
-    return _wait_until
 
 
 @pytest.fixture
