@@ -147,10 +147,15 @@ def test_too_few_poses():
         solve(obs, "eye-to-hand", sc.board, sc.intrinsics)
 
 
+def _one_planned_pose(sc) -> np.ndarray:
+    """A pose from the scene's plan (seed 3): the base the degenerate pose sets vary about."""
+    return pose_to_T(generate_poses(SafeBox(sc.safe_box_min_m, sc.safe_box_max_m), 1,
+                                    sc.aim_at_m, [0, 0, 1], seed=3)[0])
+
+
 def test_pure_translations_are_degenerate():
     sc = eye_to_hand_scene()
-    base = pose_to_T(generate_poses(SafeBox(sc.safe_box_min_m, sc.safe_box_max_m), 1,
-                                    sc.aim_at_m, [0, 0, 1], seed=3)[0])
+    base = _one_planned_pose(sc)
     rng = np.random.default_rng(2)
     poses = [make_T(base[:3, :3], base[:3, 3] + rng.uniform(-0.1, 0.1, 3)) for _ in range(15)]
     obs = _direct_observations(sc, 15, seed=2, poses=poses, robot_mm=0, robot_deg=0)
@@ -160,8 +165,7 @@ def test_pure_translations_are_degenerate():
 
 def test_rotations_about_one_axis_are_degenerate():
     sc = eye_to_hand_scene()
-    base = pose_to_T(generate_poses(SafeBox(sc.safe_box_min_m, sc.safe_box_max_m), 1,
-                                    sc.aim_at_m, [0, 0, 1], seed=3)[0])
+    base = _one_planned_pose(sc)
     rng = np.random.default_rng(3)
     poses = []
     for _ in range(15):
