@@ -1,0 +1,46 @@
+"""Child process of tests/ur/test_faults.py::test_reconnect_that_never_returns_is_abandoned.
+
+ur_rtde's reconnect() against a controller that handshakes but never sends data blocks
+forever and cannot be cancelled; the driver abandons it. A call abandoned inside the C++
+library can crash the process later (seen: a segfault when it resumed), so the scenario runs
+here, in a process of its own, and reports what the driver did as JSON lines on stdout. It
+leaves with os._exit so that no destructor of the abandoned ur_rtde objects runs.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from drivers.ur import ConnectionState, URRobot, URRobotConfig  # noqa: E402
+from sim_backends.ur_emulator.process import EmulatorProcess  # noqa: E402
+
+
+def main(host: str) -> None:
+    emu = EmulatorProcess(host).start()
+    robot = URRobot(URRobotConfig(host=host, reconnect_interval_s=0.2, probe_timeout_s=0.5,
+                                  reconnect_timeout_s=2.0, connect_timeout_s=2.0))
+    robot.connect()
+    emu.control.freeze_new(unless_recipe=["timestamp"])
+    emu.control.drop()
+    seen: list = []
+    deadline = time.monotonic() + 20.0
+    while time.monotonic() < deadline and not any(e.kind == "reconnect_failed" for e in seen):
+        seen += robot.poll_events()
+        time.sleep(0.05)
+    print("RESULT " + json.dumps({
+        "events": [e.kind for e in seen],
+        "abandoned_calls": robot.stats["abandoned_calls"],
+        "lost": robot.connection_state is ConnectionState.LOST,
+    }), flush=True)
+    emu.stop()
+    os._exit(0)
+
+
+if __name__ == "__main__":
+    main(sys.argv[1])
