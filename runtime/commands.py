@@ -92,7 +92,6 @@ def collect(cfg, minutes: float, out: str | Path, seed: int = 0, progress: bool 
 
         bar = progress_bar(target, f"collect {cfg.name}", "sample")
     try:
-        r = 0
         while w.rows < target:
             run = w.new_run()
             run_seed = seed * 100_000 + run
@@ -105,7 +104,6 @@ def collect(cfg, minutes: float, out: str | Path, seed: int = 0, progress: bool 
             er.run(cfg.tasks_per_run, stop=lambda: w.rows >= target)
             if bar is not None:
                 bar.update(w.rows - before)
-            r += 1
     finally:
         w.close()
         if bar is not None:

@@ -102,15 +102,13 @@ class EpisodeRunner:
     def place_duration_s(self, box: int) -> float:
         """Duration of the place action into ``box`` from the current world state, on a fork
         of the world (for the oracle)."""
-        fork = EpisodeRunner.__new__(EpisodeRunner)
-        fork.__dict__.update(self.__dict__)
-        fork.cell = self.cell.fork()
-        fork.sink = None
-        seq = Sequencer(fork.cell.robot, self.cfg.robot.speed_mps, self.cfg.robot.accel_mps2)
-        t0 = fork.cell.t_s
+        world = self.cell.fork()
+        seq = Sequencer(world.robot, self.cfg.robot.speed_mps, self.cfg.robot.accel_mps2)
+        t0 = world.t_s
         seq.start(self.geo.place_steps(box), t0)
-        fork._run_steps(seq, None)
-        return fork.cell.t_s - t0
+        while not seq.tick(world.t_s):
+            world.step()
+        return world.t_s - t0
 
     # ------------------------------------------------------------------ the run
     def run(self, n_tasks: int, stop: Callable[[], bool] | None = None) -> EpisodeResult:

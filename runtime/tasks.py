@@ -39,11 +39,6 @@ class MotionFailed(RuntimeError):
     pass
 
 
-class Phase(enum.Enum):
-    PICK = "pick"
-    PLACE = "place"
-
-
 class CellGeometry:
     """Named poses of the cell, built from the robot section of the config."""
 

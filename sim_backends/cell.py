@@ -366,6 +366,3 @@ class SimCell:
         """The robot reports its speed scaling but does not move (a motion that never ends)."""
         self.robot.stalled = stalled
 
-
-def nominal_move_s(a: Sequence[float], b: Sequence[float], speed_mps: float) -> float:
-    return math.dist(a, b) / speed_mps
