@@ -24,6 +24,7 @@ class TaskRecord:
     pick_s: float  # duration of the pick part
     scaling_mean: float  # mean s over the task's ticks
     scores: list[float] | None = None
+    fallback: str | None = None  # why the policy did not decide from a fresh human estimate
 
     @property
     def exec_time_s(self) -> float:
@@ -135,7 +136,8 @@ class EpisodeRunner:
             s_task = res.s_samples[n0:]
             res.tasks.append(TaskRecord(
                 k, box, t0, c.t_s, t_pick, float(np.mean(s_task)) if s_task else 1.0,
-                None if decision.scores is None else [float(v) for v in decision.scores]))
+                None if decision.scores is None else [float(v) for v in decision.scores],
+                decision.info.get("fallback")))
             if self.cfg.variant == 2 and self.boxes.all_full:
                 t_end = c.t_s + self.cfg.box_replace_s
                 while c.t_s + 1e-9 < t_end:

@@ -98,7 +98,8 @@ def _run_one(job: tuple) -> tuple:
     s = np.asarray(res.s_samples)
     hist = np.histogram(s, HIST_BINS)[0]
     return (label, [t.exec_time_s for t in res.tasks], hist, float(s.sum()), int(s.size),
-            len(res.tasks), time.perf_counter() - t0)
+            len(res.tasks), sum(t.fallback is not None for t in res.tasks),
+            time.perf_counter() - t0)
 
 
 def evaluate(cfg, policies: list[str], models: dict[str, str], runs: int = 20, seed: int = 0,
@@ -151,13 +152,14 @@ def evaluate(cfg, policies: list[str], models: dict[str, str], runs: int = 20, s
 
 
 def _accumulate(stats: dict[str, PolicyStats], out: tuple) -> None:
-    policy, ex, hist, s_sum, s_n, n_sel, wall = out
+    policy, ex, hist, s_sum, s_n, n_sel, n_fallback, wall = out
     st = stats[policy]
     st.exec_times_s += ex
     st.s_hist = st.s_hist + hist
     st.s_sum += s_sum
     st.s_n += s_n
     st.selections += n_sel
+    st.fallbacks += n_fallback
     st.wall_s += wall
 
 
