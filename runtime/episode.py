@@ -60,6 +60,7 @@ class EpisodeRunner:
         self.geo = CellGeometry(cfg.robot)
         self.boxes = BoxState.from_config(cfg)
         self.h_op: int | None = cfg.human.start_area
+        self.h_op_since_s: float | None = None  # the run starts part-way through an operation
         self.button_ops = {a.button: j for j, a in enumerate(cfg.human.areas)}
         self.sink = sink
         self.g_r = np.array(cfg.robot.pick_position_m, dtype=float)
@@ -75,6 +76,7 @@ class EpisodeRunner:
             t_s=c.clock.now_s(), x_r=c.robot.read_latest().x_r_m,
             x_h=est.position_m if est.ok else None, h_op=self.h_op, boxes=self.boxes,
             action_goals=self.geo.boxes, pick_m=self.geo.pick,
+            h_op_elapsed_s=None if self.h_op_since_s is None else c.t_s - self.h_op_since_s,
         )
 
     def _tick(self, res: EpisodeResult | None) -> None:
@@ -83,6 +85,8 @@ class EpisodeRunner:
         for ev in c.buttons.poll():
             op = self.button_ops.get(ev.button)
             if op is not None:
+                if op != self.h_op:
+                    self.h_op_since_s = c.t_s
                 self.h_op = op
         s = c.robot.read_latest().speed_scaling
         if res is not None:

@@ -118,7 +118,8 @@ def evaluate(cfg, policies: list[str], models: dict[str, str], runs: int = 20, s
     for label in policies:
         policy = aliases.get(label, label)
         key = model_for.get(label)
-        if key is None and policy in ("greedy", "monte-carlo", "monte-carlo-fresh", "reactive"):
+        if key is None and policy in ("greedy", "monte-carlo", "monte-carlo-fresh",
+                                      "monte-carlo-ops", "reactive"):
             key = "mc" if policy == "monte-carlo" and "mc" in models else "main"
             if key not in models:
                 if policy != "reactive":

@@ -200,6 +200,7 @@ class CellController:
         self.rs: RobotState | None = None
         self.x_h: np.ndarray | None = None
         self.h_op: int | None = initial_op
+        self.h_op_since_s: float | None = None  # when h_op began (None: before the first press)
         self.g_r = self.geo.pick.copy()
         # safety and link
         self.pause_reasons: set[str] = set()
@@ -443,7 +444,8 @@ class CellController:
         return DecisionContext(
             t_s=self.now_s, x_r=x_r, x_h=None if self.x_h is None else self.x_h.copy(),
             h_op=self.h_op, boxes=self.boxes.copy(), action_goals=self.geo.boxes,
-            pick_m=self.geo.pick)
+            pick_m=self.geo.pick,
+            h_op_elapsed_s=None if self.h_op_since_s is None else self.now_s - self.h_op_since_s)
 
     def _start_decision(self) -> None:
         self.planner.start(self._wrapped, self.context())
@@ -581,6 +583,8 @@ class CellController:
         for ev in events:
             op = self.button_ops.get(ev.button)
             if op is not None:
+                if op != self.h_op:
+                    self.h_op_since_s = self.now_s
                 self.h_op = op
                 self._event("button", button=ev.button, op=op, source=ev.source,
                             press_t_s=round(ev.t_s, 3))

@@ -23,6 +23,7 @@ from pathlib import Path
 import numpy as np
 
 from runtime.learning.features import FEATURES
+from runtime.learning.opmodel import OperationModel
 from runtime.scheduling.base import GoalTable
 
 FORMAT = "hrc-cell/slowdown-model"
@@ -44,6 +45,7 @@ class SlowdownModel:
     folded: object  # FoldedNet (numpy inference)
     goal_table: GoalTable
     path: Path | None = None
+    operations: OperationModel | None = None  # learned from the buttons; None in old models
 
     @property
     def horizon_s(self) -> float:
@@ -128,7 +130,16 @@ class SlowdownModel:
         net.eval()
         folded = FoldedNet(net, np.asarray(meta["x_mean"]), np.asarray(meta["x_std"]))
         goals = GoalTable.from_json(meta["goal_table"])
-        return cls(meta, net, folded, goals, d)
+        ops = None
+        if "operations" in meta:
+            try:
+                ops = OperationModel.from_json(meta["operations"])
+            except (KeyError, TypeError, ValueError) as e:
+                raise ModelError(mp, "operations", f"malformed operation model: {e}") from None
+            if ops.names != goals.names:
+                raise ModelError(mp, "operations.names",
+                                 f"{list(ops.names)} differ from goal_table.names")
+        return cls(meta, net, folded, goals, d, ops)
 
 
 _META_FIELDS = {"format": str, "version": int, "features": list, "x_mean": list, "x_std": list,

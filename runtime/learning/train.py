@@ -18,6 +18,7 @@ from runtime.dataset import Dataset, load_dataset
 from runtime.learning.clusters import estimate_k
 from runtime.learning.features import FEATURES, build_features, goal_table_from_dataset
 from runtime.learning.model import FORMAT, VERSION, SlowdownModel
+from runtime.learning.opmodel import OperationModel
 
 
 @dataclass
@@ -125,8 +126,10 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
         "test_mse": test_mse, "val_mse": float(best), "epochs": epochs_run,
         "train_s": round(train_s, 2),
     }
+    ops = OperationModel.from_dataset(ds)
+    meta["operations"] = ops.to_json()
     folded = FoldedNet(net, x_mean, x_std)
-    model = SlowdownModel(meta, net, folded, goals)
+    model = SlowdownModel(meta, net, folded, goals, None, ops)
     return TrainResult(model, test_mse, train_s, epochs_run, len(train_idx), n_test, int(k),
                        w.y[test_idx], pred_test)
 

@@ -9,7 +9,9 @@ item is gripped) or "start_of_pick".
 the start of the pick, with a model of the longer horizon (18 s). ``monte-carlo-fresh`` runs the
 same algorithm when the item is gripped, from the state then, with the greedy horizon (14 s):
 the batched planner needs ~0.05 s, so it no longer has to hide in the pick, and the state it
-plans from is not 4-5 s old.
+plans from is not 4-5 s old. ``monte-carlo-ops`` is monte-carlo-fresh whose rollouts draw the
+operator's future operations from the operation model learned from the button presses
+(runtime/learning/opmodel.py: durations and transitions) instead of uniformly from the goal set.
 """
 
 from __future__ import annotations
@@ -26,7 +28,7 @@ from runtime.scheduling.base import (
 )
 
 POLICIES = ("random", "round-robin", "reactive", "greedy", "monte-carlo", "monte-carlo-fresh",
-            "oracle")
+            "monte-carlo-ops", "oracle")
 
 __all__ = ["POLICIES", "BoxState", "Decision", "DecisionContext", "GoalTable",
            "NoActionAvailable", "Policy", "make_policy"]
@@ -48,7 +50,7 @@ def make_policy(name: str, cfg, model=None, seed: int = 0,
         p = RoundRobinPolicy()
     elif name == "reactive":
         p = ReactivePolicy(None if model is None else model.goal_table.mu)
-    elif name in ("greedy", "monte-carlo", "monte-carlo-fresh"):
+    elif name in ("greedy", "monte-carlo", "monte-carlo-fresh", "monte-carlo-ops"):
         if model is None:
             raise ValueError(f"policy {name!r} needs a trained model (--model DIR)")
         from runtime.scheduling.learned import GreedyPolicy, MonteCarloPolicy
@@ -60,7 +62,8 @@ def make_policy(name: str, cfg, model=None, seed: int = 0,
             p = MonteCarloPolicy(model, budget_s=mc_budget_s or sc.mc_budget_s,
                                  discount=sc.mc_discount, max_depth=sc.mc_max_depth, seed=seed,
                                  decide_at="start_of_pick" if name == "monte-carlo"
-                                 else "end_of_pick")
+                                 else "end_of_pick",
+                                 human="operations" if name == "monte-carlo-ops" else "uniform")
             p.name = name
     elif name == "oracle":
         if simulate is None:

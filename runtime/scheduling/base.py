@@ -89,6 +89,7 @@ class DecisionContext:
     boxes: BoxState
     action_goals: np.ndarray  # (A, 3) g_r of every placing action
     pick_m: np.ndarray  # (3,) the pick point (where the robot returns after each place)
+    h_op_elapsed_s: float | None = None  # time since that operation's button, None: unknown
 
     @property
     def available(self) -> list[int]:

@@ -61,6 +61,9 @@ class GreedyPolicy:
         return d
 
 
+HUMAN_MODELS = ("uniform", "operations")
+
+
 class MonteCarloPolicy:
     """Alg. 2-4 with batched rollouts.
 
@@ -88,9 +91,18 @@ class MonteCarloPolicy:
 
     def __init__(self, model, budget_s: float = 4.0, discount: float = 0.9, max_depth: int = 4,
                  chunk: int = 2048, seed: int = 0, max_rollouts: int | None = None,
-                 pool: int = 512, decide_at: str = "start_of_pick") -> None:
+                 pool: int = 512, decide_at: str = "start_of_pick",
+                 human: str = "uniform") -> None:
         if decide_at not in ("start_of_pick", "end_of_pick"):
             raise ValueError(f"decide_at must be start_of_pick or end_of_pick, not {decide_at!r}")
+        if human not in HUMAN_MODELS:
+            raise ValueError(f"human must be one of {', '.join(HUMAN_MODELS)}, not {human!r}")
+        ops = getattr(model, "operations", None)
+        if human == "operations" and (ops is None or not ops.usable):
+            where = getattr(model, "path", None) or "the model"
+            raise ValueError(f"{where}: no usable operation model (trained before it existed, "
+                             "or too little data); retrain, or use the uniform human model")
+        self.human = human
         self.decide_at = decide_at
         self.model = model
         self.pool = pool
@@ -120,8 +132,9 @@ class MonteCarloPolicy:
         table = self._reward_table(np.asarray(ctx.pick_m, dtype=np.float32), goals)
         sums = np.zeros(A)
         count = 0
+        op_elapsed = None if ctx.h_op_elapsed_s is None else float(ctx.h_op_elapsed_s)
         while True:
-            sums += self._rollouts(avail, ctx, table)
+            sums += self._rollouts(avail, ctx, table, op_elapsed)
             count += self.chunk
             if time.perf_counter() >= deadline:
                 break
@@ -152,12 +165,18 @@ class MonteCarloPolicy:
         X[..., 9:12] = mu[:, None, None, :]
         return self.model.predict(X.reshape(-1, 12)).reshape(J, P, n)
 
-    def _rollouts(self, avail: list[int], ctx: DecisionContext,
-                  table: np.ndarray) -> np.ndarray:
+    def _rollouts(self, avail: list[int], ctx: DecisionContext, table: np.ndarray,
+                  op_elapsed_s: float | None = None) -> np.ndarray:
         """Sum over ``chunk`` rollouts of the discounted future reward, per first action."""
         rng = self.rng
         A, R = len(avail), self.chunk
         J, P, n_act = table.shape
+        future_ops = None
+        if self.human == "operations":
+            ops = self.model.operations
+            # the operation in the middle of each future robot task (task d spans d..d+1 tasks)
+            times = (np.arange(1, self.max_depth + 1) + 0.5) * ops.task_s
+            future_ops = ops.sample_ops(rng, ctx.h_op, op_elapsed_s, times, R)
         boxes = ctx.boxes
         cap = boxes.capacity
         # fill state after the first action, per (first action, rollout)
@@ -170,7 +189,7 @@ class MonteCarloPolicy:
         gamma = 1.0
         ia = np.arange(A)[:, None]
         ir = np.arange(R)[None, :]
-        for _depth in range(self.max_depth):
+        for depth in range(self.max_depth):
             gamma *= self.discount
             open_ = fill < cap  # (A, R, n)
             alive &= open_.any(axis=2)
@@ -179,7 +198,10 @@ class MonteCarloPolicy:
             # common random numbers: rollout r draws the same numbers under every first action
             keys = rng.random((1, R, n_act)) * open_ - (~open_)
             act = keys.argmax(axis=2)  # a random available box per rollout
-            j = rng.integers(0, J, (1, R))
+            if future_ops is None:
+                j = rng.integers(0, J, (1, R))  # the paper: a goal drawn uniformly
+            else:
+                j = future_ops[None, :, depth]
             p = rng.integers(0, P, (1, R))
             total += gamma * table[j, p, act] * alive
             fill[ia, ir, act] += alive
