@@ -103,6 +103,7 @@ class LearningConfig:
     learning_rate: float = 3e-3
     patience: int = 15
     seed: int = 0
+    ensemble: int = 1  # networks trained from different seeds; the model predicts their mean
 
 
 @dataclass(frozen=True)
@@ -377,7 +378,7 @@ def _parse_safety(r: _Reader) -> SafetyConfig:
 
 def _parse_learning(r: _Reader) -> LearningConfig:
     r.unknown_keys({"horizon_s", "mc_horizon_s", "hidden_layers", "hidden_width", "max_epochs",
-                    "batch_size", "learning_rate", "patience", "seed"})
+                    "batch_size", "learning_rate", "patience", "seed", "ensemble"})
     d = LearningConfig()
     return LearningConfig(
         horizon_s=r.float("horizon_s", default=d.horizon_s, min=0.0, strict_min=True),
@@ -389,6 +390,7 @@ def _parse_learning(r: _Reader) -> LearningConfig:
         learning_rate=r.float("learning_rate", default=d.learning_rate, min=0.0, strict_min=True),
         patience=r.int("patience", default=d.patience, min=1),
         seed=r.int("seed", default=d.seed, min=0),
+        ensemble=r.int("ensemble", default=d.ensemble, min=1),
     )
 
 

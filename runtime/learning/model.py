@@ -2,7 +2,8 @@
 
 A model directory holds::
 
-    model.safetensors   the SlowdownNet weights (safetensors: no pickle, nothing executes)
+    model.safetensors   the SlowdownNet weights (safetensors: no pickle, nothing executes);
+                        an ensemble of M networks stores them as members.0. ... members.M-1.
     model.json          metadata: format, feature order, normalization, K, horizon, layers,
                         the goal table, the scenario's operations and boxes, data fingerprint,
                         test MSE, training figures
@@ -92,7 +93,7 @@ class SlowdownModel:
         from safetensors import SafetensorError
         from safetensors.torch import load_file
 
-        from runtime.learning.network import FoldedNet, SlowdownNet
+        from runtime.learning.network import fold, make_net
 
         d = Path(directory)
         mp = d / META
@@ -112,8 +113,11 @@ class SlowdownModel:
             state = load_file(str(wp))
         except (SafetensorError, OSError, ValueError) as e:
             raise ModelError(wp, "(file)", f"unreadable safetensors file: {e}") from None
-        net = SlowdownNet(len(meta["features"]), meta["k"], meta["hidden_layers"],
-                          meta["hidden_width"])
+        ensemble = meta.get("ensemble", 1)
+        if not isinstance(ensemble, int) or ensemble < 1:
+            raise ModelError(mp, "ensemble", f"must be a positive integer, not {ensemble!r}")
+        net = make_net(len(meta["features"]), meta["k"], meta["hidden_layers"],
+                       meta["hidden_width"], ensemble)
         expected = net.state_dict()
         for name, t in expected.items():
             if name not in state:
@@ -128,7 +132,7 @@ class SlowdownModel:
         net.load_state_dict({k: v.to(torch.float32) if v.is_floating_point() else v
                              for k, v in state.items()})
         net.eval()
-        folded = FoldedNet(net, np.asarray(meta["x_mean"]), np.asarray(meta["x_std"]))
+        folded = fold(net, np.asarray(meta["x_mean"]), np.asarray(meta["x_std"]))
         goals = GoalTable.from_json(meta["goal_table"])
         ops = None
         if "operations" in meta:

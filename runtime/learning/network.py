@@ -36,6 +36,43 @@ class SlowdownNet(nn.Module):
         return self.out(h).squeeze(-1)
 
 
+class EnsembleNet(nn.Module):
+    """Several SlowdownNets trained on the same data from different seeds; predicts their
+    mean (averaging cancels part of each network's own error, which is what a scheduler that
+    compares a few candidates is sensitive to)."""
+
+    def __init__(self, members: list[SlowdownNet]) -> None:
+        super().__init__()
+        self.members = nn.ModuleList(members)
+
+    def forward(self, x: torch.Tensor) -> torch.Tensor:
+        return torch.stack([m(x) for m in self.members]).mean(dim=0)
+
+
+def make_net(n_in: int, k: int, hidden_layers: int, width: int, ensemble: int = 1) -> nn.Module:
+    if ensemble == 1:
+        return SlowdownNet(n_in, k, hidden_layers, width)
+    return EnsembleNet([SlowdownNet(n_in, k, hidden_layers, width) for _ in range(ensemble)])
+
+
+def fold(net: nn.Module, x_mean: np.ndarray, x_std: np.ndarray):
+    """The numpy inference function of a SlowdownNet or an EnsembleNet."""
+    if isinstance(net, EnsembleNet):
+        return FoldedEnsemble([FoldedNet(m, x_mean, x_std) for m in net.members])
+    return FoldedNet(net, x_mean, x_std)
+
+
+class FoldedEnsemble:
+    def __init__(self, members: list[FoldedNet]) -> None:
+        self.members = members
+
+    def __call__(self, x: np.ndarray) -> np.ndarray:
+        out = self.members[0](x)
+        for m in self.members[1:]:
+            out = out + m(x)
+        return out / len(self.members)
+
+
 class FoldedNet:
     """Numpy inference of a trained SlowdownNet in eval mode (BatchNorm folded)."""
 

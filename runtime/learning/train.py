@@ -37,10 +37,11 @@ class TrainResult:
 def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width: int = 64,
                 k: int | None = None, max_epochs: int = 200, batch_size: int = 2048,
                 lr: float = 3e-3, patience: int = 15, seed: int = 0, goal_sigma_m: float = 0.1,
-                progress: bool = False, max_train_s: float | None = None) -> TrainResult:
+                progress: bool = False, max_train_s: float | None = None,
+                ensemble: int = 1) -> TrainResult:
     import torch
 
-    from runtime.learning.network import FoldedNet, SlowdownNet
+    from runtime.learning.network import EnsembleNet, SlowdownNet, fold
 
     t_start = time.perf_counter()
     torch.manual_seed(seed)
@@ -66,17 +67,63 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
     Xt = torch.from_numpy(Xn)
     yt = torch.from_numpy(w.y.astype(np.float32))
 
-    net = SlowdownNet(len(FEATURES), k, hidden_layers, width)
+    if ensemble < 1:
+        raise ValueError("ensemble must be >= 1")
+    tr = torch.from_numpy(train_idx)
+    members, member_val, epochs_run = [], [], 0
+    for m in range(ensemble):
+        torch.manual_seed(seed + 7919 * m)
+        net, best, ep = _fit(torch, SlowdownNet(len(FEATURES), k, hidden_layers, width), Xt, yt,
+                             tr, val_idx, lr=lr, batch_size=batch_size, max_epochs=max_epochs,
+                             patience=patience, progress=progress,
+                             label=f"train K={k} w={horizon_s:g}s"
+                             + (f" [{m + 1}/{ensemble}]" if ensemble > 1 else ""),
+                             deadline=None if max_train_s is None else t_start + max_train_s)
+        members.append(net)
+        member_val.append(best)
+        epochs_run = max(epochs_run, ep)
+    net = members[0] if ensemble == 1 else EnsembleNet(members)
+    net.eval()
+    with torch.no_grad():
+        best = float(torch.mean((net(Xt[val_idx]) - yt[val_idx]) ** 2))
+        pred_test = net(Xt[test_idx]).numpy()
+    test_mse = float(np.mean((pred_test - w.y[test_idx]) ** 2))
+    train_s = time.perf_counter() - t_start
+    meta = {
+        "format": FORMAT, "version": VERSION, "features": list(FEATURES),
+        "x_mean": x_mean.tolist(), "x_std": x_std.tolist(), "k": int(k),
+        "hidden_layers": hidden_layers, "hidden_width": width, "horizon_s": float(horizon_s),
+        "n_ahead": int(w.n_ahead), "dt_s": ds.dt_s, "scenario": ds.meta["scenario"],
+        "ops": list(ds.meta["ops"]), "actions": list(ds.meta["actions"]),
+        "data": {"path": str(ds.path), "fingerprint": ds.fingerprint(), "samples": len(ds),
+                 "usable": n},
+        "split": {"train": len(train_idx), "validation": len(val_idx), "test": n_test,
+                  "seed": seed, "kind": "random by sample"},
+        "test_mse": test_mse, "val_mse": float(best), "epochs": epochs_run,
+        "ensemble": int(ensemble), "member_val_mse": [round(v, 8) for v in member_val],
+        "train_s": round(train_s, 2),
+    }
+    ops = OperationModel.from_dataset(ds)
+    meta["operations"] = ops.to_json()
+    folded = fold(net, x_mean, x_std)
+    model = SlowdownModel(meta, net, folded, goals, None, ops)
+    return TrainResult(model, test_mse, train_s, epochs_run, len(train_idx), n_test, int(k),
+                       w.y[test_idx], pred_test)
+
+
+def _fit(torch, net, Xt, yt, tr, val_idx, *, lr: float, batch_size: int, max_epochs: int,
+         patience: int, progress: bool, label: str, deadline: float | None):
+    """Adam + MSE with early stopping on the validation split; returns (best net, best
+    validation MSE, epochs run)."""
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=5)
     loss_fn = torch.nn.MSELoss()
     best, best_state, bad, epochs_run = np.inf, None, 0, 0
-    tr = torch.from_numpy(train_idx)
     bar = None
     if progress:
         from runtime.progress import progress_bar
 
-        bar = progress_bar(max_epochs, f"train K={k} w={horizon_s:g}s", "epoch")
+        bar = progress_bar(max_epochs, label, "epoch")
     for epoch in range(1, max_epochs + 1):
         epochs_run = epoch
         net.train()
@@ -103,35 +150,13 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
             bar.set_postfix(val_mse=f"{val:.2e}", best=f"{best:.2e}")
         if bad >= patience:
             break
-        if max_train_s is not None and time.perf_counter() - t_start > max_train_s:
+        if deadline is not None and time.perf_counter() > deadline:
             break
     if bar is not None:
         bar.close()
     net.load_state_dict(best_state)
     net.eval()
-    with torch.no_grad():
-        pred_test = net(Xt[test_idx]).numpy()
-    test_mse = float(np.mean((pred_test - w.y[test_idx]) ** 2))
-    train_s = time.perf_counter() - t_start
-    meta = {
-        "format": FORMAT, "version": VERSION, "features": list(FEATURES),
-        "x_mean": x_mean.tolist(), "x_std": x_std.tolist(), "k": int(k),
-        "hidden_layers": hidden_layers, "hidden_width": width, "horizon_s": float(horizon_s),
-        "n_ahead": int(w.n_ahead), "dt_s": ds.dt_s, "scenario": ds.meta["scenario"],
-        "ops": list(ds.meta["ops"]), "actions": list(ds.meta["actions"]),
-        "data": {"path": str(ds.path), "fingerprint": ds.fingerprint(), "samples": len(ds),
-                 "usable": n},
-        "split": {"train": len(train_idx), "validation": len(val_idx), "test": n_test,
-                  "seed": seed, "kind": "random by sample"},
-        "test_mse": test_mse, "val_mse": float(best), "epochs": epochs_run,
-        "train_s": round(train_s, 2),
-    }
-    ops = OperationModel.from_dataset(ds)
-    meta["operations"] = ops.to_json()
-    folded = FoldedNet(net, x_mean, x_std)
-    model = SlowdownModel(meta, net, folded, goals, None, ops)
-    return TrainResult(model, test_mse, train_s, epochs_run, len(train_idx), n_test, int(k),
-                       w.y[test_idx], pred_test)
+    return net, float(best), epochs_run
 
 
 def heatmap_png(actual: np.ndarray, predicted: np.ndarray, path: Path, title: str) -> None:
@@ -156,15 +181,18 @@ def heatmap_png(actual: np.ndarray, predicted: np.ndarray, path: Path, title: st
 def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
                        horizon_s: float | None = None, seed: int = 0, progress: bool = False,
                        k: int | None = None, hidden_layers: int | None = None,
-                       goal_sigma_m: float = 0.1) -> TrainResult:
-    """Load a dataset, train, write the model directory (weights, metadata, heatmap)."""
+                       goal_sigma_m: float = 0.1, ensemble: int | None = None) -> TrainResult:
+    """Load a dataset, train, write the model directory (weights, metadata, heatmap).
+    ``ensemble`` (default: the scenario's learning.ensemble) networks are trained from
+    different seeds and the model predicts their mean."""
     ds = load_dataset(data_dir)
     lc = cfg.learning
     res = train_model(ds, horizon_s=horizon_s or lc.horizon_s,
                       hidden_layers=hidden_layers or lc.hidden_layers, width=lc.hidden_width,
                       k=k, max_epochs=lc.max_epochs, batch_size=lc.batch_size,
                       lr=lc.learning_rate, patience=lc.patience, seed=seed,
-                      goal_sigma_m=goal_sigma_m, progress=progress)
+                      goal_sigma_m=goal_sigma_m, progress=progress,
+                      ensemble=ensemble or lc.ensemble)
     out = Path(out_dir)
     res.model.save(out)
     heatmap_png(res.test_actual, res.test_pred, out / "heatmap.png",

@@ -63,7 +63,8 @@ def make_policy(name: str, cfg, model=None, seed: int = 0,
                                  discount=sc.mc_discount, max_depth=sc.mc_max_depth, seed=seed,
                                  decide_at="start_of_pick" if name == "monte-carlo"
                                  else "end_of_pick",
-                                 human="operations" if name == "monte-carlo-ops" else "uniform")
+                                 human="operations" if name == "monte-carlo-ops" else "uniform",
+                                 rollout="greedy" if name == "monte-carlo-ops" else "random")
             p.name = name
     elif name == "oracle":
         if simulate is None:

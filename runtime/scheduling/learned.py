@@ -62,6 +62,7 @@ class GreedyPolicy:
 
 
 HUMAN_MODELS = ("uniform", "operations")
+ROLLOUT_POLICIES = ("random", "greedy")
 
 
 class MonteCarloPolicy:
@@ -92,7 +93,7 @@ class MonteCarloPolicy:
     def __init__(self, model, budget_s: float = 4.0, discount: float = 0.9, max_depth: int = 4,
                  chunk: int = 2048, seed: int = 0, max_rollouts: int | None = None,
                  pool: int = 512, decide_at: str = "start_of_pick",
-                 human: str = "uniform") -> None:
+                 human: str = "uniform", rollout: str = "random") -> None:
         if decide_at not in ("start_of_pick", "end_of_pick"):
             raise ValueError(f"decide_at must be start_of_pick or end_of_pick, not {decide_at!r}")
         if human not in HUMAN_MODELS:
@@ -102,7 +103,11 @@ class MonteCarloPolicy:
             where = getattr(model, "path", None) or "the model"
             raise ValueError(f"{where}: no usable operation model (trained before it existed, "
                              "or too little data); retrain, or use the uniform human model")
+        if rollout not in ROLLOUT_POLICIES:
+            raise ValueError(f"rollout must be one of {', '.join(ROLLOUT_POLICIES)}, "
+                             f"not {rollout!r}")
         self.human = human
+        self.rollout = rollout
         self.decide_at = decide_at
         self.model = model
         self.pool = pool
@@ -196,13 +201,16 @@ class MonteCarloPolicy:
             if not alive.any():
                 break
             # common random numbers: rollout r draws the same numbers under every first action
-            keys = rng.random((1, R, n_act)) * open_ - (~open_)
-            act = keys.argmax(axis=2)  # a random available box per rollout
             if future_ops is None:
                 j = rng.integers(0, J, (1, R))  # the paper: a goal drawn uniformly
             else:
                 j = future_ops[None, :, depth]
             p = rng.integers(0, P, (1, R))
+            if self.rollout == "random":
+                keys = rng.random((1, R, n_act)) * open_ - (~open_)
+            else:  # the best open box for the sampled human state (an informed rollout)
+                keys = np.where(open_, table[j, p], -np.inf)
+            act = keys.argmax(axis=2)
             total += gamma * table[j, p, act] * alive
             fill[ia, ir, act] += alive
             if boxes.variant == 1:

@@ -88,3 +88,30 @@ def test_model_load_errors(trained_model, tmp_path):
     (bad / "model.safetensors").write_bytes(b"garbage")
     with pytest.raises(ModelError, match="unreadable safetensors"):
         SlowdownModel.load(bad, cfg)
+
+
+def test_an_ensemble_predicts_the_mean_of_its_members_and_round_trips(trained_model, tmp_path):
+    from runtime.dataset import load_dataset
+    from runtime.learning.train import train_model
+
+    model_dir, cfg = trained_model
+    ds = load_dataset(SlowdownModel.load(model_dir).meta["data"]["path"])
+    res = train_model(ds, horizon_s=14.0, max_epochs=3, ensemble=2)
+    m = res.model
+    assert m.meta["ensemble"] == 2 and len(m.meta["member_val_mse"]) == 2
+    X = np.random.default_rng(0).normal(size=(50, 12)).astype(np.float32) + m.meta["x_mean"]
+    members = [FoldedNet(n, np.asarray(m.meta["x_mean"]), np.asarray(m.meta["x_std"]))(X)
+               for n in m.net.members]
+    assert not np.allclose(members[0], members[1])  # different seeds, different networks
+    assert np.allclose(m.predict(X), (members[0] + members[1]) / 2, atol=1e-5)
+    assert np.allclose(m.predict(X), m.predict_torch(X), atol=1e-4)
+    back = SlowdownModel.load(m.save(tmp_path / "ens"), cfg)
+    assert np.allclose(back.predict(X), m.predict(X), atol=1e-6)
+    # metadata that says one network for two networks' weights
+    meta = json.loads((tmp_path / "ens" / "model.json").read_text())
+    (tmp_path / "ens" / "model.json").write_text(json.dumps(dict(meta, ensemble=1)))
+    with pytest.raises(ModelError, match="model.safetensors"):
+        SlowdownModel.load(tmp_path / "ens", cfg)
+    (tmp_path / "ens" / "model.json").write_text(json.dumps(dict(meta, ensemble=0)))
+    with pytest.raises(ModelError, match="ensemble: must be a positive integer"):
+        SlowdownModel.load(tmp_path / "ens", cfg)
