@@ -45,7 +45,7 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "--mc-model)")
     p.add_argument("--mc-model", help="model for monte-carlo (trained with its longer horizon)")
     p.add_argument("--policies", default="random,round-robin,reactive,greedy,monte-carlo,"
-                   "monte-carlo-fresh,oracle")
+                   "monte-carlo-fresh,monte-carlo-ops,oracle")
     p.add_argument("--runs", type=int, default=20)
     p.add_argument("--tasks", type=int, help="tasks per run (default: the scenario's)")
     p.add_argument("--seed", type=int, default=1000)
@@ -209,7 +209,7 @@ def cmd_demo(args) -> int:
               f"{res.epochs} epochs in {res.train_s:.1f} s (heatmap: {out / name}/heatmap.png)")
     _, table = run_evaluation(
         cfg, ["random", "round-robin", "reactive", "greedy", "monte-carlo", "monte-carlo-fresh",
-              "oracle"],
+              "monte-carlo-ops", "oracle"],
         str(models["model-greedy"]), str(models["model-mc"]), args.runs, 1000, None, 0.1,
         json_path=str(out / "evaluation.json"), plot=str(out / "scaling_hist.png"))
     print(table)

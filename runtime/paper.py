@@ -108,7 +108,7 @@ def reproduce(out: Path, quick: bool = False) -> int:
         cfg = real.with_variant(v)
         stats, table = run_evaluation(
             cfg, ["random", "round-robin", "reactive", "greedy", "monte-carlo",
-                  "monte-carlo-fresh", "oracle"],
+                  "monte-carlo-fresh", "monte-carlo-ops", "oracle"],
             str(out / "real" / "model-greedy"), str(out / "real" / "model-mc"), runs_real, 1000,
             None, 0.05, json_path=str(out / f"table3_v{v}.json"),
             plot=str(out / f"table3_v{v}_scaling_hist.png"), paper=PAPER_REAL[v])

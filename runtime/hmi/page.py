@@ -71,7 +71,8 @@ PAGE = """<!doctype html>
   <div>Switch policy at the next task:</div>
   <select id="policy-name">
    <option>random</option><option>round-robin</option><option>reactive</option>
-   <option>greedy</option><option>monte-carlo</option></select>
+   <option>greedy</option><option>monte-carlo</option><option>monte-carlo-fresh</option>
+   <option>monte-carlo-ops</option></select>
   <input id="model-dir" placeholder="model directory" size="24">
   <button id="btn-policy">Switch</button>
  </div>

@@ -130,3 +130,30 @@ def test_a_malformed_operation_model_in_model_json_is_named(tmp_path, trained_mo
     (d / "model.json").write_text(json.dumps(meta))
     with pytest.raises(ModelError, match="operations"):
         SlowdownModel.load(d)
+
+
+class BoxZeroModel:
+    """Predicts s = 1 for box 0 and 0 for every other box, whatever the operator does."""
+
+    def __init__(self):
+        self.goal_table = GoalTable(("a", "b", "c"), np.eye(3), np.full(3, 0.1))
+        self.operations = None
+        self.path = None
+
+    def predict(self, X):
+        return (np.linalg.norm(X[:, 6:9] - GOALS[0], axis=1) < 1e-6) * 1.0
+
+
+def test_greedy_rollouts_save_the_good_box_for_later_steps():
+    gamma = 0.5
+    mc = MonteCarloPolicy(BoxZeroModel(), budget_s=10, discount=gamma, max_depth=3,
+                          max_rollouts=256, rollout="greedy", decide_at="end_of_pick")
+    c = _ctx()
+    c.boxes = BoxState(np.array([2, 9, 9]), 2, np.array([0, 0, 0]))
+    d = mc.select(c)
+    # box 0 now: one more box-0 step left for the rollout; another box now: two
+    assert d.scores[0] == pytest.approx(1 + gamma)
+    assert d.scores[1] == pytest.approx(gamma + gamma ** 2)
+    assert d.action == 0
+    with pytest.raises(ValueError, match="rollout must be one of"):
+        MonteCarloPolicy(BoxZeroModel(), rollout="clairvoyant")
