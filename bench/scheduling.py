@@ -8,6 +8,7 @@ Last line of stdout: {"greedy_decision_ms": ..., "mc_rollouts_per_s": ...,
 - mc_rollouts_per_s: rollouts (each to terminal or max depth) per second, batched Monte Carlo.
 - mc_reference_rollouts_per_s: the same for a straightforward Alg. 2-4 (one thread per action,
   one torch predict call per rollout step), same model and budget, same run.
+- mc_ops_rollouts_per_s: the same for monte-carlo-ops (operation-model futures, greedy rollouts).
 - mc_decision_agreement: fraction of decisions (variant 2, states from simulated runs) where a
   0.1 s budget picks the same box as a 4 s budget.
 """
@@ -95,6 +96,11 @@ def main() -> None:
     fast_rate = fast.last_rollouts / budget
     ref.select(states[0])
     ref_rate = ref.last_rollouts / budget
+    # monte-carlo-ops: operation-model futures and greedy rollouts (same budget)
+    ops = MonteCarloPolicy(model, budget_s=budget, seed=1, human="operations", rollout="greedy",
+                           decide_at="end_of_pick")
+    ops.select(states[0])
+    ops_rate = ops.last_rollouts / budget
 
     agree = 0
     for i, c in enumerate(states):
@@ -108,6 +114,7 @@ def main() -> None:
         "mc_rollouts_per_s": round(fast_rate),
         "mc_reference_rollouts_per_s": round(ref_rate),
         "mc_speedup": round(fast_rate / max(ref_rate, 1e-9), 1),
+        "mc_ops_rollouts_per_s": round(ops_rate),
         "mc_decision_agreement": round(agree / len(states), 3),
         "decisions": len(states),
         "mc_budget_s": budget,
