@@ -111,6 +111,24 @@ def test_monte_carlo_plans_at_the_start_of_the_pick(make_session, cfg, tmp_path)
     # decided when the pick began (the pick's duration is masked time for the planner)
     assert all(d["context_t_s"] == starts[d["task"]] < d["t_s"] for d in dec)
     assert all(d["policy"] == "monte-carlo" and d["rollouts"] > 0 for d in dec)
+    # the same model drives monte-carlo-ops: the controller passes the time in the operation
+    o = make_session(max_tasks=4, autostart=True, seed=7, mode="execute",
+                     policy="monte-carlo-ops", model_dir=tmp_path / "m", mc_budget_s=0.02)
+    seen = []
+    pol = o.controller._wrapped
+    inner = pol.select
+
+    def spy(ctx):
+        seen.append(ctx.h_op_elapsed_s)
+        return inner(ctx)
+
+    pol.select = spy
+    o.run()
+    assert o.controller.tasks_done == 4 and o.controller.fault_reason is None
+    o.close()
+    assert len(seen) == 4 and any(e is not None and e >= 0 for e in seen)
+    assert all(x["policy"] == "monte-carlo-ops" and x["rollouts"] > 0
+               for x in read_events(o.out) if x["kind"] == "decision")
 
 
 @pytest.mark.timeout(120)
