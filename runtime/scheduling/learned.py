@@ -85,6 +85,13 @@ class MonteCarloPolicy:
     and run in vectorized chunks until the time budget is spent (anytime); the best mean wins.
     Rollout r uses the same random numbers under every first action (common random numbers),
     so a short budget already separates actions whose values differ little.
+
+    Two departures from the paper, off by default (``monte-carlo-ops`` turns both on):
+    ``human="operations"`` draws the operation at each future task from the operation model
+    learned from the buttons (runtime/learning/opmodel.py: the current operation goes on for a
+    duration longer than the time already spent in it, then the observed transitions), instead
+    of uniformly; ``rollout="greedy"`` takes the best open box for the sampled human state at
+    each step instead of a random one, so saving a good box for later is worth something.
     """
 
     name = "monte-carlo"
@@ -137,9 +144,8 @@ class MonteCarloPolicy:
         table = self._reward_table(np.asarray(ctx.pick_m, dtype=np.float32), goals)
         sums = np.zeros(A)
         count = 0
-        op_elapsed = None if ctx.h_op_elapsed_s is None else float(ctx.h_op_elapsed_s)
         while True:
-            sums += self._rollouts(avail, ctx, table, op_elapsed)
+            sums += self._rollouts(avail, ctx, table)
             count += self.chunk
             if time.perf_counter() >= deadline:
                 break
@@ -170,8 +176,8 @@ class MonteCarloPolicy:
         X[..., 9:12] = mu[:, None, None, :]
         return self.model.predict(X.reshape(-1, 12)).reshape(J, P, n)
 
-    def _rollouts(self, avail: list[int], ctx: DecisionContext, table: np.ndarray,
-                  op_elapsed_s: float | None = None) -> np.ndarray:
+    def _rollouts(self, avail: list[int], ctx: DecisionContext,
+                  table: np.ndarray) -> np.ndarray:
         """Sum over ``chunk`` rollouts of the discounted future reward, per first action."""
         rng = self.rng
         A, R = len(avail), self.chunk
@@ -181,7 +187,7 @@ class MonteCarloPolicy:
             ops = self.model.operations
             # the operation in the middle of each future robot task (task d spans d..d+1 tasks)
             times = (np.arange(1, self.max_depth + 1) + 0.5) * ops.task_s
-            future_ops = ops.sample_ops(rng, ctx.h_op, op_elapsed_s, times, R)
+            future_ops = ops.sample_ops(rng, ctx.h_op, ctx.h_op_elapsed_s, times, R)
         boxes = ctx.boxes
         cap = boxes.capacity
         # fill state after the first action, per (first action, rollout)
