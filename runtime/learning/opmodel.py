@@ -53,12 +53,12 @@ class OperationModel:
             ops, t = ds.h_op[a:b], ds.t_s[a:b]
             change = np.flatnonzero(np.diff(ops) != 0) + 1
             starts = [i for i in change if ops[i] >= 0]
+            for i in starts:
+                if ops[i - 1] >= 0:
+                    counts[ops[i - 1], ops[i]] += 1
+            # an operation's duration is known from its button to the next one
             for i0, i1 in zip(starts[:-1], starts[1:], strict=False):
-                if ops[i0 - 1] >= 0:
-                    counts[ops[i0 - 1], ops[i0]] += 1
                 durs[ops[i0]].append(float(t[i1] - t[i0]))
-            if starts and ops[starts[-1] - 1] >= 0:
-                counts[ops[starts[-1] - 1], ops[starts[-1]]] += 1
             # robot tasks: g_r alternates box, pick point, box, ...: a task spans two changes
             moved = np.flatnonzero(np.any(np.diff(ds.g_r[a:b], axis=0) != 0, axis=1)) + 1
             if len(moved) > 2:
