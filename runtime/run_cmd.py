@@ -35,8 +35,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="collect: random policy, for training data; execute: --policy with "
                    "--model")
     p.add_argument("--policy", help="execute mode: random, round-robin, reactive, greedy, "
-                   "monte-carlo (default: the cell's [scheduler] policy)")
-    p.add_argument("--model", help="model directory (needed by greedy and monte-carlo)")
+                   "monte-carlo, monte-carlo-fresh, monte-carlo-ops (default: the cell's "
+                   "[scheduler] policy)")
+    p.add_argument("--model", help="model directory (needed by greedy and the monte-carlo "
+                   "policies)")
     p.add_argument("--out", help="dataset directory to record into "
                    "(default: runs/<cell>-<UTC time>)")
     p.add_argument("--tasks", type=int, help="stop after this many tasks "

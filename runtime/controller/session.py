@@ -37,7 +37,8 @@ def build_policy(name: str, cfg: CellConfig, model: Any = None, seed: int = 0,
 
     if name == "oracle":
         raise SessionError("the oracle is for evaluation only (it needs the future); "
-                           "choose random, round-robin, reactive, greedy or monte-carlo")
+                           "choose random, round-robin, reactive, greedy or a monte-carlo "
+                           "policy")
     if name in MODEL_POLICIES and model is None:
         raise SessionError(f"policy {name!r} needs a trained model: pass --model DIR")
     return make_policy(name, cfg, model=model, seed=seed, mc_budget_s=mc_budget_s)
