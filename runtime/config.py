@@ -394,11 +394,16 @@ def _parse_learning(r: _Reader) -> LearningConfig:
     )
 
 
+# policies a cell can run (the oracle needs the simulated future: evaluation only)
+CELL_POLICIES = ("random", "round-robin", "reactive", "greedy", "monte-carlo", "monte-carlo-fresh",
+                 "monte-carlo-ops")
+
+
 def _parse_scheduler(r: _Reader) -> SchedulerConfig:
     r.unknown_keys({"policy", "mc_budget_s", "mc_discount", "mc_max_depth", "stale_human_s"})
     d = SchedulerConfig()
     return SchedulerConfig(
-        policy=r.str("policy", default=d.policy),
+        policy=r.str("policy", default=d.policy, choices=CELL_POLICIES),
         mc_budget_s=r.float("mc_budget_s", default=d.mc_budget_s, min=0.0, strict_min=True),
         mc_discount=r.float("mc_discount", default=d.mc_discount, min=0.0, max=1.0),
         mc_max_depth=r.int("mc_max_depth", default=d.mc_max_depth, min=1),

@@ -47,6 +47,12 @@ def test_wrong_type_names_the_key(tmp_path):
         load_config(_write(tmp_path, text))
 
 
+def test_unknown_scheduler_policy_names_the_key(tmp_path):
+    text = _real_text().replace('policy = "greedy"', 'policy = "gredy"', 1)
+    with pytest.raises(ConfigError, match=r"cell\.toml: scheduler\.policy: expected one of"):
+        load_config(_write(tmp_path, text))
+
+
 def test_thresholds_must_match_levels(tmp_path):
     text = _real_text().replace("thresholds_m = [0.6, 0.8, 1.2, 1.6]", "thresholds_m = [0.6, 0.8]")
     with pytest.raises(ConfigError, match=r"safety\.thresholds_m: expected 4 thresholds"):
