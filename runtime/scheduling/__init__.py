@@ -7,7 +7,7 @@ item is gripped) or "start_of_pick".
 
 ``monte-carlo`` is the paper's way: it plans during the pick (masked time), from the state at
 the start of the pick, with a model of the longer horizon (18 s). ``monte-carlo-fresh`` runs the
-same algorithm when the item is gripped, from the state then, with the greedy horizon (14 s):
+same algorithm when the item is gripped, from the state then, with the greedy model (its horizon):
 the batched planner needs ~0.05 s, so it no longer has to hide in the pick, and the state it
 plans from is not 4-5 s old. ``monte-carlo-ops`` is monte-carlo-fresh whose rollouts draw the
 operator's future operations from the operation model learned from the button presses
