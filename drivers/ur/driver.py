@@ -568,6 +568,11 @@ class URRobot(Robot):
         self.on_event = on_event
         self._lock = threading.RLock()
         self._r = self._c = self._io = None
+        # control interfaces disposed of: ur_rtde's own receive thread reconnects a control
+        # interface that lost its connection, and one that gets through after our disconnect()
+        # holds the RTDE input registers ("already in use" for the next one); swept before a
+        # new control interface is opened
+        self._old_controls: collections.deque = collections.deque(maxlen=8)
         self._reader: _Reader | None = None
         self._worker: _Worker | None = None
         self._watchdog: threading.Thread | None = None
@@ -593,7 +598,8 @@ class URRobot(Robot):
         self.frequency_hz: float | None = None
         self.controller_version: tuple[int, ...] | None = None
         self.stats = {"packages": 0, "reconnects": 0, "reconnect_failures": 0,
-                      "abandoned_calls": 0, "commands": 0, "last_command_roundtrip_s": None}
+                      "abandoned_calls": 0, "commands": 0, "last_command_roundtrip_s": None,
+                      "old_controls_swept": 0}
         _LIVE.add(self)
 
     # ------------------------------------------------------------------ properties
@@ -959,6 +965,7 @@ class URRobot(Robot):
             if w.is_alive():
                 self.stats["abandoned_calls"] += 1
         objs = [o for o in (self._c, self._io) if o is not None]
+        self._old_controls.extend(objs)
         self._c = self._io = None
         results: list[bool] = []
         threads = [threading.Thread(
@@ -1050,6 +1057,7 @@ class URRobot(Robot):
         self._reset_transitions()
         msg = ""
         if not cfg.read_only:
+            self._sweep_old_controls()
             err = self._open_control()
             if isinstance(err, URConnectionError):
                 # transient (e.g. IN_USE: the old interface's connection is not gone yet)
@@ -1064,6 +1072,21 @@ class URRobot(Robot):
         self._state = ConnectionState.CONNECTED
         self.stats["reconnects"] += 1
         self._emit("reconnected", f"after {self._attempts} attempt(s){msg}")
+
+    def _sweep_old_controls(self) -> None:
+        """Disconnect (bounded) every disposed control/IO interface that has reconnected by
+        itself since; the object itself stays retired."""
+        for o in list(self._old_controls):
+            try:
+                connected = bool(o.isConnected())
+            except Exception:  # noqa: BLE001
+                connected = False
+            if connected:
+                done, _, _ = _bounded(o.disconnect, self.cfg.reconnect_timeout_s,
+                                      "old control disconnect")
+                self.stats["old_controls_swept"] += 1
+                if not done:
+                    self.stats["abandoned_calls"] += 1
 
     def _reconnect_failed(self, detail: str) -> None:
         self.stats["reconnect_failures"] += 1

@@ -223,7 +223,10 @@ class RTDESession(_Conn):
         else:
             bad = [(n, t) for n, t in zip(names, types, strict=True)
                    if t in ("NOT_FOUND", "IN_USE")]
-            srv.note(f"rtde {self.peer}: input setup refused: {bad}")
+            owners = sorted({str(o.peer) for n in names
+                             if (o := srv.input_owner(n)) is not None and o is not self})
+            srv.note(f"rtde {self.peer}: input setup refused: {bad}"
+                     + (f" (held by {', '.join(owners)})" if owners else ""))
         self.queue(P.pack_message(P.CONTROL_PACKAGE_SETUP_INPUTS,
                                   bytes([rid]) + ",".join(types).encode()))
 
