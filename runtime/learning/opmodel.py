@@ -24,7 +24,7 @@ sees the safety function or the simulator: it is execution data only.
 
 from __future__ import annotations
 
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 import numpy as np
 
@@ -40,6 +40,7 @@ class OperationModel:
     transitions: np.ndarray  # (J, J) rows sum to 1
     durations_s: list[np.ndarray]  # per operation, sorted
     task_s: float
+    _cache: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     # ------------------------------------------------------------------ learning
     @classmethod
@@ -120,13 +121,10 @@ class OperationModel:
                 remaining = longer[rng.integers(0, len(longer), n)] - elapsed_s
         cur = np.full(n, op, dtype=np.int64)
         end = remaining
-        cum = np.cumsum(self.transitions, axis=1)
-        lens = np.array([len(d) for d in self.durations_s])
-        table = np.zeros((J, max(1, lens.max())))
-        for j, d in enumerate(self.durations_s):
-            table[j, :len(d)] = d
+        cum, lens, table = self._tables()
         for k, tk in enumerate(times_s):
-            # advance every rollout whose current operation ended before tk
+            # advance every rollout whose current operation ended before tk (at most 64
+            # operations per interval: a bound, durations are >= 1 ms)
             for _ in range(64):
                 due = end <= tk
                 if not due.any():
@@ -140,6 +138,18 @@ class OperationModel:
                 end[due] = end[due] + np.maximum(dur, 1e-3)
             out[:, k] = cur
         return out
+
+
+    def _tables(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """(cumulative transition rows, durations per operation, durations padded to a
+        matrix), built once: the sampler runs for every chunk of rollouts."""
+        if self._cache is None:
+            lens = np.array([len(d) for d in self.durations_s])
+            table = np.zeros((len(self.names), max(1, int(lens.max()))))
+            for j, d in enumerate(self.durations_s):
+                table[j, :len(d)] = d
+            self._cache = (np.cumsum(self.transitions, axis=1), lens, table)
+        return self._cache
 
 
 def _thin(d: np.ndarray) -> np.ndarray:
