@@ -25,7 +25,6 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import socket
 import statistics
 import sys
 import time
@@ -37,22 +36,11 @@ import numpy as np  # noqa: E402
 
 from drivers.base import MotionState  # noqa: E402
 from drivers.ur import URRobot, URRobotConfig  # noqa: E402
-from sim_backends.ur_emulator.process import EmulatorProcess  # noqa: E402
+from sim_backends.ur_emulator.process import EmulatorProcess, free_loopback_host  # noqa: E402
 
 
 def free_host() -> str:
-    base = 60 + os.getpid() % 40
-    for n in range(1000):
-        host = f"127.{base}.{n // 250}.{2 + n % 250}"
-        s = socket.socket()
-        try:
-            s.bind((host, 30004))
-            return host
-        except OSError:
-            continue
-        finally:
-            s.close()
-    raise RuntimeError("no free loopback address")
+    return free_loopback_host(60 + os.getpid() % 40)
 
 
 def pct(values, q) -> float:

@@ -20,8 +20,27 @@ import subprocess
 import sys
 import threading
 import time
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from pathlib import Path
+
+RTDE_PORT = 30004  # fixed in ur_rtde: parallel emulators differ by their loopback address
+
+
+def free_loopback_host(second_octet: int, numbers: Iterable[int] = range(1000)) -> str:
+    """The first address 127.<second_octet>.<n // 250>.<2 + n % 250>, n from ``numbers``, where
+    nothing listens on the RTDE port (callers pick a second octet of their own, e.g. derived
+    from their pid, so that test sessions and benchmarks can run side by side)."""
+    for n in numbers:
+        host = f"127.{second_octet}.{n // 250}.{2 + n % 250}"
+        s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
+        try:
+            s.bind((host, RTDE_PORT))
+            return host
+        except OSError:
+            continue
+        finally:
+            s.close()
+    raise RuntimeError(f"no free loopback address 127.{second_octet}.x.y for an emulator")
 
 
 class EmulatorError(RuntimeError):

@@ -4,7 +4,6 @@ a helper that ticks it until something happens."""
 from __future__ import annotations
 
 import os
-import socket
 from dataclasses import replace
 from pathlib import Path
 
@@ -81,18 +80,10 @@ def h():
 
 def _free_address() -> str:
     """A loopback address where nothing listens on RTDE's fixed port 30004."""
-    base = 100 + (os.getpid() + 60) % 120
-    for n in range(200, 250):
-        host = f"127.{base}.250.{n}"
-        s = socket.socket()
-        try:
-            s.bind((host, 30004))
-            return host
-        except OSError:
-            continue
-        finally:
-            s.close()
-    raise RuntimeError("no free loopback address")
+    from sim_backends.ur_emulator.process import free_loopback_host
+
+    # 127.x.250.200-249: away from the low addresses tests/ur hands out
+    return free_loopback_host(100 + (os.getpid() + 60) % 120, range(62698, 62748))
 
 
 FAST_CELL = Path(__file__).with_name("fast-cell.toml")

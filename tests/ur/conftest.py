@@ -11,37 +11,21 @@ from __future__ import annotations
 
 import itertools
 import os
-import socket
 import time
 
 import pytest
 
 from drivers.ur import URRobot, URRobotConfig
-from sim_backends.ur_emulator.process import EmulatorProcess
+from sim_backends.ur_emulator.process import EmulatorProcess, free_loopback_host
 
 _counter = itertools.count()
 _SECOND_OCTET = 100 + os.getpid() % 120
 
 
-def _free(host: str) -> bool:
-    s = socket.socket(socket.AF_INET, socket.SOCK_STREAM)
-    try:
-        s.bind((host, 30004))
-        return True
-    except OSError:
-        return False
-    finally:
-        s.close()
-
-
 def next_address() -> str:
-    """A loopback address nobody listens on (port 30004)."""
-    for _ in range(500):
-        n = next(_counter)
-        host = f"127.{_SECOND_OCTET}.{n // 250}.{2 + n % 250}"
-        if _free(host):
-            return host
-    raise RuntimeError("no free loopback address for an emulator")
+    """A loopback address nobody listens on (port 30004), never one handed out before in this
+    session (the counter only moves forward)."""
+    return free_loopback_host(_SECOND_OCTET, itertools.islice(_counter, 500))
 
 
 @pytest.fixture
