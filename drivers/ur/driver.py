@@ -848,6 +848,7 @@ class URRobot(Robot):
         if reason is not None:
             self._control_ready, self._control_reason = False, reason[1]
             return reason[0]
+        self._sweep_old_controls()  # one of them may hold the input registers again
         freq = cfg.frequency_hz or -1.0
         flags = rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT
         try:
@@ -1057,7 +1058,6 @@ class URRobot(Robot):
         self._reset_transitions()
         msg = ""
         if not cfg.read_only:
-            self._sweep_old_controls()
             err = self._open_control()
             if isinstance(err, URConnectionError):
                 # transient (e.g. IN_USE: the old interface's connection is not gone yet)

@@ -44,7 +44,6 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
     from runtime.learning.network import EnsembleNet, SlowdownNet, fold
 
     t_start = time.perf_counter()
-    torch.manual_seed(seed)
     torch.set_num_threads(1)  # a small MLP: one thread is fastest and never oversubscribes
     goals = goal_table_from_dataset(ds, goal_sigma_m)
     w = build_features(ds, goals, horizon_s)
