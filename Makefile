@@ -4,7 +4,7 @@ PY := .venv/bin/python
 STAMP := .venv/.installed
 OUT ?= out
 
-.PHONY: setup demo test lint bench paper clean
+.PHONY: setup demo test lint bench paper spread clean
 
 setup: $(STAMP)
 
@@ -26,6 +26,12 @@ bench: setup
 
 paper: setup
 	$(PY) -m runtime.cli paper --out $(OUT)/paper
+
+# greedy over four data collections and trainings, variants 1 and 2 (the second call reuses the
+# data sets and models of the first)
+spread: setup
+	$(PY) -m runtime.cli spread --out $(OUT)/spread --variant 1
+	$(PY) -m runtime.cli spread --out $(OUT)/spread --variant 2 --policies greedy,monte-carlo-fresh,monte-carlo-ops
 
 clean:
 	rm -rf $(OUT) .pytest_cache

@@ -1,4 +1,5 @@
-"""Sub-commands of the learning pipeline: collect, train, evaluate, demo, paper, scenarios."""
+"""Sub-commands of the learning pipeline: collect, train, evaluate, spread, demo, paper,
+scenarios."""
 
 from __future__ import annotations
 
@@ -62,6 +63,27 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--runs", type=int, default=20)
     p.add_argument("--variant", type=int, default=1, choices=(1, 2))
     p.set_defaults(func=cmd_demo)
+
+    p = sub.add_parser("spread", help="collect, train and evaluate several times: how much a "
+                       "learned policy's result depends on its training data")
+    p.add_argument("--scenario", default="paper-real")
+    p.add_argument("--variant", type=int, choices=(1, 2), help="variant to evaluate (the data "
+                   "is collected on the scenario as packaged)")
+    p.add_argument("--out", default="out/spread", help="directory for the data sets, models "
+                   "and spread.json (reused when already there)")
+    p.add_argument("--data-seeds", default="7,21,31,11",
+                   help="one data collection and training per seed (comma-separated)")
+    p.add_argument("--minutes", type=float, default=240.0, help="minutes of data per seed")
+    p.add_argument("--policies", default="greedy",
+                   help="learned policies to compare (random and the oracle always run)")
+    p.add_argument("--runs", type=int, default=50)
+    p.add_argument("--tasks", type=int, help="tasks per run (default: the scenario's)")
+    p.add_argument("--seed", type=int, default=1000, help="seed of the evaluation runs")
+    p.add_argument("--mc-budget-s", type=float, default=0.1)
+    p.add_argument("--workers", type=int)
+    p.add_argument("--json", help="also write the results here (always: "
+                   "OUT/spread-vVARIANT.json)")
+    p.set_defaults(func=cmd_spread)
 
     p = sub.add_parser("paper", help="regenerate the paper's Tables I-III into a report")
     p.add_argument("--out", default="out/paper")
@@ -214,6 +236,26 @@ def cmd_demo(args) -> int:
         json_path=str(out / "evaluation.json"), plot=str(out / "scaling_hist.png"))
     print(table)
     print(f"demo: results in {out}/evaluation.json, {out}/scaling_hist.png")
+    return 0
+
+
+def cmd_spread(args) -> int:
+    from runtime.config import load_scenario
+    from runtime.spread import format_spread, spread
+
+    cfg = load_scenario(args.scenario)
+    try:
+        seeds = [int(v) for v in args.data_seeds.split(",") if v.strip()]
+    except ValueError:
+        raise SystemExit(f"--data-seeds: not a comma-separated list of integers: "
+                         f"{args.data_seeds!r}") from None
+    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    doc = spread(cfg, Path(args.out), seeds, args.minutes, policies, args.runs, args.seed,
+                 args.tasks, args.mc_budget_s, args.workers, args.variant,
+                 log=lambda m: print(m, file=sys.stderr, flush=True))
+    if args.json:
+        Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
+    print(format_spread(doc))
     return 0
 
 

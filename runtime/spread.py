@@ -1,0 +1,186 @@
+"""`hrc-cell spread`: how much a learned policy's result depends on the data it was trained on.
+
+One evaluation of one trained model says little: on this cell greedy's margin over random moves
+by several percent from one 240-minute data collection to the next (README, "Results"). This
+collects N data sets with different seeds, trains a model on each, and evaluates the learned
+policies of every model against the same seeded operator runs. random and the oracle do not
+depend on a model, so they are evaluated once. Per training it reports the execution time per
+task, the ratio to random and the share of the oracle's gain over random that the policy gets;
+then mean, min and max over the trainings, beside the paper's margin.
+
+The data sets are collected on the scenario as packaged (as `hrc-cell paper` does) whatever
+variant is evaluated. Data sets and models are written under the output directory and reused
+when they are already there (a data set is only collected when its samples.csv is missing, a
+model only trained when its model.json is missing), so an interrupted spread resumes and a
+second call only evaluates.
+"""
+
+from __future__ import annotations
+
+import json
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+from runtime.commands import collect
+from runtime.config import CellConfig
+
+#: the paper's margin of greedy over random (Table III: 18.6 / 24.7 and 20.2 / 24.9, rounded as
+#: issue 2 states it)
+TARGET_RATIO = {1: 0.81, 2: 0.85}
+TARGET_ORACLE_SHARE = 0.70
+LEARNED = ("greedy", "monte-carlo", "monte-carlo-fresh", "monte-carlo-ops")
+
+
+@dataclass
+class Training:
+    data_seed: int
+    data: Path
+    model: Path
+    test_mse: float
+    policies: dict[str, dict]  # label -> {"exec_time_s_mean", "ratio_to_random", ...}
+
+
+def _ratio_and_share(t: float, random_t: float, oracle_t: float) -> tuple[float, float | None]:
+    ratio = t / random_t
+    gain = random_t - oracle_t
+    return ratio, ((random_t - t) / gain if gain > 0 else None)
+
+
+def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
+           policies: list[str], runs: int, seed: int, tasks: int | None = None,
+           mc_budget_s: float = 0.1, workers: int | None = None, variant: int | None = None,
+           log=print) -> dict:
+    """Collect (on ``cfg`` as given) and train once per data seed, evaluate on ``variant``
+    (default: cfg's); returns the JSON document, also written to ``out/spread-v{variant}.json``.
+    Evaluating the other variant with the same ``out`` reuses the data sets and models, as
+    `hrc-cell paper` evaluates both variants with one model."""
+    from runtime.dataset import load_dataset
+    from runtime.evaluation import evaluate
+    from runtime.learning.model import META, ModelError, SlowdownModel
+    from runtime.learning.train import train_from_dataset
+
+    def _trained(data: Path, model: Path, horizon_s: float) -> float:
+        """Train unless the model is already there (then it must have been trained on this
+        data set with this window); its test MSE either way."""
+        if not (model / META).exists():
+            return train_from_dataset(data, cfg, model, horizon_s=horizon_s).test_mse
+        m = SlowdownModel.load(model, cfg)
+        if m.meta["data"]["fingerprint"] != load_dataset(data).fingerprint():
+            raise ModelError(model / META, "data.fingerprint",
+                             f"trained on other data than {data}; delete {model} to retrain")
+        if abs(m.horizon_s - horizon_s) > 1e-9:
+            raise ModelError(model / META, "horizon_s", f"{m.horizon_s:g} s, this spread "
+                             f"trains with {horizon_s:g} s; delete {model} to retrain")
+        return float(m.meta["test_mse"])
+
+    bad = [p for p in policies if p not in LEARNED]
+    if bad:
+        raise ValueError(f"spread compares learned policies ({', '.join(LEARNED)}); "
+                         f"not {', '.join(bad)}")
+    if not data_seeds:
+        raise ValueError("spread needs at least one data seed")
+    if len(set(data_seeds)) != len(data_seeds):
+        raise ValueError(f"data seeds repeat: {data_seeds}")
+    out.mkdir(parents=True, exist_ok=True)
+    t0 = time.perf_counter()
+    ev = cfg.with_variant(variant) if variant else cfg
+    base = evaluate(ev, ["random", "oracle"], {}, runs=runs, seed=seed, tasks_per_run=tasks,
+                    mc_budget_s=mc_budget_s, workers=workers)
+    random_t = base["random"].to_json()["exec_time_s_mean"]
+    oracle_t = base["oracle"].to_json()["exec_time_s_mean"]
+    log(f"spread: random {random_t:.2f} s, oracle {oracle_t:.2f} s per task "
+        f"({runs} runs, seed {seed})")
+    trainings: list[Training] = []
+    for ds_seed in data_seeds:
+        d = out / f"data-{ds_seed}"
+        m = out / f"model-{ds_seed}"
+        if not (d / "samples.csv").exists():
+            collect(cfg, minutes, d, seed=ds_seed, progress=False)
+        test_mse = _trained(d, m, cfg.learning.horizon_s)
+        models = {"main": str(m)}
+        if "monte-carlo" in policies:  # the paper's Monte Carlo plans with its longer window
+            _trained(d, out / f"model-mc-{ds_seed}", cfg.learning.mc_horizon_s)
+            models["mc"] = str(out / f"model-mc-{ds_seed}")
+        stats = evaluate(ev, policies, models, runs=runs, seed=seed,
+                         tasks_per_run=tasks, mc_budget_s=mc_budget_s, workers=workers)
+        row = {}
+        for p in policies:
+            js = stats[p].to_json()
+            ratio, share = _ratio_and_share(js["exec_time_s_mean"], random_t, oracle_t)
+            row[p] = {**js, "ratio_to_random": round(ratio, 4),
+                      "oracle_gain_share": None if share is None else round(share, 4)}
+        trainings.append(Training(ds_seed, d, m, test_mse, row))
+        log(f"spread: data seed {ds_seed}: test MSE {test_mse * 1e3:.2f}e-3, "
+            + ", ".join(f"{p} {row[p]['exec_time_s_mean']:.2f} s = "
+                        f"{row[p]['ratio_to_random']:.3f}x random" for p in policies))
+    summary = {}
+    for p in policies:
+        ratios = [t.policies[p]["ratio_to_random"] for t in trainings]
+        shares = [t.policies[p]["oracle_gain_share"] for t in trainings]
+        shares = [s for s in shares if s is not None]
+        target = TARGET_RATIO.get(ev.variant)
+        summary[p] = {
+            "ratio_to_random_mean": round(sum(ratios) / len(ratios), 4),
+            "ratio_to_random_min": min(ratios), "ratio_to_random_max": max(ratios),
+            "oracle_gain_share_mean": round(sum(shares) / len(shares), 4) if shares else None,
+            "oracle_gain_share_min": min(shares) if shares else None,
+            "trainings_at_target_ratio": (sum(r <= target for r in ratios)
+                                          if p == "greedy" and target else None),
+            "trainings_at_target_oracle_share": (sum(s >= TARGET_ORACLE_SHARE for s in shares)
+                                                 if p == "greedy" else None),
+        }
+    doc = {
+        "scenario": cfg.name, "variant": ev.variant, "data_variant": cfg.variant,
+        "runs": runs, "seed": seed, "tasks_per_run": tasks or ev.tasks_per_run,
+        "data_minutes": minutes,
+        "mc_budget_s": mc_budget_s,
+        "random": base["random"].to_json(), "oracle": base["oracle"].to_json(),
+        "trainings": [{"data_seed": t.data_seed, "data": str(t.data), "model": str(t.model),
+                       "test_mse": t.test_mse, "policies": t.policies} for t in trainings],
+        "summary": summary,
+        "target": {"ratio_to_random": TARGET_RATIO.get(ev.variant),
+                   "oracle_gain_share": TARGET_ORACLE_SHARE},
+        "elapsed_s": round(time.perf_counter() - t0, 1),
+    }
+    (out / f"spread-v{ev.variant}.json").write_text(json.dumps(doc, indent=2) + "\n")
+    return doc
+
+
+def format_spread(doc: dict) -> str:
+    """The per-training rows and the summary as a text table."""
+    pols = list(doc["summary"])
+    lines = [f"{doc['scenario']}, variant {doc['variant']}: {len(doc['trainings'])} trainings on "
+             f"{doc['data_minutes']:g} min of data each; {doc['runs']} runs x "
+             f"{doc['tasks_per_run']} tasks, seed {doc['seed']}",
+             f"random {doc['random']['exec_time_s_mean']:.2f} s, oracle "
+             f"{doc['oracle']['exec_time_s_mean']:.2f} s per task"]
+    head = f"{'data seed':>10} {'test MSE x1e3':>14}"
+    for p in pols:
+        head += f" | {p + ' [s]':>20} {'x random':>9} {'oracle %':>9}"
+    lines += ["", head, "-" * len(head)]
+    for t in doc["trainings"]:
+        row = f"{t['data_seed']:>10} {t['test_mse'] * 1e3:>14.2f}"
+        for p in pols:
+            r = t["policies"][p]
+            share = r["oracle_gain_share"]
+            row += (f" | {r['exec_time_s_mean']:>20.2f} {r['ratio_to_random']:>9.3f} "
+                    f"{'-' if share is None else f'{share * 100:.0f}':>9}")
+        lines.append(row)
+    lines.append("-" * len(head))
+    for p in pols:
+        s = doc["summary"][p]
+        share = s["oracle_gain_share_mean"]
+        txt = (f"{p}: x random mean {s['ratio_to_random_mean']:.3f} (min "
+               f"{s['ratio_to_random_min']:.3f}, max {s['ratio_to_random_max']:.3f})")
+        if share is not None:
+            txt += (f"; oracle's gain mean {share * 100:.0f}% (min "
+                    f"{s['oracle_gain_share_min'] * 100:.0f}%)")
+        if s["trainings_at_target_ratio"] is not None:
+            txt += (f"; at the paper's margin ({doc['target']['ratio_to_random']:.2f}x) in "
+                    f"{s['trainings_at_target_ratio']} of {len(doc['trainings'])}")
+        if s["trainings_at_target_oracle_share"] is not None:
+            txt += (f", at {doc['target']['oracle_gain_share'] * 100:.0f}% of the oracle's gain "
+                    f"in {s['trainings_at_target_oracle_share']}")
+        lines.append(txt)
+    return "\n".join(lines)
