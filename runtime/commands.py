@@ -35,6 +35,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hidden-layers", type=int)
     p.add_argument("--ensemble", type=int, help="networks trained from different seeds, the "
                    "model predicts their mean (default: the scenario's learning.ensemble)")
+    p.add_argument("--split", choices=("random", "blocked"), help="80/20 train/test split: "
+                   "by sample (the paper's) or by 60 s block, a more honest test MSE for "
+                   "sessions the model has not seen (default: the scenario's learning.split)")
     p.add_argument("--goal-sigma-m", type=float, default=0.1)
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_train)
@@ -157,9 +160,11 @@ def cmd_train(args) -> int:
     cfg = load_scenario(args.scenario or meta["scenario"])
     res = train_from_dataset(args.data, cfg, args.out, horizon_s=args.horizon_s, seed=args.seed,
                              progress=True, k=args.k, hidden_layers=args.hidden_layers,
-                             goal_sigma_m=args.goal_sigma_m, ensemble=args.ensemble)
+                             goal_sigma_m=args.goal_sigma_m, ensemble=args.ensemble,
+                             split=args.split)
     print(json.dumps({"model": str(args.out), "k": res.k, "horizon_s": res.model.horizon_s,
                       "ensemble": res.model.meta["ensemble"],
+                      "split": res.model.meta["split"]["kind"],
                       "test_mse": round(res.test_mse, 6), "epochs": res.epochs,
                       "train_s": round(res.train_s, 1), "n_train": res.n_train,
                       "n_test": res.n_test}))

@@ -104,6 +104,7 @@ class LearningConfig:
     patience: int = 15
     seed: int = 0
     ensemble: int = 1  # networks trained from different seeds; the model predicts their mean
+    split: str = "random"  # train/test split: "random" by sample (the paper's) or "blocked"
 
 
 @dataclass(frozen=True)
@@ -378,7 +379,7 @@ def _parse_safety(r: _Reader) -> SafetyConfig:
 
 def _parse_learning(r: _Reader) -> LearningConfig:
     r.unknown_keys({"horizon_s", "mc_horizon_s", "hidden_layers", "hidden_width", "max_epochs",
-                    "batch_size", "learning_rate", "patience", "seed", "ensemble"})
+                    "batch_size", "learning_rate", "patience", "seed", "ensemble", "split"})
     d = LearningConfig()
     return LearningConfig(
         horizon_s=r.float("horizon_s", default=d.horizon_s, min=0.0, strict_min=True),
@@ -391,6 +392,7 @@ def _parse_learning(r: _Reader) -> LearningConfig:
         patience=r.int("patience", default=d.patience, min=1),
         seed=r.int("seed", default=d.seed, min=0),
         ensemble=r.int("ensemble", default=d.ensemble, min=1),
+        split=r.str("split", default=d.split, choices=("random", "blocked")),
     )
 
 

@@ -38,7 +38,7 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
                 k: int | None = None, max_epochs: int = 200, batch_size: int = 2048,
                 lr: float = 3e-3, patience: int = 15, seed: int = 0, goal_sigma_m: float = 0.1,
                 progress: bool = False, max_train_s: float | None = None,
-                ensemble: int = 1) -> TrainResult:
+                ensemble: int = 1, split: str = "random") -> TrainResult:
     import torch
 
     from runtime.learning.network import EnsembleNet, SlowdownNet, fold
@@ -52,8 +52,7 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
     n = len(w.y)
     if n < 50:
         raise ValueError(f"{ds.path}: only {n} usable samples; collect more data")
-    rng = np.random.default_rng(seed)
-    perm = rng.permutation(n)
+    perm = split_order(ds, w.index, split, seed)
     n_test = max(1, int(round(0.2 * n)))
     test_idx, train_all = perm[:n_test], perm[n_test:]
     n_val = max(1, int(round(0.1 * len(train_all))))
@@ -97,7 +96,7 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
         "data": {"path": str(ds.path), "fingerprint": ds.fingerprint(), "samples": len(ds),
                  "usable": n},
         "split": {"train": len(train_idx), "validation": len(val_idx), "test": n_test,
-                  "seed": seed, "kind": "random by sample"},
+                  "seed": seed, "kind": SPLITS[split]},
         "test_mse": test_mse, "val_mse": float(best), "epochs": epochs_run,
         "ensemble": int(ensemble), "member_val_mse": [round(v, 8) for v in member_val],
         "train_s": round(train_s, 2),
@@ -108,6 +107,29 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
     model = SlowdownModel(meta, net, folded, goals, None, ops)
     return TrainResult(model, test_mse, train_s, epochs_run, len(train_idx), n_test, int(k),
                        w.y[test_idx], pred_test)
+
+
+#: how the samples are divided 80/20 (and the 80 into 90/10 train/validation)
+SPLITS = {"random": "random by sample",
+          "blocked": "random by 60 s block of each recording"}
+BLOCK_S = 60.0
+
+
+def split_order(ds: Dataset, rows: np.ndarray, split: str, seed: int) -> np.ndarray:
+    """A seeded order of the usable samples (``rows``: their dataset rows); the first 20% are
+    the test set. "random" is the paper's split, by sample: at 10 Hz a test sample's neighbours
+    0.1 s away are in the training set, so its test MSE also rewards interpolating between
+    them. "blocked" shuffles whole 60 s stretches of each recording instead, which is closer to
+    how the model meets a session it has not seen (a higher, more honest test MSE)."""
+    if split not in SPLITS:
+        raise ValueError(f"split must be one of {', '.join(SPLITS)}, not {split!r}")
+    rng = np.random.default_rng(seed)
+    if split == "random":
+        return rng.permutation(len(rows))
+    block = np.floor(ds.t_s[rows] / BLOCK_S).astype(np.int64)
+    _, key = np.unique(np.stack([ds.run[rows], block], axis=1), axis=0, return_inverse=True)
+    rank = rng.permutation(int(key.max()) + 1)[key.ravel()]
+    return np.argsort(rank, kind="stable")
 
 
 def _fit(torch, net, Xt, yt, tr, val_idx, *, lr: float, batch_size: int, max_epochs: int,
@@ -180,7 +202,8 @@ def heatmap_png(actual: np.ndarray, predicted: np.ndarray, path: Path, title: st
 def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
                        horizon_s: float | None = None, seed: int = 0, progress: bool = False,
                        k: int | None = None, hidden_layers: int | None = None,
-                       goal_sigma_m: float = 0.1, ensemble: int | None = None) -> TrainResult:
+                       goal_sigma_m: float = 0.1, ensemble: int | None = None,
+                       split: str | None = None) -> TrainResult:
     """Load a dataset, train, write the model directory (weights, metadata, heatmap).
     ``ensemble`` (default: the scenario's learning.ensemble) networks are trained from
     different seeds and the model predicts their mean."""
@@ -191,7 +214,7 @@ def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
                       k=k, max_epochs=lc.max_epochs, batch_size=lc.batch_size,
                       lr=lc.learning_rate, patience=lc.patience, seed=seed,
                       goal_sigma_m=goal_sigma_m, progress=progress,
-                      ensemble=ensemble or lc.ensemble)
+                      ensemble=ensemble or lc.ensemble, split=split or lc.split)
     out = Path(out_dir)
     res.model.save(out)
     heatmap_png(res.test_actual, res.test_pred, out / "heatmap.png",

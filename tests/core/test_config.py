@@ -53,6 +53,15 @@ def test_unknown_scheduler_policy_names_the_key(tmp_path):
         load_config(_write(tmp_path, text))
 
 
+def test_learning_split_is_one_of_two(tmp_path):
+    assert load_scenario("paper-real").learning.split == "random"
+    text = _real_text().replace("[learning]\n", '[learning]\nsplit = "blocked"\n', 1)
+    assert load_config(_write(tmp_path, text)).learning.split == "blocked"
+    text = _real_text().replace("[learning]\n", '[learning]\nsplit = "by-day"\n', 1)
+    with pytest.raises(ConfigError, match=r"cell\.toml: learning\.split: expected one of"):
+        load_config(_write(tmp_path, text))
+
+
 def test_thresholds_must_match_levels(tmp_path):
     text = _real_text().replace("thresholds_m = [0.6, 0.8, 1.2, 1.6]", "thresholds_m = [0.6, 0.8]")
     with pytest.raises(ConfigError, match=r"safety\.thresholds_m: expected 4 thresholds"):

@@ -115,3 +115,38 @@ def test_an_ensemble_predicts_the_mean_of_its_members_and_round_trips(trained_mo
     (tmp_path / "ens" / "model.json").write_text(json.dumps(dict(meta, ensemble=0)))
     with pytest.raises(ModelError, match="ensemble: must be a positive integer"):
         SlowdownModel.load(tmp_path / "ens", cfg)
+
+
+def test_the_blocked_split_keeps_each_minute_of_a_recording_in_one_set(trained_model):
+    from runtime.dataset import load_dataset
+    from runtime.learning.features import build_features, goal_table_from_dataset
+    from runtime.learning.train import BLOCK_S, split_order
+
+    model_dir, _ = trained_model
+    ds = load_dataset(SlowdownModel.load(model_dir).meta["data"]["path"])
+    rows = build_features(ds, goal_table_from_dataset(ds), 14.0).index
+    n, n_test = len(rows), int(round(0.2 * len(rows)))
+    order = split_order(ds, rows, "blocked", 0)
+    assert sorted(order.tolist()) == list(range(n))  # a permutation of all usable samples
+    block = ds.run[rows] * 1_000_000 + np.floor(ds.t_s[rows] / BLOCK_S).astype(np.int64)
+    test_blocks = set(block[order[:n_test]].tolist())
+    train_blocks = set(block[order[n_test:]].tolist())
+    assert len(test_blocks & train_blocks) <= 1  # only the block cut at the 20% mark is shared
+    # by sample instead, nearly every minute has samples on both sides
+    rnd = split_order(ds, rows, "random", 0)
+    shared = set(block[rnd[:n_test]].tolist()) & set(block[rnd[n_test:]].tolist())
+    assert len(shared) > 0.9 * len(set(block.tolist()))
+    assert np.array_equal(rnd, np.random.default_rng(0).permutation(n))  # the paper's, as before
+    with pytest.raises(ValueError, match="split must be one of random, blocked"):
+        split_order(ds, rows, "by-day", 0)
+
+
+def test_a_blocked_model_says_so_in_its_metadata(trained_model):
+    from runtime.dataset import load_dataset
+    from runtime.learning.train import train_model
+
+    model_dir, _ = trained_model
+    ds = load_dataset(SlowdownModel.load(model_dir).meta["data"]["path"])
+    m = train_model(ds, horizon_s=14.0, max_epochs=2, split="blocked").model
+    assert m.meta["split"]["kind"] == "random by 60 s block of each recording"
+    assert SlowdownModel.load(model_dir).meta["split"]["kind"] == "random by sample"
