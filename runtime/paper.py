@@ -36,10 +36,12 @@ def staircase_world(cfg: CellConfig, k: int, d_max_m: float = 2.0,
     return cfg.with_safety(kind="staircase", levels=levels, thresholds_m=th, inflation=inflation)
 
 
-def _train(data: Path, cfg: CellConfig, out: Path, horizon_s: float, layers: int | None = None):
+def _train(data: Path, cfg: CellConfig, out: Path, horizon_s: float, layers: int | None = None,
+           split: str | None = None):
     from runtime.learning.train import train_from_dataset
 
-    return train_from_dataset(data, cfg, out, horizon_s=horizon_s, hidden_layers=layers)
+    return train_from_dataset(data, cfg, out, horizon_s=horizon_s, hidden_layers=layers,
+                              split=split)
 
 
 def _dataset(cfg: CellConfig, out: Path, minutes: float, seed: int) -> Path:
@@ -68,15 +70,24 @@ def reproduce(out: Path, quick: bool = False) -> int:
         res = _train(data, world, out / f"sim-k{k}" / "model", world.learning.horizon_s,
                      PAPER_LAYERS[k])
         models_sim[k] = out / f"sim-k{k}" / "model"
-        rows.append((k, res.k, res.test_mse * 1e3, PAPER_MSE_E3[k], PAPER_LAYERS[k]))
-        print(f"Table I: K={k}: estimated K={res.k}, test MSE {res.test_mse * 1e3:.2f}e-3",
-              flush=True)
+        blocked = _train(data, world, out / f"sim-k{k}" / "model-blocked",
+                         world.learning.horizon_s, PAPER_LAYERS[k], split="blocked")
+        rows.append((k, res.k, res.test_mse * 1e3, blocked.test_mse * 1e3, PAPER_MSE_E3[k],
+                     PAPER_LAYERS[k]))
+        print(f"Table I: K={k}: estimated K={res.k}, test MSE {res.test_mse * 1e3:.2f}e-3 "
+              f"(blocked split {blocked.test_mse * 1e3:.2f}e-3)", flush=True)
     report += ["## Table I: learning results for different K (paper-sim)", "",
-               "| K (world) | K estimated | test MSE x1e3 | paper MSE x1e3 | hidden layers |",
-               "|---|---|---|---|---|"]
-    report += [f"| {k} | {ke} | {m:.2f} | {p:.2f} | {hl} |" for k, ke, m, p, hl in rows]
+               "Test MSE with the paper's 80/20 split by sample, and with whole 60 s stretches "
+               "held out (`--split blocked`): at 10 Hz a test sample's neighbours 0.1 s away "
+               "are in the training set under the first, so it also measures interpolation.", "",
+               "| K (world) | K estimated | test MSE x1e3 | blocked split x1e3 | paper MSE x1e3 "
+               "| hidden layers |",
+               "|---|---|---|---|---|---|"]
+    report += [f"| {k} | {ke} | {m:.2f} | {b:.2f} | {p:.2f} | {hl} |"
+               for k, ke, m, b, p, hl in rows]
     figures["table1"] = [{"k": k, "k_estimated": ke, "test_mse_x1e3": round(m, 3),
-                          "paper_mse_x1e3": p} for k, ke, m, p, _ in rows]
+                          "test_mse_blocked_x1e3": round(b, 3), "paper_mse_x1e3": p}
+                         for k, ke, m, b, p, _ in rows]
 
     # ---------------------------------------------------------------- Table II
     world5 = staircase_world(sim, 5)
