@@ -37,6 +37,7 @@ class Training:
     data_seed: int
     data: Path
     model: Path
+    data_min: float
     test_mse: float
     policies: dict[str, dict]  # label -> {"exec_time_s_mean", "ratio_to_random", ...}
 
@@ -97,6 +98,10 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
         m = out / f"model-{ds_seed}"
         if not (d / "samples.csv").exists():
             collect(cfg, minutes, d, seed=ds_seed, progress=False)
+        data_min = len(load_dataset(d)) * cfg.dt_s / 60.0
+        if abs(data_min - minutes) > 0.05 * minutes + 1.0:
+            log(f"spread: {d} holds {data_min:.0f} min of data, not the {minutes:g} asked for "
+                "(collected earlier; delete it to collect again)")
         test_mse = _trained(d, m, cfg.learning.horizon_s)
         models = {"main": str(m)}
         if "monte-carlo" in policies:  # the paper's Monte Carlo plans with its longer window
@@ -110,7 +115,7 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
             ratio, share = _ratio_and_share(js["exec_time_s_mean"], random_t, oracle_t)
             row[p] = {**js, "ratio_to_random": round(ratio, 4),
                       "oracle_gain_share": None if share is None else round(share, 4)}
-        trainings.append(Training(ds_seed, d, m, test_mse, row))
+        trainings.append(Training(ds_seed, d, m, round(data_min, 1), test_mse, row))
         log(f"spread: data seed {ds_seed}: test MSE {test_mse * 1e3:.2f}e-3, "
             + ", ".join(f"{p} {row[p]['exec_time_s_mean']:.2f} s = "
                         f"{row[p]['ratio_to_random']:.3f}x random" for p in policies))
@@ -136,8 +141,9 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
         "data_minutes": minutes,
         "mc_budget_s": mc_budget_s,
         "random": base["random"].to_json(), "oracle": base["oracle"].to_json(),
-        "trainings": [{"data_seed": t.data_seed, "data": str(t.data), "model": str(t.model),
-                       "test_mse": t.test_mse, "policies": t.policies} for t in trainings],
+        "trainings": [{"data_seed": t.data_seed, "data": str(t.data), "data_min": t.data_min,
+                       "model": str(t.model), "test_mse": t.test_mse, "policies": t.policies}
+                      for t in trainings],
         "summary": summary,
         "target": {"ratio_to_random": TARGET_RATIO.get(ev.variant),
                    "oracle_gain_share": TARGET_ORACLE_SHARE},

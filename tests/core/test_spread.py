@@ -31,6 +31,7 @@ def two_trainings(tmp_path_factory):
 def test_each_seed_gets_its_own_data_and_model(two_trainings):
     _, out, doc = two_trainings
     assert [t["data_seed"] for t in doc["trainings"]] == [1, 2]
+    assert all(8.0 <= t["data_min"] < 9.5 for t in doc["trainings"])  # to a task boundary
     for s in (1, 2):
         assert (out / f"data-{s}" / "samples.csv").stat().st_size > 0
         assert (out / f"model-{s}" / "model.json").exists()
@@ -62,7 +63,9 @@ def test_a_second_call_reuses_data_and_models_and_gives_the_same_figures(two_tra
     cfg, out, doc = two_trainings
     stamps = {p: p.stat().st_mtime_ns for s in (1, 2)
               for p in (out / f"data-{s}" / "samples.csv", out / f"model-{s}" / "model.json")}
-    again = spread(cfg, out, [1, 2], policies=["greedy"], log=lambda m: None, **KW)
+    said = []
+    again = spread(cfg, out, [1, 2], policies=["greedy"], log=said.append, **KW)
+    assert not any("not the" in m for m in said)
     assert {p: p.stat().st_mtime_ns for p in stamps} == stamps
     assert figures(again["trainings"]) == figures(doc["trainings"])
     assert again["random"]["exec_time_s_mean"] == doc["random"]["exec_time_s_mean"]
@@ -81,6 +84,14 @@ def test_the_cli_prints_the_table_from_the_same_directory(two_trainings, tmp_pat
     bad = subprocess.run([sys.executable, "-m", "runtime.cli", "spread", "--out", str(out),
                           "--data-seeds", "1,x"], capture_output=True, text=True, timeout=60)
     assert bad.returncode != 0 and "--data-seeds" in bad.stderr
+
+
+def test_reused_data_of_another_length_is_said(two_trainings):
+    cfg, out, _ = two_trainings
+    said = []
+    spread(cfg, out, [1], policies=["greedy"], log=said.append, **{**KW, "minutes": 30.0})
+    assert any(f"{out / 'data-1'} holds 8 min of data, not the 30 asked for" in m
+               for m in said)
 
 
 def test_a_model_from_other_data_is_refused_with_the_field(two_trainings, tmp_path):
