@@ -69,11 +69,11 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("spread", help="collect, train and evaluate several times: how much a "
                        "learned policy's result depends on its training data")
-    p.add_argument("--scenario", default="paper-real")
+    p.add_argument("--scenario", default="paper-real", help="packaged name or a TOML file")
     p.add_argument("--variant", type=int, choices=(1, 2), help="variant to evaluate (the data "
                    "is collected on the scenario as packaged)")
-    p.add_argument("--out", default="out/spread", help="directory for the data sets, models "
-                   "and spread.json (reused when already there)")
+    p.add_argument("--out", default="out/spread", help="directory for the data sets and "
+                   "models (reused when already there) and spread-vVARIANT.json")
     p.add_argument("--data-seeds", default="7,21,31,11",
                    help="one data collection and training per seed (comma-separated)")
     p.add_argument("--minutes", type=float, default=240.0, help="minutes of data per seed")
