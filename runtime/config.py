@@ -92,6 +92,9 @@ class SafetyConfig:
     ramp_up_s: float = 0.0
 
 
+TRAIN_SPLITS = ("random", "blocked")  # runtime/learning/train.py: split_order
+
+
 @dataclass(frozen=True)
 class LearningConfig:
     horizon_s: float = 14.0  # greedy: window of the predicted mean s
@@ -392,7 +395,7 @@ def _parse_learning(r: _Reader) -> LearningConfig:
         patience=r.int("patience", default=d.patience, min=1),
         seed=r.int("seed", default=d.seed, min=0),
         ensemble=r.int("ensemble", default=d.ensemble, min=1),
-        split=r.str("split", default=d.split, choices=("random", "blocked")),
+        split=r.str("split", default=d.split, choices=TRAIN_SPLITS),
     )
 
 

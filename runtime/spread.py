@@ -59,7 +59,7 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
     from runtime.dataset import load_dataset
     from runtime.evaluation import evaluate
     from runtime.learning.model import META, ModelError, SlowdownModel
-    from runtime.learning.train import train_from_dataset
+    from runtime.learning.train import SPLITS, train_from_dataset
 
     def _trained(data: Path, model: Path, horizon_s: float) -> float:
         """Train unless the model is already there (then it must have been trained on this
@@ -70,9 +70,13 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
         if m.meta["data"]["fingerprint"] != load_dataset(data).fingerprint():
             raise ModelError(model / META, "data.fingerprint",
                              f"trained on other data than {data}; delete {model} to retrain")
-        if abs(m.horizon_s - horizon_s) > 1e-9:
-            raise ModelError(model / META, "horizon_s", f"{m.horizon_s:g} s, this spread "
-                             f"trains with {horizon_s:g} s; delete {model} to retrain")
+        lc = cfg.learning
+        for field, have, want in (("horizon_s", m.horizon_s, horizon_s),
+                                  ("split.kind", m.meta["split"]["kind"], SPLITS[lc.split]),
+                                  ("ensemble", m.meta.get("ensemble", 1), lc.ensemble)):
+            if have != want:
+                raise ModelError(model / META, field, f"{have!r}, where this spread trains "
+                                 f"with {want!r}; delete {model} to retrain")
         return float(m.meta["test_mse"])
 
     bad = [p for p in policies if p not in LEARNED]

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from runtime.config import TRAIN_SPLITS
 from runtime.dataset import Dataset, load_dataset
 from runtime.learning.clusters import estimate_k
 from runtime.learning.features import FEATURES, build_features, goal_table_from_dataset
@@ -110,8 +111,8 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
 
 
 #: how the samples are divided 80/20 (and the 80 into 90/10 train/validation)
-SPLITS = {"random": "random by sample",
-          "blocked": "random by 60 s block of each recording"}
+SPLITS = dict(zip(TRAIN_SPLITS, ("random by sample", "random by 60 s block of each recording"),
+                  strict=True))
 BLOCK_S = 60.0
 
 

@@ -102,6 +102,15 @@ def test_a_model_from_other_data_is_refused_with_the_field(two_trainings, tmp_pa
         spread(cfg, tmp_path, [1], policies=["greedy"], log=lambda m: None, **KW)
 
 
+def test_a_model_trained_another_way_is_refused_with_the_field(two_trainings):
+    from dataclasses import replace
+
+    cfg, out, _ = two_trainings
+    blocked = replace(cfg, learning=replace(cfg.learning, split="blocked"))
+    with pytest.raises(ModelError, match=r"model-1/model.json: split.kind: 'random by sample'"):
+        spread(blocked, out, [1], policies=["greedy"], log=lambda m: None, **KW)
+
+
 def test_bad_requests_are_refused(tmp_path):
     cfg = load_scenario("paper-real")
     with pytest.raises(ValueError, match="random"):
