@@ -10,6 +10,38 @@ import time
 from pathlib import Path
 
 
+def _positive(kind):
+    """argparse type: a number of ``kind`` above zero."""
+    def parse(text: str):
+        try:
+            v = kind(text)
+        except ValueError:
+            raise argparse.ArgumentTypeError(f"not a number: {text!r}") from None
+        if not v > 0:
+            raise argparse.ArgumentTypeError(f"must be above 0, not {text}")
+        return v
+    parse.__name__ = kind.__name__
+    return parse
+
+
+POS_INT, POS_FLOAT = _positive(int), _positive(float)
+
+
+def _user_errors(name: str):
+    """Print a bad input's message (it names the file and the field) instead of a traceback,
+    exit status 2."""
+    def wrap(fn):
+        def run(args) -> int:
+            try:
+                return fn(args)
+            except (ValueError, OSError) as e:
+                print(f"hrc-cell {name}: {e}", file=sys.stderr)
+                return 2
+        run.__doc__ = fn.__doc__
+        return run
+    return wrap
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("scenarios", help="list the packaged scenarios")
     p.set_defaults(func=cmd_scenarios)
@@ -17,7 +49,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("collect", help="collect training data on the simulated cell (random "
                        "policy)")
     p.add_argument("--scenario", default="paper-real", help="packaged name or a TOML file")
-    p.add_argument("--minutes", type=float, required=True, help="minutes of cell time")
+    p.add_argument("--minutes", type=POS_FLOAT, required=True, help="minutes of cell time")
     p.add_argument("--out", required=True, help="dataset directory (appended to if it exists)")
     p.add_argument("--variant", type=int, choices=(1, 2))
     p.add_argument("--seed", type=int, default=0)
@@ -28,12 +60,12 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--out", required=True, help="model directory to write")
     p.add_argument("--scenario", help="scenario to check the model against (default: the "
                    "dataset's)")
-    p.add_argument("--horizon-s", type=float, help="prediction window w in seconds "
+    p.add_argument("--horizon-s", type=POS_FLOAT, help="prediction window w in seconds "
                    "(default: the scenario's learning.horizon_s)")
-    p.add_argument("--k", type=int, help="width of the Softmax layer (default: estimated by "
+    p.add_argument("--k", type=POS_INT, help="width of the Softmax layer (default: estimated by "
                    "clustering the observed s)")
-    p.add_argument("--hidden-layers", type=int)
-    p.add_argument("--ensemble", type=int, help="networks trained from different seeds, the "
+    p.add_argument("--hidden-layers", type=POS_INT)
+    p.add_argument("--ensemble", type=POS_INT, help="networks trained from different seeds, the "
                    "model predicts their mean (default: the scenario's learning.ensemble)")
     p.add_argument("--split", choices=("random", "blocked"), help="80/20 train/test split: "
                    "by sample (the paper's) or by 60 s block, a more honest test MSE for "
@@ -50,20 +82,20 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--mc-model", help="model for monte-carlo (trained with its longer horizon)")
     p.add_argument("--policies", default="random,round-robin,reactive,greedy,monte-carlo,"
                    "monte-carlo-fresh,monte-carlo-ops,oracle")
-    p.add_argument("--runs", type=int, default=20)
-    p.add_argument("--tasks", type=int, help="tasks per run (default: the scenario's)")
+    p.add_argument("--runs", type=POS_INT, default=20)
+    p.add_argument("--tasks", type=POS_INT, help="tasks per run (default: the scenario's)")
     p.add_argument("--seed", type=int, default=1000)
-    p.add_argument("--mc-budget-s", type=float, default=0.1,
+    p.add_argument("--mc-budget-s", type=POS_FLOAT, default=0.1,
                    help="Monte Carlo time budget per decision (wall clock)")
-    p.add_argument("--workers", type=int)
+    p.add_argument("--workers", type=POS_INT)
     p.add_argument("--json", help="write the results as JSON")
     p.add_argument("--plot", help="write the histogram of s per policy (PNG)")
     p.set_defaults(func=cmd_evaluate)
 
     p = sub.add_parser("demo", help="collect, train and evaluate on paper-real, end to end")
     p.add_argument("--out", default="out/demo")
-    p.add_argument("--minutes", type=float, default=180.0, help="minutes of data to collect")
-    p.add_argument("--runs", type=int, default=20)
+    p.add_argument("--minutes", type=POS_FLOAT, default=180.0, help="minutes of data to collect")
+    p.add_argument("--runs", type=POS_INT, default=20)
     p.add_argument("--variant", type=int, default=1, choices=(1, 2))
     p.set_defaults(func=cmd_demo)
 
@@ -76,14 +108,14 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "models (reused when already there) and spread-vVARIANT.json")
     p.add_argument("--data-seeds", default="7,21,31,11",
                    help="one data collection and training per seed (comma-separated)")
-    p.add_argument("--minutes", type=float, default=240.0, help="minutes of data per seed")
+    p.add_argument("--minutes", type=POS_FLOAT, default=240.0, help="minutes of data per seed")
     p.add_argument("--policies", default="greedy",
                    help="learned policies to compare (random and the oracle always run)")
-    p.add_argument("--runs", type=int, default=50)
-    p.add_argument("--tasks", type=int, help="tasks per run (default: the scenario's)")
+    p.add_argument("--runs", type=POS_INT, default=50)
+    p.add_argument("--tasks", type=POS_INT, help="tasks per run (default: the scenario's)")
     p.add_argument("--seed", type=int, default=1000, help="seed of the evaluation runs")
-    p.add_argument("--mc-budget-s", type=float, default=0.1)
-    p.add_argument("--workers", type=int)
+    p.add_argument("--mc-budget-s", type=POS_FLOAT, default=0.1)
+    p.add_argument("--workers", type=POS_INT)
     p.add_argument("--json", help="also write the results here (always: "
                    "OUT/spread-vVARIANT.json)")
     p.set_defaults(func=cmd_spread)
@@ -138,6 +170,7 @@ def collect(cfg, minutes: float, out: str | Path, seed: int = 0, progress: bool 
     return w.rows
 
 
+@_user_errors("collect")
 def cmd_collect(args) -> int:
     from runtime.config import load_scenario
 
@@ -151,6 +184,7 @@ def cmd_collect(args) -> int:
     return 0
 
 
+@_user_errors("train")
 def cmd_train(args) -> int:
     from runtime.config import load_scenario
     from runtime.dataset import read_meta
@@ -201,6 +235,7 @@ def run_evaluation(cfg, policies: list[str], model: str | None, mc_model: str | 
     return stats, table
 
 
+@_user_errors("evaluate")
 def cmd_evaluate(args) -> int:
     from runtime.config import load_scenario
 
@@ -214,6 +249,7 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+@_user_errors("demo")
 def cmd_demo(args) -> int:
     from runtime.config import load_scenario
     from runtime.learning.train import train_from_dataset
@@ -244,6 +280,7 @@ def cmd_demo(args) -> int:
     return 0
 
 
+@_user_errors("spread")
 def cmd_spread(args) -> int:
     from runtime.config import load_scenario
     from runtime.spread import format_spread, spread
@@ -252,7 +289,7 @@ def cmd_spread(args) -> int:
     try:
         seeds = [int(v) for v in args.data_seeds.split(",") if v.strip()]
     except ValueError:
-        raise SystemExit(f"--data-seeds: not a comma-separated list of integers: "
+        raise ValueError(f"--data-seeds: not a comma-separated list of integers: "
                          f"{args.data_seeds!r}") from None
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
     doc = spread(cfg, Path(args.out), seeds, args.minutes, policies, args.runs, args.seed,
@@ -264,6 +301,7 @@ def cmd_spread(args) -> int:
     return 0
 
 
+@_user_errors("paper")
 def cmd_paper(args) -> int:
     from runtime.paper import reproduce
 

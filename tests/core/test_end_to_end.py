@@ -72,3 +72,24 @@ def test_the_method_does_not_need_a_staircase(tmp_path):
                      seed=3000, tasks_per_run=15, workers=1)
     assert (stats["greedy"].to_json()["exec_time_s_mean"]
             < stats["random"].to_json()["exec_time_s_mean"])
+
+
+def test_cli_bad_input_is_one_line_naming_the_file_and_field(tmp_path, trained_model):
+    model_dir, _ = trained_model
+    py = [sys.executable, "-m", "runtime.cli"]
+
+    def run(*args):
+        return subprocess.run(py + list(args), capture_output=True, text=True, timeout=120)
+
+    r = run("train", "--data", str(tmp_path / "nothing"), "--out", str(tmp_path / "m"))
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert f"hrc-cell train: {tmp_path / 'nothing' / 'meta.json'}: (file): missing" in r.stderr
+    r = run("evaluate", "--scenario", "paper-sim", "--model", str(model_dir), "--policies",
+            "greedy", "--runs", "1")
+    assert r.returncode == 2 and "Traceback" not in r.stderr
+    assert "hrc-cell evaluate: " in r.stderr and "model.json: ops:" in r.stderr
+    r = run("evaluate", "--runs", "0")
+    assert r.returncode == 2 and "--runs: must be above 0, not 0" in r.stderr
+    r = run("collect", "--minutes", "-3", "--out", str(tmp_path / "d"))
+    assert r.returncode == 2 and "--minutes: must be above 0, not -3" in r.stderr
+    assert not (tmp_path / "d").exists()
