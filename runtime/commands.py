@@ -4,6 +4,7 @@ scenarios."""
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 import time
@@ -31,18 +32,20 @@ def _user_errors(name: str):
     """Print a bad input's message (it names the file and the field) instead of a traceback,
     exit status 2."""
     def wrap(fn):
+        @functools.wraps(fn)
         def run(args) -> int:
             try:
                 return fn(args)
             except (ValueError, OSError) as e:
                 print(f"hrc-cell {name}: {e}", file=sys.stderr)
                 return 2
-        run.__doc__ = fn.__doc__
         return run
     return wrap
 
 
 def register(sub: argparse._SubParsersAction) -> None:
+    from runtime.config import TRAIN_SPLITS
+
     p = sub.add_parser("scenarios", help="list the packaged scenarios")
     p.set_defaults(func=cmd_scenarios)
 
@@ -67,7 +70,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--hidden-layers", type=POS_INT)
     p.add_argument("--ensemble", type=POS_INT, help="networks trained from different seeds, the "
                    "model predicts their mean (default: the scenario's learning.ensemble)")
-    p.add_argument("--split", choices=("random", "blocked"), help="80/20 train/test split: "
+    p.add_argument("--split", choices=TRAIN_SPLITS, help="80/20 train/test split: "
                    "by sample (the paper's) or by 60 s block, a more honest test MSE for "
                    "sessions the model has not seen (default: the scenario's learning.split)")
     p.add_argument("--goal-sigma-m", type=float, default=0.1)
