@@ -1469,11 +1469,31 @@ class URRobot(Robot):
             if not self._wait(lambda s: s.program_running, max(0.1, deadline - time.monotonic())):
                 raise URProgramNotRunningError(self.host, "the control script did not start "
                                                           "after reuploading it")
+            # reuploadScript() returns once the script is sent, and the control interface reads
+            # the controller over its own RTDE connection: until that one sees the script
+            # playing too, ur_rtde refuses every motion (runtime_state STOPPED -> false).
+            if not self._control_sees_program(w, deadline):
+                raise URProgramNotRunningError(self.host, "the control interface does not see "
+                                                          "the control script running")
         self._control_ready, self._control_reason = True, ""
         with self._lock:
             m = self._motion
             if m is not None and m.state is not MotionState.MOVING:
                 self._motion = None
+
+    def _control_sees_program(self, w: _Worker, deadline: float) -> bool:
+        """Poll the control interface's own isProgramRunning() until true or ``deadline``."""
+        while True:
+            fut = w.submit("isProgramRunning", lambda c, io: bool(c.isProgramRunning()),
+                           front=True)
+            try:
+                if fut.result(max(0.05, deadline - time.monotonic())):
+                    return True
+            except Exception:  # noqa: BLE001 - a timeout or a dead interface: not running
+                return False
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.005)
 
     def _wait_state(self, state: ConnectionState, deadline: float) -> bool:
         while time.monotonic() < deadline:

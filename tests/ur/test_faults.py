@@ -27,6 +27,7 @@ from drivers.base import MotionState
 from drivers.ur import (
     ConnectionState,
     UREmergencyStopError,
+    URProgramNotRunningError,
     URProtectiveStopError,
     URRobotNotReadyError,
     URStaleDataError,
@@ -179,6 +180,38 @@ def test_program_stopped(emulator, robot, wait_until, wait_motion, events_until)
     robot.recover()
     assert robot.read_latest().program_running
     _works(robot, wait_motion)
+
+
+class _LaggingView:
+    """The real control interface, except that its own view of the script lags ``polls`` calls
+    of isProgramRunning() behind (what ur_rtde's separate RTDE connection does under load)."""
+
+    def __init__(self, c, polls: int) -> None:
+        self._c, self.polls, self.asked = c, polls, 0
+
+    def isProgramRunning(self) -> bool:  # noqa: N802 - ur_rtde's name
+        self.asked += 1
+        return self.asked > self.polls and self._c.isProgramRunning()
+
+    def __getattr__(self, name):
+        return getattr(self._c, name)
+
+
+def test_recover_waits_until_the_control_interface_sees_the_script(emulator, robot, wait_until,
+                                                                    wait_motion, events_until):
+    robot.poll_events()
+    emulator.control.stop_program()
+    events_until(robot, "program_stopped")
+    w = robot._worker
+    w.c = lag = _LaggingView(w.c, polls=5)
+    robot.recover()
+    assert lag.asked == 6  # asked until it said yes, then the motion goes through
+    _works(robot, wait_motion)
+    emulator.control.stop_program()
+    events_until(robot, "program_stopped")
+    w.c = _LaggingView(lag._c, polls=10**9)  # never sees it
+    with pytest.raises(URProgramNotRunningError, match="control interface does not see"):
+        robot.recover(timeout_s=1.0)
 
 
 def test_variable_rejected_after_a_reconnect(emulator, robot, wait_motion, events_until):
