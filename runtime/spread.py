@@ -61,13 +61,13 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
     from runtime.learning.model import META, ModelError, SlowdownModel
     from runtime.learning.train import SPLITS, train_from_dataset
 
-    def _trained(data: Path, model: Path, horizon_s: float) -> float:
+    def _trained(data: Path, fingerprint: str, model: Path, horizon_s: float) -> float:
         """Train unless the model is already there (then it must have been trained on this
-        data set with this window); its test MSE either way."""
+        data set, ``fingerprint``, with this window); its test MSE either way."""
         if not (model / META).exists():
             return train_from_dataset(data, cfg, model, horizon_s=horizon_s).test_mse
         m = SlowdownModel.load(model, cfg)
-        if m.meta["data"]["fingerprint"] != load_dataset(data).fingerprint():
+        if m.meta["data"]["fingerprint"] != fingerprint:
             raise ModelError(model / META, "data.fingerprint",
                              f"trained on other data than {data}; delete {model} to retrain")
         lc = cfg.learning
@@ -102,14 +102,16 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
         m = out / f"model-{ds_seed}"
         if not (d / "samples.csv").exists():
             collect(cfg, minutes, d, seed=ds_seed, progress=False)
-        data_min = len(load_dataset(d)) * cfg.dt_s / 60.0
+        ds = load_dataset(d)  # read once: its length here, its fingerprint for reused models
+        data_min = len(ds) * cfg.dt_s / 60.0
         if abs(data_min - minutes) > 0.05 * minutes + 1.0:
             log(f"spread: {d} holds {data_min:.0f} min of data, not the {minutes:g} asked for "
                 "(collected earlier; delete it to collect again)")
-        test_mse = _trained(d, m, cfg.learning.horizon_s)
+        fp = ds.fingerprint()
+        test_mse = _trained(d, fp, m, cfg.learning.horizon_s)
         models = {"main": str(m)}
         if "monte-carlo" in policies:  # the paper's Monte Carlo plans with its longer window
-            _trained(d, out / f"model-mc-{ds_seed}", cfg.learning.mc_horizon_s)
+            _trained(d, fp, out / f"model-mc-{ds_seed}", cfg.learning.mc_horizon_s)
             models["mc"] = str(out / f"model-mc-{ds_seed}")
         stats = evaluate(ev, policies, models, runs=runs, seed=seed,
                          tasks_per_run=tasks, mc_budget_s=mc_budget_s, workers=workers)
