@@ -28,6 +28,17 @@ def _positive(kind):
 POS_INT, POS_FLOAT = _positive(int), _positive(float)
 
 
+def _layer_grid(text: str) -> tuple[int, ...]:
+    """argparse type: distinct layer counts above zero, comma-separated (``5,6,7``)."""
+    counts = tuple(POS_INT(v) for v in text.split(","))
+    if len(set(counts)) != len(counts):
+        raise argparse.ArgumentTypeError(f"layer counts repeated: {text}")
+    return counts
+
+
+_layer_grid.__name__ = "layer counts"
+
+
 def _user_errors(name: str):
     """Print a bad input's message (it names the file and the field) instead of a traceback,
     exit status 2."""
@@ -67,7 +78,11 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(default: the scenario's learning.horizon_s)")
     p.add_argument("--k", type=POS_INT, help="width of the Softmax layer (default: estimated by "
                    "clustering the observed s)")
-    p.add_argument("--hidden-layers", type=POS_INT)
+    p.add_argument("--hidden-layers", type=POS_INT, help="hidden layers of the network "
+                   "(default: the scenario's learning.hidden_layers)")
+    p.add_argument("--layer-grid", type=_layer_grid, help="a grid search over the number of "
+                   "hidden layers, e.g. 5,6,7,8: one network per count on the same split, the "
+                   "lowest validation MSE kept (default: the scenario's learning.layer_grid)")
     p.add_argument("--ensemble", type=POS_INT, help="networks trained from different seeds, the "
                    "model predicts their mean (default: the scenario's learning.ensemble)")
     p.add_argument("--split", choices=TRAIN_SPLITS, help="80/20 train/test split: "
@@ -198,10 +213,13 @@ def cmd_train(args) -> int:
     res = train_from_dataset(args.data, cfg, args.out, horizon_s=args.horizon_s, seed=args.seed,
                              progress=True, k=args.k, hidden_layers=args.hidden_layers,
                              goal_sigma_m=args.goal_sigma_m, ensemble=args.ensemble,
-                             split=args.split)
+                             split=args.split, layer_grid=args.layer_grid)
     print(json.dumps({"model": str(args.out), "k": res.k, "horizon_s": res.model.horizon_s,
                       "ensemble": res.model.meta["ensemble"],
                       "split": res.model.meta["split"]["kind"],
+                      "hidden_layers": res.model.meta["hidden_layers"],
+                      **({"layer_search": res.model.meta["layer_search"]}
+                         if "layer_search" in res.model.meta else {}),
                       "test_mse": round(res.test_mse, 6), "epochs": res.epochs,
                       "train_s": round(res.train_s, 1), "n_train": res.n_train,
                       "n_test": res.n_test}))

@@ -108,6 +108,9 @@ class LearningConfig:
     seed: int = 0
     ensemble: int = 1  # networks trained from different seeds; the model predicts their mean
     split: str = "random"  # train/test split: "random" by sample (the paper's) or "blocked"
+    # a grid search over the number of hidden layers (the paper's one hyper-parameter): one
+    # network per count, the lowest validation MSE kept; empty: hidden_layers as given
+    layer_grid: tuple[int, ...] = ()
 
 
 @dataclass(frozen=True)
@@ -233,6 +236,19 @@ class _Reader:
         if choices and v not in choices:
             raise self.fail(name, f"expected one of {choices}, got {v}")
         return v
+
+    def ints(self, name: str, default: Any = None, *, min: int | None = None,
+             distinct: bool = False) -> tuple[int, ...]:
+        v = self._get(name, _REQUIRED if default is None else default)
+        if not isinstance(v, list | tuple) or any(
+            isinstance(x, bool) or not isinstance(x, int) for x in v
+        ):
+            raise self.fail(name, f"expected an array of integers, got {v!r}")
+        if min is not None and any(x < min for x in v):
+            raise self.fail(name, f"expected integers >= {min}, got {list(v)}")
+        if distinct and len(set(v)) != len(v):
+            raise self.fail(name, f"expected distinct values, got {list(v)}")
+        return tuple(v)
 
     def bool(self, name: str, default: Any = None) -> bool:
         v = self._get(name, _REQUIRED if default is None else default)
@@ -382,7 +398,8 @@ def _parse_safety(r: _Reader) -> SafetyConfig:
 
 def _parse_learning(r: _Reader) -> LearningConfig:
     r.unknown_keys({"horizon_s", "mc_horizon_s", "hidden_layers", "hidden_width", "max_epochs",
-                    "batch_size", "learning_rate", "patience", "seed", "ensemble", "split"})
+                    "batch_size", "learning_rate", "patience", "seed", "ensemble", "split",
+                    "layer_grid"})
     d = LearningConfig()
     return LearningConfig(
         horizon_s=r.float("horizon_s", default=d.horizon_s, min=0.0, strict_min=True),
@@ -396,6 +413,7 @@ def _parse_learning(r: _Reader) -> LearningConfig:
         seed=r.int("seed", default=d.seed, min=0),
         ensemble=r.int("ensemble", default=d.ensemble, min=1),
         split=r.str("split", default=d.split, choices=TRAIN_SPLITS),
+        layer_grid=r.ints("layer_grid", default=list(d.layer_grid), min=1, distinct=True),
     )
 
 

@@ -9,6 +9,7 @@ directory (see :mod:`runtime.learning.model`).
 from __future__ import annotations
 
 import time
+from collections.abc import Sequence
 from dataclasses import dataclass
 from pathlib import Path
 
@@ -39,10 +40,15 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
                 k: int | None = None, max_epochs: int = 200, batch_size: int = 2048,
                 lr: float = 3e-3, patience: int = 15, seed: int = 0, goal_sigma_m: float = 0.1,
                 progress: bool = False, max_train_s: float | None = None,
-                ensemble: int = 1, split: str = "random") -> TrainResult:
+                ensemble: int = 1, split: str = "random",
+                layer_grid: Sequence[int] = ()) -> TrainResult:
+    """Train the slowdown predictor on ``ds``. With a ``layer_grid`` (the paper's suggestion
+    for its one hyper-parameter, the number of hidden layers: a grid search), a network is
+    trained for every layer count on the same split and the one with the lowest validation MSE
+    is kept; the test set is scored only for that one. ``hidden_layers`` is then unused."""
     import torch
 
-    from runtime.learning.network import EnsembleNet, SlowdownNet, fold
+    from runtime.learning.network import fold
 
     t_start = time.perf_counter()
     torch.set_num_threads(1)  # a small MLP: one thread is fastest and never oversubscribes
@@ -68,23 +74,25 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
 
     if ensemble < 1:
         raise ValueError("ensemble must be >= 1")
+    grid = [int(v) for v in layer_grid] or [int(hidden_layers)]
+    if min(grid) < 1 or len(set(grid)) != len(grid):
+        raise ValueError(f"layer_grid must be distinct layer counts >= 1, not {list(layer_grid)}")
     tr = torch.from_numpy(train_idx)
-    members, member_val, epochs_run = [], [], 0
-    for m in range(ensemble):
-        torch.manual_seed(seed + 7919 * m)
-        net, best, ep = _fit(torch, SlowdownNet(len(FEATURES), k, hidden_layers, width), Xt, yt,
-                             tr, val_idx, lr=lr, batch_size=batch_size, max_epochs=max_epochs,
-                             patience=patience, progress=progress,
-                             label=f"train K={k} w={horizon_s:g}s"
-                             + (f" [{m + 1}/{ensemble}]" if ensemble > 1 else ""),
-                             deadline=None if max_train_s is None else t_start + max_train_s)
-        members.append(net)
-        member_val.append(best)
-        epochs_run = max(epochs_run, ep)
-    net = members[0] if ensemble == 1 else EnsembleNet(members)
-    net.eval()
+    deadline = None if max_train_s is None else t_start + max_train_s
+    search, chosen = [], None
+    for layers in grid:
+        net, member_val, epochs_run = _fit_members(
+            torch, Xt, yt, tr, val_idx, k=k, layers=layers, width=width, ensemble=ensemble,
+            seed=seed, lr=lr, batch_size=batch_size, max_epochs=max_epochs, patience=patience,
+            progress=progress, label=f"train K={k} w={horizon_s:g}s"
+            + (f" L={layers}" if len(grid) > 1 else ""), deadline=deadline)
+        with torch.no_grad():
+            val = float(torch.mean((net(Xt[val_idx]) - yt[val_idx]) ** 2))
+        search.append({"hidden_layers": layers, "val_mse": round(val, 8), "epochs": epochs_run})
+        if chosen is None or val < chosen[1]:
+            chosen = (net, val, member_val, epochs_run, layers)
+    net, best, member_val, epochs_run, hidden_layers = chosen
     with torch.no_grad():
-        best = float(torch.mean((net(Xt[val_idx]) - yt[val_idx]) ** 2))
         pred_test = net(Xt[test_idx]).numpy()
     test_mse = float(np.mean((pred_test - w.y[test_idx]) ** 2))
     train_s = time.perf_counter() - t_start
@@ -102,6 +110,8 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
         "ensemble": int(ensemble), "member_val_mse": [round(v, 8) for v in member_val],
         "train_s": round(train_s, 2),
     }
+    if len(grid) > 1:
+        meta["layer_search"] = search
     ops = OperationModel.from_dataset(ds)
     meta["operations"] = ops.to_json()
     folded = fold(net, x_mean, x_std)
@@ -131,6 +141,27 @@ def split_order(ds: Dataset, rows: np.ndarray, split: str, seed: int) -> np.ndar
     _, key = np.unique(np.stack([ds.run[rows], block], axis=1), axis=0, return_inverse=True)
     rank = rng.permutation(int(key.max()) + 1)[key.ravel()]
     return np.argsort(rank, kind="stable")
+
+
+def _fit_members(torch, Xt, yt, tr, val_idx, *, k: int, layers: int, width: int,
+                 ensemble: int, seed: int, label: str, **fit):
+    """``ensemble`` networks of ``layers`` hidden layers from seeds ``seed + 7919 m``; returns
+    (the network, or their mean, in eval mode; each member's best validation MSE; epochs run by
+    the longest)."""
+    from runtime.learning.network import EnsembleNet, SlowdownNet
+
+    members, member_val, epochs_run = [], [], 0
+    for m in range(ensemble):
+        torch.manual_seed(seed + 7919 * m)
+        net, best, ep = _fit(torch, SlowdownNet(len(FEATURES), k, layers, width), Xt, yt, tr,
+                             val_idx, label=label + (f" [{m + 1}/{ensemble}]" if ensemble > 1
+                                                     else ""), **fit)
+        members.append(net)
+        member_val.append(best)
+        epochs_run = max(epochs_run, ep)
+    net = members[0] if ensemble == 1 else EnsembleNet(members)
+    net.eval()
+    return net, member_val, epochs_run
 
 
 def _fit(torch, net, Xt, yt, tr, val_idx, *, lr: float, batch_size: int, max_epochs: int,
@@ -204,18 +235,23 @@ def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
                        horizon_s: float | None = None, seed: int = 0, progress: bool = False,
                        k: int | None = None, hidden_layers: int | None = None,
                        goal_sigma_m: float = 0.1, ensemble: int | None = None,
-                       split: str | None = None) -> TrainResult:
+                       split: str | None = None,
+                       layer_grid: Sequence[int] | None = None) -> TrainResult:
     """Load a dataset, train, write the model directory (weights, metadata, heatmap).
     ``ensemble`` (default: the scenario's learning.ensemble) networks are trained from
-    different seeds and the model predicts their mean."""
+    different seeds and the model predicts their mean. ``hidden_layers`` given and no
+    ``layer_grid``: that count, no search; else the scenario's learning.layer_grid, if any."""
     ds = load_dataset(data_dir)
     lc = cfg.learning
+    if layer_grid is None:
+        layer_grid = () if hidden_layers else lc.layer_grid
     res = train_model(ds, horizon_s=horizon_s or lc.horizon_s,
                       hidden_layers=hidden_layers or lc.hidden_layers, width=lc.hidden_width,
                       k=k, max_epochs=lc.max_epochs, batch_size=lc.batch_size,
                       lr=lc.learning_rate, patience=lc.patience, seed=seed,
                       goal_sigma_m=goal_sigma_m, progress=progress,
-                      ensemble=ensemble or lc.ensemble, split=split or lc.split)
+                      ensemble=ensemble or lc.ensemble, split=split or lc.split,
+                      layer_grid=layer_grid)
     out = Path(out_dir)
     res.model.save(out)
     heatmap_png(res.test_actual, res.test_pred, out / "heatmap.png",

@@ -94,3 +94,14 @@ def test_variant_switch():
     assert cfg.with_variant(2).variant == 2
     with pytest.raises(ConfigError):
         cfg.with_variant(3)
+
+
+def test_learning_layer_grid_is_distinct_positive_counts(tmp_path):
+    assert load_scenario("paper-real").learning.layer_grid == ()
+    text = _real_text().replace("[learning]\n", "[learning]\nlayer_grid = [5, 6, 7]\n", 1)
+    assert load_config(_write(tmp_path, text)).learning.layer_grid == (5, 6, 7)
+    for bad, why in (("[5, 5]", "distinct"), ("[0, 3]", "integers >= 1"),
+                     ('["5"]', "an array of integers"), ("5", "an array of integers")):
+        text = _real_text().replace("[learning]\n", f"[learning]\nlayer_grid = {bad}\n", 1)
+        with pytest.raises(ConfigError, match=rf"cell\.toml: learning\.layer_grid: expected {why}"):
+            load_config(_write(tmp_path, text))

@@ -150,3 +150,41 @@ def test_a_blocked_model_says_so_in_its_metadata(trained_model):
     m = train_model(ds, horizon_s=14.0, max_epochs=2, split="blocked").model
     assert m.meta["split"]["kind"] == "random by 60 s block of each recording"
     assert SlowdownModel.load(model_dir).meta["split"]["kind"] == "random by sample"
+
+
+def test_a_layer_grid_keeps_the_count_with_the_lowest_validation_mse(trained_model, tmp_path):
+    from runtime.dataset import load_dataset
+    from runtime.learning.train import train_from_dataset, train_model
+
+    model_dir, cfg = trained_model
+    data = SlowdownModel.load(model_dir).meta["data"]["path"]
+    ds = load_dataset(data)
+    res = train_model(ds, horizon_s=14.0, max_epochs=4, layer_grid=(1, 3))
+    m = res.model
+    search = m.meta["layer_search"]
+    assert [e["hidden_layers"] for e in search] == [1, 3]
+    assert all(e["val_mse"] > 0 and 1 <= e["epochs"] <= 4 for e in search)
+    best = min(search, key=lambda e: e["val_mse"])
+    assert m.meta["hidden_layers"] == best["hidden_layers"]
+    assert m.meta["val_mse"] == pytest.approx(best["val_mse"], rel=1e-5)
+    # the kept network is the one of that depth, and each candidate is the one trained alone
+    alone = {L: train_model(ds, horizon_s=14.0, max_epochs=4, hidden_layers=L)
+             for L in (1, 3)}
+    for e in search:
+        assert alone[e["hidden_layers"]].model.meta["val_mse"] == pytest.approx(e["val_mse"],
+                                                                              rel=1e-5)
+    assert res.test_mse == pytest.approx(alone[best["hidden_layers"]].test_mse, rel=1e-5)
+    X = np.random.default_rng(1).normal(size=(20, 12)).astype(np.float32) + m.meta["x_mean"]
+    back = SlowdownModel.load(m.save(tmp_path / "grid"), cfg)
+    assert back.meta["layer_search"] == search
+    assert np.allclose(back.predict(X), m.predict(X), atol=1e-6)
+    # the scenario's learning.layer_grid applies unless a layer count is given
+    from dataclasses import replace
+
+    gcfg = replace(cfg, learning=replace(cfg.learning, layer_grid=(2, 1), max_epochs=2))
+    assert [e["hidden_layers"] for e in train_from_dataset(
+        data, gcfg, tmp_path / "g2", horizon_s=14.0).model.meta["layer_search"]] == [2, 1]
+    assert "layer_search" not in train_from_dataset(
+        data, gcfg, tmp_path / "g3", horizon_s=14.0, hidden_layers=2).model.meta
+    with pytest.raises(ValueError, match="layer_grid must be distinct layer counts >= 1"):
+        train_model(ds, horizon_s=14.0, max_epochs=1, layer_grid=(2, 2))
