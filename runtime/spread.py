@@ -63,7 +63,8 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
 
     def _trained(data: Path, fingerprint: str, model: Path, horizon_s: float) -> float:
         """Train unless the model is already there (then it must have been trained on this
-        data set, ``fingerprint``, with this window); its test MSE either way."""
+        data set, ``fingerprint``, with this window, split, ensemble and layer count or grid);
+        its test MSE either way."""
         if not (model / META).exists():
             return train_from_dataset(data, cfg, model, horizon_s=horizon_s).test_mse
         m = SlowdownModel.load(model, cfg)
@@ -71,9 +72,12 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
             raise ModelError(model / META, "data.fingerprint",
                              f"trained on other data than {data}; delete {model} to retrain")
         lc = cfg.learning
+        layers = (("layer_search", [e["hidden_layers"] for e in m.meta.get("layer_search", [])],
+                   list(lc.layer_grid)) if lc.layer_grid
+                  else ("hidden_layers", m.meta["hidden_layers"], lc.hidden_layers))
         for field, have, want in (("horizon_s", m.horizon_s, horizon_s),
                                   ("split.kind", m.meta["split"]["kind"], SPLITS[lc.split]),
-                                  ("ensemble", m.meta.get("ensemble", 1), lc.ensemble)):
+                                  ("ensemble", m.meta.get("ensemble", 1), lc.ensemble), layers):
             if have != want:
                 raise ModelError(model / META, field, f"{have!r}, where this spread trains "
                                  f"with {want!r}; delete {model} to retrain")

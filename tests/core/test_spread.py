@@ -109,6 +109,14 @@ def test_a_model_trained_another_way_is_refused_with_the_field(two_trainings):
     blocked = replace(cfg, learning=replace(cfg.learning, split="blocked"))
     with pytest.raises(ModelError, match=r"model-1/model.json: split.kind: 'random by sample'"):
         spread(blocked, out, [1], policies=["greedy"], log=lambda m: None, **KW)
+    hl = cfg.learning.hidden_layers
+    deeper = replace(cfg, learning=replace(cfg.learning, hidden_layers=hl + 1))
+    with pytest.raises(ModelError, match=rf"model-1/model.json: hidden_layers: {hl}, where "
+                                         rf"this spread trains with {hl + 1}"):
+        spread(deeper, out, [1], policies=["greedy"], log=lambda m: None, **KW)
+    grid = replace(cfg, learning=replace(cfg.learning, layer_grid=(hl, hl + 1)))
+    with pytest.raises(ModelError, match=r"model-1/model.json: layer_search: \[\], where"):
+        spread(grid, out, [1], policies=["greedy"], log=lambda m: None, **KW)
 
 
 def test_bad_requests_are_refused(tmp_path):
