@@ -1,7 +1,8 @@
 """`hrc-cell paper`: regenerate the paper's Tables I-III on the simulated cells into a report.
 
 Table I   paper-sim with staircases of K = 3, 5, 10, 20 levels (thresholds evenly spaced up to
-          2 m): test MSE of the predictor, with the paper's layer counts (5, 5, 6, 6).
+          2 m): test MSE of the predictor, with the paper's layer counts (5, 5, 6, 6), with the
+          count a grid search over 5-8 layers picks by validation MSE, and on the blocked split.
 Table II  paper-sim, K = 5 world: greedy with the K = 5 model, greedy with a model trained on a
           K = 3 world (greedy-inacc-1), greedy with a model trained on thresholds x1.2
           (greedy-inacc-2), random.
@@ -50,6 +51,91 @@ def _dataset(cfg: CellConfig, out: Path, minutes: float, seed: int) -> Path:
     return out
 
 
+TABLE1_K = (3, 5, 10, 20)
+#: the paper: "The only hyper-parameter is the number of hidden layers ... the choice of the
+#: number of hidden layers can be easily automatized through grid search"
+LAYER_GRID = (5, 6, 7, 8)
+
+
+def _train_job(job: tuple) -> dict:
+    """One Table I training (run in a worker process): the figures of the model it writes."""
+    k, data, world, model_dir, layers, split = job
+    res = _train(Path(data), world, Path(model_dir), world.learning.horizon_s, layers,
+                 split=split)
+    return {"k": k, "layers": layers, "split": split, "k_estimated": res.k,
+            "test_mse": res.test_mse, "val_mse": float(res.model.meta["val_mse"]),
+            "epochs": res.epochs, "train_s": res.train_s}
+
+
+def table1(sim: CellConfig, out: Path, minutes: float, ks: tuple[int, ...] = TABLE1_K,
+           grid: tuple[int, ...] = LAYER_GRID, workers: int = 2) -> list[dict]:
+    """Table I: per K, a paper-sim world with that staircase, a data set, and networks trained
+    with every layer count of ``grid`` and the paper's (split by sample), and one with the
+    paper's count on the blocked split. The grid's pick is the lowest validation MSE, as
+    `hrc-cell train --layer-grid` picks it (same seed, same split: the same networks). The
+    trainings run in ``workers`` processes (one thread each). Returns one row per K."""
+    import multiprocessing as mp
+
+    jobs, worlds = [], {}
+    for k in ks:
+        world = worlds[k] = staircase_world(sim, k)
+        base = out / f"sim-k{k}"
+        data = _dataset(world, base / "data", minutes, seed=k)
+        for layers in sorted(set(grid) | {PAPER_LAYERS[k]}):
+            name = "model" if layers == PAPER_LAYERS[k] else f"model-L{layers}"
+            jobs.append((k, str(data), world, str(base / name), layers, "random"))
+        jobs.append((k, str(data), world, str(base / "model-blocked"), PAPER_LAYERS[k],
+                     "blocked"))
+    if workers > 1:
+        with mp.get_context("spawn").Pool(workers) as pool:
+            done = pool.map(_train_job, jobs, chunksize=1)
+    else:
+        done = [_train_job(j) for j in jobs]
+    rows = []
+    for k in ks:
+        mine = [d for d in done if d["k"] == k]
+        paper = next(d for d in mine if d["split"] == "random" and d["layers"] == PAPER_LAYERS[k])
+        blocked = next(d for d in mine if d["split"] == "blocked")
+        search = [d for d in mine if d["split"] == "random" and d["layers"] in grid]
+        pick = min(search, key=lambda d: d["val_mse"])
+        row = {"k": k, "k_estimated": paper["k_estimated"],
+               "test_mse_x1e3": round(paper["test_mse"] * 1e3, 3),
+               "test_mse_blocked_x1e3": round(blocked["test_mse"] * 1e3, 3),
+               "paper_mse_x1e3": PAPER_MSE_E3[k], "paper_layers": PAPER_LAYERS[k],
+               "grid_layers": pick["layers"],
+               "grid_test_mse_x1e3": round(pick["test_mse"] * 1e3, 3),
+               "layer_search": [{"hidden_layers": d["layers"],
+                                 "val_mse_x1e3": round(d["val_mse"] * 1e3, 3),
+                                 "test_mse_x1e3": round(d["test_mse"] * 1e3, 3),
+                                 "epochs": d["epochs"]}
+                                for d in sorted(search, key=lambda d: d["layers"])]}
+        rows.append(row)
+        print(f"Table I: K={k}: estimated K={row['k_estimated']}, test MSE "
+              f"{row['test_mse_x1e3']:.2f}e-3 with {PAPER_LAYERS[k]} layers, "
+              f"{row['grid_test_mse_x1e3']:.2f}e-3 with the grid's {pick['layers']} (blocked "
+              f"split {row['test_mse_blocked_x1e3']:.2f}e-3)", flush=True)
+    return rows
+
+
+def table1_report(rows: list[dict]) -> list[str]:
+    grid = ", ".join(str(e["hidden_layers"]) for e in rows[0]["layer_search"]) if rows else ""
+    lines = ["## Table I: learning results for different K (paper-sim)", "",
+             "Test MSE with the paper's 80/20 split by sample, and with whole 60 s stretches "
+             "held out (`--split blocked`): at 10 Hz a test sample's neighbours 0.1 s away are "
+             "in the training set under the first, so it also measures interpolation. The "
+             "paper's layer counts first; then the count a grid search over "
+             f"{grid} layers picks by validation MSE (`hrc-cell train --layer-grid`), as the "
+             "paper suggests for its one hyper-parameter. The blocked split uses the paper's "
+             "counts.", "",
+             "| K (world) | K estimated | hidden layers (paper's) | test MSE x1e3 "
+             "| grid: layers | grid: test MSE x1e3 | blocked split x1e3 | paper MSE x1e3 |",
+             "|---|---|---|---|---|---|---|---|"]
+    lines += [f"| {r['k']} | {r['k_estimated']} | {r['paper_layers']} | "
+              f"{r['test_mse_x1e3']:.2f} | {r['grid_layers']} | {r['grid_test_mse_x1e3']:.2f} | "
+              f"{r['test_mse_blocked_x1e3']:.2f} | {r['paper_mse_x1e3']:.2f} |" for r in rows]
+    return lines
+
+
 def reproduce(out: Path, quick: bool = False) -> int:
     t_all = time.perf_counter()
     out.mkdir(parents=True, exist_ok=True)
@@ -61,33 +147,10 @@ def reproduce(out: Path, quick: bool = False) -> int:
 
     # ---------------------------------------------------------------- Table I
     sim = load_scenario("paper-sim")
-    rows = []
-    models_sim = {}
-    for k in (3, 5, 10, 20):
-        world = staircase_world(sim, k)
-        data = _dataset(world, out / f"sim-k{k}" / "data", minutes or DATA_MINUTES["paper-sim"],
-                        seed=k)
-        res = _train(data, world, out / f"sim-k{k}" / "model", world.learning.horizon_s,
-                     PAPER_LAYERS[k])
-        models_sim[k] = out / f"sim-k{k}" / "model"
-        blocked = _train(data, world, out / f"sim-k{k}" / "model-blocked",
-                         world.learning.horizon_s, PAPER_LAYERS[k], split="blocked")
-        rows.append((k, res.k, res.test_mse * 1e3, blocked.test_mse * 1e3, PAPER_MSE_E3[k],
-                     PAPER_LAYERS[k]))
-        print(f"Table I: K={k}: estimated K={res.k}, test MSE {res.test_mse * 1e3:.2f}e-3 "
-              f"(blocked split {blocked.test_mse * 1e3:.2f}e-3)", flush=True)
-    report += ["## Table I: learning results for different K (paper-sim)", "",
-               "Test MSE with the paper's 80/20 split by sample, and with whole 60 s stretches "
-               "held out (`--split blocked`): at 10 Hz a test sample's neighbours 0.1 s away "
-               "are in the training set under the first, so it also measures interpolation.", "",
-               "| K (world) | K estimated | test MSE x1e3 | blocked split x1e3 | paper MSE x1e3 "
-               "| hidden layers |",
-               "|---|---|---|---|---|---|"]
-    report += [f"| {k} | {ke} | {m:.2f} | {b:.2f} | {p:.2f} | {hl} |"
-               for k, ke, m, b, p, hl in rows]
-    figures["table1"] = [{"k": k, "k_estimated": ke, "test_mse_x1e3": round(m, 3),
-                          "test_mse_blocked_x1e3": round(b, 3), "paper_mse_x1e3": p}
-                         for k, ke, m, b, p, _ in rows]
+    t1 = table1(sim, out, minutes or DATA_MINUTES["paper-sim"])
+    models_sim = {k: out / f"sim-k{k}" / "model" for k in TABLE1_K}
+    report += table1_report(t1)
+    figures["table1"] = t1
 
     # ---------------------------------------------------------------- Table II
     world5 = staircase_world(sim, 5)
