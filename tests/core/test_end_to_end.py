@@ -7,6 +7,7 @@ import sys
 
 from runtime.config import load_scenario
 from runtime.evaluation import evaluate
+from runtime.learning.model import SlowdownModel
 
 
 def test_greedy_beats_random_on_a_seeded_run(trained_model):
@@ -93,3 +94,9 @@ def test_cli_bad_input_is_one_line_naming_the_file_and_field(tmp_path, trained_m
     r = run("collect", "--minutes", "-3", "--out", str(tmp_path / "d"))
     assert r.returncode == 2 and "--minutes: must be above 0, not -3" in r.stderr
     assert not (tmp_path / "d").exists()
+    data = SlowdownModel.load(model_dir).meta["data"]["path"]
+    for grid, why in (("5,5", "layer counts repeated: 5,5"), ("4,0", "must be above 0, not 0"),
+                      ("4,x", "not a number: 'x'")):
+        r = run("train", "--data", data, "--layer-grid", grid, "--out", str(tmp_path / "g"))
+        assert r.returncode == 2 and f"--layer-grid: {why}" in r.stderr, r.stderr
+    assert not (tmp_path / "g").exists()
