@@ -14,6 +14,9 @@ the clock, and whether it runs in real time. The controller cannot tell them apa
   calibration file (``[perception] calibration``; ``recording`` replays a recorded session
   instead of the live camera); operator buttons on the UR digital inputs (``[buttons] ur_di``,
   on by default), the keyboard and the web page; real time.
+- ``replay``: a stream recording (:mod:`drivers.streams`, made by :func:`record_streams` on any
+  of the three): the clock, robot, tracker and buttons answer every call as they did when it
+  was recorded; not real time, no live buttons.
 
 Hardware drivers are imported only when their backend is built.
 """
@@ -23,6 +26,7 @@ from __future__ import annotations
 import sys
 from collections.abc import Callable
 from dataclasses import dataclass, field
+from pathlib import Path
 from typing import TextIO
 
 from drivers.base import ButtonSource, Clock, HumanTracker, Robot, WallClock
@@ -30,7 +34,7 @@ from drivers.buttons import CombinedButtons, KeyboardButtons, URDigitalInputButt
 from runtime.config import CellConfig, ConfigError
 from runtime.controller.settings import StationConfig, di_map, key_map, valid_buttons
 
-BACKENDS = ("sim", "emulator", "real")
+BACKENDS = ("sim", "emulator", "real", "replay")
 
 
 class BackendError(RuntimeError):
@@ -42,12 +46,13 @@ class Backend:
     name: str
     robot: Robot
     tracker: HumanTracker
-    buttons: CombinedButtons
+    buttons: ButtonSource  # a CombinedButtons, or its stream tap / replay
     clock: Clock
     realtime: bool
     box_replacement: str = "button"  # variant 2: how the controller learns boxes were replaced
     initial_op: int | None = None  # operation known at start (the simulated operator's)
     sim: object | None = None  # the SimCell (fault injection) when there is one
+    streams: object | None = None  # drivers.streams.StreamWriter / StreamReplay, if any
     web_buttons: WebButtons | None = None
     keyboard: KeyboardButtons | None = None
     closers: list[Callable[[], None]] = field(default_factory=list)
@@ -105,10 +110,11 @@ def _extra_sources(cfg: CellConfig, station: StationConfig, clock: Clock, robot:
 def make_backend(name: str, cfg: CellConfig, station: StationConfig | None = None, *,
                  seed: int = 0, web: bool | None = None, keyboard: bool | None = None,
                  keyboard_stream: TextIO | None = None, tracker_noise_m: float = 0.0,
-                 joint_model: bool = False) -> Backend:
+                 joint_model: bool = False, streams: str | Path | None = None) -> Backend:
     """Build (not connect) the backend ``name``. ``web``/``keyboard`` override the station.
     ``joint_model`` (sim): report real joint angles (analytic IK on every reading, ~10x
-    slower); the controller does not need them, so they are off by default."""
+    slower); the controller does not need them, so they are off by default. ``streams``
+    (replay): the stream recording's directory."""
     station = station or StationConfig()
     use_web = station.hmi.web if web is None else web
     debounce = station.controller.debounce_s
@@ -126,6 +132,10 @@ def make_backend(name: str, cfg: CellConfig, station: StationConfig | None = Non
         return _make_emulator(cfg, station, seed, use_web, keyboard, keyboard_stream, debounce)
     if name == "real":
         return _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce)
+    if name == "replay":
+        if streams is None:
+            raise BackendError("the replay backend needs a stream recording (--streams DIR)")
+        return _make_replay(cfg, streams)
     raise BackendError(f"unknown backend {name!r}; choose from {', '.join(BACKENDS)}")
 
 
@@ -178,3 +188,33 @@ def _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce) -> Ba
     buttons = CombinedButtons(extra, debounce)
     return Backend("real", robot, tracker, buttons, clock, realtime=True,
                    box_replacement="button", web_buttons=web_src, keyboard=kb)
+
+
+def record_streams(be: Backend, directory: str | Path, scenario: str) -> Backend:
+    """Wrap ``be``'s clock, robot, tracker and buttons so that every call is also written to
+    the stream recording ``directory/streams.jsonl`` (a new file; closed with the backend)."""
+    from drivers.streams import StreamWriter, robot_meta, tap
+
+    meta = {"scenario": scenario, "backend": be.name, "realtime": bool(be.realtime),
+            "box_replacement": be.box_replacement, "initial_op": be.initial_op,
+            **robot_meta(be.robot)}
+    w = StreamWriter(directory, meta)
+    be.clock, be.robot, be.tracker, be.buttons = tap(be.clock, be.robot, be.tracker,
+                                                     be.buttons, w)
+    be.streams = w
+    be.closers.append(w.close)
+    return be
+
+
+def _make_replay(cfg: CellConfig, streams: str | Path) -> Backend:
+    from drivers.streams import FILE, StreamError, StreamReplay
+
+    rp = StreamReplay(streams)
+    rec = rp.meta.get("scenario")
+    if rec != cfg.name:
+        raise StreamError(Path(streams) / FILE, 1, "meta.scenario",
+                          f"recorded on {rec!r}, replayed on {cfg.name!r}")
+    clock, robot, tracker, buttons = rp.devices()
+    return Backend("replay", robot, tracker, buttons, clock, realtime=False,
+                   box_replacement=rp.meta.get("box_replacement", "button"),
+                   initial_op=rp.meta.get("initial_op"), streams=rp)

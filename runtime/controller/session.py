@@ -12,6 +12,7 @@ from pathlib import Path
 from typing import Any
 
 from runtime.backends import Backend, make_backend
+from runtime.backends import record_streams as record_streams_into
 from runtime.config import CellConfig
 from runtime.controller.core import CellController
 from runtime.controller.loop import LoopResult, run_loop
@@ -122,8 +123,11 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
                  max_tasks: int | None = None, seed: int = 0, web: bool | None = None,
                  keyboard: bool | None = None, autostart: bool | None = None,
                  mc_budget_s: float | None = None, tracker_noise_m: float = 0.0,
-                 keyboard_stream=None) -> Session:
-    """Set up a run; the backend is connected, the web page not yet started."""
+                 keyboard_stream=None, record_streams: str | Path | None = None,
+                 streams: str | Path | None = None) -> Session:
+    """Set up a run; the backend is connected, the web page not yet started.
+    ``record_streams``: also write every device call into that directory's stream recording
+    (:mod:`drivers.streams`); ``streams``: the recording the ``replay`` backend plays."""
     station = station or StationConfig()
     if mode == "collect":
         if policy not in (None, "random"):
@@ -138,7 +142,9 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
     pol = build_policy(policy, cfg, model, seed, mc_budget_s)
     be = backend if isinstance(backend, Backend) else make_backend(
         backend, cfg, station, seed=seed, web=web, keyboard=keyboard,
-        keyboard_stream=keyboard_stream, tracker_noise_m=tracker_noise_m)
+        keyboard_stream=keyboard_stream, tracker_noise_m=tracker_noise_m, streams=streams)
+    if record_streams is not None:
+        record_streams_into(be, record_streams, cfg.name)
     recorder = None
     out_path = None
     if record:
@@ -160,7 +166,8 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
             recorder.event(ctl.now_s, "session_start", scenario=cfg.name, backend=be.name,
                            mode=mode, policy=policy, model=None if model_dir is None
                            else str(model_dir), seed=seed, variant=cfg.variant,
-                           max_tasks=max_tasks)
+                           max_tasks=max_tasks,
+                           streams=None if be.streams is None else str(be.streams.path))
     except BaseException:
         be.close()
         if recorder is not None:

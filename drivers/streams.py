@@ -1,0 +1,514 @@
+"""Recording every input stream of a session, and replaying it through the same interfaces.
+
+A *stream recording* is one append-only JSON-lines file, ``streams.jsonl``, holding every call
+the cell controller made on its devices, in the order it made them, with what each returned:
+the clock's ``now_s``, the robot's ``read_latest`` / ``motion_status`` / commands, the human
+tracker's ``read_latest``, the operator buttons' ``poll``, connects and recoveries, and the
+errors any of them raised. :func:`tap` wraps a backend's devices so that they write it while
+the session runs; :class:`StreamReplay` reads it back and gives out replay devices that
+implement the same :mod:`drivers.base` interfaces, so the controller runs on a recording
+exactly as it ran on the devices.
+
+Format (version 1)::
+
+    line 1   {"format": "hrc-cell-streams", "version": 1, "meta": {...}}
+    line n   {"d": DEVICE, "m": METHOD, "a": ARGS, "r": RESULT}     or ... "e": [ERROR, TEXT]
+
+``DEVICE`` is ``clock``, ``robot``, ``tracker`` or ``buttons``; ``ARGS`` the call's arguments
+(commands only, else ``[]``); ``RESULT`` the JSON form of the returned value (see the
+``_enc_*`` functions: dataclass fields by name, arrays as lists, enums by value); ``ERROR``
+the exception's class name (replayed as that class when it is one of :data:`ERRORS`, else as
+:class:`RecordedError`). ``meta`` says which of :data:`ROBOT_EXTRAS` the robot driver had and
+whether it reconnects by itself, so the replayed controller takes the same paths. Floats
+round-trip exactly, so a replay feeds the controller bit-identical readings. Each line is
+flushed when written; a crash loses at most the line being written, and the reader sets a
+partial last line aside.
+
+Replay is strict: every call must be the next one recorded (same device, method and, for a
+command, the same arguments); the first call that differs raises :class:`StreamDivergence`
+naming the file, the line and both calls. So a replay with the recorded policy and seed
+reproduces the session, and a replay with another model stops where that model first decides
+otherwise. Replays need the controller's synchronous planner (the replay backend is not real
+time): a recording made in real time, whose decisions finished on a planning thread, can
+diverge where a decision took longer than one tick.
+
+Nothing here imports ``runtime``.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import threading
+from collections.abc import Sequence
+from pathlib import Path
+from types import SimpleNamespace
+from typing import Any
+
+import numpy as np
+
+from drivers.base import (
+    ButtonEvent,
+    ButtonSource,
+    Clock,
+    DeviceError,
+    DeviceNotConnectedError,
+    HumanEstimate,
+    HumanTracker,
+    MotionState,
+    MotionStatus,
+    Robot,
+    RobotState,
+    TrackStatus,
+)
+
+FORMAT = "hrc-cell-streams"
+VERSION = 1
+FILE = "streams.jsonl"
+ERRORS = {"DeviceError": DeviceError, "DeviceNotConnectedError": DeviceNotConnectedError}
+#: the robot methods beyond the interface that the controller uses when a driver has them
+ROBOT_EXTRAS = ("reconnect", "recover")
+
+
+class RecordedError(RuntimeError):
+    """Replays an exception other than a device error that a recorded call raised."""
+
+
+class StreamError(ValueError):
+    """A stream recording that cannot be read (names the file, the line and the field)."""
+
+    def __init__(self, path: Path | str, line: int, field: str, message: str) -> None:
+        super().__init__(f"{path}: line {line}: {field}: {message}")
+        self.path, self.line, self.field = Path(path), line, field
+
+
+class StreamDivergence(RuntimeError):
+    """The replayed controller made another call than the recorded one."""
+
+
+class StreamEnd(RuntimeError):
+    """The recording has no more calls: the replay is over."""
+
+
+# --------------------------------------------------------------------------- encoding
+
+_ROBOT_ARRAYS = ("q_rad", "tcp_pose", "x_r_m")
+
+
+def _enc_robot(s: RobotState) -> dict:
+    d = {k: getattr(s, k) for k in RobotState.__dataclass_fields__}
+    for k in _ROBOT_ARRAYS:
+        d[k] = np.asarray(d[k], dtype=float).tolist()
+    for k, v in d.items():
+        if isinstance(v, np.generic):
+            d[k] = v.item()
+    return d
+
+
+def _dec_robot(d: dict) -> RobotState:
+    d = dict(d)
+    for k in _ROBOT_ARRAYS:
+        d[k] = np.asarray(d[k], dtype=float)
+    return RobotState(**d)
+
+
+def _enc_status(s: MotionStatus) -> dict:
+    return {"state": s.state.value, "progress": float(s.progress),
+            "target": None if s.target is None else [float(v) for v in s.target],
+            "message": s.message}
+
+
+def _dec_status(d: dict) -> MotionStatus:
+    return MotionStatus(MotionState(d["state"]), d["progress"],
+                        None if d["target"] is None else tuple(d["target"]), d["message"])
+
+
+def _enc_human(e: HumanEstimate) -> dict:
+    return {"t_s": float(e.t_s), "status": e.status.value,
+            "position_m": None if e.position_m is None
+            else np.asarray(e.position_m, dtype=float).tolist(),
+            "confidence": float(e.confidence), "frame_index": int(e.frame_index),
+            "dropped_frames": int(e.dropped_frames)}
+
+
+def _dec_human(d: dict) -> HumanEstimate:
+    return HumanEstimate(d["t_s"], TrackStatus(d["status"]),
+                         None if d["position_m"] is None else np.asarray(d["position_m"]),
+                         d["confidence"], d["frame_index"], d["dropped_frames"])
+
+
+def _enc_events(events: list[ButtonEvent]) -> list:
+    return [[float(e.t_s), e.button, e.source] for e in events]
+
+
+def _dec_events(v: list) -> list[ButtonEvent]:
+    return [ButtonEvent(float(t), str(b), str(s)) for t, b, s in v]
+
+
+def _none(_v: Any) -> None:
+    return None
+
+
+#: (device, method) -> (encode result, decode result)
+CALLS: dict[tuple[str, str], tuple] = {
+    ("clock", "now_s"): (float, float),
+    ("robot", "read_latest"): (_enc_robot, _dec_robot),
+    ("robot", "motion_status"): (_enc_status, _dec_status),
+    ("robot", "move_l"): (_none, _none),
+    ("robot", "move_j"): (_none, _none),
+    ("robot", "stop"): (_none, _none),
+    ("robot", "connect"): (_none, _none),
+    ("robot", "reconnect"): (_none, _none),
+    ("robot", "recover"): (_none, _none),
+    ("tracker", "read_latest"): (_enc_human, _dec_human),
+    ("buttons", "poll"): (_enc_events, _dec_events),
+}
+
+
+def _args(args: Sequence) -> list:
+    return [np.asarray(a, dtype=float).tolist() if isinstance(a, list | tuple | np.ndarray)
+            else float(a) for a in args]
+
+
+# --------------------------------------------------------------------------- recording
+
+
+class StreamWriter:
+    """Appends calls to ``DIR/streams.jsonl`` (a new file: an existing one is refused, so a
+    recording is never overwritten), flushing every line; thread-safe."""
+
+    def __init__(self, directory: str | Path, meta: dict) -> None:
+        self.path = Path(directory) / FILE
+        self.path.parent.mkdir(parents=True, exist_ok=True)
+        self._f = open(self.path, "x", encoding="utf-8")  # noqa: SIM115 (closed in close())
+        self._lock = threading.Lock()
+        self.lines = 0
+        self._write({"format": FORMAT, "version": VERSION, "meta": meta})
+
+    def _write(self, obj: dict) -> None:
+        with self._lock:
+            if self._f.closed:
+                return
+            self._f.write(json.dumps(obj, separators=(",", ":")) + "\n")
+            self._f.flush()
+            self.lines += 1
+
+    def call(self, device: str, method: str, fn, args: Sequence = ()):
+        """Run ``fn()`` and record the call, its result or the device error it raised."""
+        enc = CALLS[(device, method)][0]
+        rec: dict = {"d": device, "m": method, "a": _args(args)}
+        try:
+            out = fn()
+        except Exception as e:
+            name = next((n for n, cls in ERRORS.items() if type(e) is cls), None)
+            if name is None:
+                name = ("DeviceError" if isinstance(e, DeviceError)
+                        else f"{type(e).__module__}.{type(e).__name__}")
+            self._write({**rec, "e": [name, str(e)]})
+            raise
+        self._write({**rec, "r": enc(out)})
+        return out
+
+    def close(self) -> None:
+        with self._lock:
+            if not self._f.closed:
+                os.fsync(self._f.fileno())
+                self._f.close()
+
+
+class _TapClock(Clock):
+    def __init__(self, inner: Clock, w: StreamWriter) -> None:
+        self.inner, self.w = inner, w
+
+    def now_s(self) -> float:
+        return self.w.call("clock", "now_s", self.inner.now_s)
+
+    def sleep_until(self, t_s: float) -> None:
+        self.inner.sleep_until(t_s)
+
+
+class _TapRobot(Robot):
+    def __init__(self, inner: Robot, w: StreamWriter) -> None:
+        self.inner, self.w = inner, w
+        self.name = inner.name
+        self.cfg = getattr(inner, "cfg", None)  # the controller asks whether it reconnects itself
+        for m in robot_extras(inner):
+            setattr(self, m, self._method(m))
+
+    def _method(self, m: str):
+        def call(*args, **kwargs):
+            return self.w.call("robot", m, lambda: getattr(self.inner, m)(*args, **kwargs),
+                               _flat(args, kwargs))
+        return call
+
+    def connect(self) -> None:
+        self.w.call("robot", "connect", self.inner.connect)
+
+    def disconnect(self) -> None:
+        self.inner.disconnect()
+
+    @property
+    def is_connected(self) -> bool:
+        return self.inner.is_connected
+
+    def read_latest(self) -> RobotState:
+        return self.w.call("robot", "read_latest", self.inner.read_latest)
+
+    def move_l(self, pose: Sequence[float], speed_mps: float, accel_mps2: float) -> None:
+        self.w.call("robot", "move_l", lambda: self.inner.move_l(pose, speed_mps, accel_mps2),
+                    (pose, speed_mps, accel_mps2))
+
+    def move_j(self, q_rad: Sequence[float], speed_radps: float, accel_radps2: float) -> None:
+        self.w.call("robot", "move_j", lambda: self.inner.move_j(q_rad, speed_radps,
+                                                                 accel_radps2),
+                    (q_rad, speed_radps, accel_radps2))
+
+    def motion_status(self) -> MotionStatus:
+        return self.w.call("robot", "motion_status", self.inner.motion_status)
+
+    def stop(self) -> None:
+        self.w.call("robot", "stop", self.inner.stop)
+
+
+class _TapTracker(HumanTracker):
+    def __init__(self, inner: HumanTracker, w: StreamWriter) -> None:
+        self.inner, self.w = inner, w
+        self.name = inner.name
+
+    def connect(self) -> None:
+        self.inner.connect()
+
+    def disconnect(self) -> None:
+        self.inner.disconnect()
+
+    @property
+    def is_connected(self) -> bool:
+        return self.inner.is_connected
+
+    def read_latest(self) -> HumanEstimate:
+        return self.w.call("tracker", "read_latest", self.inner.read_latest)
+
+
+class _TapButtons(ButtonSource):
+    def __init__(self, inner: ButtonSource, w: StreamWriter) -> None:
+        self.inner, self.w = inner, w
+        self.name = inner.name
+
+    def connect(self) -> None:
+        self.inner.connect()
+
+    def disconnect(self) -> None:
+        self.inner.disconnect()
+
+    @property
+    def is_connected(self) -> bool:
+        return self.inner.is_connected
+
+    def poll(self) -> list[ButtonEvent]:
+        return self.w.call("buttons", "poll", self.inner.poll)
+
+
+def robot_extras(robot: Robot) -> list[str]:
+    """Which of :data:`ROBOT_EXTRAS` ``robot`` has."""
+    return [m for m in ROBOT_EXTRAS if callable(getattr(robot, m, None))]
+
+
+def robot_meta(robot: Robot) -> dict:
+    """What a replay must know of the robot driver (goes into the writer's ``meta``)."""
+    return {"robot": robot.name, "robot_extras": robot_extras(robot),
+            "robot_reconnects_itself": bool(getattr(getattr(robot, "cfg", None), "reconnect",
+                                                    False))}
+
+
+def _flat(args: Sequence, kwargs: dict) -> list:
+    return [*args, *(kwargs[k] for k in sorted(kwargs))]
+
+
+def tap(clock: Clock, robot: Robot, tracker: HumanTracker, buttons: ButtonSource,
+        writer: StreamWriter) -> tuple[Clock, Robot, HumanTracker, ButtonSource]:
+    """The same devices, each call also written to ``writer`` (whose ``meta`` should hold
+    :func:`robot_meta`)."""
+    return (_TapClock(clock, writer), _TapRobot(robot, writer), _TapTracker(tracker, writer),
+            _TapButtons(buttons, writer))
+
+
+# --------------------------------------------------------------------------- replay
+
+
+class StreamReplay:
+    """A stream recording read back (validated line by line; a partial last line, from a crash
+    while writing, is set aside and said in ``partial_tail``), and its replay devices."""
+
+    def __init__(self, directory: str | Path) -> None:
+        self.path = Path(directory) / FILE
+        if not self.path.is_file():
+            raise StreamError(self.path, 0, "(file)", "missing: not a stream recording")
+        raw = self.path.read_bytes()
+        lines = raw.split(b"\n")
+        self.partial_tail = lines[-1] != b""  # no newline at the end: cut while written
+        lines = lines[:-1]
+        if not lines:
+            raise StreamError(self.path, 1, "(header)", "empty file")
+        try:
+            head = json.loads(lines[0])
+        except ValueError as e:
+            raise StreamError(self.path, 1, "(header)", f"not JSON: {e}") from None
+        if not isinstance(head, dict) or head.get("format") != FORMAT:
+            raise StreamError(self.path, 1, "format", f"expected {FORMAT!r}")
+        if head.get("version") != VERSION:
+            raise StreamError(self.path, 1, "version",
+                              f"unsupported version {head.get('version')!r}")
+        self.meta: dict = head.get("meta") or {}
+        self.records: list[dict] = []
+        for n, line in enumerate(lines[1:], start=2):
+            self.records.append(self._parse(n, line))
+        self.pos = 0
+        self._lock = threading.Lock()
+
+    def _parse(self, n: int, line: bytes) -> dict:
+        try:
+            rec = json.loads(line)
+        except ValueError as e:
+            raise StreamError(self.path, n, "(line)", f"not JSON: {e}") from None
+        if not isinstance(rec, dict):
+            raise StreamError(self.path, n, "(line)", "expected a JSON object")
+        key = (rec.get("d"), rec.get("m"))
+        if key not in CALLS:
+            raise StreamError(self.path, n, "d/m", f"unknown call {key[0]}.{key[1]}")
+        if not isinstance(rec.get("a"), list):
+            raise StreamError(self.path, n, "a", "expected the call's arguments (a list)")
+        if "e" in rec:
+            e = rec["e"]
+            if not (isinstance(e, list) and len(e) == 2 and all(isinstance(v, str) for v in e)):
+                raise StreamError(self.path, n, "e", "expected [error class, text]")
+        elif "r" not in rec:
+            raise StreamError(self.path, n, "r", "missing: neither a result nor an error")
+        else:
+            try:
+                rec["r"] = CALLS[key][1](rec["r"])
+            except (KeyError, TypeError, ValueError) as e:
+                raise StreamError(self.path, n, "r", f"malformed {key[0]}.{key[1]} result: "
+                                  f"{e!r}") from None
+        rec["line"] = n
+        return rec
+
+    @property
+    def remaining(self) -> int:
+        return len(self.records) - self.pos
+
+    def call(self, device: str, method: str, args: Sequence = ()):
+        """The recorded outcome of the next call, which must be this one."""
+        with self._lock:
+            if self.pos >= len(self.records):
+                raise StreamEnd(f"{self.path}: end of the recording ({len(self.records)} calls)")
+            rec = self.records[self.pos]
+            want = (device, method, _args(args))
+            have = (rec["d"], rec["m"], rec["a"])
+            if have[:2] != want[:2] or not _same_args(have[2], want[2]):
+                raise StreamDivergence(
+                    f"{self.path}: line {rec['line']}: the controller called "
+                    f"{_show(*want)} where the recording has {_show(*have)}")
+            self.pos += 1
+        if "e" in rec:
+            name, text = rec["e"]
+            raise ERRORS[name](text) if name in ERRORS else RecordedError(f"{name}: {text}")
+        return rec["r"]
+
+    def devices(self) -> tuple[Clock, Robot, HumanTracker, ButtonSource]:
+        """Clock, robot, tracker and buttons that answer from the recording."""
+        return (_ReplayClock(self), _ReplayRobot(self), _ReplayTracker(self),
+                _ReplayButtons(self))
+
+
+def _same_args(a: list, b: list) -> bool:
+    if len(a) != len(b):
+        return False
+    return all(np.allclose(np.asarray(x, dtype=float), np.asarray(y, dtype=float),
+                           rtol=0.0, atol=1e-9) if np.shape(x) == np.shape(y) else False
+               for x, y in zip(a, b, strict=True))
+
+
+def _show(device: str, method: str, args: list) -> str:
+    inner = ", ".join(json.dumps(np.round(np.asarray(a, dtype=float), 4).tolist()) for a in args)
+    return f"{device}.{method}({inner})"
+
+
+class _ReplayDevice:
+    def __init__(self, replay: StreamReplay) -> None:
+        self.replay = replay
+        self._connected = False
+
+    def disconnect(self) -> None:
+        self._connected = False
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+
+class _ReplayClock(Clock):
+    def __init__(self, replay: StreamReplay) -> None:
+        self.replay = replay
+
+    def now_s(self) -> float:
+        return self.replay.call("clock", "now_s")
+
+    def sleep_until(self, t_s: float) -> None:
+        pass  # the recorded clock says what time it is next
+
+
+class _ReplayRobot(_ReplayDevice, Robot):
+    name = "robot"
+
+    def __init__(self, replay: StreamReplay) -> None:
+        super().__init__(replay)
+        meta = replay.meta
+        self.name = meta.get("robot", "robot")
+        self.cfg = SimpleNamespace(reconnect=bool(meta.get("robot_reconnects_itself", False)))
+        for m in meta.get("robot_extras", []):
+            if m in ROBOT_EXTRAS:
+                setattr(self, m, self._method(m))
+
+    def _method(self, m: str):
+        def call(*args, **kwargs):
+            return self.replay.call("robot", m, _flat(args, kwargs))
+        return call
+
+    def connect(self) -> None:
+        self.replay.call("robot", "connect")
+        self._connected = True
+
+    def read_latest(self) -> RobotState:
+        return self.replay.call("robot", "read_latest")
+
+    def move_l(self, pose: Sequence[float], speed_mps: float, accel_mps2: float) -> None:
+        self.replay.call("robot", "move_l", (pose, speed_mps, accel_mps2))
+
+    def move_j(self, q_rad: Sequence[float], speed_radps: float, accel_radps2: float) -> None:
+        self.replay.call("robot", "move_j", (q_rad, speed_radps, accel_radps2))
+
+    def motion_status(self) -> MotionStatus:
+        return self.replay.call("robot", "motion_status")
+
+    def stop(self) -> None:
+        self.replay.call("robot", "stop")
+
+
+class _ReplayTracker(_ReplayDevice, HumanTracker):
+    name = "human_tracker"
+
+    def connect(self) -> None:
+        self._connected = True
+
+    def read_latest(self) -> HumanEstimate:
+        return self.replay.call("tracker", "read_latest")
+
+
+class _ReplayButtons(_ReplayDevice, ButtonSource):
+    name = "buttons"
+
+    def connect(self) -> None:
+        self._connected = True
+
+    def poll(self) -> list[ButtonEvent]:
+        return self.replay.call("buttons", "poll")

@@ -1,0 +1,107 @@
+"""Stream recordings (drivers/streams.py): a session recorded on the simulated cell replays
+through the same controller, call for call, and a replay that decides otherwise stops there."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from drivers.streams import FILE, StreamDivergence, StreamEnd, StreamError, StreamReplay
+from runtime.backends import BackendError
+from runtime.config import load_scenario
+from runtime.controller.session import open_session
+
+TASKS = 6
+
+
+def _run(tmp_path, name, **kw):
+    cfg = load_scenario("paper-real")
+    s = open_session(cfg, out=tmp_path / name, max_tasks=TASKS, seed=3, web=False,
+                     keyboard=False, autostart=True, **kw)
+    try:
+        res = s.run()
+    finally:
+        s.close()
+    return s, res
+
+
+@pytest.fixture(scope="module")
+def recorded(tmp_path_factory):
+    tmp = tmp_path_factory.mktemp("streams")
+    s, res = _run(tmp, "live", record_streams=tmp / "rec")
+    return tmp, s, res
+
+
+def test_a_recorded_session_replays_to_the_same_dataset(recorded, tmp_path):
+    tmp, live, res = recorded
+    assert live.controller.tasks_done == TASKS and res.final_state == "stopped"
+    rp = StreamReplay(tmp / "rec")
+    assert rp.meta["backend"] == "sim" and rp.meta["scenario"] == "paper-real"
+    assert not rp.partial_tail and len(rp.records) > 4 * res.ticks  # 4-5 calls per tick
+    kinds = {(r["d"], r["m"]) for r in rp.records}
+    assert {("clock", "now_s"), ("robot", "read_latest"), ("robot", "move_l"),
+            ("robot", "motion_status"), ("tracker", "read_latest"),
+            ("buttons", "poll")} <= kinds
+    again, res2 = _run(tmp_path, "replayed", backend="replay", streams=tmp / "rec")
+    assert again.controller.tasks_done == TASKS and res2.ticks == res.ticks
+    assert again.backend.streams.remaining == 0  # every recorded call was asked for
+    live_csv = (tmp / "live" / "samples.csv").read_text()
+    assert live_csv.count("\n") > 100
+    assert (tmp_path / "replayed" / "samples.csv").read_text() == live_csv
+    ev = [json.loads(v) for v in (tmp / "live" / "events.jsonl").read_text().splitlines()]
+    ev2 = [json.loads(v) for v in
+           (tmp_path / "replayed" / "events.jsonl").read_text().splitlines()]
+    assert [e["kind"] for e in ev2] == [e["kind"] for e in ev]
+    picks = [e for e in ev if e["kind"] == "decision"]
+    assert picks and picks == [e for e in ev2 if e["kind"] == "decision"]
+
+
+def test_a_replay_with_another_policy_stops_where_it_first_decides_otherwise(recorded,
+                                                                             tmp_path):
+    tmp, _, _ = recorded
+    with pytest.raises(StreamDivergence, match=r"streams.jsonl: line \d+: the controller "
+                                               r"called robot.move_l\(.*where the recording"):
+        _run(tmp_path, "rr", backend="replay", streams=tmp / "rec", mode="execute",
+             policy="round-robin")
+    # what the replay recorded until then is on disk, and matches the live run so far
+    replayed = (tmp_path / "rr" / "samples.csv").read_text()
+    assert replayed.count("\n") > 1
+    assert (tmp / "live" / "samples.csv").read_text().startswith(replayed)
+
+
+def test_a_cut_recording_replays_what_it_holds_and_a_corrupt_one_names_the_line(recorded,
+                                                                                tmp_path):
+    tmp, _, _ = recorded
+    lines = (tmp / "rec" / FILE).read_bytes().split(b"\n")
+    cut = tmp_path / "cut"
+    cut.mkdir()
+    (cut / FILE).write_bytes(b"\n".join(lines[:400]) + b"\n" + lines[400][:17])
+    rp = StreamReplay(cut)
+    assert rp.partial_tail and len(rp.records) == 399
+    with pytest.raises(StreamEnd, match="end of the recording"):
+        _run(tmp_path, "short", backend="replay", streams=cut)
+    assert (tmp_path / "short" / "samples.csv").read_text().count("\n") > 5  # kept on disk
+    bad = tmp_path / "bad"
+    bad.mkdir()
+    rec = json.loads(lines[50])
+    broken = [*lines[:50], b"{not json", *lines[51:]]
+    (bad / FILE).write_bytes(b"\n".join(broken))
+    with pytest.raises(StreamError, match=r"bad/streams.jsonl: line 51: \(line\): not JSON"):
+        StreamReplay(bad)
+    rec["m"] = "teleport"
+    (bad / FILE).write_bytes(b"\n".join([*lines[:50], json.dumps(rec).encode(), *lines[51:]]))
+    with pytest.raises(StreamError, match=r"line 51: d/m: unknown call \w+\.teleport"):
+        StreamReplay(bad)
+    with pytest.raises(StreamError, match=r"line 1: meta.scenario: recorded on 'paper-real', "
+                                           r"replayed on 'paper-sim'"):
+        open_session(load_scenario("paper-sim"), backend="replay", streams=tmp / "rec",
+                     out=tmp_path / "x", web=False, keyboard=False)
+    with pytest.raises(StreamError, match=r"streams.jsonl: line 0: \(file\): missing"):
+        open_session(load_scenario("paper-real"), backend="replay", streams=tmp_path,
+                     out=tmp_path / "y", web=False, keyboard=False)
+    with pytest.raises(BackendError, match="needs a stream recording"):
+        open_session(load_scenario("paper-real"), backend="replay", out=tmp_path / "z",
+                     web=False, keyboard=False)
+    with pytest.raises(FileExistsError):  # a recording is never overwritten
+        _run(tmp_path, "again", record_streams=tmp / "rec")
