@@ -363,6 +363,7 @@ class StreamReplay:
         for n, line in enumerate(lines[1:], start=2):
             self.records.append(self._parse(n, line))
         self.pos = 0
+        self.diverged: str | None = None  # the first divergence; later calls repeat it
         self._lock = threading.Lock()
 
     def _parse(self, n: int, line: bytes) -> dict:
@@ -399,15 +400,19 @@ class StreamReplay:
     def call(self, device: str, method: str, args: Sequence = ()):
         """The recorded outcome of the next call, which must be this one."""
         with self._lock:
+            if self.diverged is not None:
+                if (device, method) == ("robot", "stop"):
+                    return None  # stopping after a divergence: there is no robot to stop
+                raise StreamDivergence(self.diverged)
             if self.pos >= len(self.records):
                 raise StreamEnd(f"{self.path}: end of the recording ({len(self.records)} calls)")
             rec = self.records[self.pos]
             want = (device, method, _args(args))
             have = (rec["d"], rec["m"], rec["a"])
             if have[:2] != want[:2] or not _same_args(have[2], want[2]):
-                raise StreamDivergence(
-                    f"{self.path}: line {rec['line']}: the controller called "
-                    f"{_show(*want)} where the recording has {_show(*have)}")
+                self.diverged = (f"{self.path}: line {rec['line']}: the controller called "
+                                 f"{_show(*want)} where the recording has {_show(*have)}")
+                raise StreamDivergence(self.diverged)
             self.pos += 1
         if "e" in rec:
             name, text = rec["e"]

@@ -2,6 +2,8 @@
 
     hrc-cell run --config cell.toml [--station station.toml] [--backend sim|emulator|real]
                  [--mode collect|execute] [--policy NAME] [--model DIR] [--out DATASET_DIR]
+                 [--record-streams DIR]
+    hrc-cell run --config cell.toml --backend replay --streams DIR [--mode ...] [--policy ...]
 
 Runs the cell controller until the operator stops it (or ``--tasks``/``--hours`` is reached),
 recording the 10 Hz dataset and every event into ``--out`` (appended to if it exists). A status
@@ -13,6 +15,12 @@ the run; everything recorded until then is on disk.
 On the ``sim`` backend the run is in virtual time, as fast as the CPU allows, unless
 ``--pace`` asks for a multiple of real time (``--pace 1`` to watch it on the web page); it
 starts by itself and stops after the cell's ``tasks_per_run`` unless told otherwise.
+
+``--record-streams DIR`` also writes every call the controller makes on its devices (clock,
+robot, tracker, buttons) into DIR/streams.jsonl; ``--backend replay --streams DIR`` runs the
+controller on that recording instead of devices, in virtual time and without live buttons:
+with the recorded policy and seed it reproduces the session (the same dataset), with another
+policy or model it runs until that one first commands otherwise, and says where (exit 1).
 """
 
 from __future__ import annotations
@@ -22,6 +30,8 @@ import json
 import signal
 import sys
 
+from runtime.backends import BACKENDS
+
 
 def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("run", help="run the cell: state machine, recorder, scheduler, HMI",
@@ -30,7 +40,10 @@ def register(sub: argparse._SubParsersAction) -> None:
                    help="cell file (TOML) or the name of a packaged scenario")
     p.add_argument("--station", help="station file (TOML): HMI, buttons, robot host, "
                    "calibration file, timeouts (see runtime/controller/settings.py)")
-    p.add_argument("--backend", choices=("sim", "emulator", "real"), default="sim")
+    p.add_argument("--backend", choices=BACKENDS, default="sim")
+    p.add_argument("--record-streams", metavar="DIR", help="also record every device call "
+                   "into DIR/streams.jsonl (a new file), for `--backend replay`")
+    p.add_argument("--streams", metavar="DIR", help="replay backend: the stream recording")
     p.add_argument("--mode", choices=("collect", "execute"), default="collect",
                    help="collect: random policy, for training data; execute: --policy with "
                    "--model")
@@ -62,6 +75,8 @@ def cmd_run(args) -> int:
     from dataclasses import replace
 
     from drivers.base import DeviceError
+    from drivers.streams import StreamDivergence, StreamEnd, StreamError
+    from runtime.backends import BackendError
     from runtime.config import ConfigError, load_scenario
     from runtime.controller.session import SessionError, open_session
     from runtime.controller.settings import load_station
@@ -74,17 +89,23 @@ def cmd_run(args) -> int:
         station = load_station(args.station, cfg)
         if args.port is not None:
             station = replace(station, hmi=replace(station.hmi, port=args.port))
-        if args.no_web:
+        replay = args.backend == "replay"
+        if args.no_web or replay:  # a replay's button presses are the recorded ones
             station = replace(station, hmi=replace(station.hmi, web=False))
-        sim = args.backend == "sim"
+        if args.streams and not replay:
+            raise BackendError("--streams is for --backend replay (to record: "
+                               "--record-streams DIR)")
+        sim = args.backend in ("sim", "replay")
         max_tasks = args.tasks if args.tasks is not None else (
             cfg.tasks_per_run if sim and args.hours is None else None)
         autostart = args.autostart if args.autostart is not None else (True if sim else None)
         session = open_session(cfg, station, backend=args.backend, mode=args.mode,
                                policy=args.policy, model_dir=args.model, out=args.out,
                                max_tasks=max_tasks, seed=args.seed, autostart=autostart,
-                               mc_budget_s=args.mc_budget_s)
-    except (ConfigError, SessionError, ValueError, OSError, DeviceError) as e:
+                               mc_budget_s=args.mc_budget_s, keyboard=False if replay else None,
+                               record_streams=args.record_streams, streams=args.streams)
+    except (ConfigError, SessionError, ValueError, OSError, DeviceError, BackendError,
+            StreamError) as e:
         print(f"hrc-cell run: {e}", file=sys.stderr)
         return 2
     ctl = session.controller
@@ -117,9 +138,16 @@ def cmd_run(args) -> int:
             def on_tick() -> None:
                 if ctl.ticks % 5 == 0 or ctl.finished:
                     status.update(ctl.snapshot(history=False))
-        res = session.run(pace=args.pace,
-                          max_time_s=None if args.hours is None else args.hours * 3600.0,
-                          on_tick=on_tick)
+        try:
+            res = session.run(pace=args.pace,
+                              max_time_s=None if args.hours is None else args.hours * 3600.0,
+                              on_tick=on_tick)
+        except StreamEnd as e:  # the recording ends before the controller does
+            print(f"replay: {e}", file=sys.stderr)
+            res = None
+        except StreamDivergence as e:
+            print(f"hrc-cell run: replay diverged: {e}", file=sys.stderr)
+            return 1
     finally:
         for s, h in old.items():
             signal.signal(s, h)
@@ -128,13 +156,16 @@ def cmd_run(args) -> int:
             status.close()
         session.close()
     summary = {
-        "state": res.final_state, "tasks": ctl.tasks_done, "samples": ctl.samples,
-        "cell_time_s": round(res.virtual_s, 1), "wall_s": round(res.wall_s, 2),
+        "state": ctl.state if res is None else res.final_state, "tasks": ctl.tasks_done,
+        "samples": ctl.samples,
+        "cell_time_s": None if res is None else round(res.virtual_s, 1),
+        "wall_s": None if res is None else round(res.wall_s, 2),
         "mean_exec_time_s": (round(ctl.exec_time_sum_s / ctl.tasks_done, 3)
                              if ctl.tasks_done else None),
         "mean_scaling": (round(ctl.scaling_sum / ctl.tasks_done, 4)
                          if ctl.tasks_done else None),
         "fault": ctl.fault_reason, "dataset": str(session.out),
+        **({"streams": str(session.backend.streams.path)} if session.backend.streams else {}),
     }
     if args.summary_json:
         with open(args.summary_json, "w") as f:

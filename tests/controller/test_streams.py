@@ -105,3 +105,29 @@ def test_a_cut_recording_replays_what_it_holds_and_a_corrupt_one_names_the_line(
                      web=False, keyboard=False)
     with pytest.raises(FileExistsError):  # a recording is never overwritten
         _run(tmp_path, "again", record_streams=tmp / "rec")
+
+
+def test_the_command_line_records_and_replays(tmp_path):
+    import subprocess
+    import sys
+
+    def run(*args):
+        return subprocess.run([sys.executable, "-m", "runtime.cli", "run", "--config",
+                               "paper-real", "--tasks", "3", "--seed", "5", "--no-status",
+                               "--no-web", *args], capture_output=True, text=True,
+                              timeout=120, cwd=tmp_path)
+
+    live = run("--out", "live", "--record-streams", "rec")
+    assert live.returncode == 0, live.stderr
+    assert json.loads(live.stdout.splitlines()[-1])["streams"] == "rec/streams.jsonl"
+    rep = run("--backend", "replay", "--streams", "rec", "--out", "rep")
+    assert rep.returncode == 0, rep.stderr
+    assert json.loads(rep.stdout.splitlines()[-1])["tasks"] == 3
+    assert (tmp_path / "rep" / "samples.csv").read_text() == \
+        (tmp_path / "live" / "samples.csv").read_text()
+    other = run("--backend", "replay", "--streams", "rec", "--out", "rr", "--mode", "execute",
+                "--policy", "round-robin")
+    assert other.returncode == 1 and "replay diverged: rec/streams.jsonl: line" in other.stderr
+    assert "Traceback" not in other.stderr
+    wrong = run("--streams", "rec", "--out", "x")
+    assert wrong.returncode == 2 and "--streams is for --backend replay" in wrong.stderr
