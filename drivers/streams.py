@@ -28,9 +28,11 @@ Replay is strict: every call must be the next one recorded (same device, method 
 command, the same arguments); the first call that differs raises :class:`StreamDivergence`
 naming the file, the line and both calls. So a replay with the recorded policy and seed
 reproduces the session, and a replay with another model stops where that model first decides
-otherwise. Replays need the controller's synchronous planner (the replay backend is not real
-time): a recording made in real time, whose decisions finished on a planning thread, can
-diverge where a decision took longer than one tick.
+otherwise. The replay runs the tick loop as it was recorded (real time or virtual time, from
+``meta``) but as fast as the CPU allows, since the clock is the recorded one. A decision taken
+within its tick (random, round-robin, reactive, greedy: well under the planner's 5 ms wait)
+replays exactly, also from a real-time recording; a Monte Carlo decision that ran on the
+planning thread for several ticks in real time can come back at another tick and diverge.
 
 Nothing here imports ``runtime``.
 """

@@ -16,7 +16,8 @@ the clock, and whether it runs in real time. The controller cannot tell them apa
   on by default), the keyboard and the web page; real time.
 - ``replay``: a stream recording (:mod:`drivers.streams`, made by :func:`record_streams` on any
   of the three): the clock, robot, tracker and buttons answer every call as they did when it
-  was recorded; not real time, no live buttons.
+  was recorded; the loop runs as recorded (real time or not) on the recorded clock; no live
+  buttons.
 
 Hardware drivers are imported only when their backend is built.
 """
@@ -215,6 +216,8 @@ def _make_replay(cfg: CellConfig, streams: str | Path) -> Backend:
         raise StreamError(Path(streams) / FILE, 1, "meta.scenario",
                           f"recorded on {rec!r}, replayed on {cfg.name!r}")
     clock, robot, tracker, buttons = rp.devices()
-    return Backend("replay", robot, tracker, buttons, clock, realtime=False,
+    # as recorded: a real-time loop asks the clock before each tick, a virtual-time one not
+    return Backend("replay", robot, tracker, buttons, clock,
+                   realtime=bool(rp.meta.get("realtime", False)),
                    box_replacement=rp.meta.get("box_replacement", "button"),
                    initial_op=rp.meta.get("initial_op"), streams=rp)

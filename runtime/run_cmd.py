@@ -18,7 +18,7 @@ starts by itself and stops after the cell's ``tasks_per_run`` unless told otherw
 
 ``--record-streams DIR`` also writes every call the controller makes on its devices (clock,
 robot, tracker, buttons) into DIR/streams.jsonl; ``--backend replay --streams DIR`` runs the
-controller on that recording instead of devices, in virtual time and without live buttons:
+controller on that recording instead of devices, as fast as it can and without live buttons:
 with the recorded policy and seed it reproduces the session (the same dataset), with another
 policy or model it runs until that one first commands otherwise, and says where (exit 1).
 """

@@ -115,3 +115,37 @@ def test_a_connection_drop_and_its_recovery(session, emulator, wait_until):
     resume = [e for e in ev if e["kind"] == "transition" and e["event"] == "resume"]
     assert resume and resume[-1]["cause"] == "connection restored"
     assert len(load_dataset(s.out)) == ctl.samples
+
+
+def test_a_real_time_session_on_the_real_client_replays_to_the_same_dataset(emulator,
+                                                                             tmp_path):
+    """Every call the controller made through ur_rtde (and the clock, tracker and buttons) is
+    recorded; replayed without the emulator, the controller writes the same samples."""
+    from drivers.streams import StreamReplay
+
+    cfg = load_config(CELL)
+    station = parse_station({"robot": {"host": emulator.host, "connect_timeout_s": 3.0}},
+                            "test-station", cfg)
+    live = open_session(cfg, station, backend="emulator", out=tmp_path / "live", max_tasks=3,
+                        web=False, keyboard=False, autostart=True,
+                        record_streams=tmp_path / "rec")
+    try:
+        res = live.run()
+    finally:
+        live.close()
+    assert live.controller.tasks_done == 3
+    rp = StreamReplay(tmp_path / "rec")
+    assert rp.meta["backend"] == "emulator" and rp.meta["realtime"] is True
+    assert rp.meta["robot_extras"] == ["recover"] and rp.meta["robot_reconnects_itself"]
+    emulator.stop()  # the replay needs no robot
+    rep = open_session(cfg, station, backend="replay", streams=tmp_path / "rec",
+                       out=tmp_path / "rep", max_tasks=3, web=False, keyboard=False,
+                       autostart=True)
+    try:
+        res2 = rep.run()
+    finally:
+        rep.close()
+    assert res2.ticks == res.ticks and rep.backend.streams.remaining == 0
+    samples = (tmp_path / "live" / "samples.csv").read_text()
+    assert samples.count("\n") > 50
+    assert (tmp_path / "rep" / "samples.csv").read_text() == samples
