@@ -14,8 +14,10 @@ Format (version 1)::
     line 1   {"format": "hrc-cell-streams", "version": 1, "meta": {...}}
     line n   {"d": DEVICE, "m": METHOD, "a": ARGS, "r": RESULT}     or ... "e": [ERROR, TEXT]
 
-``DEVICE`` is ``clock``, ``robot``, ``tracker`` or ``buttons``; ``ARGS`` the call's arguments
-(commands only, else ``[]``); ``RESULT`` the JSON form of the returned value (see the
+``DEVICE`` is ``clock``, ``robot``, ``tracker``, ``buttons`` or ``controller`` (the operator
+commands the controller took in a tick, from the web page or the API: see
+``StreamWriter.commands``); ``ARGS`` the call's arguments (commands only, else ``[]``);
+``RESULT`` the JSON form of the returned value (see the
 ``_enc_*`` functions: dataclass fields by name, arrays as lists, enums by value); ``ERROR``
 the exception's class name (replayed as that class when it is one of :data:`ERRORS`, else as
 :class:`RecordedError`). ``meta`` says which of :data:`ROBOT_EXTRAS` the robot driver had and
@@ -151,6 +153,14 @@ def _none(_v: Any) -> None:
     return None
 
 
+def _enc_commands(cmds: list) -> list:
+    return [[str(n), str(src)] for n, src in cmds]
+
+
+def _dec_commands(v: list) -> list[tuple[str, str]]:
+    return [(str(n), str(src)) for n, src in v]
+
+
 #: (device, method) -> (encode result, decode result)
 CALLS: dict[tuple[str, str], tuple] = {
     ("clock", "now_s"): (float, float),
@@ -164,6 +174,7 @@ CALLS: dict[tuple[str, str], tuple] = {
     ("robot", "recover"): (_none, _none),
     ("tracker", "read_latest"): (_enc_human, _dec_human),
     ("buttons", "poll"): (_enc_events, _dec_events),
+    ("controller", "commands"): (_enc_commands, _dec_commands),
 }
 
 
@@ -210,6 +221,10 @@ class StreamWriter:
             raise
         self._write({**rec, "r": enc(out)})
         return out
+
+    def commands(self, drain) -> list:
+        """The operator commands ``drain()`` takes from the controller's queue, recorded."""
+        return self.call("controller", "commands", drain)
 
     def close(self) -> None:
         with self._lock:
@@ -420,6 +435,11 @@ class StreamReplay:
             name, text = rec["e"]
             raise ERRORS[name](text) if name in ERRORS else RecordedError(f"{name}: {text}")
         return rec["r"]
+
+    def commands(self, drain) -> list:
+        """The operator commands recorded for this tick, then any given now (``drain()``: a
+        stop asked for while the replay runs, e.g. Ctrl-C)."""
+        return [*self.call("controller", "commands"), *drain()]
 
     def devices(self) -> tuple[Clock, Robot, HumanTracker, ButtonSource]:
         """Clock, robot, tracker and buttons that answer from the recording."""

@@ -596,9 +596,17 @@ class CellController:
                 self._event("button_ignored", button=ev.button, source=ev.source)
 
     def _take_commands(self) -> None:
-        while self._commands:
-            name, source = self._commands.popleft()
+        streams = getattr(self.backend, "streams", None)  # recorded, or replayed
+        taken = self._drain_commands() if streams is None else streams.commands(
+            self._drain_commands)
+        for name, source in taken:
             self._command(name, source)
+
+    def _drain_commands(self) -> list[tuple[str, str]]:
+        out = []
+        while self._commands:
+            out.append(self._commands.popleft())
+        return out
 
     def _command(self, name: str, source: str) -> None:
         st = self.state

@@ -53,8 +53,11 @@ def test_a_recorded_session_replays_to_the_same_dataset(recorded, tmp_path):
     ev2 = [json.loads(v) for v in
            (tmp_path / "replayed" / "events.jsonl").read_text().splitlines()]
     assert [e["kind"] for e in ev2] == [e["kind"] for e in ev]
-    picks = [e for e in ev if e["kind"] == "decision"]
-    assert picks and picks == [e for e in ev2 if e["kind"] == "decision"]
+    def picks(events):  # the policy's wall time is the one thing a replay does not repeat
+        return [{k: v for k, v in e.items() if k != "policy_wall_s"} for e in events
+                if e["kind"] == "decision"]
+
+    assert len(picks(ev)) == TASKS and picks(ev2) == picks(ev)
 
 
 def test_a_replay_with_another_policy_stops_where_it_first_decides_otherwise(recorded,
@@ -131,3 +134,33 @@ def test_the_command_line_records_and_replays(tmp_path):
     assert "Traceback" not in other.stderr
     wrong = run("--streams", "rec", "--out", "x")
     assert wrong.returncode == 2 and "--streams is for --backend replay" in wrong.stderr
+
+
+def test_operator_commands_are_replayed_at_the_tick_they_were_taken(tmp_path):
+    cfg = load_scenario("paper-real")
+    live = open_session(cfg, out=tmp_path / "live", max_tasks=3, seed=4, web=False,
+                        keyboard=False, autostart=True, record_streams=tmp_path / "rec")
+    ctl = live.controller
+
+    def operator() -> None:  # the web page's pause and resume, from outside the tick
+        if ctl.ticks == 150:
+            ctl.command("pause", "web")
+        if ctl.ticks == 230:
+            ctl.command("resume", "web")
+
+    try:
+        live.run(on_tick=operator)
+    finally:
+        live.close()
+    events = (tmp_path / "live" / "events.jsonl").read_text()
+    assert '"to": "paused"' in events and '"event": "resume"' in events
+    rep = open_session(cfg, backend="replay", streams=tmp_path / "rec", out=tmp_path / "rep",
+                       max_tasks=3, seed=4, web=False, keyboard=False, autostart=True)
+    try:
+        rep.run()  # no operator this time: the commands come from the recording
+    finally:
+        rep.close()
+    assert rep.backend.streams.remaining == 0
+    assert (tmp_path / "rep" / "samples.csv").read_text() == \
+        (tmp_path / "live" / "samples.csv").read_text()
+    assert '"to": "paused"' in (tmp_path / "rep" / "events.jsonl").read_text()
