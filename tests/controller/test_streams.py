@@ -164,3 +164,40 @@ def test_operator_commands_are_replayed_at_the_tick_they_were_taken(tmp_path):
     assert (tmp_path / "rep" / "samples.csv").read_text() == \
         (tmp_path / "live" / "samples.csv").read_text()
     assert '"to": "paused"' in (tmp_path / "rep" / "events.jsonl").read_text()
+
+
+def test_faults_replay_too_a_lost_link_its_failed_reconnects_and_a_lost_human(tmp_path):
+    cfg = load_scenario("paper-real")
+    live = open_session(cfg, out=tmp_path / "live", max_tasks=3, seed=6, web=False,
+                        keyboard=False, autostart=True, record_streams=tmp_path / "rec")
+    ctl, cell = live.controller, live.backend.sim
+
+    def faults() -> None:
+        if ctl.ticks == 120:
+            cell.drop_connection(down_s=3.0)  # connect() raises DeviceError for 3 s
+        if ctl.ticks == 300:
+            cell.hide_human()
+        if ctl.ticks == 340:
+            cell.hide_human(False)
+
+    try:
+        live.run(on_tick=faults)
+    finally:
+        live.close()
+    rp = StreamReplay(tmp_path / "rec")
+    errors = [r for r in rp.records if "e" in r]
+    assert errors and {(r["d"], r["m"], r["e"][0]) for r in errors} == {
+        ("robot", "connect", "DeviceError")}
+    assert any(r["d"] == "tracker" and r["r"].status.value == "no_person" for r in rp.records)
+    rep = open_session(cfg, backend="replay", streams=tmp_path / "rec", out=tmp_path / "rep",
+                       max_tasks=3, seed=6, web=False, keyboard=False, autostart=True)
+    try:
+        rep.run()
+    finally:
+        rep.close()
+    assert rep.controller.tasks_done == 3 and rep.backend.streams.remaining == 0
+    kinds = [json.loads(v)["kind"] for v in
+             (tmp_path / "rep" / "events.jsonl").read_text().splitlines()]
+    assert "reconnect_attempt" in kinds and "connection_restored" in kinds
+    assert (tmp_path / "rep" / "samples.csv").read_text() == \
+        (tmp_path / "live" / "samples.csv").read_text()
