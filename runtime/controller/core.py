@@ -66,6 +66,7 @@ from runtime.controller.machine import (
 )
 from runtime.controller.planner import DecisionRunner
 from runtime.controller.settings import COMMAND_BUTTONS, ControllerSettings
+from runtime.learning.monitor import ModelFitMonitor
 from runtime.scheduling.base import BoxState, Decision, DecisionContext, GoalTable, Policy
 from runtime.tasks import CellGeometry, MotionFailed, Sequencer, Step, StepKind
 
@@ -195,6 +196,7 @@ class CellController:
         self.model = model
         self.goal_table = self._goal_table_of(model)
         self._wrapped = FallbackPolicy(policy, self.goal_table.mu)
+        self.fit = self._fit_monitor(model)  # is the model still right about this cell?
         # world as observed
         self.now_s = self.clock.now_s()
         self.rs: RobotState | None = None
@@ -378,6 +380,9 @@ class CellController:
         assert d is not None  # guarded by decision_ready
         self.g_r = self.geo.boxes[d.action].copy()
         self._start_steps(self.geo.place_steps(d.action))
+        if self.fit is not None and self.rs is not None:
+            self.fit.decision(self.now_s, int(d.action), self.rs.x_r_m, self.x_h, self.g_r,
+                              self.h_op)
 
     def begin_box_wait(self) -> None:
         self.g_r = self.geo.pick.copy()
@@ -425,6 +430,8 @@ class CellController:
             self._rec_tick = 0
             if self.recorder is not None:
                 self.recorder.new_run()
+            if self.fit is not None:
+                self.fit.new_run()
 
     # ------------------------------------------------------------------ policies
     def _apply_staged(self) -> None:
@@ -434,6 +441,8 @@ class CellController:
             return
         self.policy, self.model, self.mode = staged.policy, staged.model, staged.mode
         self.goal_table = self._goal_table_of(staged.model)
+        self.fit = self._fit_monitor(staged.model)
+        self._warn("model", None)
         self._wrapped = FallbackPolicy(staged.policy, self.goal_table.mu)
         self._event("policy_switched", policy=self._wrapped.name, mode=self.mode,
                     label=staged.label, decide_at=self._wrapped.decide_at)
@@ -870,7 +879,31 @@ class CellController:
                                      -1 if self.h_op is None else self.h_op, s)
             self.samples += 1
             self.history.append((now, s))
+            if self.fit is not None:
+                self._check_fit(s)
         self._rec_tick += 1
+
+    def _fit_monitor(self, model) -> ModelFitMonitor | None:
+        st = self.settings
+        if model is None or not st.model_check:
+            return None
+        return ModelFitMonitor(model, window=st.model_check_window, ratio=st.model_check_ratio)
+
+    def _check_fit(self, s: float) -> None:
+        for c in self.fit.sample(s):
+            st = self.fit.status()
+            self._event("model_check", decision_t_s=round(c.t_s, 3), box=c.box,
+                        predicted=round(c.predicted, 4), realized=round(c.realized, 4),
+                        recent_mse=st["recent_mse"], ratio=st["ratio"])
+        if self.fit.drifted and "model" not in self.warnings:
+            st = self.fit.status()
+            self._event("model_drift", **st)
+            self._warn("model", f"the model no longer fits this cell: its error over the last "
+                                f"{st['window']} tasks is {st['ratio']:.1f}x its test MSE "
+                                "(retrain on recent data)")
+        elif not self.fit.drifted and "model" in self.warnings:
+            self._event("model_fits_again", **self.fit.status())
+            self._warn("model", None)
 
     # ------------------------------------------------------------------ crash
     def abort(self, exc: BaseException) -> None:
@@ -930,6 +963,7 @@ class CellController:
                           zip(self.box_names, self.boxes.fill, self.boxes.capacity,
                               strict=True)],
                 "samples": self.samples,
+                "model_fit": None if self.fit is None else self.fit.status(),
                 "staged_policy": None if self._staged is None else self._staged.label,
                 "operations": [{"name": a.name, "button": a.button}
                                for a in self.cfg.human.areas],

@@ -77,6 +77,12 @@ class ControllerSettings:
     debounce_s: float = 0.3
     autostart: bool = False
     box_replacement: str | None = None  # None: the backend's (sim: timer, hardware: button)
+    # runtime/learning/monitor.py: with a model, check its predictions against what follows;
+    # warn when its error over the last model_check_window tasks is model_check_ratio x its
+    # test MSE
+    model_check: bool = True
+    model_check_window: int = 30
+    model_check_ratio: float = 3.0
 
 
 @dataclass(frozen=True)
@@ -163,7 +169,8 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
     c = root.sub("controller", required=False)
     c.unknown_keys({"tick_s", "robot_stale_s", "fresh_s", "reconnect_interval_s",
                     "motion_timeout_factor", "motion_timeout_margin_s", "motion_timeout_max_s",
-                    "debounce_s", "autostart", "box_replacement"})
+                    "debounce_s", "autostart", "box_replacement", "model_check",
+                    "model_check_window", "model_check_ratio"})
     d = ControllerSettings()
     tick = None
     if c.has("tick_s"):
@@ -184,6 +191,10 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
         autostart=c.bool("autostart", default=d.autostart),
         box_replacement=(c.str("box_replacement", choices=("button", "timer"))
                          if c.has("box_replacement") else None),
+        model_check=c.bool("model_check", default=d.model_check),
+        model_check_window=c.int("model_check_window", default=d.model_check_window, min=1),
+        model_check_ratio=c.float("model_check_ratio", default=d.model_check_ratio, min=1.0,
+                                  strict_min=True),
     )
     h = root.sub("hmi", required=False)
     h.unknown_keys({"web", "host", "port", "token", "status_line"})

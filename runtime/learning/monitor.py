@@ -1,0 +1,127 @@
+"""Checking the slowdown model against the cell while it runs: does it still fit?
+
+At every decision the controller asks the model for the mean s it predicts over its horizon
+after the chosen box's place motion starts (the same features greedy uses: x_r, x_h, g_r of
+the chosen box, g_h of the current operation), whatever policy made the decision; once the
+horizon has passed, the mean s the cell actually ran at over those N+1 samples is known. The
+squared difference is one *check*. The monitor keeps the last ``window`` checks and calls the
+model *drifted* when their mean squared error is above ``ratio`` times the model's own test
+MSE (from ``model.json``), once the window is full (``min_checks``); it stops being drifted
+when the windowed MSE falls below ``ratio / 1.5`` times it again (hysteresis, so that one
+check does not flap the warning).
+
+Measured on paper-real (the 240 min model of `make paper`, greedy, seeds 1-3 and 4):
+over 200 tasks of the cell it was trained for (3 seeds, and the random policy), the windowed
+MSE of 30 checks stayed at 0.2-1.9x the test MSE; with the staircase's thresholds x1.5 or
+moved out to 1.0-2.2 m, 4.0-6.9x. Hence the defaults: 30 tasks, 3x.
+
+This is the signal a cell that keeps learning needs (the safety configuration, the layout or
+the way the operator works changed, so the model no longer predicts what happens); here it is
+reported (events, a warning on the HMI, the status), not acted on. A window that a run
+boundary interrupts (a pause, a stop) is dropped, as the learning targets never bridge one.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from runtime.learning.features import decision_features
+
+
+@dataclass(frozen=True)
+class FitCheck:
+    """One prediction compared with what followed."""
+
+    t_s: float  # when the decision was taken
+    box: int
+    predicted: float  # the model's mean s over the horizon
+    realized: float  # the mean s the cell ran at over the same N+1 samples
+
+    @property
+    def error_sq(self) -> float:
+        return (self.predicted - self.realized) ** 2
+
+
+@dataclass
+class _Pending:
+    t_s: float
+    box: int
+    predicted: float
+    s: list[float] = field(default_factory=list)
+
+
+class ModelFitMonitor:
+    """Online check of a :class:`runtime.learning.model.SlowdownModel` (see the module)."""
+
+    def __init__(self, model, *, window: int = 30, ratio: float = 3.0,
+                 min_checks: int | None = None) -> None:
+        min_checks = window if min_checks is None else min_checks
+        if window < 1 or min_checks < 1 or min_checks > window or ratio <= 1.0:
+            raise ValueError("need window >= min_checks >= 1 and ratio > 1")
+        self.model = model
+        self.n_samples = int(model.meta["n_ahead"]) + 1
+        self.baseline_mse = float(model.meta["test_mse"])
+        self.window, self.ratio, self.min_checks = window, ratio, min_checks
+        self.recent: deque[FitCheck] = deque(maxlen=window)
+        self.checks = 0
+        self.drifted = False
+        self._pending: list[_Pending] = []
+
+    def decision(self, t_s: float, box: int, x_r: np.ndarray, x_h: np.ndarray | None,
+                 g_r: np.ndarray, h_op: int | None) -> float | None:
+        """A box was chosen; returns the model's prediction, or None when there is no fresh
+        human estimate or no known operation (then there is nothing to check)."""
+        mu = self.model.goal_table.mu
+        if x_h is None or h_op is None or not (0 <= h_op < len(mu)):
+            return None
+        x = decision_features(np.asarray(x_r, dtype=np.float32),
+                              np.asarray(x_h, dtype=np.float32),
+                              np.asarray(g_r, dtype=np.float32)[None, :], mu[h_op])
+        pred = float(self.model.predict(x)[0])
+        self._pending.append(_Pending(t_s, box, pred))
+        return pred
+
+    def sample(self, s: float) -> list[FitCheck]:
+        """One recorded 10 Hz sample of s; returns the checks whose horizon it completes."""
+        done = []
+        for p in self._pending:
+            p.s.append(float(s))
+        while self._pending and len(self._pending[0].s) >= self.n_samples:
+            p = self._pending.pop(0)
+            c = FitCheck(p.t_s, p.box, p.predicted, float(np.mean(p.s[:self.n_samples])))
+            self.recent.append(c)
+            self.checks += 1
+            done.append(c)
+        if done:
+            self._update()
+        return done
+
+    def new_run(self) -> None:
+        """A run boundary: windows in progress cannot complete."""
+        self._pending.clear()
+
+    @property
+    def recent_mse(self) -> float | None:
+        if not self.recent:
+            return None
+        return float(np.mean([c.error_sq for c in self.recent]))
+
+    def _update(self) -> None:
+        m = self.recent_mse
+        if len(self.recent) < self.min_checks or m is None:
+            return
+        if not self.drifted and m > self.ratio * self.baseline_mse:
+            self.drifted = True
+        elif self.drifted and m < self.ratio / 1.5 * self.baseline_mse:
+            self.drifted = False
+
+    def status(self) -> dict:
+        m = self.recent_mse
+        return {"checks": self.checks, "window": len(self.recent),
+                "recent_mse": None if m is None else round(m, 6),
+                "baseline_mse": round(self.baseline_mse, 6),
+                "ratio": None if m is None else round(m / self.baseline_mse, 2),
+                "drifted": self.drifted}

@@ -1,0 +1,113 @@
+"""The model-fit monitor (runtime/learning/monitor.py): predictions checked against what the
+cell then does, a warning when the model no longer fits, in the controller on the sim."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from runtime.config import load_scenario
+from runtime.learning.monitor import ModelFitMonitor
+from runtime.scheduling.base import GoalTable
+
+
+class ConstantModel:
+    """Predicts ``value`` for every state; a two-sample horizon; test MSE 0.01."""
+
+    def __init__(self, value: float = 0.5) -> None:
+        self.value = value
+        self.meta = {"n_ahead": 1, "test_mse": 0.01}
+        self.goal_table = GoalTable(("a", "b"), np.zeros((2, 3), np.float32),
+                                    np.full((2, 3), 0.1, np.float32))
+        self.rows = []
+
+    def predict(self, X):
+        self.rows.append(np.asarray(X))
+        return np.full(len(X), self.value, dtype=np.float32)
+
+
+def _task(mon: ModelFitMonitor, s: float, box: int = 0):
+    mon.decision(0.0, box, np.zeros(3), np.ones(3), np.full(3, 2.0), 1)
+    return mon.sample(s) + mon.sample(s)
+
+
+def test_checks_compare_the_prediction_with_the_mean_s_that_followed():
+    m = ConstantModel(0.5)
+    mon = ModelFitMonitor(m, window=4, ratio=3.0)
+    assert mon.decision(0.0, 1, np.zeros(3), np.ones(3), np.full(3, 2.0), 1) == 0.5
+    # the features greedy uses: x_r, x_h, g_r of the chosen box, g_h = the operation's mean
+    assert m.rows[-1].shape == (1, 12) and np.allclose(m.rows[-1][0, 6:9], 2.0)
+    assert mon.sample(0.2) == []  # one of the two samples of the horizon
+    (c,) = mon.sample(0.4)
+    assert c.box == 1 and c.realized == pytest.approx(0.3) and c.error_sq == pytest.approx(0.04)
+    # nothing to check without a fresh human estimate or a known operation
+    assert mon.decision(1.0, 0, np.zeros(3), None, np.zeros(3), 1) is None
+    assert mon.decision(1.0, 0, np.zeros(3), np.ones(3), np.zeros(3), None) is None
+    assert mon.sample(0.5) == [] and mon.checks == 1
+    # a run boundary drops the windows in progress
+    mon.decision(2.0, 0, np.zeros(3), np.ones(3), np.zeros(3), 0)
+    mon.sample(0.5)
+    mon.new_run()
+    assert mon.sample(0.5) == [] and mon.checks == 1
+
+
+def test_drift_needs_a_full_window_above_the_ratio_and_clears_with_hysteresis():
+    mon = ModelFitMonitor(ConstantModel(0.5), window=4, ratio=3.0)
+    for _ in range(3):
+        _task(mon, 0.0)  # error 0.25 = 25x the test MSE, but the window is not full yet
+    assert not mon.drifted and mon.status()["window"] == 3
+    _task(mon, 0.0)
+    assert mon.drifted and mon.status()["ratio"] == pytest.approx(25.0)
+    for _ in range(3):  # 0.25 / 4 = 6.25x: still above 2x
+        _task(mon, 0.5)
+    assert mon.drifted
+    _task(mon, 0.5)
+    assert not mon.drifted and mon.status() == {
+        "checks": 8, "window": 4, "recent_mse": 0.0, "baseline_mse": 0.01, "ratio": 0.0,
+        "drifted": False}
+    with pytest.raises(ValueError, match="ratio > 1"):
+        ModelFitMonitor(ConstantModel(), ratio=1.0)
+
+
+def test_the_controller_warns_when_the_cell_changes_under_the_model(trained_model, tmp_path):
+    from runtime.backends import make_backend
+    from runtime.controller.session import open_session
+    from sim_backends.safety import make_safety
+
+    model_dir, cfg = trained_model
+    be = make_backend("sim", cfg, seed=2, web=False, keyboard=False)
+    s = open_session(cfg, backend=be, mode="execute", policy="greedy", model_dir=model_dir,
+                     out=tmp_path / "data", max_tasks=75, seed=2, web=False, keyboard=False,
+                     autostart=True)
+    ctl, cell = s.controller, be.sim
+    moved = cfg.with_safety(thresholds_m=(1.0, 1.4, 1.8, 2.2)).safety
+    changed_at = []
+
+    def integrator() -> None:  # someone widens the safety zones after 35 tasks
+        if ctl.tasks_done == 35 and not changed_at:
+            cell.safety = make_safety(moved)
+            changed_at.append(ctl.now_s)
+
+    try:
+        s.run(on_tick=integrator)
+    finally:
+        s.close()
+    ev = [json.loads(v) for v in (tmp_path / "data" / "events.jsonl").read_text().splitlines()]
+    checks = [e for e in ev if e["kind"] == "model_check"]
+    assert len(checks) >= 70  # one per task with a fresh human estimate
+    drift = [e for e in ev if e["kind"] == "model_drift"]
+    assert len(drift) == 1 and drift[0]["t_s"] > changed_at[0]  # no alarm before the change
+    assert drift[0]["ratio"] > 3.0
+    ends = [e["t_s"] for e in ev if e["kind"] == "task_end"]
+    assert len(ends) == 75
+    after = [t for t in ends if changed_at[0] < t <= drift[0]["t_s"]]
+    assert 5 <= len(after) <= 30  # found within a window of tasks
+    assert "model" in ctl.warnings and "no longer fits" in ctl.warnings["model"]
+    assert ctl.snapshot(history=False)["model_fit"]["drifted"] is True
+    with pytest.raises(ValueError, match="model_check_ratio"):
+        from runtime.controller.settings import parse_station
+
+        parse_station({"controller": {"model_check_ratio": 1.0}}, "st.toml",
+                      load_scenario("paper-real"))
