@@ -1,0 +1,115 @@
+"""The model-fit monitor in operation (runtime/learning/monitor.py): false alarms on the cell
+the model was trained for, and how many tasks it takes to notice that the cell changed.
+
+    .venv/bin/python bench/model_check.py [--model DIR] [--tasks 200]
+
+Without ``--model`` it collects 240 min of paper-real data (seed 7, as `make paper`) and
+trains greedy's model first. Then greedy runs on the simulated cell with the station's
+default monitor (30 checks, 3x the test MSE): ``--tasks`` tasks on each of three operator
+seeds on the unchanged cell, and on each of two changes of the safety function made after 35
+tasks (the staircase's thresholds x1.5; the thresholds moved out to 1.0/1.4/1.8/2.2 m), 100
+tasks in all. Last line of stdout:
+{"in_cell_false_alarms": ..., "in_cell_ratio_max": ..., "changed_detected": ...,
+ "changed_detect_delay_tasks_max": ..., "changed_ratio_after_window_min": ..., ...}
+(ratios: the mean squared error of the last 30 checks over the model's test MSE).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from runtime.backends import make_backend  # noqa: E402
+from runtime.commands import collect  # noqa: E402
+from runtime.config import load_scenario  # noqa: E402
+from runtime.controller.session import open_session  # noqa: E402
+from runtime.learning.train import train_from_dataset  # noqa: E402
+from sim_backends.safety import make_safety  # noqa: E402
+
+CHANGE_AFTER_TASKS = 35
+
+
+def _run(cfg, model: Path, out: Path, tasks: int, seed: int, change=None) -> dict:
+    be = make_backend("sim", cfg, seed=seed, web=False, keyboard=False)
+    s = open_session(cfg, backend=be, mode="execute", policy="greedy", model_dir=model,
+                     out=out, max_tasks=tasks, seed=seed, web=False, keyboard=False,
+                     autostart=True)
+    ctl, changed = s.controller, []
+    window = s.station.controller.model_check_window
+
+    def on_tick() -> None:
+        if change is not None and not changed and ctl.tasks_done >= CHANGE_AFTER_TASKS:
+            be.sim.safety = make_safety(change)
+            changed.append(ctl.now_s)
+
+    try:
+        s.run(on_tick=on_tick)
+    finally:
+        s.close()
+    ev = [json.loads(v) for v in (out / "events.jsonl").read_text().splitlines()]
+    checks = [e for e in ev if e["kind"] == "model_check"]
+    full = [e["ratio"] for i, e in enumerate(checks) if i + 1 >= window]
+    drift = [e["t_s"] for e in ev if e["kind"] == "model_drift"]
+    ends = [e["t_s"] for e in ev if e["kind"] == "task_end"]
+    res = {"checks": len(checks), "ratio_max": max(full, default=None), "alarms": len(drift)}
+    if change is not None:
+        t0 = changed[0]
+        res["false_alarms"] = sum(t <= t0 for t in drift)
+        hit = next((t for t in drift if t > t0), None)
+        res["delay_tasks"] = None if hit is None else sum(t0 < t <= hit for t in ends)
+        # windows made only of checks decided after the change
+        post = [i for i, e in enumerate(checks) if e["decision_t_s"] > t0]
+        res["ratio_after_window_min"] = (min(checks[i]["ratio"] for i in post[window - 1:])
+                                         if len(post) >= window else None)
+    return res
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--model", help="greedy's model (default: collect and train one)")
+    ap.add_argument("--tasks", type=int, default=200)
+    args = ap.parse_args()
+    cfg = load_scenario("paper-real")
+    t_all = time.perf_counter()
+    with tempfile.TemporaryDirectory() as d:
+        tmp = Path(d)
+        model = Path(args.model) if args.model else None
+        if model is None:
+            collect(cfg, 240.0, tmp / "data", seed=7, progress=False)
+            model = tmp / "model"
+            train_from_dataset(tmp / "data", cfg, model)
+        t0 = time.perf_counter()
+        same = [_run(cfg, model, tmp / f"same-{k}", args.tasks, k) for k in (1, 2, 3)]
+        changes = {"thresholds_x1.5": cfg.with_safety(inflation=1.5).safety,
+                   "thresholds_1.0-2.2m": cfg.with_safety(
+                       thresholds_m=(1.0, 1.4, 1.8, 2.2)).safety}
+        changed = {name: _run(cfg, model, tmp / f"chg-{name}", 100, 1, change=c)
+                   for name, c in changes.items()}
+        wall = time.perf_counter() - t0
+    delays = [r["delay_tasks"] for r in changed.values()]
+    print(json.dumps({
+        "in_cell_tasks": args.tasks * len(same),
+        "in_cell_false_alarms": sum(r["alarms"] for r in same)
+        + sum(r["false_alarms"] for r in changed.values()),
+        "in_cell_ratio_max": round(float(max(r["ratio_max"] for r in same)), 2),
+        "in_cell_ratio_max_per_seed": [r["ratio_max"] for r in same],
+        "changed_detected": sum(d is not None for d in delays),
+        "changed_cases": len(delays),
+        "changed_detect_delay_tasks_max": None if None in delays else int(np.max(delays)),
+        "changed_detect_delay_tasks": {k: r["delay_tasks"] for k, r in changed.items()},
+        "changed_ratio_after_window_min": {k: r["ratio_after_window_min"]
+                                           for k, r in changed.items()},
+        "sim_runs_s": round(wall, 1), "total_s": round(time.perf_counter() - t_all, 1),
+    }))
+
+
+if __name__ == "__main__":
+    main()
