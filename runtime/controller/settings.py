@@ -18,6 +18,9 @@ default, so a station file lists only what differs::
     box_replacement = "button"   # variant 2: "button" (operator presses boxes_replaced) or
                                  #   "timer" (cell.box_replace_s); default: timer on the
                                  #   sim and emulator backends, button on the real one
+    model_check = true           # with a model: check its predictions against what follows
+    model_check_window = 30      #   (runtime/learning/monitor.py) and warn when the last 30
+    model_check_ratio = 3.0      #   checks average 3x its test MSE
 
     [hmi]
     web = true
