@@ -79,16 +79,19 @@ def test_the_controller_warns_when_the_cell_changes_under_the_model(trained_mode
     model_dir, cfg = trained_model
     be = make_backend("sim", cfg, seed=2, web=False, keyboard=False)
     s = open_session(cfg, backend=be, mode="execute", policy="greedy", model_dir=model_dir,
-                     out=tmp_path / "data", max_tasks=75, seed=2, web=False, keyboard=False,
+                     out=tmp_path / "data", max_tasks=110, seed=2, web=False, keyboard=False,
                      autostart=True)
     ctl, cell = s.controller, be.sim
     moved = cfg.with_safety(thresholds_m=(1.0, 1.4, 1.8, 2.2)).safety
-    changed_at = []
+    changed_at, swapped = [], []
 
     def integrator() -> None:  # someone widens the safety zones after 35 tasks
         if ctl.tasks_done == 35 and not changed_at:
             cell.safety = make_safety(moved)
             changed_at.append(ctl.now_s)
+        if ctl.fit.drifted and not swapped:  # a model is swapped in (here: the same one)
+            ctl.stage_policy(ctl.policy, ctl.model, "execute", "retrained")
+            swapped.append(ctl.now_s)
 
     try:
         s.run(on_tick=integrator)
@@ -98,12 +101,19 @@ def test_the_controller_warns_when_the_cell_changes_under_the_model(trained_mode
     checks = [e for e in ev if e["kind"] == "model_check"]
     assert len(checks) >= 70  # one per task with a fresh human estimate
     drift = [e for e in ev if e["kind"] == "model_drift"]
-    assert len(drift) == 1 and drift[0]["t_s"] > changed_at[0]  # no alarm before the change
+    assert drift[0]["t_s"] > changed_at[0]  # no alarm before the change
     assert drift[0]["ratio"] > 3.0
     ends = [e["t_s"] for e in ev if e["kind"] == "task_end"]
-    assert len(ends) == 75
+    assert len(ends) == 110
     after = [t for t in ends if changed_at[0] < t <= drift[0]["t_s"]]
     assert 5 <= len(after) <= 30  # found within a window of tasks
+    # the swap at the next task boundary starts a new check (the warning goes) and, the cell
+    # still being changed, the new model is found not to fit either after a full window
+    switched = next(e for e in ev if e["kind"] == "policy_switched")
+    assert switched["t_s"] >= swapped[0] and switched["label"] == "retrained"
+    cleared = [e for e in ev if e["kind"] == "warning_cleared" and e["warning"] == "model"]
+    assert cleared and cleared[0]["t_s"] == switched["t_s"]
+    assert len(drift) == 2 and drift[1]["checks"] == 30
     assert "model" in ctl.warnings and "no longer fits" in ctl.warnings["model"]
     assert ctl.snapshot(history=False)["model_fit"]["drifted"] is True
     with pytest.raises(ValueError, match="model_check_ratio"):
