@@ -244,10 +244,28 @@ class _TapClock(Clock):
         self.inner.sleep_until(t_s)
 
 
-class _TapRobot(Robot):
-    def __init__(self, inner: Robot, w: StreamWriter) -> None:
+class _Tap:
+    """Forwards connect / disconnect / is_connected to the wrapped device (unrecorded: the
+    controller does not call them while it runs; the robot's connect is recorded)."""
+
+    def __init__(self, inner, w: StreamWriter) -> None:
         self.inner, self.w = inner, w
         self.name = inner.name
+
+    def connect(self) -> None:
+        self.inner.connect()
+
+    def disconnect(self) -> None:
+        self.inner.disconnect()
+
+    @property
+    def is_connected(self) -> bool:
+        return self.inner.is_connected
+
+
+class _TapRobot(_Tap, Robot):
+    def __init__(self, inner: Robot, w: StreamWriter) -> None:
+        super().__init__(inner, w)
         self.cfg = getattr(inner, "cfg", None)  # the controller asks whether it reconnects itself
         for m in robot_extras(inner):
             setattr(self, m, self._method(m))
@@ -260,13 +278,6 @@ class _TapRobot(Robot):
 
     def connect(self) -> None:
         self.w.call("robot", "connect", self.inner.connect)
-
-    def disconnect(self) -> None:
-        self.inner.disconnect()
-
-    @property
-    def is_connected(self) -> bool:
-        return self.inner.is_connected
 
     def read_latest(self) -> RobotState:
         return self.w.call("robot", "read_latest", self.inner.read_latest)
@@ -287,40 +298,12 @@ class _TapRobot(Robot):
         self.w.call("robot", "stop", self.inner.stop)
 
 
-class _TapTracker(HumanTracker):
-    def __init__(self, inner: HumanTracker, w: StreamWriter) -> None:
-        self.inner, self.w = inner, w
-        self.name = inner.name
-
-    def connect(self) -> None:
-        self.inner.connect()
-
-    def disconnect(self) -> None:
-        self.inner.disconnect()
-
-    @property
-    def is_connected(self) -> bool:
-        return self.inner.is_connected
-
+class _TapTracker(_Tap, HumanTracker):
     def read_latest(self) -> HumanEstimate:
         return self.w.call("tracker", "read_latest", self.inner.read_latest)
 
 
-class _TapButtons(ButtonSource):
-    def __init__(self, inner: ButtonSource, w: StreamWriter) -> None:
-        self.inner, self.w = inner, w
-        self.name = inner.name
-
-    def connect(self) -> None:
-        self.inner.connect()
-
-    def disconnect(self) -> None:
-        self.inner.disconnect()
-
-    @property
-    def is_connected(self) -> bool:
-        return self.inner.is_connected
-
+class _TapButtons(_Tap, ButtonSource):
     def poll(self) -> list[ButtonEvent]:
         return self.w.call("buttons", "poll", self.inner.poll)
 
