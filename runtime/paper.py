@@ -76,9 +76,9 @@ def table1(sim: CellConfig, out: Path, minutes: float, ks: tuple[int, ...] = TAB
     trainings run in ``workers`` processes (one thread each). Returns one row per K."""
     import multiprocessing as mp
 
-    jobs, worlds = [], {}
+    jobs = []
     for k in ks:
-        world = worlds[k] = staircase_world(sim, k)
+        world = staircase_world(sim, k)
         base = out / f"sim-k{k}"
         data = _dataset(world, base / "data", minutes, seed=k)
         for layers in sorted(set(grid) | {PAPER_LAYERS[k]}):

@@ -62,7 +62,9 @@ class ModelFitMonitor:
         if window < 1 or min_checks < 1 or min_checks > window or ratio <= 1.0:
             raise ValueError("need window >= min_checks >= 1 and ratio > 1")
         self.model = model
-        self.n_samples = int(model.meta["n_ahead"]) + 1
+        meta = model.meta
+        n_ahead = meta.get("n_ahead") or round(meta["horizon_s"] / meta.get("dt_s", 0.1))
+        self.n_samples = int(n_ahead) + 1
         self.baseline_mse = float(model.meta["test_mse"])
         self.window, self.ratio, self.min_checks = window, ratio, min_checks
         self.recent: deque[FitCheck] = deque(maxlen=window)
