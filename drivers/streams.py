@@ -335,6 +335,26 @@ def tap(clock: Clock, robot: Robot, tracker: HumanTracker, buttons: ButtonSource
 # --------------------------------------------------------------------------- replay
 
 
+def read_meta(directory: str | Path) -> dict:
+    """The ``meta`` of a stream recording, from its first line only."""
+    path = Path(directory) / FILE
+    try:
+        with open(path, "rb") as f:
+            first = f.readline()
+    except FileNotFoundError:
+        raise StreamError(path, 0, "(file)", "missing: not a stream recording") from None
+    try:
+        head = json.loads(first)
+    except ValueError as e:
+        raise StreamError(path, 1, "(header)", f"not JSON: {e}") from None
+    if not isinstance(head, dict) or head.get("format") != FORMAT:
+        raise StreamError(path, 1, "format", f"expected {FORMAT!r}")
+    meta = head.get("meta")
+    if not isinstance(meta, dict):
+        raise StreamError(path, 1, "meta", "expected an object")
+    return meta
+
+
 class StreamReplay:
     """A stream recording read back (validated line by line; a partial last line, from a crash
     while writing, is set aside and said in ``partial_tail``), and its replay devices."""

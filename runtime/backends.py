@@ -191,14 +191,17 @@ def _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce) -> Ba
                    box_replacement="button", web_buttons=web_src, keyboard=kb)
 
 
-def record_streams(be: Backend, directory: str | Path, scenario: str) -> Backend:
+def record_streams(be: Backend, directory: str | Path, scenario: str,
+                   session: dict | None = None) -> Backend:
     """Wrap ``be``'s clock, robot, tracker and buttons so that every call is also written to
-    the stream recording ``directory/streams.jsonl`` (a new file; closed with the backend)."""
+    the stream recording ``directory/streams.jsonl`` (a new file; closed with the backend).
+    ``session``: how the run was set up (mode, policy, model, seed, tasks), the replay's
+    defaults."""
     from drivers.streams import StreamWriter, robot_meta, tap
 
     meta = {"scenario": scenario, "backend": be.name, "realtime": bool(be.realtime),
             "box_replacement": be.box_replacement, "initial_op": be.initial_op,
-            **robot_meta(be.robot)}
+            **robot_meta(be.robot), "session": dict(session or {})}
     w = StreamWriter(directory, meta)
     be.clock, be.robot, be.tracker, be.buttons = tap(be.clock, be.robot, be.tracker,
                                                      be.buttons, w)

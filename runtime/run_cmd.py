@@ -18,9 +18,11 @@ starts by itself and stops after the cell's ``tasks_per_run`` unless told otherw
 
 ``--record-streams DIR`` also writes every call the controller makes on its devices (clock,
 robot, tracker, buttons) into DIR/streams.jsonl; ``--backend replay --streams DIR`` runs the
-controller on that recording instead of devices, as fast as it can and without live buttons:
-with the recorded policy and seed it reproduces the session (the same dataset), with another
-policy or model it runs until that one first commands otherwise, and says where (exit 1).
+controller on that recording instead of devices, as fast as it can and without live buttons.
+By default it runs the recorded mode, policy, model, seed, variant and task count, and so
+reproduces the session (the same dataset); with another ``--policy`` or ``--model`` it runs
+until that one first commands otherwise, and says where (exit 1). A recording cut short (a
+crash, a kill) replays up to its last complete line.
 """
 
 from __future__ import annotations
@@ -44,9 +46,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--record-streams", metavar="DIR", help="also record every device call "
                    "into DIR/streams.jsonl (a new file), for `--backend replay`")
     p.add_argument("--streams", metavar="DIR", help="replay backend: the stream recording")
-    p.add_argument("--mode", choices=("collect", "execute"), default="collect",
-                   help="collect: random policy, for training data; execute: --policy with "
-                   "--model")
+    p.add_argument("--mode", choices=("collect", "execute"),
+                   help="collect (default): random policy, for training data; execute: "
+                   "--policy with --model (replay: default the recorded run's)")
     p.add_argument("--policy", help="execute mode: random, round-robin, reactive, greedy, "
                    "monte-carlo, monte-carlo-fresh, monte-carlo-ops (default: the cell's "
                    "[scheduler] policy)")
@@ -58,7 +60,8 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "(sim default: the cell's tasks_per_run; hardware: until stopped)")
     p.add_argument("--hours", type=float, help="stop after this many hours of cell time")
     p.add_argument("--variant", type=int, choices=(1, 2), help="override the cell's variant")
-    p.add_argument("--seed", type=int, default=0, help="seed of the simulator and the policy")
+    p.add_argument("--seed", type=int, help="seed of the simulator and the policy (default 0; "
+                   "replay: the recorded run's)")
     p.add_argument("--pace", type=float, default=0.0,
                    help="sim: run at this multiple of real time (0: as fast as possible)")
     p.add_argument("--mc-budget-s", type=float, help="Monte Carlo planning budget per decision")
@@ -75,7 +78,7 @@ def cmd_run(args) -> int:
     from dataclasses import replace
 
     from drivers.base import DeviceError
-    from drivers.streams import StreamDivergence, StreamEnd, StreamError
+    from drivers.streams import StreamDivergence, StreamError, read_meta
     from runtime.backends import BackendError
     from runtime.config import ConfigError, load_scenario
     from runtime.controller.session import SessionError, open_session
@@ -96,7 +99,16 @@ def cmd_run(args) -> int:
             raise BackendError("--streams is for --backend replay (to record: "
                                "--record-streams DIR)")
         sim = args.backend in ("sim", "replay")
+        rec = read_meta(args.streams).get("session", {}) if replay and args.streams else {}
+        if rec and args.variant is None and rec.get("variant") in (1, 2):
+            cfg = cfg.with_variant(rec["variant"])
+        if rec and args.mode is None and args.policy is None and args.model is None:
+            args.mode, args.policy, args.model = rec.get("mode"), rec.get("policy"), rec.get(
+                "model")  # the recorded run, unless another policy or model is asked for
+        args.mode = args.mode or "collect"
+        args.seed = args.seed if args.seed is not None else rec.get("seed", 0)
         max_tasks = args.tasks if args.tasks is not None else (
+            rec["max_tasks"] if "max_tasks" in rec else
             cfg.tasks_per_run if sim and args.hours is None else None)
         autostart = args.autostart if args.autostart is not None else (True if sim else None)
         session = open_session(cfg, station, backend=args.backend, mode=args.mode,
@@ -142,9 +154,6 @@ def cmd_run(args) -> int:
             res = session.run(pace=args.pace,
                               max_time_s=None if args.hours is None else args.hours * 3600.0,
                               on_tick=on_tick)
-        except StreamEnd as e:  # the recording ends before the controller does
-            print(f"replay: {e}", file=sys.stderr)
-            res = None
         except StreamDivergence as e:
             print(f"hrc-cell run: replay diverged: {e}", file=sys.stderr)
             return 1
@@ -155,17 +164,18 @@ def cmd_run(args) -> int:
             status.update(ctl.snapshot(history=False), force=True)
             status.close()
         session.close()
+    streams = session.backend.streams
+    if replay and streams is not None and streams.remaining == 0 and not ctl.finished:
+        print(f"replay: the recording ends here ({streams.path})", file=sys.stderr)
     summary = {
-        "state": ctl.state if res is None else res.final_state, "tasks": ctl.tasks_done,
-        "samples": ctl.samples,
-        "cell_time_s": None if res is None else round(res.virtual_s, 1),
-        "wall_s": None if res is None else round(res.wall_s, 2),
+        "state": res.final_state, "tasks": ctl.tasks_done, "samples": ctl.samples,
+        "cell_time_s": round(res.virtual_s, 1), "wall_s": round(res.wall_s, 2),
         "mean_exec_time_s": (round(ctl.exec_time_sum_s / ctl.tasks_done, 3)
                              if ctl.tasks_done else None),
         "mean_scaling": (round(ctl.scaling_sum / ctl.tasks_done, 4)
                          if ctl.tasks_done else None),
         "fault": ctl.fault_reason, "dataset": str(session.out),
-        **({"streams": str(session.backend.streams.path)} if session.backend.streams else {}),
+        **({"streams": str(streams.path)} if streams is not None else {}),
     }
     if args.summary_json:
         with open(args.summary_json, "w") as f:

@@ -906,6 +906,13 @@ class CellController:
             self._warn("model", None)
 
     # ------------------------------------------------------------------ crash
+    def input_ended(self, reason: str) -> None:
+        """Called by the loop when a replayed recording has no more input: nothing to stop,
+        no fault; the replay ends where the recording does."""
+        with self._lock:
+            self.planner.cancel()
+            self._event("input_ended", reason=reason, state=self.state, task=self.task)
+
     def abort(self, exc: BaseException) -> None:
         """Called by the loop when a tick raised: stop the robot, record what happened."""
         with self._lock:

@@ -8,6 +8,8 @@ advances the world, so the loop runs as fast as the CPU allows; ``pace`` > 0 slo
 
 If a tick raises, the loop stops the robot and records the crash through
 :meth:`CellController.abort` and re-raises: every sample written before is already on disk.
+The end of a replayed recording (:class:`drivers.streams.StreamEnd`) is not a crash: the loop
+records it (:meth:`CellController.input_ended`) and returns.
 """
 
 from __future__ import annotations
@@ -15,6 +17,8 @@ from __future__ import annotations
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
+
+from drivers.streams import StreamEnd
 
 
 @dataclass
@@ -63,6 +67,9 @@ def run_loop(controller, *, pace: float = 0.0, max_time_s: float | None = None,
                                   or (should_stop is not None and should_stop())):
                 controller.command("stop", "loop")
                 stop_sent = True
+    except StreamEnd as e:  # a replay has used up its recording
+        controller.input_ended(str(e))
+        return LoopResult(ticks, t_next - t0, time.monotonic() - w0, overruns, controller.state)
     except BaseException as e:
         controller.abort(e)
         raise

@@ -144,7 +144,9 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
         backend, cfg, station, seed=seed, web=web, keyboard=keyboard,
         keyboard_stream=keyboard_stream, tracker_noise_m=tracker_noise_m, streams=streams)
     if record_streams is not None:
-        record_streams_into(be, record_streams, cfg.name)
+        record_streams_into(be, record_streams, cfg.name, session={
+            "mode": mode, "policy": policy, "model": None if model_dir is None
+            else str(model_dir), "seed": seed, "max_tasks": max_tasks, "variant": cfg.variant})
     recorder = None
     out_path = None
     if record:

@@ -73,6 +73,11 @@ def test_a_replay_with_another_policy_stops_where_it_first_decides_otherwise(rec
     assert (tmp / "live" / "samples.csv").read_text().startswith(replayed)
 
 
+def _exhaust(rp: StreamReplay) -> None:
+    rp.pos = len(rp.records)
+    rp.call("clock", "now_s")
+
+
 def test_a_cut_recording_replays_what_it_holds_and_a_corrupt_one_names_the_line(recorded,
                                                                                 tmp_path):
     tmp, _, _ = recorded
@@ -82,9 +87,13 @@ def test_a_cut_recording_replays_what_it_holds_and_a_corrupt_one_names_the_line(
     (cut / FILE).write_bytes(b"\n".join(lines[:400]) + b"\n" + lines[400][:17])
     rp = StreamReplay(cut)
     assert rp.partial_tail and len(rp.records) == 399
-    with pytest.raises(StreamEnd, match="end of the recording"):
-        _run(tmp_path, "short", backend="replay", streams=cut)
+    short, res = _run(tmp_path, "short", backend="replay", streams=cut)
+    assert not short.controller.finished and short.controller.fault_reason is None
+    ended = (tmp_path / "short" / "events.jsonl").read_text().splitlines()[-1]
+    assert '"kind": "input_ended"' in ended and "end of the recording (399 calls)" in ended
     assert (tmp_path / "short" / "samples.csv").read_text().count("\n") > 5  # kept on disk
+    with pytest.raises(StreamEnd):  # asked past the end
+        _exhaust(StreamReplay(cut))
     bad = tmp_path / "bad"
     bad.mkdir()
     rec = json.loads(lines[50])
@@ -201,3 +210,36 @@ def test_faults_replay_too_a_lost_link_its_failed_reconnects_and_a_lost_human(tm
     assert "reconnect_attempt" in kinds and "connection_restored" in kinds
     assert (tmp_path / "rep" / "samples.csv").read_text() == \
         (tmp_path / "live" / "samples.csv").read_text()
+
+
+def test_a_killed_recording_keeps_every_call_written_and_replays_up_to_there(tmp_path):
+    import signal
+    import subprocess
+    import sys
+    import time
+
+    p = subprocess.Popen([sys.executable, "-m", "runtime.cli", "run", "--config", "paper-real",
+                          "--tasks", "40", "--seed", "8", "--pace", "20", "--no-status",
+                          "--no-web", "--out", "live", "--record-streams", "rec"],
+                         cwd=tmp_path, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    try:
+        deadline = time.monotonic() + 60
+        f = tmp_path / "rec" / FILE
+        while time.monotonic() < deadline and (not f.exists() or f.stat().st_size < 200_000):
+            time.sleep(0.05)
+        p.send_signal(signal.SIGKILL)  # no clean-up of any kind
+    finally:
+        p.wait(timeout=30)
+    rp = StreamReplay(tmp_path / "rec")
+    assert len(rp.records) > 1000 and rp.meta["backend"] == "sim"
+    r = subprocess.run([sys.executable, "-m", "runtime.cli", "run", "--config", "paper-real",
+                        "--no-status", "--backend", "replay", "--streams", "rec", "--out", "rep"],
+                       cwd=tmp_path, capture_output=True, text=True, timeout=120)
+    # the recorded run's seed, policy and task count are the replay's defaults
+    assert r.returncode == 0 and "replay: the recording ends here" in r.stderr, r.stderr
+    assert "(replay, collect, policy random)" in r.stderr
+    live = (tmp_path / "live" / "samples.csv").read_text().splitlines()
+    rep = (tmp_path / "rep" / "samples.csv").read_text().splitlines()
+    # the replay wrote every sample the live run had written when it was killed (it may have
+    # got one tick further than the last flushed sample row)
+    assert len(rep) >= len(live) - 1 > 100 and rep[:len(live) - 1] == live[:-1]
