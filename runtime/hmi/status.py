@@ -1,9 +1,10 @@
 """The live status line in the terminal that runs `hrc-cell run`.
 
 One line: time, state, s, the current operation, the chosen box and the predicted s for each
-box, tasks done, and any pause reason, fault or warning. On a terminal it is rewritten in
-place (at most ``period_s`` apart); on a pipe or a log file a new line is written whenever the
-state, the task or a warning changes, so a log stays readable.
+box, tasks done, the model's recent error over its test MSE (``fit=``, see
+runtime/learning/monitor.py), and any pause reason, fault or warning. On a terminal it is
+rewritten in place (at most ``period_s`` apart); on a pipe or a log file a new line is written
+whenever the state, the task or a warning changes, so a log stays readable.
 """
 
 from __future__ import annotations
@@ -33,6 +34,9 @@ def format_status(snap: dict, width: int = 160) -> str:
         done += f"/{snap['max_tasks']}"
     parts.append(done)
     parts.append(f"policy={snap['policy']}")
+    fit = snap.get("model_fit")
+    if fit and fit.get("ratio") is not None:  # the model's recent error / its test MSE
+        parts.append(f"fit={fit['ratio']:.1f}x")
     if snap.get("pause_reasons"):
         parts.append("PAUSED:" + ",".join(snap["pause_reasons"]))
     if snap.get("fault"):

@@ -21,6 +21,10 @@ def test_the_line_shows_state_s_box_and_predictions():
                             "warnings": {"human": "no fresh human estimate"}}, width=300)
     assert "PAUSED:protective_stop" in paused and "WARN: no fresh human estimate" in paused
     assert len(format_status({**SNAP, "fault": "x" * 500}, width=80)) == 80
+    assert "fit=" not in line  # no model check (no model, or not one full check yet)
+    fit = {"checks": 31, "window": 30, "recent_mse": 0.05, "baseline_mse": 0.0173,
+           "ratio": 2.89, "drifted": False}
+    assert "fit=2.9x" in format_status({**SNAP, "model_fit": fit}, width=300)
 
 
 def test_on_a_pipe_a_line_is_written_only_when_something_changes():
