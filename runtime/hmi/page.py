@@ -39,6 +39,7 @@ PAGE = """<!doctype html>
   <div>operation: <b id="op">-</b> &nbsp; box: <b id="box">-</b></div>
   <div>tasks: <span id="tasks">0</span> &nbsp; policy: <span id="policy">-</span>
        (<span id="mode">-</span>) <span id="staged"></span></div>
+  <div>model fit: <span id="fit">-</span></div>
   <div id="reasons"></div>
   <div id="fault"></div>
   <div id="warnings"></div>
@@ -140,6 +141,10 @@ function render(st) {
   document.getElementById("mode").textContent = st.mode;
   document.getElementById("staged").textContent =
     st.staged_policy ? "next: " + st.staged_policy : "";
+  const f = st.model_fit;  // the model's error over the last tasks / its test MSE
+  document.getElementById("fit").textContent = !f ? "no model" : f.ratio === null
+    ? "waiting for the first check" : f.ratio.toFixed(1) + "x its test error over "
+    + f.window + " tasks" + (f.drifted ? " (no longer fits)" : "");
   document.getElementById("reasons").textContent =
     st.pause_reasons.length ? "paused: " + st.pause_reasons.join(", ") : "";
   document.getElementById("fault").textContent = st.fault ? "fault: " + st.fault : "";

@@ -32,6 +32,7 @@ def test_pressing_an_operation_button_reaches_the_controller(live, browser, wait
     assert state in ("homing", "picking", "selecting", "placing", "idle")
     assert page.locator("#preds tbody tr").count() == len(ctl.cfg.robot.boxes)
     page.wait_for_function("document.getElementById('s').textContent !== '-'", timeout=5_000)
+    assert ctl.fit is None and page.inner_text("#fit") == "no model"  # a collect run
 
 
 def test_pause_and_resume_from_the_page_and_the_live_plot(live, browser, wait_until):
