@@ -12,19 +12,19 @@ exactly as it ran on the devices.
 Format (version 1)::
 
     line 1   {"format": "hrc-cell-streams", "version": 1, "meta": {...}}
-    line n   {"d": DEVICE, "m": METHOD, "a": ARGS, "r": RESULT}     or ... "e": [ERROR, TEXT]
+    line n   {"d": DEVICE, "m": METHOD, "a": ARGS, "r": RESULT}     or ... "e": ERROR
 
 ``DEVICE`` is ``clock``, ``robot``, ``tracker``, ``buttons`` or ``controller`` (the operator
 commands the controller took in a tick, from the web page or the API: see
 ``StreamWriter.commands``); ``ARGS`` the call's arguments (commands only, else ``[]``);
-``RESULT`` the JSON form of the returned value (see the
-``_enc_*`` functions: dataclass fields by name, arrays as lists, enums by value); ``ERROR``
-the exception's class name (replayed as that class when it is one of :data:`ERRORS`, else as
-:class:`RecordedError`). ``meta`` says which of :data:`ROBOT_EXTRAS` the robot driver had and
-whether it reconnects by itself, so the replayed controller takes the same paths. Floats
-round-trip exactly, so a replay feeds the controller bit-identical readings. Each line is
-flushed when written; a crash loses at most the line being written, and the reader sets a
-partial last line aside.
+``RESULT`` the JSON form of the returned value (see the ``_enc_*`` functions: dataclass
+fields by name, arrays as lists, enums by value); ``ERROR`` ``[class name, text, "device" |
+"other"]`` (replayed by :func:`_recorded_error`). ``meta`` says which of
+:data:`ROBOT_EXTRAS` the robot driver had and whether it reconnects by itself, so the
+replayed controller takes the same paths, and how the session was set up (``session``: the
+replay's defaults). Floats round-trip exactly, so a replay feeds the controller bit-identical
+readings. Each line is flushed when written; a crash loses at most the line being written,
+and the reader sets a partial last line aside.
 
 Replay is strict: every call must be the next one recorded (same device, method and, for a
 command, the same arguments); the first call that differs raises :class:`StreamDivergence`
@@ -207,17 +207,14 @@ class StreamWriter:
             self.lines += 1
 
     def call(self, device: str, method: str, fn, args: Sequence = ()):
-        """Run ``fn()`` and record the call, its result or the device error it raised."""
+        """Run ``fn()`` and record the call, its result or the exception it raised."""
         enc = CALLS[(device, method)][0]
         rec: dict = {"d": device, "m": method, "a": _args(args)}
         try:
             out = fn()
         except Exception as e:
-            name = next((n for n, cls in ERRORS.items() if type(e) is cls), None)
-            if name is None:
-                name = ("DeviceError" if isinstance(e, DeviceError)
-                        else f"{type(e).__module__}.{type(e).__name__}")
-            self._write({**rec, "e": [name, str(e)]})
+            kind = "device" if isinstance(e, DeviceError) else "other"
+            self._write({**rec, "e": [type(e).__name__, str(e), kind]})
             raise
         self._write({**rec, "r": enc(out)})
         return out
@@ -400,8 +397,10 @@ class StreamReplay:
             raise StreamError(self.path, n, "a", "expected the call's arguments (a list)")
         if "e" in rec:
             e = rec["e"]
-            if not (isinstance(e, list) and len(e) == 2 and all(isinstance(v, str) for v in e)):
-                raise StreamError(self.path, n, "e", "expected [error class, text]")
+            if not (isinstance(e, list) and len(e) == 3 and all(isinstance(v, str) for v in e)
+                    and e[2] in ("device", "other")):
+                raise StreamError(self.path, n, "e", 'expected [error class, text, "device" '
+                                  'or "other"]')
         elif "r" not in rec:
             raise StreamError(self.path, n, "r", "missing: neither a result nor an error")
         else:
@@ -435,8 +434,7 @@ class StreamReplay:
                 raise StreamDivergence(self.diverged)
             self.pos += 1
         if "e" in rec:
-            name, text = rec["e"]
-            raise ERRORS[name](text) if name in ERRORS else RecordedError(f"{name}: {text}")
+            raise _recorded_error(*rec["e"])
         return rec["r"]
 
     def commands(self, drain) -> list:
@@ -448,6 +446,18 @@ class StreamReplay:
         """Clock, robot, tracker and buttons that answer from the recording."""
         return (_ReplayClock(self), _ReplayRobot(self), _ReplayTracker(self),
                 _ReplayButtons(self))
+
+
+def _recorded_error(name: str, text: str, kind: str) -> Exception:
+    """The exception a recorded call raised, as near as can be rebuilt: the driver classes of
+    :data:`ERRORS` as themselves, other device errors as a DeviceError subclass of the same
+    name (the controller tells them apart by base class, and writes the name into events),
+    anything else as :class:`RecordedError`."""
+    if name in ERRORS:
+        return ERRORS[name](text)
+    if kind == "device":
+        return type(name, (DeviceError,), {"__module__": __name__})(text)
+    return RecordedError(f"{name}: {text}")
 
 
 def _same_args(a: list, b: list) -> bool:

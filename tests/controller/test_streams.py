@@ -205,9 +205,13 @@ def test_faults_replay_too_a_lost_link_its_failed_reconnects_and_a_lost_human(tm
     finally:
         rep.close()
     assert rep.controller.tasks_done == 3 and rep.backend.streams.remaining == 0
-    kinds = [json.loads(v)["kind"] for v in
-             (tmp_path / "rep" / "events.jsonl").read_text().splitlines()]
-    assert "reconnect_attempt" in kinds and "connection_restored" in kinds
+    def attempts(name):  # the reconnects, failures with the error's class and text included
+        return [e for e in (json.loads(v) for v in
+                            (tmp_path / name / "events.jsonl").read_text().splitlines())
+                if e["kind"] in ("reconnect_attempt", "connection_restored")]
+
+    assert attempts("rep") == attempts("live")
+    assert attempts("live")[0]["result"].startswith("failed: DeviceError")
     assert (tmp_path / "rep" / "samples.csv").read_text() == \
         (tmp_path / "live" / "samples.csv").read_text()
 
@@ -243,3 +247,28 @@ def test_a_killed_recording_keeps_every_call_written_and_replays_up_to_there(tmp
     # the replay wrote every sample the live run had written when it was killed (it may have
     # got one tick further than the last flushed sample row)
     assert len(rep) >= len(live) - 1 > 100 and rep[:len(live) - 1] == live[:-1]
+
+
+def test_a_recorded_error_replays_with_its_class_name_and_base(tmp_path):
+    from drivers.base import DeviceError, DeviceNotConnectedError
+    from drivers.streams import RecordedError, StreamWriter
+
+    class URProgramNotRunningError(DeviceError):
+        pass
+
+    w = StreamWriter(tmp_path, {"scenario": "x"})
+    for exc in (URProgramNotRunningError("script not running"),
+                DeviceNotConnectedError("not connected"), KeyError("q")):
+        def boom(exc=exc):
+            raise exc
+        with pytest.raises(type(exc)):
+            w.call("robot", "recover", boom)
+    w.close()
+    rp = StreamReplay(tmp_path)
+    with pytest.raises(DeviceError, match="script not running") as e:
+        rp.call("robot", "recover")
+    assert type(e.value).__name__ == "URProgramNotRunningError"
+    with pytest.raises(DeviceNotConnectedError):
+        rp.call("robot", "recover")
+    with pytest.raises(RecordedError, match="KeyError: 'q'"):
+        rp.call("robot", "recover")
