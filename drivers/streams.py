@@ -15,16 +15,16 @@ Format (version 1)::
     line n   {"d": DEVICE, "m": METHOD, "a": ARGS, "r": RESULT}     or ... "e": ERROR
 
 ``DEVICE`` is ``clock``, ``robot``, ``tracker``, ``buttons`` or ``controller`` (the operator
-commands the controller took in a tick, from the web page or the API: see
-``StreamWriter.commands``); ``ARGS`` the call's arguments (commands only, else ``[]``);
-``RESULT`` the JSON form of the returned value (see the ``_enc_*`` functions: dataclass
-fields by name, arrays as lists, enums by value); ``ERROR`` ``[class name, text, "device" |
-"other"]`` (replayed by :func:`_recorded_error`). ``meta`` says which of
-:data:`ROBOT_EXTRAS` the robot driver had and whether it reconnects by itself, so the
-replayed controller takes the same paths, and how the session was set up (``session``: the
-replay's defaults). Floats round-trip exactly, so a replay feeds the controller bit-identical
-readings. Each line is flushed when written; a crash loses at most the line being written,
-and the reader sets a partial last line aside.
+commands the controller took in a tick, from the web page or the API, and the policy switch it
+applied at a task boundary: see ``StreamWriter.commands`` and ``.staged``); ``ARGS`` the
+call's arguments (commands only, else ``[]``); ``RESULT`` the JSON form of the returned value
+(see the ``_enc_*`` functions: dataclass fields by name, arrays as lists, enums by value);
+``ERROR`` ``[class name, text, "device" | "other"]`` (replayed by :func:`_recorded_error`).
+``meta`` says which of :data:`ROBOT_EXTRAS` the robot driver had and whether it reconnects by
+itself, so the replayed controller takes the same paths, and how the session was set up
+(``session``: the replay's defaults). Floats round-trip exactly, so a replay feeds the
+controller bit-identical readings. Each line is flushed when written; a crash loses at most
+the line being written, and the reader sets a partial last line aside.
 
 Replay is strict: every call must be the next one recorded (same device, method and, for a
 command, the same arguments); the first call that differs raises :class:`StreamDivergence`
@@ -161,6 +161,12 @@ def _dec_commands(v: list) -> list[tuple[str, str]]:
     return [(str(n), str(src)) for n, src in v]
 
 
+def _opt_dict(v: dict | None) -> dict | None:
+    if v is not None and not isinstance(v, dict):
+        raise TypeError(f"expected an object or null, got {type(v).__name__}")
+    return None if v is None else dict(v)
+
+
 #: (device, method) -> (encode result, decode result)
 CALLS: dict[tuple[str, str], tuple] = {
     ("clock", "now_s"): (float, float),
@@ -175,6 +181,7 @@ CALLS: dict[tuple[str, str], tuple] = {
     ("tracker", "read_latest"): (_enc_human, _dec_human),
     ("buttons", "poll"): (_enc_events, _dec_events),
     ("controller", "commands"): (_enc_commands, _dec_commands),
+    ("controller", "staged"): (_opt_dict, _opt_dict),
 }
 
 
@@ -222,6 +229,11 @@ class StreamWriter:
     def commands(self, drain) -> list:
         """The operator commands ``drain()`` takes from the controller's queue, recorded."""
         return self.call("controller", "commands", drain)
+
+    def staged(self, take) -> dict | None:
+        """The policy switch ``take()`` applies at this task boundary (a dict, or None),
+        recorded."""
+        return self.call("controller", "staged", take)
 
     def close(self) -> None:
         with self._lock:
@@ -441,6 +453,11 @@ class StreamReplay:
         """The operator commands recorded for this tick, then any given now (``drain()``: a
         stop asked for while the replay runs, e.g. Ctrl-C)."""
         return [*self.call("controller", "commands"), *drain()]
+
+    def staged(self, take) -> dict | None:
+        """The policy switch the recording applied at this task boundary (``take`` unused:
+        a replay switches as recorded)."""
+        return self.call("controller", "staged")
 
     def devices(self) -> tuple[Clock, Robot, HumanTracker, ButtonSource]:
         """Clock, robot, tracker and buttons that answer from the recording."""

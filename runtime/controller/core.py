@@ -106,6 +106,14 @@ class _Staged:
     label: str
 
 
+def _spec(st: _Staged) -> dict:
+    """A staged switch as data: the policy's name, the model's directory (None: no model, or
+    one not loaded from a directory), the mode and the label."""
+    path = getattr(st.model, "path", None) if st.model is not None else None
+    return {"policy": getattr(st.policy, "name", type(st.policy).__name__),
+            "model": None if path is None else str(path), "mode": st.mode, "label": st.label}
+
+
 @dataclass
 class _Watch:
     key: tuple[int, int]
@@ -197,6 +205,9 @@ class CellController:
         self.goal_table = self._goal_table_of(model)
         self._wrapped = FallbackPolicy(policy, self.goal_table.mu)
         self.fit = self._fit_monitor(model)  # is the model still right about this cell?
+        # builds (policy, model) from a switch as data (see _spec): set by the session, used
+        # when a replay meets a policy switch in its recording
+        self.policy_loader: Any = None
         # world as observed
         self.now_s = self.clock.now_s()
         self.rs: RobotState | None = None
@@ -437,6 +448,15 @@ class CellController:
     def _apply_staged(self) -> None:
         with self._lock:
             staged, self._staged = self._staged, None
+        streams = getattr(self.backend, "streams", None)
+        if streams is not None:  # recorded; or replayed: the switch the recording made
+            spec = streams.staged(lambda: None if staged is None else _spec(staged))
+            if spec is not None and (staged is None or _spec(staged) != spec):
+                if self.policy_loader is None:
+                    raise RuntimeError("a recorded policy switch needs the controller's "
+                                       "policy_loader")
+                policy, model = self.policy_loader(spec)
+                staged = _Staged(policy, model, spec["mode"], spec["label"])
         if staged is None:
             return
         self.policy, self.model, self.mode = staged.policy, staged.model, staged.mode

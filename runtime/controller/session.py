@@ -68,6 +68,14 @@ class Session:
         return run_loop(self.controller, pace=pace, max_time_s=max_time_s,
                         should_stop=should_stop, on_tick=on_tick)
 
+    def load_staged(self, spec: dict):
+        """(policy, model) for a recorded policy switch (the controller's policy_loader)."""
+        ctl = self.controller
+        model = load_model(spec["model"], self.cfg) if spec.get("model") else None
+        if model is None and spec["policy"] in MODEL_POLICIES:
+            model = ctl.model
+        return build_policy(spec["policy"], self.cfg, model, self.seed, self.mc_budget_s), model
+
     def switch_policy(self, name: str, model_dir: str | None = None,
                       mode: str | None = None) -> str:
         """Build a policy (and load a model) here, in the caller's thread, and stage it for the
@@ -175,7 +183,10 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
         if recorder is not None:
             recorder.close()
         raise
-    return Session(cfg, station, be, ctl, recorder, out_path, seed=seed, mc_budget_s=mc_budget_s)
+    session = Session(cfg, station, be, ctl, recorder, out_path, seed=seed,
+                      mc_budget_s=mc_budget_s)
+    ctl.policy_loader = session.load_staged
+    return session
 
 
 def new_token() -> str:

@@ -15,9 +15,9 @@ from runtime.controller.session import open_session
 TASKS = 6
 
 
-def _run(tmp_path, name, **kw):
+def _run(tmp_path, name, seed=3, tasks=TASKS, **kw):
     cfg = load_scenario("paper-real")
-    s = open_session(cfg, out=tmp_path / name, max_tasks=TASKS, seed=3, web=False,
+    s = open_session(cfg, out=tmp_path / name, max_tasks=tasks, seed=seed, web=False,
                      keyboard=False, autostart=True, **kw)
     try:
         res = s.run()
@@ -272,3 +272,33 @@ def test_a_recorded_error_replays_with_its_class_name_and_base(tmp_path):
         rp.call("robot", "recover")
     with pytest.raises(RecordedError, match="KeyError: 'q'"):
         rp.call("robot", "recover")
+
+
+def test_a_policy_switched_during_the_session_is_switched_in_the_replay_too(tmp_path):
+    cfg = load_scenario("paper-real")
+    live = open_session(cfg, out=tmp_path / "live", max_tasks=8, seed=9, web=False,
+                        keyboard=False, autostart=True, record_streams=tmp_path / "rec")
+    ctl, asked = live.controller, []
+
+    def integrator() -> None:  # the web page's policy form, from outside the tick
+        for at, name in ((3, "round-robin"), (6, "reactive")):
+            if ctl.tasks_done == at and name not in asked:
+                live.switch_policy(name)
+                asked.append(name)
+
+    try:
+        live.run(on_tick=integrator)
+    finally:
+        live.close()
+
+    def switches(name):
+        return [(e["policy"], e["mode"]) for e in (json.loads(v) for v in (
+            tmp_path / name / "events.jsonl").read_text().splitlines())
+            if e["kind"] == "policy_switched"]
+
+    assert switches("live") == [("round-robin", "execute"), ("reactive", "execute")]
+    rep, _ = _run(tmp_path, "rep", seed=9, tasks=8, backend="replay", streams=tmp_path / "rec")
+    assert rep.backend.streams.remaining == 0 and rep.controller.policy.name == "reactive"
+    assert switches("rep") == switches("live")
+    assert (tmp_path / "rep" / "samples.csv").read_text() == \
+        (tmp_path / "live" / "samples.csv").read_text()

@@ -80,7 +80,7 @@ def test_the_controller_warns_when_the_cell_changes_under_the_model(trained_mode
     be = make_backend("sim", cfg, seed=2, web=False, keyboard=False)
     s = open_session(cfg, backend=be, mode="execute", policy="greedy", model_dir=model_dir,
                      out=tmp_path / "data", max_tasks=110, seed=2, web=False, keyboard=False,
-                     autostart=True)
+                     autostart=True, record_streams=tmp_path / "rec")
     ctl, cell = s.controller, be.sim
     moved = cfg.with_safety(thresholds_m=(1.0, 1.4, 1.8, 2.2)).safety
     changed_at, swapped = [], []
@@ -116,6 +116,19 @@ def test_the_controller_warns_when_the_cell_changes_under_the_model(trained_mode
     assert len(drift) == 2 and drift[1]["checks"] == 30
     assert "model" in ctl.warnings and "no longer fits" in ctl.warnings["model"]
     assert ctl.snapshot(history=False)["model_fit"]["drifted"] is True
+    # the session replays, model swap included (the model is loaded again from its directory)
+    rep = open_session(cfg, backend="replay", streams=tmp_path / "rec", mode="execute",
+                       policy="greedy", model_dir=model_dir, out=tmp_path / "rep",
+                       max_tasks=110, seed=2, web=False, keyboard=False, autostart=True)
+    try:
+        rep.run()
+    finally:
+        rep.close()
+    assert rep.backend.streams.remaining == 0
+    assert (tmp_path / "rep" / "samples.csv").read_text() == \
+        (tmp_path / "data" / "samples.csv").read_text()
+    assert [e for e in (json.loads(v) for v in (tmp_path / "rep" / "events.jsonl")
+                        .read_text().splitlines()) if e["kind"] == "model_drift"] == drift
     with pytest.raises(ValueError, match="model_check_ratio"):
         from runtime.controller.settings import parse_station
 
