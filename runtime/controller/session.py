@@ -69,11 +69,12 @@ class Session:
                         should_stop=should_stop, on_tick=on_tick)
 
     def load_staged(self, spec: dict):
-        """(policy, model) for a recorded policy switch (the controller's policy_loader)."""
-        ctl = self.controller
+        """(policy, model) for a switch given as data, ``{"policy": name, "model": dir or
+        None}``: a model policy without a directory keeps the current model. Used by
+        :meth:`switch_policy` and, for a recorded switch, by the controller's replay."""
         model = load_model(spec["model"], self.cfg) if spec.get("model") else None
         if model is None and spec["policy"] in MODEL_POLICIES:
-            model = ctl.model
+            model = self.controller.model
         return build_policy(spec["policy"], self.cfg, model, self.seed, self.mc_budget_s), model
 
     def switch_policy(self, name: str, model_dir: str | None = None,
@@ -81,10 +82,7 @@ class Session:
         """Build a policy (and load a model) here, in the caller's thread, and stage it for the
         next task boundary. Returns a label. Used by the web page's policy form."""
         ctl = self.controller
-        model = load_model(model_dir, self.cfg) if model_dir else None
-        if model is None and name in MODEL_POLICIES:
-            model = ctl.model
-        policy = build_policy(name, self.cfg, model, self.seed, self.mc_budget_s)
+        policy, model = self.load_staged({"policy": name, "model": model_dir})
         if mode is None:
             mode = "collect" if name == "random" else "execute"
         if mode not in ("collect", "execute"):
