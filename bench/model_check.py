@@ -1,16 +1,18 @@
 """The model-fit monitor in operation (runtime/learning/monitor.py): false alarms on the cell
 the model was trained for, and how many tasks it takes to notice that the cell changed.
 
-    .venv/bin/python bench/model_check.py [--model DIR] [--tasks 200]
+    .venv/bin/python bench/model_check.py [--scenario paper-real|paper-sim] [--model DIR]
+                                          [--tasks 200]
 
-Without ``--model`` it collects 240 min of paper-real data (seed 7, as `make paper`) and
-trains greedy's model first. Then greedy runs on the simulated cell with the station's
-default monitor (30 checks, 3x the test MSE): ``--tasks`` tasks on each of three operator
-seeds on the unchanged cell, and on each of two changes of the safety function made after 35
-tasks (the staircase's thresholds x1.5; the thresholds moved out to 1.0/1.4/1.8/2.2 m), 100
+Without ``--model`` it collects 240 min of the scenario's data (seed 7; on paper-real the data
+set of `make paper`) and trains greedy's model first. Then greedy runs on the simulated cell
+with the station's default monitor (30 checks, 3x the test MSE): ``--tasks`` tasks on each of
+three operator seeds on the unchanged cell, and on each of two changes of the safety function
+made after 35 tasks (the staircase's thresholds x1.5; every threshold 0.5 m further out), 100
 tasks in all. Last line of stdout:
-{"in_cell_false_alarms": ..., "in_cell_ratio_max": ..., "changed_detected": ...,
- "changed_detect_delay_tasks_max": ..., "changed_ratio_after_window_min": ..., ...}
+{"scenario": ..., "in_cell_false_alarms": ..., "in_cell_ratio_max": ..., "changed_detected": ...,
+ "changed_detect_delay_tasks_max": ..., "changed_ratio_after_window_min": ...,
+ "changed_warning_cleared": ..., ...}
 (ratios: the mean squared error of the last 30 checks over the model's test MSE).
 """
 
@@ -59,7 +61,9 @@ def _run(cfg, model: Path, out: Path, tasks: int, seed: int, change=None) -> dic
     full = [e["ratio"] for i, e in enumerate(checks) if i + 1 >= window]
     drift = [e["t_s"] for e in ev if e["kind"] == "model_drift"]
     ends = [e["t_s"] for e in ev if e["kind"] == "task_end"]
-    res = {"checks": len(checks), "ratio_max": max(full, default=None), "alarms": len(drift)}
+    clears = sum(e["kind"] == "model_fits_again" for e in ev)
+    res = {"checks": len(checks), "ratio_max": max(full, default=None), "alarms": len(drift),
+           "clears": clears}
     if change is not None:
         t0 = changed[0]
         res["false_alarms"] = sum(t <= t0 for t in drift)
@@ -74,10 +78,11 @@ def _run(cfg, model: Path, out: Path, tasks: int, seed: int, change=None) -> dic
 
 def main() -> None:
     ap = argparse.ArgumentParser()
+    ap.add_argument("--scenario", default="paper-real")
     ap.add_argument("--model", help="greedy's model (default: collect and train one)")
     ap.add_argument("--tasks", type=int, default=200)
     args = ap.parse_args()
-    cfg = load_scenario("paper-real")
+    cfg = load_scenario(args.scenario)
     t_all = time.perf_counter()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
@@ -88,14 +93,15 @@ def main() -> None:
             train_from_dataset(tmp / "data", cfg, model)
         t0 = time.perf_counter()
         same = [_run(cfg, model, tmp / f"same-{k}", args.tasks, k) for k in (1, 2, 3)]
+        out = tuple(t + 0.5 for t in cfg.safety.thresholds_m)
         changes = {"thresholds_x1.5": cfg.with_safety(inflation=1.5).safety,
-                   "thresholds_1.0-2.2m": cfg.with_safety(
-                       thresholds_m=(1.0, 1.4, 1.8, 2.2)).safety}
+                   "thresholds_plus_0.5m": cfg.with_safety(thresholds_m=out).safety}
         changed = {name: _run(cfg, model, tmp / f"chg-{name}", 100, 1, change=c)
                    for name, c in changes.items()}
         wall = time.perf_counter() - t0
     delays = [r["delay_tasks"] for r in changed.values()]
     print(json.dumps({
+        "scenario": cfg.name,
         "in_cell_tasks": args.tasks * len(same),
         "in_cell_false_alarms": sum(r["alarms"] for r in same)
         + sum(r["false_alarms"] for r in changed.values()),
@@ -107,6 +113,8 @@ def main() -> None:
         "changed_detect_delay_tasks": {k: r["delay_tasks"] for k, r in changed.items()},
         "changed_ratio_after_window_min": {k: r["ratio_after_window_min"]
                                            for k, r in changed.items()},
+        # a warning that went away again while the cell stayed changed
+        "changed_warning_cleared": {k: r["clears"] for k, r in changed.items()},
         "sim_runs_s": round(wall, 1), "total_s": round(time.perf_counter() - t_all, 1),
     }))
 

@@ -10,10 +10,11 @@ MSE (from ``model.json``), once the window is full (``min_checks``); it stops be
 when the windowed MSE falls below ``ratio / 1.5`` times it again (hysteresis, so that one
 check does not flap the warning).
 
-Measured on paper-real (the 240 min model of `make paper`, greedy, seeds 1-3 and 4):
-over 200 tasks of the cell it was trained for (3 seeds, and the random policy), the windowed
-MSE of 30 checks stayed at 0.2-1.9x the test MSE; with the staircase's thresholds x1.5 or
-moved out to 1.0-2.2 m, 4.0-6.9x. Hence the defaults: 30 tasks, 3x.
+Measured while choosing the defaults, on paper-real (the 240 min model of `make paper`,
+greedy): over 200 tasks of the cell it was trained for (3 seeds, and the random policy), the
+windowed MSE of 30 checks stayed at 0.2-1.9x the test MSE; with the staircase's thresholds
+x1.5 or moved out to 1.0-2.2 m, 4.0-6.9x (windows of 20: up to 2.4x against from 3.4x). Hence
+30 tasks and 3x. `bench/model_check.py` repeats it on both scenarios.
 
 This is the signal a cell that keeps learning needs (the safety configuration, the layout or
 the way the operator works changed, so the model no longer predicts what happens); here it is
