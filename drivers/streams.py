@@ -424,6 +424,30 @@ class StreamReplay:
         rec["line"] = n
         return rec
 
+    def summary(self) -> dict:
+        """What the recording holds (``hrc-cell streams``): its meta, the span of the clock,
+        the number of calls of each kind, the errors, the operator commands and the policy
+        switches, each with its line."""
+        clock = [r["r"] for r in self.records if r["d"] == "clock" and "r" in r]
+        kinds: dict[str, int] = {}
+        for r in self.records:
+            key = f"{r['d']}.{r['m']}"
+            kinds[key] = kinds.get(key, 0) + 1
+        return {
+            "path": str(self.path), "meta": self.meta, "calls": len(self.records),
+            "partial_tail": self.partial_tail,
+            "clock_s": None if not clock else [round(clock[0], 3), round(clock[-1], 3)],
+            "duration_s": None if not clock else round(clock[-1] - clock[0], 3),
+            "calls_by_kind": dict(sorted(kinds.items())),
+            "errors": [{"line": r["line"], "call": f"{r['d']}.{r['m']}", "error": r["e"][0],
+                        "text": r["e"][1]} for r in self.records if "e" in r],
+            "commands": [{"line": r["line"], "commands": [c[0] for c in r["r"]]}
+                         for r in self.records if r["d"] == "controller"
+                         and r["m"] == "commands" and r.get("r")],
+            "policy_switches": [{"line": r["line"], **r["r"]} for r in self.records
+                                if r["d"] == "controller" and r["m"] == "staged" and r.get("r")],
+        }
+
     @property
     def remaining(self) -> int:
         return len(self.records) - self.pos

@@ -73,6 +73,22 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--summary-json", help="write a JSON summary of the run to this file")
     p.set_defaults(func=cmd_run)
 
+    p = sub.add_parser("streams", help="what a stream recording holds (for --backend replay)")
+    p.add_argument("directory", help="the stream recording's directory")
+    p.set_defaults(func=cmd_streams)
+
+
+def cmd_streams(args) -> int:
+    from drivers.streams import StreamError, StreamReplay
+
+    try:
+        summary = StreamReplay(args.directory).summary()
+    except StreamError as e:
+        print(f"hrc-cell streams: {e}", file=sys.stderr)
+        return 2
+    print(json.dumps(summary, indent=2))
+    return 0
+
 
 def cmd_run(args) -> int:
     from dataclasses import replace

@@ -141,6 +141,11 @@ def test_the_command_line_records_and_replays(tmp_path):
                 "--policy", "round-robin")
     assert other.returncode == 1 and "replay diverged: rec/streams.jsonl: line" in other.stderr
     assert "Traceback" not in other.stderr
+    info = subprocess.run([sys.executable, "-m", "runtime.cli", "streams", "rec"],
+                          capture_output=True, text=True, timeout=60, cwd=tmp_path)
+    summary = json.loads(info.stdout)
+    assert info.returncode == 0 and summary["calls_by_kind"]["robot.move_l"] > 0
+    assert summary["duration_s"] > 30 and summary["meta"]["session"]["seed"] == 5
     wrong = run("--streams", "rec", "--out", "x")
     assert wrong.returncode == 2 and "--streams is for --backend replay" in wrong.stderr
 
@@ -211,6 +216,10 @@ def test_faults_replay_too_a_lost_link_its_failed_reconnects_and_a_lost_human(tm
                 if e["kind"] in ("reconnect_attempt", "connection_restored")]
 
     assert attempts("rep") == attempts("live")
+    summary = rp.summary()
+    assert summary["errors"] and {e["call"] for e in summary["errors"]} == {"robot.connect"}
+    assert summary["errors"][0]["error"] == "DeviceError"
+    assert summary["calls_by_kind"]["robot.connect"] > len(summary["errors"])  # then one worked
     assert attempts("live")[0]["result"].startswith("failed: DeviceError")
     assert (tmp_path / "rep" / "samples.csv").read_text() == \
         (tmp_path / "live" / "samples.csv").read_text()
@@ -297,6 +306,11 @@ def test_a_policy_switched_during_the_session_is_switched_in_the_replay_too(tmp_
             if e["kind"] == "policy_switched"]
 
     assert switches("live") == [("round-robin", "execute"), ("reactive", "execute")]
+    summary = StreamReplay(tmp_path / "rec").summary()
+    assert [(w["policy"], w["model"], w["mode"]) for w in summary["policy_switches"]] == [
+        ("round-robin", None, "execute"), ("reactive", None, "execute")]
+    assert summary["meta"]["session"] == {"mode": "collect", "policy": "random", "model": None,
+                                          "seed": 9, "max_tasks": 8, "variant": 1}
     rep, _ = _run(tmp_path, "rep", seed=9, tasks=8, backend="replay", streams=tmp_path / "rec")
     assert rep.backend.streams.remaining == 0 and rep.controller.policy.name == "reactive"
     assert switches("rep") == switches("live")
