@@ -168,6 +168,9 @@ def test_operator_commands_are_replayed_at_the_tick_they_were_taken(tmp_path):
         live.close()
     events = (tmp_path / "live" / "events.jsonl").read_text()
     assert '"to": "paused"' in events and '"event": "resume"' in events
+    taken = StreamReplay(tmp_path / "rec").summary()["commands"]
+    assert [c["commands"] for c in taken] == [["pause"], ["resume"]]
+    assert taken[0]["line"] < taken[1]["line"]
     rep = open_session(cfg, backend="replay", streams=tmp_path / "rec", out=tmp_path / "rep",
                        max_tasks=3, seed=4, web=False, keyboard=False, autostart=True)
     try:
