@@ -75,6 +75,26 @@ class Device(ABC):
         self.disconnect()
 
 
+class FlagConnection:
+    """``connect``/``disconnect``/``is_connected`` for a device with no link to open (the
+    simulated devices of ``sim_backends``, the replayed ones of :mod:`drivers.streams`): they
+    only set ``self._connected``. Put it first in the bases so its methods satisfy the abstract
+    ones; a device that can refuse a connection overrides ``connect``. The class sets
+    ``self._connected = False`` in its ``__init__``."""
+
+    _connected: bool
+
+    def connect(self) -> None:
+        self._connected = True
+
+    def disconnect(self) -> None:
+        self._connected = False
+
+    @property
+    def is_connected(self) -> bool:
+        return self._connected
+
+
 # --------------------------------------------------------------------------- robot
 
 

@@ -57,6 +57,7 @@ from drivers.base import (
     Clock,
     DeviceError,
     DeviceNotConnectedError,
+    FlagConnection,
     HumanEstimate,
     HumanTracker,
     MotionState,
@@ -202,7 +203,6 @@ class StreamWriter:
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(self.path, "x", encoding="utf-8")  # noqa: SIM115 (closed in close())
         self._lock = threading.Lock()
-        self.lines = 0
         self._write({"format": FORMAT, "version": VERSION, "meta": meta})
 
     def _write(self, obj: dict) -> None:
@@ -211,7 +211,6 @@ class StreamWriter:
                 return
             self._f.write(json.dumps(obj, separators=(",", ":")) + "\n")
             self._f.flush()
-            self.lines += 1
 
     def call(self, device: str, method: str, fn, args: Sequence = ()):
         """Run ``fn()`` and record the call, its result or the exception it raised."""
@@ -514,17 +513,10 @@ def _show(device: str, method: str, args: list) -> str:
     return f"{device}.{method}({inner})"
 
 
-class _ReplayDevice:
+class _ReplayDevice(FlagConnection):
     def __init__(self, replay: StreamReplay) -> None:
         self.replay = replay
         self._connected = False
-
-    def disconnect(self) -> None:
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
 
 
 class _ReplayClock(Clock):
@@ -578,18 +570,12 @@ class _ReplayRobot(_ReplayDevice, Robot):
 class _ReplayTracker(_ReplayDevice, HumanTracker):
     name = "human_tracker"
 
-    def connect(self) -> None:
-        self._connected = True
-
     def read_latest(self) -> HumanEstimate:
         return self.replay.call("tracker", "read_latest")
 
 
 class _ReplayButtons(_ReplayDevice, ButtonSource):
     name = "buttons"
-
-    def connect(self) -> None:
-        self._connected = True
 
     def poll(self) -> list[ButtonEvent]:
         return self.replay.call("buttons", "poll")

@@ -64,7 +64,7 @@ def _train_job(job: tuple) -> dict:
                  split=split)
     return {"k": k, "layers": layers, "split": split, "k_estimated": res.k,
             "test_mse": res.test_mse, "val_mse": float(res.model.meta["val_mse"]),
-            "epochs": res.epochs, "train_s": res.train_s}
+            "epochs": res.epochs}
 
 
 def table1(sim: CellConfig, out: Path, minutes: float, ks: tuple[int, ...] = TABLE1_K,

@@ -27,6 +27,7 @@ from drivers.base import (
     ButtonSource,
     Clock,
     DeviceError,
+    FlagConnection,
     HumanEstimate,
     HumanTracker,
     MotionState,
@@ -41,7 +42,6 @@ from drivers.ur.kinematics import (
     matrix_to_rotvec,
     rotvec_to_matrix,
 )
-from sim_backends.device import FlagConnection
 from sim_backends.human import SimHuman
 from sim_backends.safety import make_safety
 

@@ -42,9 +42,8 @@ from calibration.geometry import (
     rotation_angle_deg,
     rotvec_to_matrix,
 )
-from drivers.base import Clock, MotionState, MotionStatus, Robot, RobotState
+from drivers.base import Clock, FlagConnection, MotionState, MotionStatus, Robot, RobotState
 from drivers.perception.extrinsics import CameraIntrinsics
-from sim_backends.device import FlagConnection
 
 
 @dataclass

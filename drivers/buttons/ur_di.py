@@ -17,12 +17,12 @@ from __future__ import annotations
 
 from collections.abc import Mapping
 
-from drivers.base import ButtonEvent, ButtonSource, Debouncer, Robot
+from drivers.base import ButtonEvent, ButtonSource, Debouncer, FlagConnection, Robot
 
 MAX_BIT = 63
 
 
-class URDigitalInputButtons(ButtonSource):
+class URDigitalInputButtons(FlagConnection, ButtonSource):
     name = "ur_di_buttons"
 
     def __init__(self, robot: Robot, bits: Mapping[int, str], min_interval_s: float = 0.3,
@@ -40,13 +40,6 @@ class URDigitalInputButtons(ButtonSource):
     def connect(self) -> None:
         self._connected = True
         self._last_t = None
-
-    def disconnect(self) -> None:
-        self._connected = False
-
-    @property
-    def is_connected(self) -> bool:
-        return self._connected
 
     def poll(self) -> list[ButtonEvent]:
         if not self._connected:
