@@ -39,6 +39,17 @@ def _layer_grid(text: str) -> tuple[int, ...]:
 _layer_grid.__name__ = "layer counts"
 
 
+def _ema_decay(text: str) -> float:
+    """argparse type: a moving-average decay in [0, 1)."""
+    v = float(text)
+    if not 0.0 <= v < 1.0:
+        raise argparse.ArgumentTypeError(f"expected a decay in [0, 1), got {text}")
+    return v
+
+
+_ema_decay.__name__ = "decay"
+
+
 def _user_errors(name: str):
     """Print a bad input's message (it names the file and the field) instead of a traceback,
     exit status 2."""
@@ -88,6 +99,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--split", choices=TRAIN_SPLITS, help="80/20 train/test split: "
                    "by sample (the paper's) or by 60 s block, a more honest test MSE for "
                    "sessions the model has not seen (default: the scenario's learning.split)")
+    p.add_argument("--ema-decay", type=_ema_decay, help="keep the moving average of the "
+                   "weights over the optimizer's steps with this decay, 0 for the last weights "
+                   "(default: the scenario's learning.ema_decay)")
     p.add_argument("--goal-sigma-m", type=float, default=0.1)
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_train)
@@ -213,11 +227,13 @@ def cmd_train(args) -> int:
     res = train_from_dataset(args.data, cfg, args.out, horizon_s=args.horizon_s, seed=args.seed,
                              progress=True, k=args.k, hidden_layers=args.hidden_layers,
                              goal_sigma_m=args.goal_sigma_m, ensemble=args.ensemble,
-                             split=args.split, layer_grid=args.layer_grid)
+                             split=args.split, layer_grid=args.layer_grid,
+                             ema_decay=args.ema_decay)
     print(json.dumps({"model": str(args.out), "k": res.k, "horizon_s": res.model.horizon_s,
                       "ensemble": res.model.meta["ensemble"],
                       "split": res.model.meta["split"]["kind"],
                       "hidden_layers": res.model.meta["hidden_layers"],
+                      "ema_decay": res.model.meta["ema_decay"],
                       **({"layer_search": res.model.meta["layer_search"]}
                          if "layer_search" in res.model.meta else {}),
                       "test_mse": round(res.test_mse, 6), "epochs": res.epochs,

@@ -102,7 +102,7 @@ class LearningConfig:
     hidden_layers: int = 5
     hidden_width: int = 64
     max_epochs: int = 200
-    batch_size: int = 2048  # with lr 3e-3: same or lower test MSE in half the time of 512/1e-3
+    batch_size: int = 1024  # with lr 3e-3 (README: what batch size and averaging measured)
     learning_rate: float = 3e-3
     patience: int = 15
     seed: int = 0
@@ -111,6 +111,9 @@ class LearningConfig:
     # a grid search over the number of hidden layers (the paper's one hyper-parameter): one
     # network per count, the lowest validation MSE kept; empty: hidden_layers as given
     layer_grid: tuple[int, ...] = ()
+    # the network kept is an exponential moving average of the weights over the optimizer's
+    # steps with this decay (also what early stopping scores); 0: the last weights, no average
+    ema_decay: float = 0.99
 
 
 @dataclass(frozen=True)
@@ -213,7 +216,8 @@ class _Reader:
         return v
 
     def float(self, name: str, default: Any = None, *, min: float | None = None,
-              max: float | None = None, strict_min: bool = False) -> float:
+              max: float | None = None, strict_min: bool = False,
+              strict_max: bool = False) -> float:
         v = self._get(name, _REQUIRED if default is None else default)
         if isinstance(v, bool) or not isinstance(v, int | float):
             raise self.fail(name, f"expected a number, got {v!r}")
@@ -222,8 +226,8 @@ class _Reader:
             raise self.fail(name, f"expected a finite number, got {v!r}")
         if min is not None and (v <= min if strict_min else v < min):
             raise self.fail(name, f"expected a number {'>' if strict_min else '>='} {min}, got {v}")
-        if max is not None and v > max:
-            raise self.fail(name, f"expected a number <= {max}, got {v}")
+        if max is not None and (v >= max if strict_max else v > max):
+            raise self.fail(name, f"expected a number {'<' if strict_max else '<='} {max}, got {v}")
         return v
 
     def int(self, name: str, default: Any = None, *, min: int | None = None,
@@ -399,7 +403,7 @@ def _parse_safety(r: _Reader) -> SafetyConfig:
 def _parse_learning(r: _Reader) -> LearningConfig:
     r.unknown_keys({"horizon_s", "mc_horizon_s", "hidden_layers", "hidden_width", "max_epochs",
                     "batch_size", "learning_rate", "patience", "seed", "ensemble", "split",
-                    "layer_grid"})
+                    "layer_grid", "ema_decay"})
     d = LearningConfig()
     return LearningConfig(
         horizon_s=r.float("horizon_s", default=d.horizon_s, min=0.0, strict_min=True),
@@ -414,6 +418,7 @@ def _parse_learning(r: _Reader) -> LearningConfig:
         ensemble=r.int("ensemble", default=d.ensemble, min=1),
         split=r.str("split", default=d.split, choices=TRAIN_SPLITS),
         layer_grid=r.ints("layer_grid", default=list(d.layer_grid), min=1, distinct=True),
+        ema_decay=r.float("ema_decay", default=d.ema_decay, min=0.0, max=1.0, strict_max=True),
     )
 
 

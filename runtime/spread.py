@@ -63,7 +63,8 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
 
     def _trained(data: Path, fingerprint: str, model: Path, horizon_s: float) -> float:
         """Train unless the model is already there (then it must have been trained on this
-        data set, ``fingerprint``, with this window, split, ensemble and layer count or grid);
+        data set, ``fingerprint``, with this window, split, ensemble, layer count or grid, batch
+        size and weight average);
         its test MSE either way."""
         if not (model / META).exists():
             return train_from_dataset(data, cfg, model, horizon_s=horizon_s).test_mse
@@ -77,7 +78,9 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
                   else ("hidden_layers", m.meta["hidden_layers"], lc.hidden_layers))
         for field, have, want in (("horizon_s", m.horizon_s, horizon_s),
                                   ("split.kind", m.meta["split"]["kind"], SPLITS[lc.split]),
-                                  ("ensemble", m.meta.get("ensemble", 1), lc.ensemble), layers):
+                                  ("ensemble", m.meta.get("ensemble", 1), lc.ensemble), layers,
+                                  ("batch_size", m.meta.get("batch_size", 2048), lc.batch_size),
+                                  ("ema_decay", m.meta.get("ema_decay", 0.0), lc.ema_decay)):
             if have != want:
                 raise ModelError(model / META, field, f"{have!r}, where this spread trains "
                                  f"with {want!r}; delete {model} to retrain")

@@ -2,8 +2,9 @@
 
 Dataset -> goal table (mean human position per operation) -> windowed targets -> K from
 clustering s -> SlowdownNet -> 80/20 train/test split (seeded, by sample), Adam on MSE with
-early stopping on a validation part of the training set -> test MSE, a heatmap, and the model
-directory (see :mod:`runtime.learning.model`).
+early stopping on a validation part of the training set, the network kept being an exponential
+moving average of the weights -> test MSE, a heatmap, and the model directory (see
+:mod:`runtime.learning.model`).
 """
 
 from __future__ import annotations
@@ -37,15 +38,17 @@ class TrainResult:
 
 
 def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width: int = 64,
-                k: int | None = None, max_epochs: int = 200, batch_size: int = 2048,
+                k: int | None = None, max_epochs: int = 200, batch_size: int = 1024,
                 lr: float = 3e-3, patience: int = 15, seed: int = 0, goal_sigma_m: float = 0.1,
                 progress: bool = False, max_train_s: float | None = None,
                 ensemble: int = 1, split: str = "random",
-                layer_grid: Sequence[int] = ()) -> TrainResult:
+                layer_grid: Sequence[int] = (), ema_decay: float = 0.99) -> TrainResult:
     """Train the slowdown predictor on ``ds``. With a ``layer_grid`` (the paper's suggestion
     for its one hyper-parameter, the number of hidden layers: a grid search), a network is
     trained for every layer count on the same split and the one with the lowest validation MSE
-    is kept; the test set is scored only for that one. ``hidden_layers`` is then unused."""
+    is kept; the test set is scored only for that one. ``hidden_layers`` is then unused.
+    ``ema_decay`` > 0: the network scored and kept is the exponential moving average of the
+    weights (and BatchNorm statistics) over the optimizer's steps, not the last step's."""
     import torch
 
     from runtime.learning.network import fold
@@ -74,6 +77,8 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
 
     if ensemble < 1:
         raise ValueError("ensemble must be >= 1")
+    if not 0.0 <= ema_decay < 1.0:
+        raise ValueError(f"ema_decay must be in [0, 1), not {ema_decay}")
     grid = [int(v) for v in layer_grid] or [int(hidden_layers)]
     if min(grid) < 1 or len(set(grid)) != len(grid):
         raise ValueError(f"layer_grid must be distinct layer counts >= 1, not {list(layer_grid)}")
@@ -84,7 +89,7 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
         net, member_val, epochs_run = _fit_members(
             torch, Xt, yt, tr, val_idx, k=k, layers=layers, width=width, ensemble=ensemble,
             seed=seed, lr=lr, batch_size=batch_size, max_epochs=max_epochs, patience=patience,
-            progress=progress, label=f"train K={k} w={horizon_s:g}s"
+            ema_decay=ema_decay, progress=progress, label=f"train K={k} w={horizon_s:g}s"
             + (f" L={layers}" if len(grid) > 1 else ""), deadline=deadline)
         with torch.no_grad():
             val = float(torch.mean((net(Xt[val_idx]) - yt[val_idx]) ** 2))
@@ -108,6 +113,7 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
                   "seed": seed, "kind": SPLITS[split]},
         "test_mse": test_mse, "val_mse": float(best), "epochs": epochs_run,
         "ensemble": int(ensemble), "member_val_mse": [round(v, 8) for v in member_val],
+        "batch_size": int(batch_size), "ema_decay": float(ema_decay),
         "train_s": round(train_s, 2),
     }
     if len(grid) > 1:
@@ -165,12 +171,18 @@ def _fit_members(torch, Xt, yt, tr, val_idx, *, k: int, layers: int, width: int,
 
 
 def _fit(torch, net, Xt, yt, tr, val_idx, *, lr: float, batch_size: int, max_epochs: int,
-         patience: int, progress: bool, label: str, deadline: float | None):
+         patience: int, ema_decay: float, progress: bool, label: str, deadline: float | None):
     """Adam + MSE with early stopping on the validation split; returns (best net, best
-    validation MSE, epochs run)."""
+    validation MSE, epochs run). With ``ema_decay`` the network validated each epoch (and so
+    the one returned) is the moving average of the weights, updated after every step."""
+    from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
+
     opt = torch.optim.Adam(net.parameters(), lr=lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=5)
     loss_fn = torch.nn.MSELoss()
+    avg = (AveragedModel(net, multi_avg_fn=get_ema_multi_avg_fn(ema_decay), use_buffers=True)
+           if ema_decay > 0 else None)
+    scored = net if avg is None else avg.module
     best, best_state, bad, epochs_run = np.inf, None, 0, 0
     bar = None
     if progress:
@@ -189,13 +201,15 @@ def _fit(torch, net, Xt, yt, tr, val_idx, *, lr: float, batch_size: int, max_epo
             loss = loss_fn(net(Xt[b]), yt[b])
             loss.backward()
             opt.step()
-        net.eval()
+            if avg is not None:
+                avg.update_parameters(net)
+        scored.eval()
         with torch.no_grad():
-            val = float(loss_fn(net(Xt[val_idx]), yt[val_idx]))
+            val = float(loss_fn(scored(Xt[val_idx]), yt[val_idx]))
         sched.step(val)
         if val < best - 1e-7:
             best, bad = val, 0
-            best_state = {kk: v.clone() for kk, v in net.state_dict().items()}
+            best_state = {kk: v.clone() for kk, v in scored.state_dict().items()}
         else:
             bad += 1
         if bar is not None:
@@ -236,7 +250,8 @@ def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
                        k: int | None = None, hidden_layers: int | None = None,
                        goal_sigma_m: float = 0.1, ensemble: int | None = None,
                        split: str | None = None,
-                       layer_grid: Sequence[int] | None = None) -> TrainResult:
+                       layer_grid: Sequence[int] | None = None,
+                       ema_decay: float | None = None) -> TrainResult:
     """Load a dataset, train, write the model directory (weights, metadata, heatmap).
     ``ensemble`` (default: the scenario's learning.ensemble) networks are trained from
     different seeds and the model predicts their mean. ``hidden_layers`` given and no
@@ -251,7 +266,8 @@ def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
                       lr=lc.learning_rate, patience=lc.patience, seed=seed,
                       goal_sigma_m=goal_sigma_m, progress=progress,
                       ensemble=ensemble or lc.ensemble, split=split or lc.split,
-                      layer_grid=layer_grid)
+                      layer_grid=layer_grid,
+                      ema_decay=lc.ema_decay if ema_decay is None else ema_decay)
     out = Path(out_dir)
     res.model.save(out)
     heatmap_png(res.test_actual, res.test_pred, out / "heatmap.png",

@@ -99,4 +99,6 @@ def test_cli_bad_input_is_one_line_naming_the_file_and_field(tmp_path, trained_m
                       ("4,x", "not a number: 'x'")):
         r = run("train", "--data", data, "--layer-grid", grid, "--out", str(tmp_path / "g"))
         assert r.returncode == 2 and f"--layer-grid: {why}" in r.stderr, r.stderr
+    r = run("train", "--data", data, "--ema-decay", "1", "--out", str(tmp_path / "g"))
+    assert r.returncode == 2 and "--ema-decay: expected a decay in [0, 1), got 1" in r.stderr
     assert not (tmp_path / "g").exists()

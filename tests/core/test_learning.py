@@ -188,3 +188,29 @@ def test_a_layer_grid_keeps_the_count_with_the_lowest_validation_mse(trained_mod
         data, gcfg, tmp_path / "g3", horizon_s=14.0, hidden_layers=2).model.meta
     with pytest.raises(ValueError, match="layer_grid must be distinct layer counts >= 1"):
         train_model(ds, horizon_s=14.0, max_epochs=1, layer_grid=(2, 2))
+
+
+def test_the_kept_network_is_the_moving_average_of_the_weights(trained_model):
+    from runtime.dataset import load_dataset
+    from runtime.learning.features import build_features, goal_table_from_dataset
+    from runtime.learning.train import split_order, train_model
+
+    model_dir, _ = trained_model
+    ds = load_dataset(SlowdownModel.load(model_dir).meta["data"]["path"])
+    raw = train_model(ds, horizon_s=14.0, max_epochs=6, ema_decay=0.0).model
+    avg = train_model(ds, horizon_s=14.0, max_epochs=6, ema_decay=0.9).model
+    assert (raw.meta["ema_decay"], avg.meta["ema_decay"]) == (0.0, 0.9)
+    assert avg.meta["batch_size"] == 1024
+    # the same split and initialisation: the average is another network ...
+    assert raw.meta["split"] == avg.meta["split"]
+    w = build_features(ds, goal_table_from_dataset(ds, 0.1), 14.0)
+    assert np.abs(avg.predict(w.X) - raw.predict(w.X)).max() > 1e-3
+    # ... and the one early stopping scored: its MSE on the validation rows is the recorded one
+    perm = split_order(ds, w.index, "random", 0)
+    n_test = int(round(0.2 * len(w.y)))
+    val = perm[n_test:][:int(round(0.1 * (len(w.y) - n_test)))]
+    for m in (raw, avg):
+        mse = float(np.mean((m.predict(w.X[val]) - w.y[val]) ** 2))
+        assert mse == pytest.approx(m.meta["val_mse"], rel=1e-3)
+    with pytest.raises(ValueError, match=r"ema_decay must be in \[0, 1\), not 1.0"):
+        train_model(ds, horizon_s=14.0, max_epochs=1, ema_decay=1.0)
