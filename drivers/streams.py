@@ -15,8 +15,9 @@ Format (version 1)::
     line n   {"d": DEVICE, "m": METHOD, "a": ARGS, "r": RESULT}     or ... "e": ERROR
 
 ``DEVICE`` is ``clock``, ``robot``, ``tracker``, ``buttons`` or ``controller`` (the operator
-commands the controller took in a tick, from the web page or the API, and the policy switch it
-applied at a task boundary: see ``StreamWriter.commands`` and ``.staged``); ``ARGS`` the
+commands the controller took in a tick, from the web page or the API, the policy switch it
+applied at a task boundary, and each poll of the scheduling decision it was waiting for: see
+``StreamWriter.commands``, ``.staged`` and ``.decision``); ``ARGS`` the
 call's arguments (commands only, else ``[]``); ``RESULT`` the JSON form of the returned value
 (see the ``_enc_*`` functions: dataclass fields by name, arrays as lists, enums by value);
 ``ERROR`` ``[class name, text, "device" | "other"]`` (replayed by :func:`_recorded_error`).
@@ -31,10 +32,15 @@ command, the same arguments); the first call that differs raises :class:`StreamD
 naming the file, the line and both calls. So a replay with the recorded policy and seed
 reproduces the session, and a replay with another model stops where that model first decides
 otherwise. The replay runs the tick loop as it was recorded (real time or virtual time, from
-``meta``) but as fast as the CPU allows, since the clock is the recorded one. A decision taken
-within its tick (random, round-robin, reactive, greedy: well under the planner's 5 ms wait)
-replays exactly, also from a real-time recording; a Monte Carlo decision that ran on the
-planning thread for several ticks in real time can come back at another tick and diverge.
+``meta``) but as fast as the CPU allows, since the clock is the recorded one. A scheduling
+decision is taken at the tick the recording took it (the replay waits for the policy if it is
+slower here, and holds its result if it is faster), and it must choose the recorded box, else
+:class:`StreamDivergence` names the line and both boxes. An anytime policy (Monte Carlo, which
+in real time plans on a worker thread for as long as its budget or the pick allows) is given
+the rollout count the live decision reached instead of its time budget
+(``DecisionContext.budget_rollouts``), so it decides as it did live.
+
+Version 1 recordings (before decisions were recorded) are refused by name: record again.
 
 Nothing here imports ``runtime``.
 """
@@ -68,7 +74,7 @@ from drivers.base import (
 )
 
 FORMAT = "hrc-cell-streams"
-VERSION = 1
+VERSION = 2
 FILE = "streams.jsonl"
 ERRORS = {"DeviceError": DeviceError, "DeviceNotConnectedError": DeviceNotConnectedError}
 #: the robot methods beyond the interface that the controller uses when a driver has them
@@ -162,6 +168,23 @@ def _dec_commands(v: list) -> list[tuple[str, str]]:
     return [(str(n), str(src)) for n, src in v]
 
 
+def _enc_decision(d) -> dict | None:
+    """A taken decision (``runtime.scheduling.base.Decision``, or None while none is ready):
+    the box and the scalar part of its info (the rollout count, a fallback)."""
+    if d is None:
+        return None
+    return {"action": int(d.action),
+            "info": {k: v for k, v in d.info.items() if isinstance(v, str | int | float)}}
+
+
+def _dec_decision(v: dict | None) -> dict | None:
+    v = _opt_dict(v)
+    if v is not None and (isinstance(v.get("action"), bool) or not isinstance(v.get("action"), int)
+                          or not isinstance(v.get("info"), dict)):
+        raise TypeError("expected {action: box index, info: {...}}")
+    return v
+
+
 def _opt_dict(v: dict | None) -> dict | None:
     if v is not None and not isinstance(v, dict):
         raise TypeError(f"expected an object or null, got {type(v).__name__}")
@@ -183,6 +206,7 @@ CALLS: dict[tuple[str, str], tuple] = {
     ("buttons", "poll"): (_enc_events, _dec_events),
     ("controller", "commands"): (_enc_commands, _dec_commands),
     ("controller", "staged"): (_opt_dict, _opt_dict),
+    ("controller", "decision"): (_enc_decision, _dec_decision),
 }
 
 
@@ -233,6 +257,15 @@ class StreamWriter:
         """The policy switch ``take()`` applies at this task boundary (a dict, or None),
         recorded."""
         return self.call("controller", "staged", take)
+
+    def decision(self, planner):
+        """``planner.poll()`` (a ``runtime.controller.planner.DecisionRunner``): the decision if
+        it is ready, else None; recorded either way, so a replay takes it at this tick."""
+        return self.call("controller", "decision", planner.poll)
+
+    def decision_context(self, ctx):
+        """The context a decision is started on, unchanged (a replay sets its budget)."""
+        return ctx
 
     def close(self) -> None:
         with self._lock:
@@ -383,6 +416,10 @@ class StreamReplay:
             raise StreamError(self.path, 1, "(header)", f"not JSON: {e}") from None
         if not isinstance(head, dict) or head.get("format") != FORMAT:
             raise StreamError(self.path, 1, "format", f"expected {FORMAT!r}")
+        if head.get("version") == 1:
+            raise StreamError(self.path, 1, "version", "version 1, recorded before scheduling "
+                              f"decisions were; this hrc-cell replays version {VERSION}: record "
+                              "the session again")
         if head.get("version") != VERSION:
             raise StreamError(self.path, 1, "version",
                               f"unsupported version {head.get('version')!r}")
@@ -425,8 +462,8 @@ class StreamReplay:
 
     def summary(self) -> dict:
         """What the recording holds (``hrc-cell streams``): its meta, the span of the clock,
-        the number of calls of each kind, the errors, the operator commands and the policy
-        switches, each with its line."""
+        the number of calls of each kind, the errors, the operator commands, the policy
+        switches and the decisions taken, each with its line."""
         clock = [r["r"] for r in self.records if r["d"] == "clock" and "r" in r]
         kinds: dict[str, int] = {}
         for r in self.records:
@@ -445,6 +482,9 @@ class StreamReplay:
                          and r["m"] == "commands" and r.get("r")],
             "policy_switches": [{"line": r["line"], **r["r"]} for r in self.records
                                 if r["d"] == "controller" and r["m"] == "staged" and r.get("r")],
+            "decisions": [{"line": r["line"], "box": r["r"]["action"], **r["r"]["info"]}
+                          for r in self.records if r["d"] == "controller"
+                          and r["m"] == "decision" and r.get("r")],
         }
 
     @property
@@ -481,6 +521,44 @@ class StreamReplay:
         """The policy switch the recording applied at this task boundary (``take`` unused:
         a replay switches as recorded)."""
         return self.call("controller", "staged")
+
+    def decision(self, planner):
+        """The decision at the tick the recording took one (waiting for ``planner``'s pending
+        one, which must choose the recorded box), else None (``planner``'s result, if ready,
+        is held for a later tick); a policy error recorded here is raised again."""
+        rec = self.call("controller", "decision")
+        if rec is None:
+            return None
+        line = self.records[self.pos - 1]["line"]
+        if not planner.pending:
+            raise self._diverge(f"{self.path}: line {line}: the recording takes a decision "
+                                f"(box {rec['action']}) where the controller asked for none")
+        d = planner.wait()
+        if d is not None and d.action != rec["action"]:
+            raise self._diverge(f"{self.path}: line {line}: the policy chose box {d.action} "
+                                f"where the recording has box {rec['action']}")
+        return d
+
+    def decision_context(self, ctx):
+        """``ctx`` with the rollout count of the next decision the recording took, for an
+        anytime policy to run instead of its time budget (None: the decision had none)."""
+        with self._lock:
+            for rec in self.records[self.pos:]:
+                if (rec["d"], rec["m"]) != ("controller", "decision"):
+                    continue
+                if "e" in rec:
+                    break
+                if rec["r"] is not None:
+                    n = rec["r"]["info"].get("rollouts")
+                    ctx.budget_rollouts = n if isinstance(n, int) and n > 0 else None
+                    break
+        return ctx
+
+    def _diverge(self, message: str) -> StreamDivergence:
+        with self._lock:
+            if self.diverged is None:
+                self.diverged = message
+        return StreamDivergence(message)
 
     def devices(self) -> tuple[Clock, Robot, HumanTracker, ButtonSource]:
         """Clock, robot, tracker and buttons that answer from the recording."""

@@ -58,6 +58,7 @@ import numpy as np
 from statemachine.exceptions import TransitionNotAllowed
 
 from drivers.base import DeviceError, RobotState
+from drivers.streams import StreamDivergence, StreamEnd
 from runtime.controller.machine import (
     ACTIVE_STATES,
     MOTION_STATES,
@@ -477,7 +478,14 @@ class CellController:
             h_op_elapsed_s=None if self.h_op_since_s is None else self.now_s - self.h_op_since_s)
 
     def _start_decision(self) -> None:
-        self.planner.start(self._wrapped, self.context())
+        ctx = self.context()
+        streams = getattr(self.backend, "streams", None)  # a replay sets the rollout budget
+        self.planner.start(self._wrapped, ctx if streams is None
+                           else streams.decision_context(ctx))
+
+    def _poll_decision(self) -> Decision | None:
+        streams = getattr(self.backend, "streams", None)  # recorded, or taken as recorded
+        return self.planner.poll() if streams is None else streams.decision(self.planner)
 
     # ------------------------------------------------------------------ the tick
     def tick(self) -> None:
@@ -834,7 +842,9 @@ class CellController:
     def _run_selecting(self) -> bool:
         if self.decision is None:
             try:
-                d = self.planner.poll()
+                d = self._poll_decision()
+            except (StreamDivergence, StreamEnd):  # a replay's, not the policy's
+                raise
             except Exception as e:
                 self._fault(f"policy {self._wrapped.name} failed: {type(e).__name__}: {e}\n"
                             + "".join(traceback.format_exception_only(e)).strip())

@@ -26,6 +26,7 @@ class _Job:
     error: BaseException | None = None
     done: bool = False
     wall_s: float = 0.0
+    thread: threading.Thread | None = None
 
 
 class DecisionRunner:
@@ -55,8 +56,8 @@ class DecisionRunner:
         if not self.threaded:
             self._run(job, policy, ctx)
             return
-        t = threading.Thread(target=self._run, args=(job, policy, ctx), daemon=True,
-                             name=f"decision-{job.generation}")
+        t = job.thread = threading.Thread(target=self._run, args=(job, policy, ctx), daemon=True,
+                                          name=f"decision-{job.generation}")
         t.start()
         if self.quick_wait_s > 0:
             t.join(self.quick_wait_s)
@@ -84,6 +85,14 @@ class DecisionRunner:
         if job.error is not None:
             raise job.error
         return job.result
+
+    def wait(self) -> Decision | None:
+        """:meth:`poll`, after waiting for the pending decision to finish (a replay takes a
+        decision at the tick the recording took it, however long the policy takes here)."""
+        job = self._job
+        if job is not None and job.thread is not None:
+            job.thread.join()
+        return self.poll()
 
     def cancel(self) -> None:
         self._job = None

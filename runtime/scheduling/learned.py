@@ -9,6 +9,7 @@ round-robin. The decision's ``info["fallback"]`` says which.
 
 from __future__ import annotations
 
+import math
 import threading
 import time
 
@@ -84,7 +85,10 @@ class MonteCarloPolicy:
     available box) and looks its reward up: rollouts cost integer indexing, not network calls,
     and run in vectorized chunks until the time budget is spent (anytime); the best mean wins.
     Rollout r uses the same random numbers under every first action (common random numbers),
-    so a short budget already separates actions whose values differ little.
+    so a short budget already separates actions whose values differ little. Each decision
+    draws from its own generator, seeded by (``seed``, how many decisions came before), so a
+    decision that was cancelled half way (a pause) does not shift the ones after it, and a
+    decision given ``ctx.budget_rollouts`` (a replay: the count it reached live) is the live one.
 
     Two departures from the paper, off by default (``monte-carlo-ops`` turns both on):
     ``human="operations"`` draws the operation at each future task from the operation model
@@ -123,7 +127,8 @@ class MonteCarloPolicy:
         self.max_depth = max_depth
         self.chunk = chunk
         self.max_rollouts = max_rollouts
-        self.rng = np.random.default_rng(seed)
+        self.seed = seed
+        self._decisions = 0  # select() calls so far: the second half of each decision's seed
         self._rr = RoundRobinPolicy()
         self.last_rollouts = 0
 
@@ -140,16 +145,20 @@ class MonteCarloPolicy:
             s = np.full(len(goals), np.nan)
             s[avail] = root
             return Decision(avail[0], s, {"rollouts": 0})
-        deadline = time.perf_counter() + self.budget_s
-        table = self._reward_table(np.asarray(ctx.pick_m, dtype=np.float32), goals)
+        rng = np.random.default_rng([self.seed, self._decisions])
+        self._decisions += 1
+        fixed = ctx.budget_rollouts  # a rollout count instead of the time budget (replay)
+        deadline = math.inf if fixed is not None else time.perf_counter() + self.budget_s
+        limit = fixed // A if fixed is not None else self.max_rollouts
+        table = self._reward_table(rng, np.asarray(ctx.pick_m, dtype=np.float32), goals)
         sums = np.zeros(A)
         count = 0
         while True:
-            sums += self._rollouts(avail, ctx, table)
+            sums += self._rollouts(rng, avail, ctx, table)
             count += self.chunk
             if time.perf_counter() >= deadline:
                 break
-            if self.max_rollouts is not None and count >= self.max_rollouts:
+            if limit is not None and count >= limit:
                 break
         self.last_rollouts = count * A
         value = root + sums / count
@@ -160,14 +169,15 @@ class MonteCarloPolicy:
             d.info["fallback"] = fallback
         return d
 
-    def _reward_table(self, x_start: np.ndarray, goals: np.ndarray) -> np.ndarray:
+    def _reward_table(self, rng: np.random.Generator, x_start: np.ndarray,
+                      goals: np.ndarray) -> np.ndarray:
         """(J, pool, n_boxes) predicted reward of placing into each box with the human at each
         pooled state x_h ~ N(mu_j, sigma_j) (horizontal plane) working on goal j."""
         gt = self.model.goal_table
         mu = gt.mu.astype(np.float32)
         J, P, n = len(mu), self.pool, len(goals)
         xh = np.repeat(mu[:, None, :], P, axis=1)
-        xh[..., :2] += (self.rng.normal(0.0, 1.0, (J, P, 2))
+        xh[..., :2] += (rng.normal(0.0, 1.0, (J, P, 2))
                         * gt.sigma[:, None, None]).astype(np.float32)
         X = np.empty((J, P, n, 12), dtype=np.float32)
         X[..., 0:3] = x_start
@@ -176,10 +186,9 @@ class MonteCarloPolicy:
         X[..., 9:12] = mu[:, None, None, :]
         return self.model.predict(X.reshape(-1, 12)).reshape(J, P, n)
 
-    def _rollouts(self, avail: list[int], ctx: DecisionContext,
+    def _rollouts(self, rng: np.random.Generator, avail: list[int], ctx: DecisionContext,
                   table: np.ndarray) -> np.ndarray:
         """Sum over ``chunk`` rollouts of the discounted future reward, per first action."""
-        rng = self.rng
         A, R = len(avail), self.chunk
         J, P, n_act = table.shape
         future_ops = None

@@ -149,3 +149,55 @@ def test_a_real_time_session_on_the_real_client_replays_to_the_same_dataset(emul
     samples = (tmp_path / "live" / "samples.csv").read_text()
     assert samples.count("\n") > 50
     assert (tmp_path / "rep" / "samples.csv").read_text() == samples
+
+
+def test_real_time_monte_carlo_decisions_replay_at_their_tick_with_their_rollouts(emulator,
+                                                                                   tmp_path):
+    """Monte Carlo plans on the worker thread during the pick, for as many ticks as its budget
+    takes, and the rollout count it reaches depends on the CPU. The replay takes each decision
+    at the tick the recording took it, with the recorded rollout count: the same boxes, the
+    same samples."""
+    from dataclasses import replace
+
+    from drivers.streams import StreamReplay
+    from runtime.commands import collect
+    from runtime.learning.train import train_from_dataset
+
+    cfg = load_config(CELL)
+    collect(cfg, 15.0, tmp_path / "data", seed=1, progress=False)
+    small = replace(cfg, learning=replace(cfg.learning, max_epochs=10, hidden_layers=2,
+                                          patience=4))
+    train_from_dataset(tmp_path / "data", small, tmp_path / "m", seed=0)
+    station = parse_station({"robot": {"host": emulator.host, "connect_timeout_s": 3.0}},
+                            "test-station", cfg)
+    kw = dict(mode="execute", policy="monte-carlo", model_dir=tmp_path / "m",
+              mc_budget_s=1.2, max_tasks=4, seed=2, web=False, keyboard=False, autostart=True)
+    live = open_session(cfg, station, backend="emulator", out=tmp_path / "live",
+                        record_streams=tmp_path / "rec", **kw)
+    try:
+        live.run()
+    finally:
+        live.close()
+    assert live.controller.tasks_done == 4 and live.controller.fault_reason is None
+    polls = [r for r in StreamReplay(tmp_path / "rec").records
+             if (r["d"], r["m"]) == ("controller", "decision")]
+    taken = [r["r"] for r in polls if r["r"] is not None]
+    assert len(taken) == 4 and all(d["info"]["rollouts"] > 0 for d in taken)
+    assert len(polls) > 4 + 4  # the budget outlasts the pick: polled over several ticks
+    emulator.stop()
+    rep = open_session(cfg, station, backend="replay", streams=tmp_path / "rec",
+                       out=tmp_path / "rep", **kw)
+    try:
+        rep.run()
+    finally:
+        rep.close()
+    assert rep.controller.tasks_done == 4 and rep.backend.streams.remaining == 0
+
+    def picks(out):  # the policy's wall time is the one thing a replay does not repeat
+        return [{k: v for k, v in e.items() if k != "policy_wall_s"}
+                for e in read_events(out) if e["kind"] == "decision"]
+
+    assert len(picks(tmp_path / "live")) == 4
+    assert picks(tmp_path / "rep") == picks(tmp_path / "live")
+    assert (tmp_path / "rep" / "samples.csv").read_text() == \
+        (tmp_path / "live" / "samples.csv").read_text()

@@ -63,8 +63,8 @@ def test_a_recorded_session_replays_to_the_same_dataset(recorded, tmp_path):
 def test_a_replay_with_another_policy_stops_where_it_first_decides_otherwise(recorded,
                                                                              tmp_path):
     tmp, _, _ = recorded
-    with pytest.raises(StreamDivergence, match=r"streams.jsonl: line \d+: the controller "
-                                               r"called robot.move_l\(.*where the recording"):
+    with pytest.raises(StreamDivergence, match=r"streams.jsonl: line \d+: the policy chose "
+                                               r"box \d where the recording has box \d"):
         _run(tmp_path, "rr", backend="replay", streams=tmp / "rec", mode="execute",
              policy="round-robin")
     # what the replay recorded until then is on disk, and matches the live run so far
@@ -100,6 +100,19 @@ def test_a_cut_recording_replays_what_it_holds_and_a_corrupt_one_names_the_line(
     broken = [*lines[:50], b"{not json", *lines[51:]]
     (bad / FILE).write_bytes(b"\n".join(broken))
     with pytest.raises(StreamError, match=r"bad/streams.jsonl: line 51: \(line\): not JSON"):
+        StreamReplay(bad)
+    old = json.loads(lines[0])
+    old["version"] = 1
+    (bad / FILE).write_bytes(b"\n".join([json.dumps(old).encode(), *lines[1:]]))
+    with pytest.raises(StreamError, match=r"line 1: version: version 1, recorded before "
+                                           r"scheduling decisions were.*record the session again"):
+        StreamReplay(bad)
+    dec = next(i for i, v in enumerate(lines) if b'"m":"decision","a":[],"r":{' in v)
+    broken = json.loads(lines[dec])
+    broken["r"]["action"] = "box2"
+    (bad / FILE).write_bytes(b"\n".join([*lines[:dec], json.dumps(broken).encode(),
+                                          *lines[dec + 1:]]))
+    with pytest.raises(StreamError, match=rf"line {dec + 1}: r: malformed controller.decision"):
         StreamReplay(bad)
     rec["m"] = "teleport"
     (bad / FILE).write_bytes(b"\n".join([*lines[:50], json.dumps(rec).encode(), *lines[51:]]))
@@ -314,6 +327,11 @@ def test_a_policy_switched_during_the_session_is_switched_in_the_replay_too(tmp_
         ("round-robin", None, "execute"), ("reactive", None, "execute")]
     assert summary["meta"]["session"] == {"mode": "collect", "policy": "random", "model": None,
                                           "seed": 9, "max_tasks": 8, "variant": 1}
+    # the decisions taken, with their lines: round-robin's first two (boxes 0, 1) at tasks 5, 6
+    boxes = [d["box"] for d in summary["decisions"]]
+    assert len(boxes) == 8 and boxes[4:6] == [0, 1]
+    lines = [d["line"] for d in summary["decisions"]]
+    assert lines == sorted(set(lines))
     rep, _ = _run(tmp_path, "rep", seed=9, tasks=8, backend="replay", streams=tmp_path / "rec")
     assert rep.backend.streams.remaining == 0 and rep.controller.policy.name == "reactive"
     assert switches("rep") == switches("live")

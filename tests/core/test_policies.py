@@ -106,6 +106,28 @@ def test_monte_carlo_is_deterministic_for_a_seed():
     assert d1.action in (2, 3)
 
 
+def test_a_monte_carlo_decision_given_its_live_rollout_count_repeats_it():
+    """The replay's way (drivers/streams.py): a decision that ran on a time budget is repeated
+    exactly with ``ctx.budget_rollouts``, also when a decision before it was cut short."""
+    m = DistanceModel()
+    live = MonteCarloPolicy(m, budget_s=0.03, seed=4)
+    first = live.select(ctx(fill=(0, 0, 2, 0)))
+    second = live.select(ctx(x_h=(0.2, -1.0, 0.25), fill=(1, 0, 0, 0)))
+    assert first.info["rollouts"] > 0 and second.info["rollouts"] > 0
+    again = MonteCarloPolicy(m, budget_s=30.0, seed=4)
+    c1 = ctx(fill=(0, 0, 2, 0))
+    c1.budget_rollouts = 4 * 2048  # not the live count: as a decision cancelled half way
+    assert again.select(c1).info["rollouts"] == 4 * 2048
+    c2 = ctx(x_h=(0.2, -1.0, 0.25), fill=(1, 0, 0, 0))
+    c2.budget_rollouts = second.info["rollouts"]
+    d = again.select(c2)
+    assert d.action == second.action and d.info["rollouts"] == second.info["rollouts"]
+    np.testing.assert_array_equal(d.scores, second.scores)
+    # another decision index draws other numbers: the scores are estimates, not a constant
+    other = MonteCarloPolicy(m, budget_s=30.0, seed=4)
+    assert not np.array_equal(other.select(c2).scores, second.scores)
+
+
 def test_reference_and_fast_monte_carlo_agree_on_values():
     m = DistanceModel()
     c = ctx(fill=(1, 0, 2, 0))
