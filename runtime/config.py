@@ -102,7 +102,7 @@ class LearningConfig:
     hidden_layers: int = 5
     hidden_width: int = 64
     max_epochs: int = 200
-    batch_size: int = 1024  # with lr 3e-3 (README: what batch size and averaging measured)
+    batch_size: int = 2048  # with lr 3e-3: same or lower test MSE in half the time of 512/1e-3
     learning_rate: float = 3e-3
     patience: int = 15
     seed: int = 0
@@ -111,9 +111,10 @@ class LearningConfig:
     # a grid search over the number of hidden layers (the paper's one hyper-parameter): one
     # network per count, the lowest validation MSE kept; empty: hidden_layers as given
     layer_grid: tuple[int, ...] = ()
-    # the network kept is an exponential moving average of the weights over the optimizer's
-    # steps with this decay (also what early stopping scores); 0: the last weights, no average
-    ema_decay: float = 0.99
+    # > 0: the network kept is an exponential moving average of the weights over the
+    # optimizer's steps with this decay (also what early stopping scores); 0: the last weights.
+    # Lowers the test MSE; did not schedule better on paper-real (README), so it is off here
+    ema_decay: float = 0.0
 
 
 @dataclass(frozen=True)

@@ -2,8 +2,8 @@
 
 Dataset -> goal table (mean human position per operation) -> windowed targets -> K from
 clustering s -> SlowdownNet -> 80/20 train/test split (seeded, by sample), Adam on MSE with
-early stopping on a validation part of the training set, the network kept being an exponential
-moving average of the weights -> test MSE, a heatmap, and the model directory (see
+early stopping on a validation part of the training set (optionally keeping the exponential
+moving average of the weights) -> test MSE, a heatmap, and the model directory (see
 :mod:`runtime.learning.model`).
 """
 
@@ -38,11 +38,11 @@ class TrainResult:
 
 
 def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width: int = 64,
-                k: int | None = None, max_epochs: int = 200, batch_size: int = 1024,
+                k: int | None = None, max_epochs: int = 200, batch_size: int = 2048,
                 lr: float = 3e-3, patience: int = 15, seed: int = 0, goal_sigma_m: float = 0.1,
                 progress: bool = False, max_train_s: float | None = None,
                 ensemble: int = 1, split: str = "random",
-                layer_grid: Sequence[int] = (), ema_decay: float = 0.99) -> TrainResult:
+                layer_grid: Sequence[int] = (), ema_decay: float = 0.0) -> TrainResult:
     """Train the slowdown predictor on ``ds``. With a ``layer_grid`` (the paper's suggestion
     for its one hyper-parameter, the number of hidden layers: a grid search), a network is
     trained for every layer count on the same split and the one with the lowest validation MSE

@@ -117,6 +117,16 @@ def test_a_connection_drop_and_its_recovery(session, emulator, wait_until):
     assert len(load_dataset(s.out)) == ctl.samples
 
 
+def _run_session(cfg, station, **kw):
+    """Open a session, run it to its end, close it: (session, loop result)."""
+    s = open_session(cfg, station, **kw)
+    try:
+        res = s.run()
+    finally:
+        s.close()
+    return s, res
+
+
 def test_a_real_time_session_on_the_real_client_replays_to_the_same_dataset(emulator,
                                                                              tmp_path):
     """Every call the controller made through ur_rtde (and the clock, tracker and buttons) is
@@ -126,25 +136,17 @@ def test_a_real_time_session_on_the_real_client_replays_to_the_same_dataset(emul
     cfg = load_config(CELL)
     station = parse_station({"robot": {"host": emulator.host, "connect_timeout_s": 3.0}},
                             "test-station", cfg)
-    live = open_session(cfg, station, backend="emulator", out=tmp_path / "live", max_tasks=3,
-                        web=False, keyboard=False, autostart=True,
-                        record_streams=tmp_path / "rec")
-    try:
-        res = live.run()
-    finally:
-        live.close()
+    live, res = _run_session(cfg, station, backend="emulator", out=tmp_path / "live",
+                             max_tasks=3, web=False, keyboard=False, autostart=True,
+                             record_streams=tmp_path / "rec")
     assert live.controller.tasks_done == 3
     rp = StreamReplay(tmp_path / "rec")
     assert rp.meta["backend"] == "emulator" and rp.meta["realtime"] is True
     assert rp.meta["robot_extras"] == ["recover"] and rp.meta["robot_reconnects_itself"]
     emulator.stop()  # the replay needs no robot
-    rep = open_session(cfg, station, backend="replay", streams=tmp_path / "rec",
-                       out=tmp_path / "rep", max_tasks=3, web=False, keyboard=False,
-                       autostart=True)
-    try:
-        res2 = rep.run()
-    finally:
-        rep.close()
+    rep, res2 = _run_session(cfg, station, backend="replay", streams=tmp_path / "rec",
+                             out=tmp_path / "rep", max_tasks=3, web=False, keyboard=False,
+                             autostart=True)
     assert res2.ticks == res.ticks and rep.backend.streams.remaining == 0
     samples = (tmp_path / "live" / "samples.csv").read_text()
     assert samples.count("\n") > 50
@@ -172,12 +174,8 @@ def test_real_time_monte_carlo_decisions_replay_at_their_tick_with_their_rollout
                             "test-station", cfg)
     kw = dict(mode="execute", policy="monte-carlo", model_dir=tmp_path / "m",
               mc_budget_s=1.2, max_tasks=4, seed=2, web=False, keyboard=False, autostart=True)
-    live = open_session(cfg, station, backend="emulator", out=tmp_path / "live",
-                        record_streams=tmp_path / "rec", **kw)
-    try:
-        live.run()
-    finally:
-        live.close()
+    live, _ = _run_session(cfg, station, backend="emulator", out=tmp_path / "live",
+                           record_streams=tmp_path / "rec", **kw)
     assert live.controller.tasks_done == 4 and live.controller.fault_reason is None
     polls = [r for r in StreamReplay(tmp_path / "rec").records
              if (r["d"], r["m"]) == ("controller", "decision")]
@@ -185,12 +183,8 @@ def test_real_time_monte_carlo_decisions_replay_at_their_tick_with_their_rollout
     assert len(taken) == 4 and all(d["info"]["rollouts"] > 0 for d in taken)
     assert len(polls) > 4 + 4  # the budget outlasts the pick: polled over several ticks
     emulator.stop()
-    rep = open_session(cfg, station, backend="replay", streams=tmp_path / "rec",
-                       out=tmp_path / "rep", **kw)
-    try:
-        rep.run()
-    finally:
-        rep.close()
+    rep, _ = _run_session(cfg, station, backend="replay", streams=tmp_path / "rec",
+                          out=tmp_path / "rep", **kw)
     assert rep.controller.tasks_done == 4 and rep.backend.streams.remaining == 0
 
     def picks(out):  # the policy's wall time is the one thing a replay does not repeat

@@ -108,9 +108,10 @@ def test_learning_layer_grid_is_distinct_positive_counts(tmp_path):
 
 
 def test_learning_ema_decay_is_below_one(tmp_path):
-    assert load_scenario("paper-real").learning.ema_decay == 0.99
-    text = _real_text().replace("[learning]\n", "[learning]\nema_decay = 0\n", 1)
-    assert load_config(_write(tmp_path, text)).learning.ema_decay == 0.0
+    assert load_scenario("paper-real").learning.ema_decay == 0.0
+    assert load_scenario("paper-sim").learning.ema_decay == 0.99
+    text = _real_text().replace("[learning]\n", "[learning]\nema_decay = 0.9\n", 1)
+    assert load_config(_write(tmp_path, text)).learning.ema_decay == 0.9
     for bad, why in (("1.0", "a number < 1.0"), ("-0.1", "a number >= 0.0"),
                      ('"0.9"', "a number")):
         text = _real_text().replace("[learning]\n", f"[learning]\nema_decay = {bad}\n", 1)

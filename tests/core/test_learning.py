@@ -200,7 +200,7 @@ def test_the_kept_network_is_the_moving_average_of_the_weights(trained_model):
     raw = train_model(ds, horizon_s=14.0, max_epochs=6, ema_decay=0.0).model
     avg = train_model(ds, horizon_s=14.0, max_epochs=6, ema_decay=0.9).model
     assert (raw.meta["ema_decay"], avg.meta["ema_decay"]) == (0.0, 0.9)
-    assert avg.meta["batch_size"] == 1024
+    assert avg.meta["batch_size"] == 2048
     # the same split and initialisation: the average is another network ...
     assert raw.meta["split"] == avg.meta["split"]
     w = build_features(ds, goal_table_from_dataset(ds, 0.1), 14.0)
