@@ -9,7 +9,7 @@ the session runs; :class:`StreamReplay` reads it back and gives out replay devic
 implement the same :mod:`drivers.base` interfaces, so the controller runs on a recording
 exactly as it ran on the devices.
 
-Format (version 1)::
+Format (version 2)::
 
     line 1   {"format": "hrc-cell-streams", "version": 1, "meta": {...}}
     line n   {"d": DEVICE, "m": METHOD, "a": ARGS, "r": RESULT}     or ... "e": ERROR

@@ -113,7 +113,7 @@ class LearningConfig:
     layer_grid: tuple[int, ...] = ()
     # > 0: the network kept is an exponential moving average of the weights over the
     # optimizer's steps with this decay (also what early stopping scores); 0: the last weights.
-    # Lowers the test MSE; did not schedule better on paper-real (README), so it is off here
+    # Lowers the test MSE; did not schedule better on paper-real (README): off by default
     ema_decay: float = 0.0
 
 
