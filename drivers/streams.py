@@ -16,8 +16,9 @@ Format (version 2)::
 
 ``DEVICE`` is ``clock``, ``robot``, ``tracker``, ``buttons`` or ``controller`` (the operator
 commands the controller took in a tick, from the web page or the API, the policy switch it
-applied at a task boundary, and each poll of the scheduling decision it was waiting for: see
-``StreamWriter.commands``, ``.staged`` and ``.decision``); ``ARGS`` the
+applied at a task boundary, each poll of the scheduling decision it was waiting for, and the
+result of a background job when the tick took it: see ``StreamWriter.commands``, ``.staged``,
+``.decision`` and ``.job_result``); ``ARGS`` the
 call's arguments (commands only, else ``[]``); ``RESULT`` the JSON form of the returned value
 (see the ``_enc_*`` functions: dataclass fields by name, arrays as lists, enums by value);
 ``ERROR`` ``[class name, text, "device" | "other"]`` (replayed by :func:`_recorded_error`).
@@ -38,7 +39,10 @@ slower here, and holds its result if it is faster), and it must choose the recor
 :class:`StreamDivergence` names the line and both boxes. An anytime policy (Monte Carlo, which
 in real time plans on a worker thread for as long as its budget or the pick allows) is given
 the rollout count the live decision reached instead of its time budget
-(``DecisionContext.budget_rollouts``), so it decides as it did live.
+(``DecisionContext.budget_rollouts``), so it decides as it did live. A background job (a
+recovery or a reconnect, on its own thread in real time) is replayed where its device call was
+recorded (:meth:`StreamReplay.start_job`), and its result is given at the tick that took it
+live (``controller.recovery`` / ``controller.reconnect`` records).
 
 Version 1 recordings (before decisions were recorded) are refused by name: record again.
 
@@ -207,7 +211,12 @@ CALLS: dict[tuple[str, str], tuple] = {
     ("controller", "commands"): (_enc_commands, _dec_commands),
     ("controller", "staged"): (_opt_dict, _opt_dict),
     ("controller", "decision"): (_enc_decision, _dec_decision),
+    ("controller", "recovery"): (str, str),
+    ("controller", "reconnect"): (str, str),
 }
+#: the device calls the controller's background jobs make (real time: on their own thread)
+JOB_CALLS = {("robot", "recover"): "recovery", ("robot", "reconnect"): "reconnect",
+             ("robot", "connect"): "reconnect"}
 
 
 def _args(args: Sequence) -> list:
@@ -221,6 +230,8 @@ def _args(args: Sequence) -> list:
 class StreamWriter:
     """Appends calls to ``DIR/streams.jsonl`` (a new file: an existing one is refused, so a
     recording is never overwritten), flushing every line; thread-safe."""
+
+    replaying = False
 
     def __init__(self, directory: str | Path, meta: dict) -> None:
         self.path = Path(directory) / FILE
@@ -266,6 +277,12 @@ class StreamWriter:
     def decision_context(self, ctx):
         """The context a decision is started on, unchanged (a replay sets its budget)."""
         return ctx
+
+    def job_result(self, name: str, take) -> str | None:
+        """``take()``: a background job's result (``recovery``, ``reconnect``) if it has one
+        for the controller now; recorded when it has, so a replay gives it at this tick."""
+        v = take()
+        return None if v is None else self.call("controller", name, lambda: v)
 
     def close(self) -> None:
         with self._lock:
@@ -400,6 +417,8 @@ class StreamReplay:
     """A stream recording read back (validated line by line; a partial last line, from a crash
     while writing, is set aside and said in ``partial_tail``), and its replay devices."""
 
+    replaying = True
+
     def __init__(self, directory: str | Path) -> None:
         self.path = Path(directory) / FILE
         if not self.path.is_file():
@@ -430,6 +449,7 @@ class StreamReplay:
         self.pos = 0
         self.diverged: str | None = None  # the first divergence; later calls repeat it
         self._lock = threading.Lock()
+        self._jobs: dict = {}  # background jobs waiting for their recorded place
 
     def _parse(self, n: int, line: bytes) -> dict:
         try:
@@ -492,7 +512,10 @@ class StreamReplay:
         return len(self.records) - self.pos
 
     def call(self, device: str, method: str, args: Sequence = ()):
-        """The recorded outcome of the next call, which must be this one."""
+        """The recorded outcome of the next call, which must be this one. A background job
+        (:meth:`start_job`) whose device call is the next record runs first, here."""
+        while (job := self._due_job(device, method)) is not None:
+            job()
         with self._lock:
             if self.diverged is not None:
                 if (device, method) == ("robot", "stop"):
@@ -511,6 +534,43 @@ class StreamReplay:
         if "e" in rec:
             raise _recorded_error(*rec["e"])
         return rec["r"]
+
+    def _due_job(self, device: str, method: str):
+        """The pending job whose device call the next record is (and not the call asked for
+        now, which may be the job's own), taken off the pending ones."""
+        with self._lock:
+            if not self._jobs or self.pos >= len(self.records):
+                return None
+            rec = self.records[self.pos]
+            name = JOB_CALLS.get((rec["d"], rec["m"]))
+            if name is None or name not in self._jobs or (rec["d"], rec["m"]) == (device, method):
+                return None
+            return self._jobs.pop(name)
+
+    def start_job(self, name: str, fn) -> None:
+        """Replay a background job (``name``: ``recovery`` or ``reconnect``) that live ran on
+        its own thread: ``fn`` runs when the recording reaches the device call the job made
+        (a job the recording never reached never runs)."""
+        with self._lock:
+            self._jobs[name] = fn
+
+    def job_alive(self, name: str) -> bool:
+        """Whether the job is still waiting for its recorded place."""
+        with self._lock:
+            return name in self._jobs
+
+    def job_result(self, name: str, take) -> str | None:
+        """The job's result at the tick the live controller took it: the recorded one where
+        the recording has it next, else None (``take()``, the replayed job's own result, is
+        cleared when the recorded one is given)."""
+        with self._lock:
+            if self.pos >= len(self.records):
+                return None
+            rec = self.records[self.pos]
+            if (rec["d"], rec["m"]) != ("controller", name):
+                return None
+        take()
+        return self.call("controller", name)
 
     def commands(self, drain) -> list:
         """The operator commands recorded for this tick, then any given now (``drain()``: a

@@ -223,10 +223,9 @@ class CellController:
         self._prev_robot_t: float | None = None
         self._fresh_since: float | None = None
         self._reconnect_at = -math.inf
-        self._reconnect_thread: threading.Thread | None = None
+        self._jobs: dict[str, threading.Thread] = {}  # background jobs (real time), by name
         self._reconnect_result: str | None = None
         self._acked = False
-        self._recovery_thread: threading.Thread | None = None
         self._recovery_result: str | None = None
         self._clear_cause = ""
         self.resume_to: str | None = None
@@ -522,9 +521,9 @@ class CellController:
         advancing = ok and (self._prev_robot_t is None or rs.t_s > self._prev_robot_t)
         if rs is not None:
             self._prev_robot_t = rs.t_s
-        if self._reconnect_result is not None:
-            self._event("reconnect_attempt", result=self._reconnect_result)
-            self._reconnect_result = None
+        result = self._job_result("reconnect", "_reconnect_result")
+        if result is not None:
+            self._event("reconnect_attempt", result=result)
         if not ok:
             if "connection_lost" not in self.pause_reasons:
                 self.pause_reasons.add("connection_lost")
@@ -552,17 +551,11 @@ class CellController:
         if now - self._reconnect_at < self.settings.reconnect_interval_s:
             return
         self._reconnect_at = now
-        if self.backend.realtime:
-            t = self._reconnect_thread
-            if t is not None and t.is_alive():
-                self._warn("connection", "robot connection lost: a reconnect attempt is still "
-                           "running")
-                return
-            t = threading.Thread(target=self._do_reconnect, daemon=True, name="reconnect")
-            self._reconnect_thread = t
-            t.start()
-        else:
-            self._do_reconnect()
+        if self._job_alive("reconnect"):
+            self._warn("connection", "robot connection lost: a reconnect attempt is still "
+                       "running")
+            return
+        self._start_job("reconnect", self._do_reconnect)
 
     def _do_reconnect(self) -> None:
         fn = getattr(self.robot, "reconnect", None) or self.robot.connect
@@ -586,8 +579,8 @@ class CellController:
             self._event("robot_not_running", program_running=rs.program_running,
                         robot_mode=rs.robot_mode)
         self.robot_healthy = running and not stopped
-        if self._recovery_result is not None:
-            result, self._recovery_result = self._recovery_result, None
+        result = self._job_result("recovery", "_recovery_result")
+        if result is not None:
             self._event("recovery", result=result)
             if result != "ok":
                 self._acked = False
@@ -703,18 +696,42 @@ class CellController:
                         reason=f"{what}, then acknowledge again")
             return
         self._acked = True
-        t = self._recovery_thread
-        if t is not None and t.is_alive():
+        if self._job_alive("recovery"):
             self._event("command_refused", command=name, reason="a recovery is under way")
             return
         self._event("recovery_requested", command=name)
-        if self.backend.realtime:
-            t = threading.Thread(target=self._do_recover, args=(recover,), daemon=True,
-                                 name="robot-recover")
-            self._recovery_thread = t
+        self._start_job("recovery", lambda: self._do_recover(recover))
+
+    # ------------------------------------------------------------------ background jobs
+    # A reconnect or a recovery blocks on the robot: in real time it runs on its own thread
+    # and the tick takes its result when it is there. A recorded session records the tick
+    # that took it; a replay runs the job where its device call was recorded and gives the
+    # result at that tick (drivers/streams.py).
+    def _start_job(self, name: str, fn) -> None:
+        streams = getattr(self.backend, "streams", None)
+        if streams is not None and streams.replaying:
+            streams.start_job(name, fn)
+        elif self.backend.realtime:
+            t = self._jobs[name] = threading.Thread(target=fn, daemon=True, name=name)
             t.start()
         else:
-            self._do_recover(recover)
+            fn()
+
+    def _job_alive(self, name: str) -> bool:
+        streams = getattr(self.backend, "streams", None)
+        if streams is not None and streams.replaying:
+            return streams.job_alive(name)
+        t = self._jobs.get(name)
+        return t is not None and t.is_alive()
+
+    def _job_result(self, name: str, attr: str) -> str | None:
+        def take() -> str | None:
+            v = getattr(self, attr)
+            setattr(self, attr, None)
+            return v
+
+        streams = getattr(self.backend, "streams", None)
+        return take() if streams is None else streams.job_result(name, take)
 
     def _do_recover(self, recover) -> None:
         try:

@@ -28,9 +28,9 @@ def session(emulator, tmp_path):
                                        "connect_timeout_s": 3.0}}, "test-station", cfg)
     made = []
 
-    def make(max_tasks: int):
+    def make(max_tasks: int, **kw):
         s = open_session(cfg, station, backend="emulator", out=tmp_path / "data",
-                         max_tasks=max_tasks, web=False, keyboard=False, autostart=True)
+                         max_tasks=max_tasks, web=False, keyboard=False, autostart=True, **kw)
         made.append(s)
         return s
 
@@ -53,8 +53,9 @@ def _start(s):
     return th, result
 
 
-def test_ten_tasks_with_a_protective_stop_and_its_recovery(session, emulator, wait_until):
-    s = session(10)
+def test_ten_tasks_with_a_protective_stop_and_its_recovery(session, emulator, wait_until,
+                                                           tmp_path):
+    s = session(10, record_streams=tmp_path / "rec")
     ctl = s.controller
     th, result = _start(s)
     wait_until(lambda: ctl.tasks_done >= 4 and ctl.state == "placing", 90, "fifth place")
@@ -89,6 +90,21 @@ def test_ten_tasks_with_a_protective_stop_and_its_recovery(session, emulator, wa
     ds = load_dataset(s.out)
     assert len(ds) == ctl.samples > 0
     assert len(set(ds.run)) == 2  # the pause split the recording
+    # replayed without the emulator: the recovery (its own thread in real time) comes back at
+    # the tick it came back live, so the same events and samples follow
+    emulator.stop()
+    rep, _ = _run_session(ctl.cfg, s.station, backend="replay", streams=tmp_path / "rec",
+                          out=tmp_path / "rep", max_tasks=10, web=False, keyboard=False,
+                          autostart=True)
+    assert rep.controller.tasks_done == 10 and rep.backend.streams.remaining == 0
+
+    def story(out):  # what happened, without the set-up line and the policy's wall time
+        return [{k: v for k, v in e.items() if k != "policy_wall_s"} for e in read_events(out)
+                if e["kind"] != "session_start"]
+
+    assert story(tmp_path / "rep") == story(s.out)
+    assert (tmp_path / "rep" / "samples.csv").read_text() == \
+        (s.out / "samples.csv").read_text()
 
 
 def test_a_connection_drop_and_its_recovery(session, emulator, wait_until):

@@ -337,3 +337,40 @@ def test_a_policy_switched_during_the_session_is_switched_in_the_replay_too(tmp_
     assert switches("rep") == switches("live")
     assert (tmp_path / "rep" / "samples.csv").read_text() == \
         (tmp_path / "live" / "samples.csv").read_text()
+
+
+def test_a_background_job_replays_where_its_call_was_recorded(tmp_path):
+    """A recovery on its own thread: live, its robot.recover fell between two clock reads and
+    the tick took its result two ticks later; the replay runs the job at that place and gives
+    the result at that tick, however the threads would have interleaved."""
+    from drivers.streams import StreamWriter
+
+    w = StreamWriter(tmp_path, {"scenario": "x"})
+    result = {}
+
+    def take():
+        return result.pop("r", None)
+
+    assert w.job_result("recovery", take) is None  # nothing yet: nothing recorded
+    w.call("clock", "now_s", lambda: 1.0)
+    w.call("robot", "recover", lambda: None, (True,))  # the job's thread
+    result["r"] = "ok"
+    w.call("clock", "now_s", lambda: 1.1)
+    assert w.job_result("recovery", take) == "ok"
+    w.call("clock", "now_s", lambda: 1.2)
+    w.close()
+    rp = StreamReplay(tmp_path)
+    ran, mine = [], {}
+
+    def job():
+        rp.call("robot", "recover", (True,))
+        ran.append(rp.pos)
+        mine["r"] = "ok"
+
+    rp.start_job("recovery", job)
+    assert rp.job_alive("recovery") and rp.job_result("recovery", lambda: mine.pop("r")) is None
+    assert rp.call("clock", "now_s") == 1.0 and not ran  # not yet: the clock read came first
+    assert rp.call("clock", "now_s") == 1.1 and ran == [2]  # run at its place, then the read
+    assert not rp.job_alive("recovery")
+    assert rp.job_result("recovery", lambda: mine.pop("r")) == "ok" and not mine
+    assert rp.call("clock", "now_s") == 1.2 and rp.remaining == 0
