@@ -16,9 +16,9 @@ Format (version 2)::
 
 ``DEVICE`` is ``clock``, ``robot``, ``tracker``, ``buttons`` or ``controller`` (the operator
 commands the controller took in a tick, from the web page or the API, the policy switch it
-applied at a task boundary, each poll of the scheduling decision it was waiting for, and the
-result of a background job when the tick took it: see ``StreamWriter.commands``, ``.staged``,
-``.decision`` and ``.job_result``); ``ARGS`` the
+applied at a task boundary, and what the tick took from work done off it, when it took it:
+a scheduling decision, a background job's result (see ``StreamWriter.commands``, ``.staged``
+and ``.taken``); ``ARGS`` the
 call's arguments (commands only, else ``[]``); ``RESULT`` the JSON form of the returned value
 (see the ``_enc_*`` functions: dataclass fields by name, arrays as lists, enums by value);
 ``ERROR`` ``[class name, text, "device" | "other"]`` (replayed by :func:`_recorded_error`).
@@ -269,10 +269,22 @@ class StreamWriter:
         recorded."""
         return self.call("controller", "staged", take)
 
+    def taken(self, method: str, take):
+        """``take()``: what the tick takes now from work done off it (a decision, a background
+        job's result), or None while there is none. Recorded when there is one, or when
+        ``take()`` raised, so that a replay gives it at this tick (:meth:`StreamReplay.taken`)."""
+        try:
+            v = take()
+        except Exception as e:
+            def again(err: Exception = e):
+                raise err
+            return self.call("controller", method, again)
+        return None if v is None else self.call("controller", method, lambda: v)
+
     def decision(self, planner):
         """``planner.poll()`` (a ``runtime.controller.planner.DecisionRunner``): the decision if
-        it is ready, else None; recorded either way, so a replay takes it at this tick."""
-        return self.call("controller", "decision", planner.poll)
+        it is ready, else None; recorded when there is one."""
+        return self.taken("decision", planner.poll)
 
     def decision_context(self, ctx):
         """The context a decision is started on, unchanged (a replay sets its budget)."""
@@ -280,9 +292,8 @@ class StreamWriter:
 
     def job_result(self, name: str, take) -> str | None:
         """``take()``: a background job's result (``recovery``, ``reconnect``) if it has one
-        for the controller now; recorded when it has, so a replay gives it at this tick."""
-        v = take()
-        return None if v is None else self.call("controller", name, lambda: v)
+        for the controller now; recorded when it has."""
+        return self.taken(name, take)
 
     def close(self) -> None:
         with self._lock:
@@ -559,16 +570,20 @@ class StreamReplay:
         with self._lock:
             return name in self._jobs
 
+    def _next_is_taken(self, method: str) -> bool:
+        """Whether the next record is ``controller.method``: the live tick took a result here
+        (:meth:`StreamWriter.taken`)."""
+        with self._lock:
+            return (self.pos < len(self.records)
+                    and (self.records[self.pos]["d"], self.records[self.pos]["m"])
+                    == ("controller", method))
+
     def job_result(self, name: str, take) -> str | None:
         """The job's result at the tick the live controller took it: the recorded one where
         the recording has it next, else None (``take()``, the replayed job's own result, is
         cleared when the recorded one is given)."""
-        with self._lock:
-            if self.pos >= len(self.records):
-                return None
-            rec = self.records[self.pos]
-            if (rec["d"], rec["m"]) != ("controller", name):
-                return None
+        if not self._next_is_taken(name):
+            return None
         take()
         return self.call("controller", name)
 
@@ -586,9 +601,9 @@ class StreamReplay:
         """The decision at the tick the recording took one (waiting for ``planner``'s pending
         one, which must choose the recorded box), else None (``planner``'s result, if ready,
         is held for a later tick); a policy error recorded here is raised again."""
-        rec = self.call("controller", "decision")
-        if rec is None:
+        if not self._next_is_taken("decision"):
             return None
+        rec = self.call("controller", "decision")
         line = self.records[self.pos - 1]["line"]
         if not planner.pending:
             raise self._diverge(f"{self.path}: line {line}: the recording takes a decision "

@@ -193,11 +193,12 @@ def test_real_time_monte_carlo_decisions_replay_at_their_tick_with_their_rollout
     live, _ = _run_session(cfg, station, backend="emulator", out=tmp_path / "live",
                            record_streams=tmp_path / "rec", **kw)
     assert live.controller.tasks_done == 4 and live.controller.fault_reason is None
-    polls = [r for r in StreamReplay(tmp_path / "rec").records
+    taken = [r["r"] for r in StreamReplay(tmp_path / "rec").records
              if (r["d"], r["m"]) == ("controller", "decision")]
-    taken = [r["r"] for r in polls if r["r"] is not None]
     assert len(taken) == 4 and all(d["info"]["rollouts"] > 0 for d in taken)
-    assert len(polls) > 4 + 4  # the budget outlasts the pick: polled over several ticks
+    # the budget outlasts the pick: each decision was taken ticks after it was asked for
+    assert all(e["t_s"] - e["context_t_s"] >= 1.0 for e in read_events(tmp_path / "live")
+               if e["kind"] == "decision")
     emulator.stop()
     rep, _ = _run_session(cfg, station, backend="replay", streams=tmp_path / "rec",
                           out=tmp_path / "rep", **kw)

@@ -358,6 +358,12 @@ def test_a_background_job_replays_where_its_call_was_recorded(tmp_path):
     w.call("clock", "now_s", lambda: 1.1)
     assert w.job_result("recovery", take) == "ok"
     w.call("clock", "now_s", lambda: 1.2)
+
+    def boom():
+        raise KeyError("q")
+
+    with pytest.raises(KeyError):  # what the tick took raised: recorded as such
+        w.taken("decision", boom)
     w.close()
     rp = StreamReplay(tmp_path)
     ran, mine = [], {}
@@ -373,4 +379,9 @@ def test_a_background_job_replays_where_its_call_was_recorded(tmp_path):
     assert rp.call("clock", "now_s") == 1.1 and ran == [2]  # run at its place, then the read
     assert not rp.job_alive("recovery")
     assert rp.job_result("recovery", lambda: mine.pop("r")) == "ok" and not mine
-    assert rp.call("clock", "now_s") == 1.2 and rp.remaining == 0
+    assert rp.call("clock", "now_s") == 1.2
+    from drivers.streams import RecordedError
+
+    with pytest.raises(RecordedError, match="KeyError: 'q'"):
+        rp.decision(None)
+    assert rp.remaining == 0
