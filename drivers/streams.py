@@ -42,7 +42,7 @@ the rollout count the live decision reached instead of its time budget
 (``DecisionContext.budget_rollouts``), so it decides as it did live. A background job (a
 recovery or a reconnect, on its own thread in real time) is replayed where its device call was
 recorded (:meth:`StreamReplay.start_job`), and its result is given at the tick that took it
-live (``controller.recovery`` / ``controller.reconnect`` records).
+live (``controller.recovery`` / ``controller.reconnect`` records, :meth:`StreamWriter.taken`).
 
 Version 1 recordings (before decisions were recorded) are refused by name: record again.
 
@@ -172,21 +172,18 @@ def _dec_commands(v: list) -> list[tuple[str, str]]:
     return [(str(n), str(src)) for n, src in v]
 
 
-def _enc_decision(d) -> dict | None:
-    """A taken decision (``runtime.scheduling.base.Decision``, or None while none is ready):
-    the box and the scalar part of its info (the rollout count, a fallback)."""
-    if d is None:
-        return None
+def _enc_decision(d) -> dict:
+    """A taken decision (``runtime.scheduling.base.Decision``): the box and the scalar part of
+    its info (the rollout count, a fallback)."""
     return {"action": int(d.action),
             "info": {k: v for k, v in d.info.items() if isinstance(v, str | int | float)}}
 
 
-def _dec_decision(v: dict | None) -> dict | None:
-    v = _opt_dict(v)
-    if v is not None and (isinstance(v.get("action"), bool) or not isinstance(v.get("action"), int)
-                          or not isinstance(v.get("info"), dict)):
+def _dec_decision(v: dict) -> dict:
+    if (not isinstance(v, dict) or isinstance(v.get("action"), bool)
+            or not isinstance(v.get("action"), int) or not isinstance(v.get("info"), dict)):
         raise TypeError("expected {action: box index, info: {...}}")
-    return v
+    return dict(v)
 
 
 def _opt_dict(v: dict | None) -> dict | None:
@@ -272,7 +269,8 @@ class StreamWriter:
     def taken(self, method: str, take):
         """``take()``: what the tick takes now from work done off it (a decision, a background
         job's result), or None while there is none. Recorded when there is one, or when
-        ``take()`` raised, so that a replay gives it at this tick (:meth:`StreamReplay.taken`)."""
+        ``take()`` raised, so that a replay gives it at this tick (:meth:`StreamReplay.taken`;
+        ``method``: ``decision``, ``recovery`` or ``reconnect``)."""
         try:
             v = take()
         except Exception as e:
@@ -289,11 +287,6 @@ class StreamWriter:
     def decision_context(self, ctx):
         """The context a decision is started on, unchanged (a replay sets its budget)."""
         return ctx
-
-    def job_result(self, name: str, take) -> str | None:
-        """``take()``: a background job's result (``recovery``, ``reconnect``) if it has one
-        for the controller now; recorded when it has."""
-        return self.taken(name, take)
 
     def close(self) -> None:
         with self._lock:
@@ -578,14 +571,14 @@ class StreamReplay:
                     and (self.records[self.pos]["d"], self.records[self.pos]["m"])
                     == ("controller", method))
 
-    def job_result(self, name: str, take) -> str | None:
-        """The job's result at the tick the live controller took it: the recorded one where
-        the recording has it next, else None (``take()``, the replayed job's own result, is
-        cleared when the recorded one is given)."""
-        if not self._next_is_taken(name):
+    def taken(self, method: str, take):
+        """What the live tick took here (a background job's result): the recorded one where
+        the recording has it next, else None (``take()``, what the replayed job left, is
+        cleared when the recorded one is given). Decisions: :meth:`decision`."""
+        if not self._next_is_taken(method):
             return None
         take()
-        return self.call("controller", name)
+        return self.call("controller", method)
 
     def commands(self, drain) -> list:
         """The operator commands recorded for this tick, then any given now (``drain()``: a
@@ -621,12 +614,10 @@ class StreamReplay:
             for rec in self.records[self.pos:]:
                 if (rec["d"], rec["m"]) != ("controller", "decision"):
                     continue
-                if "e" in rec:
-                    break
-                if rec["r"] is not None:
+                if "r" in rec:
                     n = rec["r"]["info"].get("rollouts")
                     ctx.budget_rollouts = n if isinstance(n, int) and n > 0 else None
-                    break
+                break
         return ctx
 
     def _diverge(self, message: str) -> StreamDivergence:

@@ -731,7 +731,7 @@ class CellController:
             return v
 
         streams = getattr(self.backend, "streams", None)
-        return take() if streams is None else streams.job_result(name, take)
+        return take() if streams is None else streams.taken(name, take)
 
     def _do_recover(self, recover) -> None:
         try:

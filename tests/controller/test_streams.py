@@ -351,12 +351,12 @@ def test_a_background_job_replays_where_its_call_was_recorded(tmp_path):
     def take():
         return result.pop("r", None)
 
-    assert w.job_result("recovery", take) is None  # nothing yet: nothing recorded
+    assert w.taken("recovery", take) is None  # nothing yet: nothing recorded
     w.call("clock", "now_s", lambda: 1.0)
     w.call("robot", "recover", lambda: None, (True,))  # the job's thread
     result["r"] = "ok"
     w.call("clock", "now_s", lambda: 1.1)
-    assert w.job_result("recovery", take) == "ok"
+    assert w.taken("recovery", take) == "ok"
     w.call("clock", "now_s", lambda: 1.2)
 
     def boom():
@@ -374,11 +374,11 @@ def test_a_background_job_replays_where_its_call_was_recorded(tmp_path):
         mine["r"] = "ok"
 
     rp.start_job("recovery", job)
-    assert rp.job_alive("recovery") and rp.job_result("recovery", lambda: mine.pop("r")) is None
+    assert rp.job_alive("recovery") and rp.taken("recovery", lambda: mine.pop("r")) is None
     assert rp.call("clock", "now_s") == 1.0 and not ran  # not yet: the clock read came first
     assert rp.call("clock", "now_s") == 1.1 and ran == [2]  # run at its place, then the read
     assert not rp.job_alive("recovery")
-    assert rp.job_result("recovery", lambda: mine.pop("r")) == "ok" and not mine
+    assert rp.taken("recovery", lambda: mine.pop("r")) == "ok" and not mine
     assert rp.call("clock", "now_s") == 1.2
     from drivers.streams import RecordedError
 
