@@ -170,13 +170,14 @@ def cmd_scenarios(args) -> int:
 def collect(cfg, minutes: float, out: str | Path, seed: int = 0, progress: bool = True) -> int:
     """Random-policy runs on the simulated cell until ``minutes`` of cell time are recorded
     (the last run stops at the first task boundary past that). Returns the samples written."""
+    from runtime.config import cell_origin
     from runtime.dataset import DatasetWriter
     from runtime.episode import EpisodeRunner
     from runtime.scheduling import make_policy
 
     target = int(minutes * 60 / 0.1)
     w = DatasetWriter(out, cfg.name, cfg.dt_s, [a.button for a in cfg.human.areas],
-                      [b.name for b in cfg.robot.boxes])
+                      [b.name for b in cfg.robot.boxes], cell=cell_origin(cfg))
     bar = None
     if progress:
         from runtime.progress import progress_bar
@@ -219,11 +220,11 @@ def cmd_collect(args) -> int:
 @_user_errors("train")
 def cmd_train(args) -> int:
     from runtime.config import load_scenario
-    from runtime.dataset import read_meta
+    from runtime.dataset import dataset_cell
     from runtime.learning.train import train_from_dataset
 
-    meta = read_meta(args.data)
-    cfg = load_scenario(args.scenario or meta["scenario"])
+    cfg = load_scenario(args.scenario) if args.scenario else dataset_cell(
+        args.data, note=lambda m: print(f"hrc-cell train: {m}", file=sys.stderr))
     res = train_from_dataset(args.data, cfg, args.out, horizon_s=args.horizon_s, seed=args.seed,
                              progress=True, k=args.k, hidden_layers=args.hidden_layers,
                              goal_sigma_m=args.goal_sigma_m, ensemble=args.ensemble,
@@ -257,7 +258,8 @@ def run_evaluation(cfg, policies: list[str], model: str | None, mc_model: str | 
         models["mc"] = mc_model
     stats = evaluate(cfg, policies, models, runs=runs, seed=seed, tasks_per_run=tasks,
                      mc_budget_s=mc_budget_s, workers=workers, model_for=model_for,
-                     aliases=aliases, progress=sys.stderr.isatty())
+                     aliases=aliases, progress=True,
+                     log=lambda m: print(m, file=sys.stderr, flush=True))
     title = title or (f"{cfg.name}, variant {cfg.variant}: {runs} runs x "
                       f"{tasks or cfg.tasks_per_run} tasks, seed {seed}")
     ref = paper if paper is not None else (PAPER_REAL.get(cfg.variant)

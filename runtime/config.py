@@ -10,6 +10,7 @@ reads it: the scheduler and the learner never see it (the method is agnostic to 
 
 from __future__ import annotations
 
+import hashlib
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -491,12 +492,41 @@ def scenario_names() -> list[str]:
     return sorted(p.name[:-5] for p in files.iterdir() if p.name.endswith(".toml"))
 
 
+class UnknownScenario(ConfigError):
+    """A scenario name that is neither packaged nor a file; the message is one sentence."""
+
+    def __init__(self, name: str) -> None:
+        self.source, self.key = name, "(scenario)"
+        ValueError.__init__(
+            self, f"{name!r} is not a packaged scenario (packaged: "
+            f"{', '.join(scenario_names())}); give the path of the cell's TOML file instead")
+
+
 def scenario_path(name: str) -> Path:
     p = resources.files(SCENARIO_PACKAGE) / f"{name}.toml"
     if not p.is_file():
-        raise ConfigError(name, "(scenario)",
-                          f"unknown scenario; packaged ones: {', '.join(scenario_names())}")
+        raise UnknownScenario(name)
     return Path(str(p))
+
+
+def cell_origin(cfg: CellConfig) -> dict[str, Any] | None:
+    """Where ``cfg`` was loaded from, for a dataset's meta: ``{"name", "packaged", "path",
+    "sha256"}`` (``path`` absolute; ``sha256`` of the file's bytes, so that a file changed
+    after the recording is noticed), or None for a configuration not read from a file.
+    ``packaged`` is True for a scenario of this package. Changes made in memory (another
+    variant, the simulated world's safety function) are not part of the file."""
+    path = Path(cfg.source).resolve()
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    packaged = cfg.name in scenario_names() and scenario_path(cfg.name).resolve() == path
+    return {"name": cfg.name, "packaged": packaged, "path": str(path),
+            "sha256": hashlib.sha256(data).hexdigest()}
+
+
+def file_sha256(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def load_scenario(name_or_path: str | Path) -> CellConfig:

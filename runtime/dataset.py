@@ -4,7 +4,9 @@ A dataset is a directory::
 
     meta.json      {"format": "hrc-cell/dataset", "version": 1, "scenario": ..., "dt_s": 0.1,
                     "columns": [...], "ops": [button names, index order],
-                    "actions": [box names], "created": ISO-8601}
+                    "actions": [box names], "created": ISO-8601,
+                    "cell": {"name", "packaged", "path", "sha256"}}   (where the cell came from)
+    cell.toml      a copy of the cell description the samples were recorded on
     samples.csv    header line, then one row per sample (columns below), flushed per row
     events.jsonl   one JSON object per line: button presses, task starts/ends, decisions, faults
 
@@ -43,6 +45,7 @@ COLUMNS = ("run", "t_s", "x_r_x", "x_r_y", "x_r_z", "x_h_x", "x_h_y", "x_h_z",
 SAMPLES = "samples.csv"
 META = "meta.json"
 EVENTS = "events.jsonl"
+CELL_COPY = "cell.toml"
 
 
 class DatasetError(ValueError):
@@ -58,16 +61,23 @@ def _fmt(v: float) -> str:
 class DatasetWriter:
     """Appends samples and events to a dataset directory (created if missing).
 
-    Re-opening an existing dataset continues it: the meta must match (scenario, ops, actions)
-    and the new run ids start after the last recorded one."""
+    Re-opening an existing dataset continues it: the meta must match (scenario, ops, actions,
+    and the cell file's fingerprint when both say it) and the new run ids start after the last
+    recorded one.
+
+    ``cell`` (:func:`runtime.config.cell_origin`) says where the cell description came from;
+    with it, the file is copied into the dataset as ``cell.toml`` and ``hrc-cell train`` finds
+    the cell without being told (:func:`dataset_cell`)."""
 
     def __init__(self, directory: str | Path, scenario: str, dt_s: float, ops: list[str],
-                 actions: list[str]) -> None:
+                 actions: list[str], cell: dict | None = None) -> None:
         self.dir = Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
         meta = {"format": FORMAT, "version": VERSION, "scenario": scenario, "dt_s": dt_s,
                 "columns": list(COLUMNS), "ops": list(ops), "actions": list(actions),
                 "created": _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")}
+        if cell is not None:
+            meta["cell"] = dict(cell)
         meta_path = self.dir / META
         samples_path = self.dir / SAMPLES
         self.next_run = 0
@@ -77,9 +87,18 @@ class DatasetWriter:
                 if old[k] != meta[k]:
                     raise DatasetError(meta_path, k, f"existing dataset has {old[k]!r}, "
                                        f"this recording has {meta[k]!r}; use another directory")
+            was, now = (old.get("cell") or {}).get("sha256"), (cell or {}).get("sha256")
+            if was and now and was != now:
+                raise DatasetError(meta_path, "cell.sha256",
+                                   f"this dataset was recorded with another version of the "
+                                   f"cell file {cell['path']} (fingerprint {was[:12]}, now "
+                                   f"{now[:12]}); record into another directory")
             if samples_path.exists():
                 self.next_run = _last_run(samples_path) + 1
         else:
+            if cell is not None:
+                copy = self.dir / CELL_COPY
+                copy.write_bytes(Path(cell["path"]).read_bytes())
             tmp = meta_path.with_suffix(".tmp")
             tmp.write_text(json.dumps(meta, indent=2) + "\n")
             tmp.replace(meta_path)
@@ -179,6 +198,64 @@ def read_meta(directory: str | Path) -> dict:
     if meta["version"] != VERSION:
         raise DatasetError(p, "version", f"unsupported version {meta['version']}")
     return meta
+
+
+def dataset_cell(directory: str | Path, note=None):
+    """The cell a dataset was recorded on, as a :class:`runtime.config.CellConfig`.
+
+    From the meta's ``cell``: the file it names if it is still there unchanged; a packaged
+    scenario of that name if the file was the package's (e.g. from another checkout) and is
+    unchanged; the dataset's own copy (``cell.toml``) when the file is gone (``note`` is
+    called with a sentence saying so). A file changed since the recording is refused with the
+    option to pass. Datasets from before ``cell`` was recorded: the packaged scenario of the
+    meta's ``scenario`` name."""
+    from runtime.config import file_sha256, load_config, load_scenario, scenario_names
+
+    d = Path(directory)
+    meta = read_meta(d)
+    mp = d / META
+    cell = meta.get("cell")
+    if not isinstance(cell, dict):
+        name = meta["scenario"]
+        if name in scenario_names():
+            return load_scenario(name)
+        raise DatasetError(mp, "scenario",
+                           f"this dataset was recorded on the cell {name!r}, which is not a "
+                           "packaged scenario, and it does not record where the cell's file is "
+                           "(recorded before hrc-cell kept that); pass --scenario with the path "
+                           "of that cell's TOML file")
+    for k in ("path", "sha256"):
+        if not isinstance(cell.get(k), str):
+            raise DatasetError(mp, f"cell.{k}", "missing or not a string")
+    path, sha = Path(cell["path"]), cell["sha256"]
+    copy = d / CELL_COPY
+    candidates = [path]
+    if cell.get("packaged"):
+        from runtime.config import scenario_path
+
+        if cell.get("name") in scenario_names():
+            candidates.append(scenario_path(cell["name"]))
+    for c in candidates:
+        if not c.is_file():
+            continue
+        now = file_sha256(c)
+        if now == sha:
+            return load_config(c)
+        hint = (f"pass --scenario {c} to use the file as it is now, or --scenario {copy} for "
+                "the cell as recorded") if copy.is_file() else (
+                f"pass --scenario {c} to use the file as it is now")
+        raise DatasetError(mp, "cell.sha256",
+                           f"the cell file {c} has changed since this dataset was recorded "
+                           f"(fingerprint {sha[:12]} then, {now[:12]} now); {hint}")
+    if copy.is_file():
+        if file_sha256(copy) != sha:
+            raise DatasetError(copy, "(file)", "does not match the fingerprint in meta.json "
+                               "(cell.sha256); pass --scenario with the cell's TOML file")
+        if note is not None:
+            note(f"the cell file {path} is gone; using the dataset's copy {copy}")
+        return load_config(copy)
+    raise DatasetError(mp, "cell.path", f"the cell file {path} is gone and the dataset has no "
+                       f"copy ({CELL_COPY}); pass --scenario with the cell's TOML file")
 
 
 @dataclass

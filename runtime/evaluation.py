@@ -12,6 +12,7 @@ import json
 import multiprocessing as mp
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -106,11 +107,14 @@ def evaluate(cfg, policies: list[str], models: dict[str, str], runs: int = 20, s
              tasks_per_run: int | None = None, mc_budget_s: float = 0.1,
              workers: int | None = None, model_for: dict[str, str] | None = None,
              aliases: dict[str, str] | None = None,
-             progress: bool = False) -> dict[str, PolicyStats]:
+             progress: bool = False,
+             log: Callable[[str], None] | None = None) -> dict[str, PolicyStats]:
     """Evaluate policies. ``policies`` are labels, each a policy name or, through ``aliases``,
     another label for one (to run greedy with several models). ``models`` maps a key to a model
     directory; ``model_for`` maps a label to the model key it uses (default: "mc" for
-    monte-carlo when given, else "main")."""
+    monte-carlo when given, else "main"). ``progress``: a progress bar over the runs (a line
+    every 10 s when stderr is not a terminal); ``log``: called with a line as each policy's
+    last run is done (its exec time per task so far is final then)."""
     tasks = tasks_per_run or cfg.tasks_per_run
     model_for = dict(model_for or {})
     aliases = dict(aliases or {})
@@ -135,18 +139,26 @@ def evaluate(cfg, policies: list[str], models: dict[str, str], runs: int = 20, s
         from runtime.progress import progress_bar
 
         bar = progress_bar(len(jobs), "evaluate", "run")
+    left = {p: runs for p in policies}
+
+    def take(out: tuple) -> None:
+        _accumulate(stats, out)
+        if bar is not None:
+            bar.update(1)
+        left[out[0]] -= 1
+        if left[out[0]] == 0 and log is not None:
+            j = stats[out[0]].to_json()
+            log(f"evaluate: {out[0]}: {runs} runs x {tasks} tasks done, exec time per task "
+                f"{j['exec_time_s_mean']:.1f} s, mean s {j['scaling_mean']:.2f}")
+
     if workers > 1 and len(jobs) > 1:
         ctx = mp.get_context("fork")
         with ctx.Pool(workers) as pool:
             for out in pool.imap_unordered(_run_one, jobs):
-                _accumulate(stats, out)
-                if bar is not None:
-                    bar.update(1)
+                take(out)
     else:
         for job in jobs:
-            _accumulate(stats, _run_one(job))
-            if bar is not None:
-                bar.update(1)
+            take(_run_one(job))
     if bar is not None:
         bar.close()
     return stats

@@ -81,6 +81,11 @@ class TrackerConfig:
     new_track_confidence: float = 0.5
     new_track_frames: int = 3
     check_serial: bool = True  # refuse a transform file calibrated for another camera
+    # "up" in camera coordinates for the torso extrapolation (shoulders minus half a torso).
+    # None: the robot base's +z seen from the camera, through the transform file (gravity's up
+    # whatever the camera's tilt). Without a calibration (the identity transform) that would be
+    # the optical axis: give the image's up, (0, -1, 0), instead.
+    up_camera: tuple[float, float, float] | None = None
 
 
 @dataclass
@@ -124,7 +129,14 @@ class CameraHumanTracker(HumanTracker):
         )
         self.threaded = (live or real_time) if self.cfg.threaded is None else self.cfg.threaded
         self._R = extrinsics.T_base_camera[:3, :3]
-        self._up_cam = self._R.T @ np.array([0.0, 0.0, 1.0])
+        if self.cfg.up_camera is not None:
+            up = np.asarray(self.cfg.up_camera, dtype=float)
+            if up.shape != (3,) or not np.isfinite(up).all() or np.linalg.norm(up) < 1e-9:
+                raise ValueError(f"tracker.up_camera: expected a non-zero 3-vector, got "
+                                 f"{self.cfg.up_camera!r}")  # fmt: skip
+            self._up_cam = up / np.linalg.norm(up)
+        else:
+            self._up_cam = self._R.T @ np.array([0.0, 0.0, 1.0])
         self._filter = ConstantVelocityKalman(self.cfg.filter) if self.cfg.filter else None
         self.track_id = 0
         self._frames_in_track = 0

@@ -51,8 +51,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     src = p.add_mutually_exclusive_group(required=True)
     src.add_argument("recording", nargs="?", help="a .db3 / .bag recording")
     src.add_argument("--live", action="store_true", help="use the connected RealSense")
-    p.add_argument("--extrinsics", help="camera-to-robot transform file (default: none, "
-                   "positions are then in the camera frame)")  # fmt: skip
+    p.add_argument("--extrinsics", help="camera-to-robot transform file (default: none: "
+                   "positions in the camera frame, 'up' the image's up)")  # fmt: skip
     p.add_argument("--no-filter", action="store_true", help="raw per-frame centroids")
     p.add_argument("--truth", help="a synthetic recording's .truth.json: print the error")
     p.add_argument("--max-frames", type=int, default=0)
@@ -155,10 +155,13 @@ def cmd_track(args: argparse.Namespace) -> int:
     try:
         if args.extrinsics:
             ext = CameraExtrinsics.load(args.extrinsics)
-            frame_name = "base"
+            frame_name, up, up_name = "base", None, "robot base +z (from the calibration)"
         else:
+            # no calibration: positions in the camera frame, and "up" (for the shoulders-minus-
+            # half-a-torso extrapolation) is the image's up, camera -y: the optical axis +z
+            # that the identity transform would give is the viewing direction
             ext = CameraExtrinsics(np.eye(4), CameraIntrinsics(1, 1, 1.0, 1.0, 0.0, 0.0))
-            frame_name = "camera"
+            frame_name, up, up_name = "camera", (0.0, -1.0, 0.0), "image up (camera -y)"
         truth = None
         if args.truth:
             with open(args.truth, encoding="utf-8") as fh:
@@ -168,7 +171,7 @@ def cmd_track(args: argparse.Namespace) -> int:
             else PlaybackCameraConfig(path=args.recording)
         )  # fmt: skip
         cfg = TrackerConfig(camera=cam_cfg, filter=None if args.no_filter else KalmanConfig(),
-                            threaded=False)  # fmt: skip
+                            threaded=False, up_camera=up)  # fmt: skip
         tracker = CameraHumanTracker(make_camera_from_config(cam_cfg),
                                      MediaPipePoseEstimator(cfg.pose), ext, cfg)  # fmt: skip
         counts = {"ok": 0, "no_person": 0, "stale": 0}
@@ -203,7 +206,8 @@ def cmd_track(args: argparse.Namespace) -> int:
     except (CameraError, DeviceError, ExtrinsicsError, OSError, ValueError) as e:
         return _fail(str(e))
     dt = time.perf_counter() - t_start
-    summary = {"frames": n, **counts, "fps": round(n / dt, 2) if dt > 0 else None}
+    summary = {"frames": n, **counts, "fps": round(n / dt, 2) if dt > 0 else None,
+               "frame_of_reference": frame_name, "up": up_name}
     if errors:
         summary["error_m_max"] = round(max(errors), 4)
         summary["error_m_mean"] = round(float(np.mean(errors)), 4)

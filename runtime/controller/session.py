@@ -13,7 +13,7 @@ from typing import Any
 
 from runtime.backends import Backend, make_backend
 from runtime.backends import record_streams as record_streams_into
-from runtime.config import CellConfig
+from runtime.config import CellConfig, cell_origin
 from runtime.controller.core import CellController
 from runtime.controller.loop import LoopResult, run_loop
 from runtime.controller.settings import StationConfig
@@ -159,7 +159,7 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
         out_path = Path(out) if out is not None else default_out(cfg)
         recorder = DatasetWriter(out_path, cfg.name, cfg.dt_s,
                                  [a.button for a in cfg.human.areas],
-                                 [b.name for b in cfg.robot.boxes])
+                                 [b.name for b in cfg.robot.boxes], cell=cell_origin(cfg))
     try:
         be.connect()
         settings = station.controller

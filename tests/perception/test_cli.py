@@ -50,6 +50,35 @@ def test_track_prints_centroids_in_the_base_frame(synthetic, capsys) -> None:
     assert all(r["frame_of_reference"] == "base" and len(r["position_m"]) == 3 for r in ok)
 
 
+def test_without_a_calibration_the_same_physical_point_in_the_camera_frame(synthetic, capsys):
+    """No transform file: the camera frame, with the image's up for the extrapolation from the
+    shoulders (the default camera is level and sees the upper body only, so every frame is
+    extrapolated). The centroid must be the calibrated run's point, seen from the camera."""
+    import numpy as np
+
+    from drivers.perception.extrinsics import CameraExtrinsics
+
+    rec, ext = synthetic
+    runs = {}
+    for name, extra in (("base", ["--extrinsics", str(ext)]), ("camera", [])):
+        capsys.readouterr()
+        assert hrc_cell(["camera", "track", str(rec), "--no-filter", *extra]) == 0
+        rows = _lines(capsys.readouterr().out)
+        runs[name] = rows
+    assert runs["camera"][-1]["frame_of_reference"] == "camera"
+    assert runs["camera"][-1]["up"] == "image up (camera -y)"
+    assert runs["base"][-1]["up"].startswith("robot base +z")
+    T = CameraExtrinsics.load(ext)
+    base = {r["frame"]: r for r in runs["base"][:-1] if r["status"] == "ok"}
+    cam = {r["frame"]: r for r in runs["camera"][:-1] if r["status"] == "ok"}
+    assert len(base) >= 24 and set(cam) == set(base)
+    worst = 0.0
+    for n, r in cam.items():
+        p_base = T.camera_to_base(np.array(r["position_m"]))
+        worst = max(worst, float(np.linalg.norm(p_base - np.array(base[n]["position_m"]))))
+    assert worst < 0.02, worst
+
+
 def test_errors_are_reported_with_the_file(synthetic, tmp_path: Path, capsys) -> None:
     rec, _ = synthetic
     assert hrc_cell(["camera", "track", str(tmp_path / "missing.db3")]) == 2
