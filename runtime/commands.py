@@ -66,7 +66,7 @@ def _user_errors(name: str):
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from runtime.config import TRAIN_SPLITS
+    from runtime.config import FEATURE_SET_NAMES, TRAIN_SPLITS
 
     p = sub.add_parser("scenarios", help="list the packaged scenarios")
     p.set_defaults(func=cmd_scenarios)
@@ -102,6 +102,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--ema-decay", type=_ema_decay, help="keep the moving average of the "
                    "weights over the optimizer's steps with this decay, 0 for the last weights "
                    "(default: the scenario's learning.ema_decay)")
+    p.add_argument("--features", choices=FEATURE_SET_NAMES, help="the network's inputs: the "
+                   "paper's (x_r, x_h, g_r, g_h) or motion (also the operator's velocity and the "
+                   "time spent in the current operation) (default: the scenario's "
+                   "learning.features)")
     p.add_argument("--goal-sigma-m", type=float, default=0.1)
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_train)
@@ -229,12 +233,13 @@ def cmd_train(args) -> int:
                              progress=True, k=args.k, hidden_layers=args.hidden_layers,
                              goal_sigma_m=args.goal_sigma_m, ensemble=args.ensemble,
                              split=args.split, layer_grid=args.layer_grid,
-                             ema_decay=args.ema_decay)
+                             ema_decay=args.ema_decay, feature_set=args.features)
     print(json.dumps({"model": str(args.out), "k": res.k, "horizon_s": res.model.horizon_s,
                       "ensemble": res.model.meta["ensemble"],
                       "split": res.model.meta["split"]["kind"],
                       "hidden_layers": res.model.meta["hidden_layers"],
                       "ema_decay": res.model.meta["ema_decay"],
+                      "features": res.model.feature_set,
                       **({"layer_search": res.model.meta["layer_search"]}
                          if "layer_search" in res.model.meta else {}),
                       "test_mse": round(res.test_mse, 6), "epochs": res.epochs,

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 SCENARIO_PACKAGE = "runtime.scenarios"
+FEATURE_SET_NAMES = ("paper", "motion")  # runtime.learning.features.FEATURE_SETS
 
 
 class ConfigError(ValueError):
@@ -74,6 +75,11 @@ class HumanConfig:
     path_midpoint_sigma_m: float  # std of the path midpoint (horizontal plane)
     jitter_m: float  # std of the small motion while working at a goal
     start_area: int = 0
+    # The robot's table is in the way: a walk whose straight line would pass closer than
+    # keep_out_m to the robot base (horizontal plane) goes through detour_m instead of the
+    # straight line's midpoint (None: no table, straight walks)
+    keep_out_m: float = 0.0
+    detour_m: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -116,6 +122,9 @@ class LearningConfig:
     # optimizer's steps with this decay (also what early stopping scores); 0: the last weights.
     # Lowers the test MSE; did not schedule better on paper-real (README): off by default
     ema_decay: float = 0.0
+    # the network's inputs: "paper" (x_r, x_h, g_r, g_h.mu) or "motion" (those, the operator's
+    # velocity and the time already spent in the current operation; runtime.learning.features)
+    features: str = "paper"
 
 
 @dataclass(frozen=True)
@@ -325,7 +334,8 @@ def _parse_robot(r: _Reader) -> RobotConfig:
 
 def _parse_human(r: _Reader) -> HumanConfig:
     r.unknown_keys({"areas", "transitions", "walk_speed_mps", "goal_sigma_m",
-                    "path_midpoint_sigma_m", "jitter_m", "start_area"})
+                    "path_midpoint_sigma_m", "jitter_m", "start_area", "keep_out_m",
+                    "detour_m"})
     areas = []
     for a in r.subs("areas"):
         a.unknown_keys({"name", "position_m", "dwell_s", "shared", "button"})
@@ -364,6 +374,8 @@ def _parse_human(r: _Reader) -> HumanConfig:
         path_midpoint_sigma_m=r.float("path_midpoint_sigma_m", min=0.0),
         jitter_m=r.float("jitter_m", default=0.0, min=0.0),
         start_area=_check_index(r, "start_area", r.int("start_area", default=0, min=0), n),
+        keep_out_m=r.float("keep_out_m", default=0.0, min=0.0),
+        detour_m=tuple(r.floats("detour_m", length=2)) if "detour_m" in r.table else None,
     )
 
 
@@ -405,7 +417,7 @@ def _parse_safety(r: _Reader) -> SafetyConfig:
 def _parse_learning(r: _Reader) -> LearningConfig:
     r.unknown_keys({"horizon_s", "mc_horizon_s", "hidden_layers", "hidden_width", "max_epochs",
                     "batch_size", "learning_rate", "patience", "seed", "ensemble", "split",
-                    "layer_grid", "ema_decay"})
+                    "layer_grid", "ema_decay", "features"})
     d = LearningConfig()
     return LearningConfig(
         horizon_s=r.float("horizon_s", default=d.horizon_s, min=0.0, strict_min=True),
@@ -421,6 +433,7 @@ def _parse_learning(r: _Reader) -> LearningConfig:
         split=r.str("split", default=d.split, choices=TRAIN_SPLITS),
         layer_grid=r.ints("layer_grid", default=list(d.layer_grid), min=1, distinct=True),
         ema_decay=r.float("ema_decay", default=d.ema_decay, min=0.0, max=1.0, strict_max=True),
+        features=r.str("features", default=d.features, choices=FEATURE_SET_NAMES),
     )
 
 

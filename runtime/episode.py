@@ -10,6 +10,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from runtime.learning.features import HumanHistory
 from runtime.scheduling.base import BoxState, DecisionContext, Policy
 from runtime.tasks import CellGeometry, Sequencer
 from sim_backends.cell import SimCell
@@ -65,6 +66,7 @@ class EpisodeRunner:
         self.sink = sink
         self.g_r = np.array(cfg.robot.pick_position_m, dtype=float)
         self.sample_every = max(1, round(0.1 / cfg.dt_s))
+        self.human_track = HumanHistory(0.1)  # the 10 Hz samples of x_h (velocity feature)
         self.policy = policy_factory(self)
         self.decide_at = decide_at or getattr(self.policy, "decide_at", "end_of_pick")
 
@@ -77,6 +79,7 @@ class EpisodeRunner:
             x_h=est.position_m if est.ok else None, h_op=self.h_op, boxes=self.boxes,
             action_goals=self.geo.boxes, pick_m=self.geo.pick,
             h_op_elapsed_s=None if self.h_op_since_s is None else c.t_s - self.h_op_since_s,
+            v_h=self.human_track.velocity(),
         )
 
     def _tick(self, res: EpisodeResult | None) -> None:
@@ -91,12 +94,15 @@ class EpisodeRunner:
         s = c.robot.read_latest().speed_scaling
         if res is not None:
             res.s_samples.append(s)
-        if self.sink is not None and c.tick % self.sample_every == 0:
+        if c.tick % self.sample_every == 0:
             est = c.tracker.read_latest()
-            self.sink(c.t_s, c.robot.pos.copy(), est.position_m if est.ok else None,
-                      self.g_r, -1 if self.h_op is None else self.h_op, s)
-            if res is not None:
-                res.n_samples += 1
+            x_h = est.position_m if est.ok else None
+            self.human_track.push(c.t_s, x_h)
+            if self.sink is not None:
+                self.sink(c.t_s, c.robot.pos.copy(), x_h, self.g_r,
+                          -1 if self.h_op is None else self.h_op, s)
+                if res is not None:
+                    res.n_samples += 1
 
     def _run_steps(self, seq: Sequencer, res: EpisodeResult | None) -> None:
         while not seq.tick(self.cell.t_s):

@@ -16,6 +16,14 @@ class HumanEvent:
     button: str
 
 
+def _segment_distance(a: np.ndarray, b: np.ndarray) -> float:
+    """Distance from the origin (the robot base) to the segment a-b, horizontal plane."""
+    d = b - a
+    L2 = float(d @ d)
+    t = 0.0 if L2 == 0 else min(1.0, max(0.0, -float(a @ d) / L2))
+    return float(np.linalg.norm(a + t * d))
+
+
 class SimHuman:
     """Operator model of the paper's Sec. V-A: the goal of each operation is drawn from
     N(mu_j, goal_sigma) in the horizontal plane, the path goes through a midpoint drawn from
@@ -50,6 +58,9 @@ class SimHuman:
         self.goal = self._draw_goal(self.op)
         start = self.pos.copy()
         mid = 0.5 * (start + self.goal)
+        if self.cfg.detour_m is not None and _segment_distance(start[:2], self.goal[:2]) < \
+                self.cfg.keep_out_m:
+            mid[:2] = self.cfg.detour_m  # around the robot's table, not through it
         mid[:2] += self.rng.normal(0.0, self.cfg.path_midpoint_sigma_m, 2)
         self.path = [mid, self.goal]
         self.walking = True

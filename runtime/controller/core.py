@@ -67,6 +67,7 @@ from runtime.controller.machine import (
 )
 from runtime.controller.planner import DecisionRunner
 from runtime.controller.settings import COMMAND_BUTTONS, ControllerSettings
+from runtime.learning.features import HumanHistory
 from runtime.learning.monitor import ModelFitMonitor
 from runtime.scheduling.base import BoxState, Decision, DecisionContext, GoalTable, Policy
 from runtime.tasks import CellGeometry, MotionFailed, Sequencer, Step, StepKind
@@ -254,6 +255,7 @@ class CellController:
         self.ticks = 0
         # bounded views for the HMI
         self.history: deque[tuple[float, float]] = deque(maxlen=history_len)
+        self.human_track = HumanHistory(0.1)  # the recorded 10 Hz x_h (velocity feature)
         self.transitions: deque[dict] = deque(maxlen=50)
         self.recent_events: deque[dict] = deque(maxlen=100)
         self.recent_tasks: deque[TaskSummary] = deque(maxlen=50)
@@ -392,8 +394,9 @@ class CellController:
         self.g_r = self.geo.boxes[d.action].copy()
         self._start_steps(self.geo.place_steps(d.action))
         if self.fit is not None and self.rs is not None:
+            ctx = self.context()
             self.fit.decision(self.now_s, int(d.action), self.rs.x_r_m, self.x_h, self.g_r,
-                              self.h_op)
+                              self.h_op, v_h=ctx.v_h, t_op_s=ctx.h_op_elapsed_s)
 
     def begin_box_wait(self) -> None:
         self.g_r = self.geo.pick.copy()
@@ -474,7 +477,8 @@ class CellController:
             t_s=self.now_s, x_r=x_r, x_h=None if self.x_h is None else self.x_h.copy(),
             h_op=self.h_op, boxes=self.boxes.copy(), action_goals=self.geo.boxes,
             pick_m=self.geo.pick,
-            h_op_elapsed_s=None if self.h_op_since_s is None else self.now_s - self.h_op_since_s)
+            h_op_elapsed_s=None if self.h_op_since_s is None else self.now_s - self.h_op_since_s,
+            v_h=self.human_track.velocity())
 
     def _start_decision(self) -> None:
         ctx = self.context()
@@ -924,6 +928,7 @@ class CellController:
             if self.recorder is not None:
                 self.recorder.sample(now, self.rs.x_r_m, self.x_h, self.g_r,
                                      -1 if self.h_op is None else self.h_op, s)
+            self.human_track.push(now, self.x_h)
             self.samples += 1
             self.history.append((now, s))
             if self.fit is not None:

@@ -1,6 +1,26 @@
 """From recorded samples to the network's inputs and targets (paper Sec. IV-A).
 
-Inputs, in this order (``FEATURES``): x_r (3), x_h (3), g_r (3), g_h.mu (3) = 12 values.
+Two feature sets (``FEATURE_SETS``, chosen by ``learning.features`` / ``train --features``):
+
+- ``"paper"``, the paper's 12 inputs in this order: x_r (3), x_h (3), g_r (3), g_h.mu (3).
+- ``"motion"``: the same 12, then what says where the operator is *going*, which the paper's
+  inputs only hint at:
+
+  - ``v_h_x, v_h_y``: the operator's horizontal velocity [m/s], the finite difference
+    (x_h(t) - x_h(t - L dt)) / (L dt) over the 10 Hz sample grid with L = ``VELOCITY_LAG``
+    (0.5 s: long enough to average out the tracker's jitter, short enough to follow a walk
+    starting). Absent when either reading is missing (no fresh estimate), when the two are not
+    L samples apart on the grid (a gap, a run boundary): such samples are not used for training,
+    and a decision without it takes the operator to be standing (v = 0) and says so.
+  - ``t_op_s``: the time already spent in the current operation [s] (since its button), capped
+    at ``T_OP_CAP_S``. With the goal it says whether the operator is still walking there or
+    will soon move on. Absent before the first change of operation of a recording (the
+    recording starts part-way through one); a decision without it uses the training mean.
+
+  The live side computes both from the same 10 Hz samples it records (:class:`HumanHistory`,
+  and the controller's time since the last button), so training and decisions see the same
+  definition.
+
 Target: y(t) = mean of s over the N+1 samples t, t+dt, ..., t+N*dt with N = round(w / dt)
 (Eq. 5). A window never crosses a run boundary or a gap in the recording; samples without a
 fresh human estimate or before the first operation button are not used as inputs (their s
@@ -9,6 +29,7 @@ still counts inside other samples' windows).
 
 from __future__ import annotations
 
+from collections import deque
 from dataclasses import dataclass
 
 import numpy as np
@@ -16,8 +37,13 @@ import numpy as np
 from runtime.dataset import Dataset, DatasetError
 from runtime.scheduling.base import GoalTable
 
-FEATURES = ("x_r_x", "x_r_y", "x_r_z", "x_h_x", "x_h_y", "x_h_z",
-            "g_r_x", "g_r_y", "g_r_z", "g_h_x", "g_h_y", "g_h_z")
+PAPER_FEATURES = ("x_r_x", "x_r_y", "x_r_z", "x_h_x", "x_h_y", "x_h_z",
+                  "g_r_x", "g_r_y", "g_r_z", "g_h_x", "g_h_y", "g_h_z")
+MOTION_EXTRA = ("v_h_x", "v_h_y", "t_op_s")
+FEATURE_SETS = {"paper": PAPER_FEATURES, "motion": PAPER_FEATURES + MOTION_EXTRA}
+FEATURES = PAPER_FEATURES  # the paper's inputs (models without a feature_set have these)
+VELOCITY_LAG = 5  # samples: the velocity is taken over 0.5 s at 10 Hz
+T_OP_CAP_S = 120.0
 
 
 def goal_table_from_dataset(ds: Dataset, sigma_m: float = 0.1) -> GoalTable:
@@ -64,25 +90,121 @@ class Windowed:
     n_ahead: int
 
 
-def build_features(ds: Dataset, goals: GoalTable, horizon_s: float) -> Windowed:
+def human_velocity(ds: Dataset, lag: int = VELOCITY_LAG) -> np.ndarray:
+    """(n, 2) horizontal operator velocity [m/s] at every sample (see the module docstring);
+    nan where it is absent."""
+    v = np.full((len(ds), 2), np.nan)
+    dt = ds.dt_s
+    for a, b in segments(ds):
+        if b - a <= lag:
+            continue
+        x, t = ds.x_h[a:b, :2], ds.t_s[a:b]
+        span = t[lag:] - t[:-lag]
+        d = (x[lag:] - x[:-lag]) / span[:, None]
+        on_grid = np.abs(span - lag * dt) < 0.5 * dt
+        d[~on_grid] = np.nan
+        v[a + lag:b] = d  # nan propagates where either reading is missing
+    return v
+
+
+def op_elapsed(ds: Dataset, cap_s: float = T_OP_CAP_S) -> np.ndarray:
+    """(n,) time since the current operation began [s] (its first sample after a change of
+    h_op within a contiguous recording), capped at ``cap_s``; nan before the first change."""
+    out = np.full(len(ds), np.nan)
+    for a, b in segments(ds):
+        op, t = ds.h_op[a:b], ds.t_s[a:b]
+        change = np.flatnonzero(np.diff(op) != 0) + 1
+        if change.size == 0:
+            continue
+        # index of the last change at or before each sample
+        last = np.full(b - a, -1)
+        last[change] = change
+        last = np.maximum.accumulate(last)
+        ok = last >= 0
+        out[a:b][ok] = np.minimum(t[ok] - t[last[ok]], cap_s)
+    return out
+
+
+def build_features(ds: Dataset, goals: GoalTable, horizon_s: float,
+                   feature_set: str = "paper") -> Windowed:
+    if feature_set not in FEATURE_SETS:
+        raise ValueError(f"feature set must be one of {', '.join(FEATURE_SETS)}, not "
+                         f"{feature_set!r}")
     n_ahead = max(1, round(horizon_s / ds.dt_s))
     y = np.full(len(ds), np.nan)
     for a, b in segments(ds):
         y[a:b] = window_mean(ds.s[a:b], n_ahead)
     use = ~np.isnan(y) & ~np.isnan(ds.x_h).any(axis=1) & (ds.h_op >= 0)
     use &= ds.h_op < len(goals.names)
+    extra = None
+    if feature_set == "motion":
+        extra = np.concatenate([human_velocity(ds), op_elapsed(ds)[:, None]], axis=1)
+        use &= ~np.isnan(extra).any(axis=1)
     idx = np.flatnonzero(use)
     if idx.size == 0:
         raise DatasetError(ds.path, "samples",
                            f"no sample has a full {horizon_s:g} s window with a human estimate "
                            "and a known operation; the recording is too short")
-    X = np.concatenate([ds.x_r[idx], ds.x_h[idx], ds.g_r[idx], goals.mu[ds.h_op[idx]]], axis=1)
+    parts = [ds.x_r[idx], ds.x_h[idx], ds.g_r[idx], goals.mu[ds.h_op[idx]]]
+    if extra is not None:
+        parts.append(extra[idx])
+    X = np.concatenate(parts, axis=1)
     return Windowed(X.astype(np.float32), y[idx].astype(np.float32), idx, n_ahead)
 
 
 def decision_features(x_r: np.ndarray, x_h: np.ndarray, g_r: np.ndarray,
-                      g_h: np.ndarray) -> np.ndarray:
-    """Stack inputs for several candidates: every argument (3,) or (n, 3) -> (n, 12)."""
+                      g_h: np.ndarray, extra: np.ndarray | None = None) -> np.ndarray:
+    """Stack inputs for several candidates: every argument (3,) or (n, 3) -> (n, 12); with
+    ``extra`` ((m,) or (n, m): the motion set's v_h_x, v_h_y, t_op_s) -> (n, 12 + m)."""
     parts = [np.atleast_2d(np.asarray(v, dtype=np.float32)) for v in (x_r, x_h, g_r, g_h)]
     n = max(p.shape[0] for p in parts)
-    return np.concatenate([np.broadcast_to(p, (n, 3)) for p in parts], axis=1)
+    cols = [np.broadcast_to(p, (n, 3)) for p in parts]
+    if extra is not None:
+        e = np.atleast_2d(np.asarray(extra, dtype=np.float32))
+        cols.append(np.broadcast_to(e, (n, e.shape[1])))
+    return np.concatenate(cols, axis=1)
+
+
+def model_inputs(model, x_r: np.ndarray, x_h: np.ndarray, g_r: np.ndarray, g_h: np.ndarray,
+                 v_h: np.ndarray | None = None,
+                 t_op_s: float | None = None) -> tuple[np.ndarray, list[str]]:
+    """The inputs ``model`` was trained on, for candidates ``g_r`` ((n, 3)), and the
+    substitutes used (sentences; empty when every input was observed). A model of the paper's
+    set ignores ``v_h`` and ``t_op_s``."""
+    if getattr(model, "feature_set", "paper") == "paper":
+        return decision_features(x_r, x_h, g_r, g_h), []
+    notes = []
+    if v_h is None:
+        v_h = (0.0, 0.0)
+        notes.append("operator velocity unknown: taken as standing")
+    if t_op_s is None:
+        t_op_s = model.t_op_default_s
+        notes.append("time in the operation unknown: the training mean used")
+    extra = np.array([v_h[0], v_h[1], min(float(t_op_s), T_OP_CAP_S)], dtype=np.float32)
+    return decision_features(x_r, x_h, g_r, g_h, extra), notes
+
+
+class HumanHistory:
+    """The last ``lag + 1`` samples of x_h on the 10 Hz grid, live: the velocity the motion
+    features use, defined as :func:`human_velocity` defines it on a recording."""
+
+    def __init__(self, dt_s: float, lag: int = VELOCITY_LAG) -> None:
+        self.dt_s, self.lag = float(dt_s), int(lag)
+        self._buf: deque[tuple[float, np.ndarray | None]] = deque(maxlen=self.lag + 1)
+
+    def push(self, t_s: float, x_h: np.ndarray | None) -> None:
+        """One sample as recorded (``None``: no fresh estimate)."""
+        self._buf.append((float(t_s), None if x_h is None else np.asarray(x_h, float).copy()))
+
+    def clear(self) -> None:
+        """A gap (run boundary, pause): the next velocity needs ``lag`` new samples."""
+        self._buf.clear()
+
+    def velocity(self) -> np.ndarray | None:
+        """(2,) horizontal velocity [m/s] over the last ``lag`` samples, or None (absent)."""
+        if len(self._buf) <= self.lag:
+            return None
+        (t0, a), (t1, b) = self._buf[0], self._buf[-1]
+        if a is None or b is None or abs((t1 - t0) - self.lag * self.dt_s) >= 0.5 * self.dt_s:
+            return None
+        return (b[:2] - a[:2]) / (t1 - t0)

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.learning.features import FEATURES
+from runtime.learning.features import FEATURE_SETS, MOTION_EXTRA, PAPER_FEATURES
 from runtime.learning.opmodel import OperationModel
 from runtime.scheduling.base import GoalTable
 
@@ -56,8 +56,18 @@ class SlowdownModel:
     def k(self) -> int:
         return int(self.meta["k"])
 
+    @property
+    def feature_set(self) -> str:
+        """"paper" (the 12 inputs of the paper) or "motion" (runtime.learning.features)."""
+        return self.meta.get("feature_set", "paper")
+
+    @property
+    def t_op_default_s(self) -> float:
+        """t_op_s to use when it is not known: its training mean (motion feature set)."""
+        return float(self.meta["x_mean"][len(PAPER_FEATURES) + MOTION_EXTRA.index("t_op_s")])
+
     def predict(self, X: np.ndarray) -> np.ndarray:
-        """Predicted mean s over the horizon for each row of X (n, 12), numpy."""
+        """Predicted mean s over the horizon for each row of X (n, features), numpy."""
         return self.folded(X)
 
     def predict_torch(self, X: np.ndarray) -> np.ndarray:
@@ -163,12 +173,17 @@ def _check_meta(path: Path, meta: dict) -> None:
         raise ModelError(path, "format", f"expected {FORMAT!r}, got {meta['format']!r}")
     if meta["version"] != VERSION:
         raise ModelError(path, "version", f"unsupported version {meta['version']}")
-    if tuple(meta["features"]) != FEATURES:
+    fs = meta.get("feature_set", "paper")
+    if fs not in FEATURE_SETS:
+        raise ModelError(path, "feature_set", f"unknown feature set {fs!r}; this runtime "
+                         f"knows {', '.join(FEATURE_SETS)}")
+    features = FEATURE_SETS[fs]
+    if tuple(meta["features"]) != features:
         raise ModelError(path, "features", f"model was trained on {meta['features']}; this "
-                         f"runtime feeds {list(FEATURES)}")
+                         f"runtime feeds {list(features)} for feature set {fs!r}")
     for k in ("x_mean", "x_std"):
-        if len(meta[k]) != len(FEATURES):
-            raise ModelError(path, k, f"expected {len(FEATURES)} values, got {len(meta[k])}")
+        if len(meta[k]) != len(features):
+            raise ModelError(path, k, f"expected {len(features)} values, got {len(meta[k])}")
     if any(v <= 0 for v in meta["x_std"]):
         raise ModelError(path, "x_std", "standard deviations must be positive")
     g = meta["goal_table"]

@@ -29,7 +29,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from runtime.learning.features import decision_features
+from runtime.learning.features import model_inputs
 
 
 @dataclass(frozen=True)
@@ -74,15 +74,16 @@ class ModelFitMonitor:
         self._pending: list[_Pending] = []
 
     def decision(self, t_s: float, box: int, x_r: np.ndarray, x_h: np.ndarray | None,
-                 g_r: np.ndarray, h_op: int | None) -> float | None:
+                 g_r: np.ndarray, h_op: int | None, v_h: np.ndarray | None = None,
+                 t_op_s: float | None = None) -> float | None:
         """A box was chosen; returns the model's prediction, or None when there is no fresh
         human estimate or no known operation (then there is nothing to check)."""
         mu = self.model.goal_table.mu
         if x_h is None or h_op is None or not (0 <= h_op < len(mu)):
             return None
-        x = decision_features(np.asarray(x_r, dtype=np.float32),
-                              np.asarray(x_h, dtype=np.float32),
-                              np.asarray(g_r, dtype=np.float32)[None, :], mu[h_op])
+        x, _ = model_inputs(self.model, np.asarray(x_r, dtype=np.float32),
+                            np.asarray(x_h, dtype=np.float32),
+                            np.asarray(g_r, dtype=np.float32)[None, :], mu[h_op], v_h, t_op_s)
         pred = float(self.model.predict(x)[0])
         self._pending.append(_Pending(t_s, box, pred))
         return pred

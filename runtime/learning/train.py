@@ -19,7 +19,7 @@ import numpy as np
 from runtime.config import TRAIN_SPLITS
 from runtime.dataset import Dataset, load_dataset
 from runtime.learning.clusters import estimate_k
-from runtime.learning.features import FEATURES, build_features, goal_table_from_dataset
+from runtime.learning.features import FEATURE_SETS, build_features, goal_table_from_dataset
 from runtime.learning.model import FORMAT, VERSION, SlowdownModel
 from runtime.learning.opmodel import OperationModel
 
@@ -42,13 +42,15 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
                 lr: float = 3e-3, patience: int = 15, seed: int = 0, goal_sigma_m: float = 0.1,
                 progress: bool = False, max_train_s: float | None = None,
                 ensemble: int = 1, split: str = "random",
-                layer_grid: Sequence[int] = (), ema_decay: float = 0.0) -> TrainResult:
+                layer_grid: Sequence[int] = (), ema_decay: float = 0.0,
+                feature_set: str = "paper") -> TrainResult:
     """Train the slowdown predictor on ``ds``. With a ``layer_grid`` (the paper's suggestion
     for its one hyper-parameter, the number of hidden layers: a grid search), a network is
     trained for every layer count on the same split and the one with the lowest validation MSE
     is kept; the test set is scored only for that one. ``hidden_layers`` is then unused.
     ``ema_decay`` > 0: the network scored and kept is the exponential moving average of the
-    weights (and BatchNorm statistics) over the optimizer's steps, not the last step's."""
+    weights (and BatchNorm statistics) over the optimizer's steps, not the last step's.
+    ``feature_set``: the network's inputs (:data:`runtime.learning.features.FEATURE_SETS`)."""
     import torch
 
     from runtime.learning.network import fold
@@ -56,7 +58,7 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
     t_start = time.perf_counter()
     torch.set_num_threads(1)  # a small MLP: one thread is fastest and never oversubscribes
     goals = goal_table_from_dataset(ds, goal_sigma_m)
-    w = build_features(ds, goals, horizon_s)
+    w = build_features(ds, goals, horizon_s, feature_set)
     if k is None:
         k = estimate_k(ds.s, seed=seed)
     n = len(w.y)
@@ -102,7 +104,8 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
     test_mse = float(np.mean((pred_test - w.y[test_idx]) ** 2))
     train_s = time.perf_counter() - t_start
     meta = {
-        "format": FORMAT, "version": VERSION, "features": list(FEATURES),
+        "format": FORMAT, "version": VERSION, "feature_set": feature_set,
+        "features": list(FEATURE_SETS[feature_set]),
         "x_mean": x_mean.tolist(), "x_std": x_std.tolist(), "k": int(k),
         "hidden_layers": hidden_layers, "hidden_width": width, "horizon_s": float(horizon_s),
         "n_ahead": int(w.n_ahead), "dt_s": ds.dt_s, "scenario": ds.meta["scenario"],
@@ -159,7 +162,7 @@ def _fit_members(torch, Xt, yt, tr, val_idx, *, k: int, layers: int, width: int,
     members, member_val, epochs_run = [], [], 0
     for m in range(ensemble):
         torch.manual_seed(seed + 7919 * m)
-        net, best, ep = _fit(torch, SlowdownNet(len(FEATURES), k, layers, width), Xt, yt, tr,
+        net, best, ep = _fit(torch, SlowdownNet(Xt.shape[1], k, layers, width), Xt, yt, tr,
                              val_idx, label=label + (f" [{m + 1}/{ensemble}]" if ensemble > 1
                                                      else ""), **fit)
         members.append(net)
@@ -251,7 +254,8 @@ def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
                        goal_sigma_m: float = 0.1, ensemble: int | None = None,
                        split: str | None = None,
                        layer_grid: Sequence[int] | None = None,
-                       ema_decay: float | None = None) -> TrainResult:
+                       ema_decay: float | None = None,
+                       feature_set: str | None = None) -> TrainResult:
     """Load a dataset, train, write the model directory (weights, metadata, heatmap).
     ``ensemble`` (default: the scenario's learning.ensemble) networks are trained from
     different seeds and the model predicts their mean. ``hidden_layers`` given and no
@@ -267,7 +271,8 @@ def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
                       goal_sigma_m=goal_sigma_m, progress=progress,
                       ensemble=ensemble or lc.ensemble, split=split or lc.split,
                       layer_grid=layer_grid,
-                      ema_decay=lc.ema_decay if ema_decay is None else ema_decay)
+                      ema_decay=lc.ema_decay if ema_decay is None else ema_decay,
+                      feature_set=feature_set or lc.features)
     out = Path(out_dir)
     res.model.save(out)
     heatmap_png(res.test_actual, res.test_pred, out / "heatmap.png",

@@ -90,6 +90,9 @@ class DecisionContext:
     action_goals: np.ndarray  # (A, 3) g_r of every placing action
     pick_m: np.ndarray  # (3,) the pick point (where the robot returns after each place)
     h_op_elapsed_s: float | None = None  # time since that operation's button, None: unknown
+    # the operator's horizontal velocity [m/s] over the last 0.5 s of 10 Hz samples, None when
+    # either reading was missing (runtime.learning.features.HumanHistory)
+    v_h: np.ndarray | None = None
     # an anytime policy (Monte Carlo) runs this many rollouts instead of its time budget: a
     # replay gives the count the live decision reached, so that it decides as it did live
     budget_rollouts: int | None = None

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from runtime.learning.features import decision_features
+from runtime.learning.features import decision_features, model_inputs
 from runtime.scheduling.base import Decision, DecisionContext, require_available
 from runtime.scheduling.baselines import RoundRobinPolicy
 
@@ -52,13 +52,14 @@ class GreedyPolicy:
         x_h, g_h, fallback = _observed_human(ctx, self.model.goal_table.mu)
         if x_h is None:
             return _round_robin_fallback(self._rr, ctx, fallback)
-        X = decision_features(ctx.x_r, x_h, ctx.action_goals[avail], g_h)
+        X, notes = model_inputs(self.model, ctx.x_r, x_h, ctx.action_goals[avail], g_h,
+                                ctx.v_h, ctx.h_op_elapsed_s)
         pred = self.model.predict(X)
         scores = np.full(len(ctx.action_goals), np.nan)
         scores[avail] = pred
         d = Decision(avail[int(np.argmax(pred))], scores)
-        if fallback:
-            d.info["fallback"] = fallback
+        if fallback or notes:
+            d.info["fallback"] = "; ".join([fallback] * bool(fallback) + notes)
         return d
 
 
@@ -140,7 +141,11 @@ class MonteCarloPolicy:
             return _round_robin_fallback(self._rr, ctx, fallback)
         goals = np.asarray(ctx.action_goals, dtype=np.float32)
         A = len(avail)
-        root = self.model.predict(decision_features(ctx.x_r, x_h, goals[avail], g_h))
+        X, notes = model_inputs(self.model, ctx.x_r, x_h, goals[avail], g_h, ctx.v_h,
+                                ctx.h_op_elapsed_s)
+        root = self.model.predict(X)
+        if notes:
+            fallback = "; ".join([fallback] * bool(fallback) + notes)
         if A == 1:
             s = np.full(len(goals), np.nan)
             s[avail] = root
@@ -179,12 +184,19 @@ class MonteCarloPolicy:
         xh = np.repeat(mu[:, None, :], P, axis=1)
         xh[..., :2] += (rng.normal(0.0, 1.0, (J, P, 2))
                         * gt.sigma[:, None, None]).astype(np.float32)
-        X = np.empty((J, P, n, 12), dtype=np.float32)
+        # a future task's operator is working at the goal: standing, and (motion features) the
+        # time in the operation its training mean
+        extra = [] if getattr(self.model, "feature_set", "paper") == "paper" else [
+            0.0, 0.0, self.model.t_op_default_s]
+        F = 12 + len(extra)
+        X = np.empty((J, P, n, F), dtype=np.float32)
         X[..., 0:3] = x_start
         X[..., 3:6] = xh[:, :, None, :]
         X[..., 6:9] = goals[None, None, :, :]
         X[..., 9:12] = mu[:, None, None, :]
-        return self.model.predict(X.reshape(-1, 12)).reshape(J, P, n)
+        if extra:
+            X[..., 12:] = np.asarray(extra, dtype=np.float32)
+        return self.model.predict(X.reshape(-1, F)).reshape(J, P, n)
 
     def _rollouts(self, rng: np.random.Generator, avail: list[int], ctx: DecisionContext,
                   table: np.ndarray) -> np.ndarray:
