@@ -66,7 +66,7 @@ def _user_errors(name: str):
 
 
 def register(sub: argparse._SubParsersAction) -> None:
-    from runtime.config import FEATURE_SET_NAMES, TRAIN_SPLITS
+    from runtime.config import FEATURE_SET_NAMES, TARGET_NAMES, TRAIN_SPLITS
 
     p = sub.add_parser("scenarios", help="list the packaged scenarios")
     p.set_defaults(func=cmd_scenarios)
@@ -106,6 +106,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "paper's (x_r, x_h, g_r, g_h) or motion (also the operator's velocity and the "
                    "time spent in the current operation) (default: the scenario's "
                    "learning.features)")
+    p.add_argument("--target", choices=TARGET_NAMES, help="what the network predicts: the "
+                   "paper's mean s over the horizon, or place_s, the time to the end of the "
+                   "place action (default: the scenario's learning.target)")
     p.add_argument("--goal-sigma-m", type=float, default=0.1)
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_train)
@@ -233,13 +236,14 @@ def cmd_train(args) -> int:
                              progress=True, k=args.k, hidden_layers=args.hidden_layers,
                              goal_sigma_m=args.goal_sigma_m, ensemble=args.ensemble,
                              split=args.split, layer_grid=args.layer_grid,
-                             ema_decay=args.ema_decay, feature_set=args.features)
+                             ema_decay=args.ema_decay, feature_set=args.features,
+                             target=args.target)
     print(json.dumps({"model": str(args.out), "k": res.k, "horizon_s": res.model.horizon_s,
                       "ensemble": res.model.meta["ensemble"],
                       "split": res.model.meta["split"]["kind"],
                       "hidden_layers": res.model.meta["hidden_layers"],
                       "ema_decay": res.model.meta["ema_decay"],
-                      "features": res.model.feature_set,
+                      "features": res.model.feature_set, "target": res.model.target,
                       **({"layer_search": res.model.meta["layer_search"]}
                          if "layer_search" in res.model.meta else {}),
                       "test_mse": round(res.test_mse, 6), "epochs": res.epochs,

@@ -22,6 +22,7 @@ import numpy as np
 
 SCENARIO_PACKAGE = "runtime.scenarios"
 FEATURE_SET_NAMES = ("paper", "motion")  # runtime.learning.features.FEATURE_SETS
+TARGET_NAMES = ("mean_s", "place_s")  # runtime.learning.features.TARGETS
 
 
 class ConfigError(ValueError):
@@ -125,6 +126,9 @@ class LearningConfig:
     # the network's inputs: "paper" (x_r, x_h, g_r, g_h.mu) or "motion" (those, the operator's
     # velocity and the time already spent in the current operation; runtime.learning.features)
     features: str = "paper"
+    # what it predicts: "mean_s" (the paper's mean s over horizon_s) or "place_s" (the time to
+    # the end of the running place action; runtime.learning.features)
+    target: str = "mean_s"
 
 
 @dataclass(frozen=True)
@@ -417,7 +421,7 @@ def _parse_safety(r: _Reader) -> SafetyConfig:
 def _parse_learning(r: _Reader) -> LearningConfig:
     r.unknown_keys({"horizon_s", "mc_horizon_s", "hidden_layers", "hidden_width", "max_epochs",
                     "batch_size", "learning_rate", "patience", "seed", "ensemble", "split",
-                    "layer_grid", "ema_decay", "features"})
+                    "layer_grid", "ema_decay", "features", "target"})
     d = LearningConfig()
     return LearningConfig(
         horizon_s=r.float("horizon_s", default=d.horizon_s, min=0.0, strict_min=True),
@@ -434,6 +438,7 @@ def _parse_learning(r: _Reader) -> LearningConfig:
         layer_grid=r.ints("layer_grid", default=list(d.layer_grid), min=1, distinct=True),
         ema_decay=r.float("ema_decay", default=d.ema_decay, min=0.0, max=1.0, strict_max=True),
         features=r.str("features", default=d.features, choices=FEATURE_SET_NAMES),
+        target=r.str("target", default=d.target, choices=TARGET_NAMES),
     )
 
 

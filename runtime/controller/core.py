@@ -915,6 +915,8 @@ class CellController:
         self._event("task_end", task=t.task, box=t.box, exec_time_s=round(t.exec_time_s, 3),
                     pick_s=round(t.pick_s, 3), scaling_mean=round(mean_s, 4), policy=t.policy,
                     fallback=t.fallback)
+        if self.fit is not None:
+            self._check_fit(place_end_s=now)
         self.decision = None
 
     # ------------------------------------------------------------------ recording
@@ -941,8 +943,10 @@ class CellController:
             return None
         return ModelFitMonitor(model, window=st.model_check_window, ratio=st.model_check_ratio)
 
-    def _check_fit(self, s: float) -> None:
-        for c in self.fit.sample(s):
+    def _check_fit(self, s: float | None = None, place_end_s: float | None = None) -> None:
+        checks = (self.fit.sample(s) if place_end_s is None
+                  else self.fit.place_done(place_end_s))
+        for c in checks:
             st = self.fit.status()
             self._event("model_check", decision_t_s=round(c.t_s, 3), box=c.box,
                         predicted=round(c.predicted, 4), realized=round(c.realized, 4),

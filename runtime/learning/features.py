@@ -21,10 +21,17 @@ Two feature sets (``FEATURE_SETS``, chosen by ``learning.features`` / ``train --
   and the controller's time since the last button), so training and decisions see the same
   definition.
 
-Target: y(t) = mean of s over the N+1 samples t, t+dt, ..., t+N*dt with N = round(w / dt)
-(Eq. 5). A window never crosses a run boundary or a gap in the recording; samples without a
-fresh human estimate or before the first operation button are not used as inputs (their s
-still counts inside other samples' windows).
+Two targets (``TARGETS``, ``learning.target`` / ``train --target``):
+
+- ``"mean_s"``, the paper's (Eq. 5): y(t) = mean of s over the N+1 samples t, t+dt, ...,
+  t+N*dt with N = round(w / dt). A window never crosses a run boundary or a gap in the
+  recording; samples without a fresh human estimate or before the first operation button are
+  not used as inputs (their s still counts inside other samples' windows). Higher is better.
+- ``"place_s"``: the time [s] from the sample until the running place action ends (the robot
+  back above the pick point after the box), for the samples of place actions (g_r a box). It is
+  what a decision costs, slowdowns and stops included, where the mean over a fixed window
+  ``w`` is a proxy for it: a window shorter than a slowed-down place misses its end, a longer
+  one mixes in the next pick. Lower is better; the schedulers use minus it as the score.
 """
 
 from __future__ import annotations
@@ -42,6 +49,8 @@ PAPER_FEATURES = ("x_r_x", "x_r_y", "x_r_z", "x_h_x", "x_h_y", "x_h_z",
 MOTION_EXTRA = ("v_h_x", "v_h_y", "t_op_s")
 FEATURE_SETS = {"paper": PAPER_FEATURES, "motion": PAPER_FEATURES + MOTION_EXTRA}
 FEATURES = PAPER_FEATURES  # the paper's inputs (models without a feature_set have these)
+TARGETS = ("mean_s", "place_s")
+PLACE_END_TOL_M = 0.02  # the place action ends when the TCP is back this close to its start
 VELOCITY_LAG = 5  # samples: the velocity is taken over 0.5 s at 10 Hz
 T_OP_CAP_S = 120.0
 
@@ -125,15 +134,47 @@ def op_elapsed(ds: Dataset, cap_s: float = T_OP_CAP_S) -> np.ndarray:
     return out
 
 
+def place_time_remaining(ds: Dataset, pick_m, tol_m: float = PLACE_END_TOL_M) -> np.ndarray:
+    """(n,) for the samples of a place action (g_r a box, not ``pick_m``): the time [s] until
+    the action ends, i.e. the first later sample, after g_r went back to the pick point, whose
+    TCP is within ``tol_m`` of where the action started (above the pick point); nan for the
+    other samples and for actions the recording does not see to their end."""
+    out = np.full(len(ds), np.nan)
+    pick = np.asarray(pick_m, dtype=float)
+    for a, b in segments(ds):
+        box = np.linalg.norm(ds.g_r[a:b] - pick, axis=1) > 1e-3
+        x, t = ds.x_r[a:b], ds.t_s[a:b]
+        starts = np.flatnonzero(box & ~np.concatenate([[False], box[:-1]]))
+        for i in starts:
+            j = i + int(np.argmin(box[i:])) if not box[i:].all() else b - a
+            if j >= b - a:
+                continue  # the recording ends during the action
+            back = np.flatnonzero(np.linalg.norm(x[j:] - x[i], axis=1) <= tol_m)
+            if back.size == 0:
+                continue
+            out[a + i:a + j] = t[j + back[0]] - t[i:j]
+    return out
+
+
 def build_features(ds: Dataset, goals: GoalTable, horizon_s: float,
-                   feature_set: str = "paper") -> Windowed:
+                   feature_set: str = "paper", target: str = "mean_s",
+                   pick_m=None) -> Windowed:
+    """Inputs and targets of every usable sample (see the module docstring); ``pick_m`` (the
+    cell's pick point) is needed for the ``place_s`` target."""
     if feature_set not in FEATURE_SETS:
         raise ValueError(f"feature set must be one of {', '.join(FEATURE_SETS)}, not "
                          f"{feature_set!r}")
+    if target not in TARGETS:
+        raise ValueError(f"target must be one of {', '.join(TARGETS)}, not {target!r}")
     n_ahead = max(1, round(horizon_s / ds.dt_s))
-    y = np.full(len(ds), np.nan)
-    for a, b in segments(ds):
-        y[a:b] = window_mean(ds.s[a:b], n_ahead)
+    if target == "place_s":
+        if pick_m is None:
+            raise ValueError("the place_s target needs the cell's pick point")
+        y = place_time_remaining(ds, pick_m)
+    else:
+        y = np.full(len(ds), np.nan)
+        for a, b in segments(ds):
+            y[a:b] = window_mean(ds.s[a:b], n_ahead)
     use = ~np.isnan(y) & ~np.isnan(ds.x_h).any(axis=1) & (ds.h_op >= 0)
     use &= ds.h_op < len(goals.names)
     extra = None
@@ -143,8 +184,10 @@ def build_features(ds: Dataset, goals: GoalTable, horizon_s: float,
     idx = np.flatnonzero(use)
     if idx.size == 0:
         raise DatasetError(ds.path, "samples",
-                           f"no sample has a full {horizon_s:g} s window with a human estimate "
-                           "and a known operation; the recording is too short")
+                           (f"no sample has a full {horizon_s:g} s window" if target == "mean_s"
+                            else "no place action is recorded to its end")
+                           + " with a human estimate and a known operation; the recording is "
+                           "too short")
     parts = [ds.x_r[idx], ds.x_h[idx], ds.g_r[idx], goals.mu[ds.h_op[idx]]]
     if extra is not None:
         parts.append(extra[idx])

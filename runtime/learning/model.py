@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.learning.features import FEATURE_SETS, MOTION_EXTRA, PAPER_FEATURES
+from runtime.learning.features import FEATURE_SETS, MOTION_EXTRA, PAPER_FEATURES, TARGETS
 from runtime.learning.opmodel import OperationModel
 from runtime.scheduling.base import GoalTable
 
@@ -62,13 +62,27 @@ class SlowdownModel:
         return self.meta.get("feature_set", "paper")
 
     @property
+    def target(self) -> str:
+        """"mean_s" (the paper's: higher is better) or "place_s" (seconds: lower is better)."""
+        return self.meta.get("target", "mean_s")
+
+    def score(self, pred: np.ndarray) -> np.ndarray:
+        """Predictions as scores a scheduler maximizes: the mean s, or minus the time."""
+        return pred if self.target == "mean_s" else -pred
+
+    @property
     def t_op_default_s(self) -> float:
         """t_op_s to use when it is not known: its training mean (motion feature set)."""
         return float(self.meta["x_mean"][len(PAPER_FEATURES) + MOTION_EXTRA.index("t_op_s")])
 
     def predict(self, X: np.ndarray) -> np.ndarray:
-        """Predicted mean s over the horizon for each row of X (n, features), numpy."""
-        return self.folded(X)
+        """The prediction for each row of X (n, features), numpy: the mean s over the horizon,
+        or (target place_s) the time to the end of the place action in seconds."""
+        return self.folded(X) * self._y_scale
+
+    @property
+    def _y_scale(self) -> float:
+        return float(self.meta.get("y_scale", 1.0))
 
     def predict_torch(self, X: np.ndarray) -> np.ndarray:
         """The same prediction through torch (one call per batch; the paper's way)."""
@@ -78,7 +92,7 @@ class SlowdownModel:
         x_std = np.asarray(self.meta["x_std"], dtype=np.float32)
         with torch.no_grad():
             t = torch.from_numpy((np.asarray(X, dtype=np.float32) - x_mean) / x_std)
-            return self.net(t).numpy()
+            return self.net(t).numpy() * self._y_scale
 
     # ------------------------------------------------------------------ files
     def save(self, directory: str | Path) -> Path:
@@ -178,6 +192,13 @@ def _check_meta(path: Path, meta: dict) -> None:
         raise ModelError(path, "feature_set", f"unknown feature set {fs!r}; this runtime "
                          f"knows {', '.join(FEATURE_SETS)}")
     features = FEATURE_SETS[fs]
+    tg = meta.get("target", "mean_s")
+    if tg not in TARGETS:
+        raise ModelError(path, "target", f"unknown target {tg!r}; this runtime knows "
+                         f"{', '.join(TARGETS)}")
+    ys = meta.get("y_scale", 1.0)
+    if not isinstance(ys, int | float) or isinstance(ys, bool) or not ys > 0:
+        raise ModelError(path, "y_scale", f"must be a positive number, not {ys!r}")
     if tuple(meta["features"]) != features:
         raise ModelError(path, "features", f"model was trained on {meta['features']}; this "
                          f"runtime feeds {list(features)} for feature set {fs!r}")

@@ -20,6 +20,10 @@ This is the signal a cell that keeps learning needs (the safety configuration, t
 the way the operator works changed, so the model no longer predicts what happens); here it is
 reported (events, a warning on the HMI, the status), not acted on. A window that a run
 boundary interrupts (a pause, a stop) is dropped, as the learning targets never bridge one.
+
+A model of the ``place_s`` target predicts the place action's duration instead: its check is
+completed by :meth:`ModelFitMonitor.place_done` when the action ends (the realized duration),
+and the baseline is its test MSE in s^2.
 """
 
 from __future__ import annotations
@@ -38,8 +42,8 @@ class FitCheck:
 
     t_s: float  # when the decision was taken
     box: int
-    predicted: float  # the model's mean s over the horizon
-    realized: float  # the mean s the cell ran at over the same N+1 samples
+    predicted: float  # the model's mean s over the horizon (place_s: the place's duration)
+    realized: float  # the mean s the cell ran at over the same N+1 samples (or the duration)
 
     @property
     def error_sq(self) -> float:
@@ -67,6 +71,7 @@ class ModelFitMonitor:
         n_ahead = meta.get("n_ahead") or round(meta["horizon_s"] / meta.get("dt_s", 0.1))
         self.n_samples = int(n_ahead) + 1
         self.baseline_mse = float(model.meta["test_mse"])
+        self.target = getattr(model, "target", "mean_s")
         self.window, self.ratio, self.min_checks = window, ratio, min_checks
         self.recent: deque[FitCheck] = deque(maxlen=window)
         self.checks = 0
@@ -88,8 +93,22 @@ class ModelFitMonitor:
         self._pending.append(_Pending(t_s, box, pred))
         return pred
 
+    def place_done(self, t_s: float) -> list[FitCheck]:
+        """The place action of the oldest pending decision ended at ``t_s`` (target place_s;
+        nothing for a mean_s model, whose checks complete by samples)."""
+        if self.target != "place_s" or not self._pending:
+            return []
+        p = self._pending.pop(0)
+        c = FitCheck(p.t_s, p.box, p.predicted, float(t_s - p.t_s))
+        self.recent.append(c)
+        self.checks += 1
+        self._update()
+        return [c]
+
     def sample(self, s: float) -> list[FitCheck]:
         """One recorded 10 Hz sample of s; returns the checks whose horizon it completes."""
+        if self.target == "place_s":
+            return []
         done = []
         for p in self._pending:
             p.s.append(float(s))

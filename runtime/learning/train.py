@@ -43,14 +43,19 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
                 progress: bool = False, max_train_s: float | None = None,
                 ensemble: int = 1, split: str = "random",
                 layer_grid: Sequence[int] = (), ema_decay: float = 0.0,
-                feature_set: str = "paper") -> TrainResult:
+                feature_set: str = "paper", target: str = "mean_s",
+                pick_m=None) -> TrainResult:
     """Train the slowdown predictor on ``ds``. With a ``layer_grid`` (the paper's suggestion
     for its one hyper-parameter, the number of hidden layers: a grid search), a network is
     trained for every layer count on the same split and the one with the lowest validation MSE
     is kept; the test set is scored only for that one. ``hidden_layers`` is then unused.
     ``ema_decay`` > 0: the network scored and kept is the exponential moving average of the
     weights (and BatchNorm statistics) over the optimizer's steps, not the last step's.
-    ``feature_set``: the network's inputs (:data:`runtime.learning.features.FEATURE_SETS`)."""
+    ``feature_set``: the network's inputs (:data:`runtime.learning.features.FEATURE_SETS`);
+    ``target``: what it predicts (:data:`runtime.learning.features.TARGETS`; ``place_s``
+    needs ``pick_m``, the cell's pick point). A time target is learned divided by
+    ``Y_SCALE[target]`` (so that one learning rate fits both); the model predicts seconds and
+    its test MSE is in s^2."""
     import torch
 
     from runtime.learning.network import fold
@@ -58,7 +63,8 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
     t_start = time.perf_counter()
     torch.set_num_threads(1)  # a small MLP: one thread is fastest and never oversubscribes
     goals = goal_table_from_dataset(ds, goal_sigma_m)
-    w = build_features(ds, goals, horizon_s, feature_set)
+    w = build_features(ds, goals, horizon_s, feature_set, target, pick_m)
+    y_scale = Y_SCALE[target]
     if k is None:
         k = estimate_k(ds.s, seed=seed)
     n = len(w.y)
@@ -75,7 +81,7 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
     x_std[x_std < 1e-6] = 1.0  # constant features (e.g. fixed heights) pass through
     Xn = ((w.X - x_mean) / x_std).astype(np.float32)
     Xt = torch.from_numpy(Xn)
-    yt = torch.from_numpy(w.y.astype(np.float32))
+    yt = torch.from_numpy((w.y / y_scale).astype(np.float32))
 
     if ensemble < 1:
         raise ValueError("ensemble must be >= 1")
@@ -100,11 +106,16 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
             chosen = (net, val, member_val, epochs_run, layers)
     net, best, member_val, epochs_run, hidden_layers = chosen
     with torch.no_grad():
-        pred_test = net(Xt[test_idx]).numpy()
+        pred_test = net(Xt[test_idx]).numpy() * y_scale
     test_mse = float(np.mean((pred_test - w.y[test_idx]) ** 2))
+    best *= y_scale ** 2
+    member_val = [v * y_scale ** 2 for v in member_val]
+    for e in search:
+        e["val_mse"] = round(e["val_mse"] * y_scale ** 2, 8)
     train_s = time.perf_counter() - t_start
     meta = {
         "format": FORMAT, "version": VERSION, "feature_set": feature_set,
+        "target": target, "y_scale": y_scale,
         "features": list(FEATURE_SETS[feature_set]),
         "x_mean": x_mean.tolist(), "x_std": x_std.tolist(), "k": int(k),
         "hidden_layers": hidden_layers, "hidden_width": width, "horizon_s": float(horizon_s),
@@ -128,6 +139,9 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
     return TrainResult(model, test_mse, train_s, epochs_run, len(train_idx), n_test, int(k),
                        w.y[test_idx], pred_test)
 
+
+#: a time target is learned in units of 10 s (the place action's order of magnitude)
+Y_SCALE = {"mean_s": 1.0, "place_s": 10.0}
 
 #: how the samples are divided 80/20 (and the 80 into 90/10 train/validation)
 SPLITS = dict(zip(TRAIN_SPLITS, ("random by sample", "random by 60 s block of each recording"),
@@ -229,19 +243,22 @@ def _fit(torch, net, Xt, yt, tr, val_idx, *, lr: float, batch_size: int, max_epo
     return net, float(best), epochs_run
 
 
-def heatmap_png(actual: np.ndarray, predicted: np.ndarray, path: Path, title: str) -> None:
-    """The paper's Fig. 5: density of (actual, predicted) mean s on the test set."""
+def heatmap_png(actual: np.ndarray, predicted: np.ndarray, path: Path, title: str,
+                target: str = "mean_s") -> None:
+    """The paper's Fig. 5: density of (actual, predicted) target on the test set."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
     fig, ax = plt.subplots(figsize=(4.2, 3.6), dpi=120)
-    h = ax.hist2d(actual, predicted, bins=50, range=[[0, 1], [0, 1]], cmap="viridis", cmin=1)
+    hi = 1.0 if target == "mean_s" else float(np.percentile(actual, 99)) * 1.1
+    label = "mean s" if target == "mean_s" else "time to the end of the place [s]"
+    h = ax.hist2d(actual, predicted, bins=50, range=[[0, hi], [0, hi]], cmap="viridis", cmin=1)
     fig.colorbar(h[3], ax=ax, label="samples")
-    ax.plot([0, 1], [0, 1], "w--", lw=0.8)
-    ax.set_xlabel("actual mean s")
-    ax.set_ylabel("predicted mean s")
+    ax.plot([0, hi], [0, hi], "w--", lw=0.8)
+    ax.set_xlabel(f"actual {label}")
+    ax.set_ylabel(f"predicted {label}")
     ax.set_title(title, fontsize=9)
     fig.tight_layout()
     fig.savefig(path)
@@ -255,7 +272,8 @@ def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
                        split: str | None = None,
                        layer_grid: Sequence[int] | None = None,
                        ema_decay: float | None = None,
-                       feature_set: str | None = None) -> TrainResult:
+                       feature_set: str | None = None,
+                       target: str | None = None) -> TrainResult:
     """Load a dataset, train, write the model directory (weights, metadata, heatmap).
     ``ensemble`` (default: the scenario's learning.ensemble) networks are trained from
     different seeds and the model predicts their mean. ``hidden_layers`` given and no
@@ -272,10 +290,13 @@ def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
                       ensemble=ensemble or lc.ensemble, split=split or lc.split,
                       layer_grid=layer_grid,
                       ema_decay=lc.ema_decay if ema_decay is None else ema_decay,
-                      feature_set=feature_set or lc.features)
+                      feature_set=feature_set or lc.features, target=target or lc.target,
+                      pick_m=cfg.robot.pick_position_m)
     out = Path(out_dir)
     res.model.save(out)
     heatmap_png(res.test_actual, res.test_pred, out / "heatmap.png",
                 f"{cfg.name}: K={res.k}, w={res.model.horizon_s:g} s, "
-                f"test MSE={res.test_mse * 1e3:.2f}e-3")
+                (f"test MSE={res.test_mse * 1e3:.2f}e-3" if res.model.target == "mean_s"
+                 else f"target place_s, test MSE={res.test_mse:.2f} s^2"),
+                res.model.target)
     return res

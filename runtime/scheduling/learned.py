@@ -31,6 +31,12 @@ def _observed_human(ctx: DecisionContext, mu: np.ndarray) -> tuple[np.ndarray, n
     return np.asarray(ctx.x_h, dtype=np.float32), g_h, None
 
 
+def _score(model, pred: np.ndarray) -> np.ndarray:
+    """Predictions as scores to maximize (a mean s as it is, a time negated)."""
+    f = getattr(model, "score", None)
+    return pred if f is None else f(pred)
+
+
 def _round_robin_fallback(rr: RoundRobinPolicy, ctx: DecisionContext, why: str) -> Decision:
     d = rr.select(ctx)
     d.info["fallback"] = f"round-robin ({why})"
@@ -38,7 +44,9 @@ def _round_robin_fallback(rr: RoundRobinPolicy, ctx: DecisionContext, why: str) 
 
 
 class GreedyPolicy:
-    """Alg. 1: predict the mean s of every available action in one batched call, take argmax."""
+    """Alg. 1: predict the mean s of every available action in one batched call, take argmax
+    (a model of the place_s target: the shortest predicted place; scores are then minus the
+    predicted seconds)."""
 
     name = "greedy"
     decide_at = "end_of_pick"
@@ -54,7 +62,7 @@ class GreedyPolicy:
             return _round_robin_fallback(self._rr, ctx, fallback)
         X, notes = model_inputs(self.model, ctx.x_r, x_h, ctx.action_goals[avail], g_h,
                                 ctx.v_h, ctx.h_op_elapsed_s)
-        pred = self.model.predict(X)
+        pred = _score(self.model, self.model.predict(X))
         scores = np.full(len(ctx.action_goals), np.nan)
         scores[avail] = pred
         d = Decision(avail[int(np.argmax(pred))], scores)
@@ -143,7 +151,7 @@ class MonteCarloPolicy:
         A = len(avail)
         X, notes = model_inputs(self.model, ctx.x_r, x_h, goals[avail], g_h, ctx.v_h,
                                 ctx.h_op_elapsed_s)
-        root = self.model.predict(X)
+        root = _score(self.model, self.model.predict(X))
         if notes:
             fallback = "; ".join([fallback] * bool(fallback) + notes)
         if A == 1:
@@ -196,7 +204,7 @@ class MonteCarloPolicy:
         X[..., 9:12] = mu[:, None, None, :]
         if extra:
             X[..., 12:] = np.asarray(extra, dtype=np.float32)
-        return self.model.predict(X.reshape(-1, F)).reshape(J, P, n)
+        return _score(self.model, self.model.predict(X.reshape(-1, F))).reshape(J, P, n)
 
     def _rollouts(self, rng: np.random.Generator, avail: list[int], ctx: DecisionContext,
                   table: np.ndarray) -> np.ndarray:

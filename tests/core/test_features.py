@@ -129,3 +129,82 @@ def test_decision_inputs_say_what_was_substituted():
     assert len(notes) == 2 and "standing" in notes[0] and "training mean" in notes[1]
     X, notes = model_inputs(object(), np.zeros(3), np.ones(3), goals, np.ones(3), None, None)
     assert X.shape == (2, 12) and notes == []  # the paper's set needs neither
+
+
+def test_place_time_is_measured_to_the_return_above_the_pick_point(tmp_path):
+    from runtime.learning.features import place_time_remaining
+
+    pick, box = (0.45, 0.0, 0.05), (0.0, 0.6, 0.05)
+    above = np.array([0.45, 0.0, 0.2])
+    w = DatasetWriter(tmp_path / "d", "unit", 0.1, ["a"], ["B0"])
+    w.new_run()
+    t = 0.0
+
+    def row(x, g):
+        nonlocal t
+        w.sample(t, x, (1.0, 1.0, 0.25), g, 0, 0.5)
+        t = round(t + 0.1, 3)
+
+    for _ in range(5):  # the pick: goal the pick point
+        row(above, pick)
+    for k in range(20):  # out to the box (goal the box) ...
+        row(above + (k / 19) * (np.array([0.0, 0.6, 0.2]) - above), box)
+    for k in range(1, 16):  # ... and back, goal the pick point again
+        row(np.array([0.0, 0.6, 0.2]) + (k / 15) * (above - np.array([0.0, 0.6, 0.2])), pick)
+    for _ in range(5):  # the next pick
+        row(above, pick)
+    for k in range(10):  # a place the recording does not see to its end
+        row(above + (k / 19) * (np.array([0.0, 0.6, 0.2]) - above), box)
+    w.close()
+    ds = load_dataset(tmp_path / "d")
+    r = place_time_remaining(ds, pick)
+    assert np.isnan(r[:5]).all() and np.isnan(r[25:45]).all()  # not place samples
+    # 20 samples out, back above the pick point at the 15th sample of the return
+    np.testing.assert_allclose(r[5:25], 3.4 - 0.1 * np.arange(20), atol=1e-6)
+    assert np.isnan(r[45:]).all()  # no end in the recording: no target
+    goals = goal_table_from_dataset(ds)
+    wnd = build_features(ds, goals, 1.0, "paper", "place_s", pick)
+    assert list(wnd.index) == list(range(5, 25))
+    np.testing.assert_allclose(wnd.y, r[5:25], atol=1e-5)
+    with pytest.raises(ValueError, match="needs the cell's pick point"):
+        build_features(ds, goals, 1.0, "paper", "place_s")
+
+
+def test_a_motion_place_time_model_trains_saves_loads_and_schedules(tmp_path):
+    """The whole path on a little simulated data: the motion inputs and the place_s target in
+    model.json, predictions in seconds, greedy taking the shortest predicted place, the model
+    check completing on the place's end."""
+    from runtime.commands import collect
+    from runtime.config import load_scenario
+    from runtime.learning.model import SlowdownModel
+    from runtime.learning.monitor import ModelFitMonitor
+    from runtime.learning.train import train_model
+    from runtime.scheduling.base import BoxState, DecisionContext
+    from runtime.scheduling.learned import GreedyPolicy
+
+    cfg = load_scenario("paper-real")
+    collect(cfg, 8.0, tmp_path / "data", seed=5, progress=False)
+    ds = load_dataset(tmp_path / "data")
+    res = train_model(ds, horizon_s=10.0, hidden_layers=3, max_epochs=4, seed=0,
+                      feature_set="motion", target="place_s", pick_m=cfg.robot.pick_position_m)
+    res.model.save(tmp_path / "m")
+    m = SlowdownModel.load(tmp_path / "m", cfg)
+    assert m.feature_set == "motion" and m.target == "place_s"
+    assert m.meta["features"][-3:] == ["v_h_x", "v_h_y", "t_op_s"]
+    ctx = DecisionContext(0.0, np.array(cfg.robot.pick_position_m) + (0, 0, 0.15),
+                          np.array([0.3, 1.2, 0.25]), 0, BoxState.from_config(cfg),
+                          cfg.action_goals(), np.array(cfg.robot.pick_position_m),
+                          h_op_elapsed_s=3.0, v_h=np.array([0.0, 0.4]))
+    d = GreedyPolicy(m).select(ctx)
+    X, _ = model_inputs(m, ctx.x_r, ctx.x_h, cfg.action_goals(), m.goal_table.mu[0], ctx.v_h,
+                        3.0)
+    seconds = m.predict(X)
+    assert (seconds > 1.0).all()  # seconds, not a fraction
+    np.testing.assert_allclose(d.scores, -seconds, rtol=1e-5)
+    assert d.action == int(np.argmin(seconds)) and "fallback" not in d.info
+    mon = ModelFitMonitor(m, window=2, ratio=2.0)
+    pred = mon.decision(10.0, d.action, ctx.x_r, ctx.x_h, cfg.action_goals()[d.action], 0,
+                        v_h=ctx.v_h, t_op_s=3.0)
+    assert mon.sample(0.5) == []  # a place_s check is not completed by samples
+    (c,) = mon.place_done(21.5)
+    assert c.predicted == pytest.approx(pred) and c.realized == pytest.approx(11.5)
