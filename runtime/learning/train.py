@@ -296,7 +296,7 @@ def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
     res.model.save(out)
     heatmap_png(res.test_actual, res.test_pred, out / "heatmap.png",
                 f"{cfg.name}: K={res.k}, w={res.model.horizon_s:g} s, "
-                (f"test MSE={res.test_mse * 1e3:.2f}e-3" if res.model.target == "mean_s"
+                + (f"test MSE={res.test_mse * 1e3:.2f}e-3" if res.model.target == "mean_s"
                  else f"target place_s, test MSE={res.test_mse:.2f} s^2"),
                 res.model.target)
     return res
