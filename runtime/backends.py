@@ -14,10 +14,10 @@ the clock, and whether it runs in real time. The controller cannot tell them apa
   calibration file (``[perception] calibration``; ``recording`` replays a recorded session
   instead of the live camera); operator buttons on the UR digital inputs (``[buttons] ur_di``,
   on by default), the keyboard and the web page; real time.
-- ``replay``: a stream recording (:mod:`drivers.streams`, made by :func:`record_streams` on any
+- ``replay``: a session (:mod:`drivers.streams`, recorded by :func:`record_streams` on any
   of the three): the clock, robot, tracker and buttons answer every call as they did when it
   was recorded; the loop runs as recorded (real time or not) on the recorded clock; no live
-  buttons.
+  buttons. A camera session's RealSense recording must be beside its session file.
 
 Hardware drivers are imported only when their backend is built.
 """
@@ -54,6 +54,7 @@ class Backend:
     initial_op: int | None = None  # operation known at start (the simulated operator's)
     sim: object | None = None  # the SimCell (fault injection) when there is one
     streams: object | None = None  # drivers.streams.StreamWriter / StreamReplay, if any
+    camera: str | None = None  # the RealSense recording the tracker plays or records into
     web_buttons: WebButtons | None = None
     keyboard: KeyboardButtons | None = None
     closers: list[Callable[[], None]] = field(default_factory=list)
@@ -111,11 +112,13 @@ def _extra_sources(cfg: CellConfig, station: StationConfig, clock: Clock, robot:
 def make_backend(name: str, cfg: CellConfig, station: StationConfig | None = None, *,
                  seed: int = 0, web: bool | None = None, keyboard: bool | None = None,
                  keyboard_stream: TextIO | None = None, tracker_noise_m: float = 0.0,
-                 joint_model: bool = False, streams: str | Path | None = None) -> Backend:
+                 joint_model: bool = False, streams: str | Path | None = None,
+                 camera_record_to: str | Path | None = None) -> Backend:
     """Build (not connect) the backend ``name``. ``web``/``keyboard`` override the station.
     ``joint_model`` (sim): report real joint angles (analytic IK on every reading, ~10x
     slower); the controller does not need them, so they are off by default. ``streams``
-    (replay): the stream recording's directory."""
+    (replay): the session's directory (or file). ``camera_record_to`` (real, live camera):
+    also record the camera into that ``.db3`` file."""
     station = station or StationConfig()
     use_web = station.hmi.web if web is None else web
     debounce = station.controller.debounce_s
@@ -132,10 +135,11 @@ def make_backend(name: str, cfg: CellConfig, station: StationConfig | None = Non
     if name == "emulator":
         return _make_emulator(cfg, station, seed, use_web, keyboard, keyboard_stream, debounce)
     if name == "real":
-        return _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce)
+        return _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce,
+                          camera_record_to)
     if name == "replay":
         if streams is None:
-            raise BackendError("the replay backend needs a stream recording (--streams DIR)")
+            raise BackendError("the replay backend needs a session (--streams DIR)")
         return _make_replay(cfg, streams)
     raise BackendError(f"unknown backend {name!r}; choose from {', '.join(BACKENDS)}")
 
@@ -170,7 +174,8 @@ def _make_emulator(cfg, station, seed, use_web, keyboard, keyboard_stream, debou
                    web_buttons=web_src, keyboard=kb)
 
 
-def _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce) -> Backend:
+def _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce,
+               camera_record_to=None) -> Backend:
     if not station.perception.calibration:
         raise ConfigError(station.source, "perception.calibration",
                           "the real backend needs the camera-to-robot calibration file")
@@ -181,28 +186,47 @@ def _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce) -> Ba
     robot = _ur_robot(cfg, station, None)
     pc = station.perception
     camera = (PlaybackCameraConfig(path=pc.recording, real_time=True) if pc.recording
-              else RealSenseCameraConfig(serial=pc.serial))
+              else RealSenseCameraConfig(serial=pc.serial, record_to="" if camera_record_to
+                                         is None else str(camera_record_to)))
     tracker = make_tracker_from_config(TrackerConfig(
         camera=camera, extrinsics_path=pc.calibration, time_base="host", threaded=True))
     extra, web_src, kb = _extra_sources(cfg, station, clock, robot, use_web, keyboard,
                                         keyboard_stream, ur_di=station.buttons.ur_di is not False)
     buttons = CombinedButtons(extra, debounce)
     return Backend("real", robot, tracker, buttons, clock, realtime=True,
-                   box_replacement="button", web_buttons=web_src, keyboard=kb)
+                   box_replacement="button", web_buttons=web_src, keyboard=kb,
+                   camera=pc.recording or (None if camera_record_to is None
+                                           else str(camera_record_to)))
 
 
 def record_streams(be: Backend, directory: str | Path, scenario: str,
-                   session: dict | None = None) -> Backend:
+                   session: dict | None = None, manifest: dict | None = None) -> Backend:
     """Wrap ``be``'s clock, robot, tracker and buttons so that every call is also written to
-    the stream recording ``directory/streams.jsonl`` (a new file; closed with the backend).
+    the session file ``directory/session.mcap`` (a new file; closed with the backend).
     ``session``: how the run was set up (mode, policy, model, seed, tasks), the replay's
-    defaults."""
+    defaults; ``manifest``: the descriptive part of the manifest
+    (``runtime.controller.manifest.session_manifest``). A camera recording the tracker plays
+    is copied beside the session file (one it records into is written there)."""
+    import shutil
+
     from drivers.streams import StreamWriter, robot_meta, tap
 
-    meta = {"scenario": scenario, "backend": be.name, "realtime": bool(be.realtime),
+    d = Path(directory)
+    man = dict(manifest or {})
+    if be.camera:
+        src = Path(be.camera)
+        dst = src if src.parent.resolve() == d.resolve() else d / f"camera{src.suffix}"
+        if dst != src:
+            d.mkdir(parents=True, exist_ok=True)
+            if dst.exists():
+                raise FileExistsError(f"{dst}: a camera recording is already there")
+            shutil.copyfile(src, dst)
+        man["camera"] = {"file": dst.name, "bytes": dst.stat().st_size if dst.exists()
+                         else None, "source": str(src)}
+    meta = {**man, "scenario": scenario, "backend": be.name, "realtime": bool(be.realtime),
             "box_replacement": be.box_replacement, "initial_op": be.initial_op,
             **robot_meta(be.robot), "session": dict(session or {})}
-    w = StreamWriter(directory, meta)
+    w = StreamWriter(d, meta)
     be.clock, be.robot, be.tracker, be.buttons = tap(be.clock, be.robot, be.tracker,
                                                      be.buttons, w)
     be.streams = w
@@ -211,12 +235,12 @@ def record_streams(be: Backend, directory: str | Path, scenario: str,
 
 
 def _make_replay(cfg: CellConfig, streams: str | Path) -> Backend:
-    from drivers.streams import FILE, StreamError, StreamReplay
+    from drivers.streams import StreamError, StreamReplay
 
     rp = StreamReplay(streams)
     rec = rp.meta.get("scenario")
     if rec != cfg.name:
-        raise StreamError(Path(streams) / FILE, 1, "meta.scenario",
+        raise StreamError(rp.path, 0, "manifest.scenario",
                           f"recorded on {rec!r}, replayed on {cfg.name!r}")
     clock, robot, tracker, buttons = rp.devices()
     # as recorded: a real-time loop asks the clock before each tick, a virtual-time one not

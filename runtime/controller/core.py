@@ -58,7 +58,7 @@ import numpy as np
 from statemachine.exceptions import TransitionNotAllowed
 
 from drivers.base import DeviceError, RobotState
-from drivers.streams import StreamDivergence, StreamEnd
+from drivers.streams.errors import StreamDivergence, StreamEnd
 from runtime.controller.machine import (
     ACTIVE_STATES,
     MOTION_STATES,
@@ -259,6 +259,8 @@ class CellController:
         self.recent_tasks: deque[TaskSummary] = deque(maxlen=50)
         self.exec_time_sum_s = 0.0
         self.scaling_sum = 0.0
+        # called with every event record (the live views and the session file's channels)
+        self.event_listeners: list = []
         self.machine = CellMachine(listeners=[self])
 
     # ------------------------------------------------------------------ small helpers
@@ -280,6 +282,8 @@ class CellController:
     def _event(self, kind: str, **data: Any) -> None:
         rec = {"t_s": round(self.now_s, 3), "kind": kind, **data}
         self.recent_events.append(rec)
+        for listener in self.event_listeners:
+            listener(rec)
         log.info("%s %s", kind, data)
         if self.recorder is not None:
             self.recorder.event(self.now_s, kind, **data)
@@ -999,6 +1003,7 @@ class CellController:
                 "fault": self.fault_reason,
                 "warnings": dict(self.warnings),
                 "s": None if rs is None else round(float(rs.speed_scaling), 4),
+                "slider": None if rs is None else round(float(rs.speed_slider), 4),
                 "x_r_m": None if rs is None else [round(float(v), 4) for v in rs.x_r_m],
                 "x_h_m": None if self.x_h is None else [round(float(v), 4) for v in self.x_h],
                 "h_op": self.h_op,

@@ -18,7 +18,7 @@ import time
 from collections.abc import Callable
 from dataclasses import dataclass
 
-from drivers.streams import StreamEnd
+from drivers.streams.errors import StreamEnd
 
 
 @dataclass

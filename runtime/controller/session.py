@@ -59,12 +59,22 @@ class Session:
     recorder: DatasetWriter | None
     out: Path | None
     hmi: Any = None  # runtime.hmi.web.HmiServer
+    foxglove: Any = None  # runtime.hmi.foxglove.FoxgloveServer
+    feed: Any = None  # runtime.hmi.feed.StatusFeed: the snapshot the live views read
     seed: int = 0
     mc_budget_s: float | None = None
     closed: bool = field(default=False)
 
     def run(self, *, pace: float = 0.0, max_time_s: float | None = None, should_stop=None,
             on_tick=None) -> LoopResult:
+        feed = self.feed
+        if feed is not None and feed.sinks:  # the session file's scene, state, decisions
+            user = on_tick
+
+            def on_tick() -> None:
+                feed.after_tick()
+                if user is not None:
+                    user()
         return run_loop(self.controller, pace=pace, max_time_s=max_time_s,
                         should_stop=should_stop, on_tick=on_tick)
 
@@ -98,14 +108,28 @@ class Session:
         if self.backend.web_buttons is None:
             raise SessionError("the backend was built without web buttons")
         self.hmi = HmiServer(self.controller, self.backend.web_buttons, host=h.host,
-                             port=h.port, token=h.token, policy_loader=self.switch_policy)
+                             port=h.port, token=h.token, policy_loader=self.switch_policy,
+                             snapshot=self.feed.snapshot)
         return self.hmi.start()
+
+    def start_foxglove(self, port: int | None = None) -> Any:
+        """Serve /cell/scene, /cell/state, /cell/decision and /cell/model_check live over the
+        Foxglove WebSocket protocol (read-only), from the same snapshot as the web page."""
+        from runtime.hmi.foxglove import FoxgloveServer
+
+        h = self.station.hmi
+        self.foxglove = FoxgloveServer(self.feed, host=h.foxglove_host,
+                                       port=h.foxglove_port if port is None else port,
+                                       allow_network=h.foxglove_network)
+        return self.foxglove.start()
 
     def close(self) -> None:
         if self.closed:
             return
         self.closed = True
         try:
+            if self.foxglove is not None:
+                self.foxglove.close()
             if self.hmi is not None:
                 self.hmi.close()
         finally:
@@ -132,8 +156,8 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
                  keyboard_stream=None, record_streams: str | Path | None = None,
                  streams: str | Path | None = None) -> Session:
     """Set up a run; the backend is connected, the web page not yet started.
-    ``record_streams``: also write every device call into that directory's stream recording
-    (:mod:`drivers.streams`); ``streams``: the recording the ``replay`` backend plays."""
+    ``record_streams``: also record the session into that directory's session file
+    (:mod:`drivers.streams`); ``streams``: the session the ``replay`` backend plays."""
     station = station or StationConfig()
     if mode == "collect":
         if policy not in (None, "random"):
@@ -146,13 +170,19 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
         raise SessionError(f"mode must be collect or execute, got {mode!r}")
     model = load_model(model_dir, cfg) if model_dir else None
     pol = build_policy(policy, cfg, model, seed, mc_budget_s)
+    live_camera = (record_streams is not None and backend == "real"
+                   and not station.perception.recording)
     be = backend if isinstance(backend, Backend) else make_backend(
         backend, cfg, station, seed=seed, web=web, keyboard=keyboard,
-        keyboard_stream=keyboard_stream, tracker_noise_m=tracker_noise_m, streams=streams)
+        keyboard_stream=keyboard_stream, tracker_noise_m=tracker_noise_m, streams=streams,
+        camera_record_to=Path(record_streams) / "camera.db3" if live_camera else None)
     if record_streams is not None:
+        from runtime.controller.manifest import session_manifest
+
         record_streams_into(be, record_streams, cfg.name, session={
             "mode": mode, "policy": policy, "model": None if model_dir is None
-            else str(model_dir), "seed": seed, "max_tasks": max_tasks, "variant": cfg.variant})
+            else str(model_dir), "seed": seed, "max_tasks": max_tasks, "variant": cfg.variant},
+            manifest=session_manifest(cfg, station, model_dir=model_dir))
     recorder = None
     out_path = None
     if record:
@@ -181,8 +211,13 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
         if recorder is not None:
             recorder.close()
         raise
+    from runtime.hmi.feed import StatusFeed
+
+    feed = StatusFeed(ctl)
+    if be.streams is not None and not be.streams.replaying:
+        feed.sinks.append(be.streams.view)
     session = Session(cfg, station, be, ctl, recorder, out_path, seed=seed,
-                      mc_budget_s=mc_budget_s)
+                      mc_budget_s=mc_budget_s, feed=feed)
     ctl.policy_loader = session.load_staged
     return session
 

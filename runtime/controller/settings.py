@@ -95,6 +95,11 @@ class HmiSettings:
     port: int = 8765
     token: str = ""
     status_line: bool = True
+    # `hrc-cell run --foxglove`: the live Foxglove WebSocket server (read-only). Off this
+    # machine only with foxglove_network = true: the Foxglove protocol carries no token
+    foxglove_host: str = "127.0.0.1"
+    foxglove_port: int = 8766
+    foxglove_network: bool = False
 
 
 @dataclass(frozen=True)
@@ -200,7 +205,8 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
                                   strict_min=True),
     )
     h = root.sub("hmi", required=False)
-    h.unknown_keys({"web", "host", "port", "token", "status_line"})
+    h.unknown_keys({"web", "host", "port", "token", "status_line", "foxglove_host",
+                    "foxglove_port", "foxglove_network"})
     dh = HmiSettings()
     hmi = HmiSettings(
         web=h.bool("web", default=dh.web),
@@ -208,7 +214,17 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
         port=h.int("port", default=dh.port, min=0),
         token=h.str("token", default=""),
         status_line=h.bool("status_line", default=dh.status_line),
+        foxglove_host=h.str("foxglove_host", default=dh.foxglove_host),
+        foxglove_port=h.int("foxglove_port", default=dh.foxglove_port, min=0),
+        foxglove_network=h.bool("foxglove_network", default=dh.foxglove_network),
     )
+    if hmi.foxglove_port > 65535:
+        raise h.fail("foxglove_port", f"expected a port number <= 65535, got "
+                     f"{hmi.foxglove_port}")
+    if not is_loopback(hmi.foxglove_host) and not hmi.foxglove_network:
+        raise h.fail("foxglove_host", f"the Foxglove server would be reachable from the network "
+                     f"on {hmi.foxglove_host!r}, and its protocol carries no token: set "
+                     "foxglove_network = true to allow it (it only shows, never commands)")
     if hmi.port > 65535:
         raise h.fail("port", f"expected a port number <= 65535, got {hmi.port}")
     if hmi.web and not is_loopback(hmi.host) and len(hmi.token) < 16:

@@ -3,7 +3,8 @@
 ``HmiServer(controller, web_buttons, host=..., port=..., token=...)`` serves:
 
 - ``GET /``: the page (:mod:`runtime.hmi.page`);
-- ``GET /api/status``: the controller's snapshot as JSON;
+- ``GET /api/status``: the status snapshot as JSON (``runtime.hmi.feed``: the controller's
+  snapshot with the cell's layout and the recent decisions);
 - ``POST /api/button`` ``{"button": name}``: an operator button press (operations and
   commands), handed to the controller through :class:`drivers.buttons.WebButtons`;
 - ``POST /api/policy`` ``{"policy": name, "model": dir or null, "mode": optional}``: switch
@@ -44,7 +45,8 @@ class HmiError(RuntimeError):
 class HmiServer:
     def __init__(self, controller, web_buttons: WebButtons, *, host: str = "127.0.0.1",
                  port: int = 8765, token: str = "",
-                 policy_loader: PolicyLoader | None = None) -> None:
+                 policy_loader: PolicyLoader | None = None,
+                 snapshot: Callable[[], dict] | None = None) -> None:
         if not is_loopback(host) and len(token) < 16:
             raise HmiError(f"the web page would be reachable from the network on {host!r}: "
                            "a token of at least 16 characters is required ([hmi] token)")
@@ -52,6 +54,8 @@ class HmiServer:
         self.web_buttons = web_buttons
         self.host, self.token = host, token
         self.policy_loader = policy_loader
+        # the status the page shows (runtime.hmi.feed.StatusFeed.snapshot: with the layout)
+        self.snapshot = snapshot or controller.snapshot
         server = ThreadingHTTPServer((host, port), _make_handler(self))
         server.daemon_threads = True
         self._server = server
@@ -158,7 +162,7 @@ def _make_handler(hmi: HmiServer):
             if path in ("/", "/index.html"):
                 self._reply(200, PAGE.encode(), "text/html; charset=utf-8")
             elif path == "/api/status":
-                self._json(200, hmi.controller.snapshot())
+                self._json(200, hmi.snapshot())
             else:
                 self._json(404, {"error": f"no such page {path!r}"})
 
