@@ -27,6 +27,11 @@ from drivers.streams.mcapfile import CALL_PREFIX, FILE, ChannelSpec, SessionSink
 from drivers.streams.schemas import call_schema, encoded
 
 
+#: a chunk is written when it holds this many bytes of messages, or after FLUSH_S seconds
+CHUNK_BYTES = 1024 * 1024
+FLUSH_S = 30.0
+
+
 def call_specs() -> dict[str, ChannelSpec]:
     """The channel of every recorded call kind."""
     return {f"{CALL_PREFIX}{d}.{m}": ChannelSpec(f"hrc_cell.call.{d}.{m}", "jsonschema",
@@ -43,7 +48,7 @@ class StreamWriter:
     replaying = False
 
     def __init__(self, directory: str | Path, meta: dict, *, views: bool = True,
-                 chunk_bytes: int = 1024 * 1024, flush_s: float = 30.0) -> None:
+                 chunk_bytes: int | None = None, flush_s: float | None = None) -> None:
         from drivers.streams.views import ViewChannels, view_specs
 
         self.path = Path(directory) / FILE
@@ -53,7 +58,8 @@ class StreamWriter:
         if views:
             specs.update(view_specs())
         self.sink = SessionSink(self.path, meta, specs, start_ns=meta.get("start_time_ns"),
-                                chunk_bytes=chunk_bytes, flush_s=flush_s)
+                                chunk_bytes=CHUNK_BYTES if chunk_bytes is None else chunk_bytes,
+                                flush_s=FLUSH_S if flush_s is None else flush_s)
         self._lock = threading.Lock()
         self._seq = 0
         self._clock_s: float | None = None

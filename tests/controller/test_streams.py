@@ -1,5 +1,6 @@
-"""Stream recordings (drivers/streams.py): a session recorded on the simulated cell replays
-through the same controller, call for call, and a replay that decides otherwise stops there."""
+"""Sessions (drivers/streams/): a session recorded on the simulated cell into its MCAP file
+replays through the same controller, call for call, and a replay that decides otherwise stops
+there."""
 
 from __future__ import annotations
 
@@ -63,7 +64,7 @@ def test_a_recorded_session_replays_to_the_same_dataset(recorded, tmp_path):
 def test_a_replay_with_another_policy_stops_where_it_first_decides_otherwise(recorded,
                                                                              tmp_path):
     tmp, _, _ = recorded
-    with pytest.raises(StreamDivergence, match=r"streams.jsonl: line \d+: the policy chose "
+    with pytest.raises(StreamDivergence, match=r"session.mcap: call \d+: the policy chose "
                                                r"box \d where the recording has box \d"):
         _run(tmp_path, "rr", backend="replay", streams=tmp / "rec", mode="execute",
              policy="round-robin")
@@ -78,58 +79,140 @@ def _exhaust(rp: StreamReplay) -> None:
     rp.call("clock", "now_s")
 
 
-def test_a_cut_recording_replays_what_it_holds_and_a_corrupt_one_names_the_line(recorded,
-                                                                                tmp_path):
-    tmp, _, _ = recorded
-    lines = (tmp / "rec" / FILE).read_bytes().split(b"\n")
+def test_a_cut_session_file_replays_its_complete_chunks(tmp_path, monkeypatch):
+    import drivers.streams.writer as writer
+
+    monkeypatch.setattr(writer, "CHUNK_BYTES", 40_000)  # a few dozen chunks
+    _run(tmp_path, "live", record_streams=tmp_path / "rec")
+    whole = StreamReplay(tmp_path / "rec")
+    assert whole.complete and whole.partial_tail is None
+    raw = (tmp_path / "rec" / FILE).read_bytes()
     cut = tmp_path / "cut"
     cut.mkdir()
-    (cut / FILE).write_bytes(b"\n".join(lines[:400]) + b"\n" + lines[400][:17])
+    (cut / FILE).write_bytes(raw[:len(raw) // 2])  # in the middle of a chunk, no summary
     rp = StreamReplay(cut)
-    assert rp.partial_tail and len(rp.records) == 399
+    assert not rp.complete and "set aside" in rp.partial_tail
+    n = len(rp.records)
+    assert 100 < n < len(whole.records)
+    assert [repr(r["r"]) for r in rp.records] == [repr(r["r"]) for r in whole.records[:n]]
     short, res = _run(tmp_path, "short", backend="replay", streams=cut)
     assert not short.controller.finished and short.controller.fault_reason is None
     ended = (tmp_path / "short" / "events.jsonl").read_text().splitlines()[-1]
-    assert '"kind": "input_ended"' in ended and "end of the recording (399 calls)" in ended
-    assert (tmp_path / "short" / "samples.csv").read_text().count("\n") > 5  # kept on disk
+    assert '"kind": "input_ended"' in ended and f"end of the recording ({n} calls)" in ended
+    rep = (tmp_path / "short" / "samples.csv").read_text()
+    assert rep.count("\n") > 5 and (tmp_path / "live" / "samples.csv").read_text().startswith(rep)
     with pytest.raises(StreamEnd):  # asked past the end
         _exhaust(StreamReplay(cut))
-    bad = tmp_path / "bad"
-    bad.mkdir()
-    rec = json.loads(lines[50])
-    broken = [*lines[:50], b"{not json", *lines[51:]]
-    (bad / FILE).write_bytes(b"\n".join(broken))
-    with pytest.raises(StreamError, match=r"bad/streams.jsonl: line 51: \(line\): not JSON"):
-        StreamReplay(bad)
-    old = json.loads(lines[0])
-    old["version"] = 1
-    (bad / FILE).write_bytes(b"\n".join([json.dumps(old).encode(), *lines[1:]]))
-    with pytest.raises(StreamError, match=r"line 1: version: version 1, recorded before "
-                                           r"scheduling decisions were.*record the session again"):
-        StreamReplay(bad)
-    dec = next(i for i, v in enumerate(lines) if b'"m":"decision","a":[],"r":{' in v)
-    broken = json.loads(lines[dec])
-    broken["r"]["action"] = "box2"
-    (bad / FILE).write_bytes(b"\n".join([*lines[:dec], json.dumps(broken).encode(),
-                                          *lines[dec + 1:]]))
-    with pytest.raises(StreamError, match=rf"line {dec + 1}: r: malformed controller.decision"):
-        StreamReplay(bad)
-    rec["m"] = "teleport"
-    (bad / FILE).write_bytes(b"\n".join([*lines[:50], json.dumps(rec).encode(), *lines[51:]]))
-    with pytest.raises(StreamError, match=r"line 51: d/m: unknown call \w+\.teleport"):
-        StreamReplay(bad)
-    with pytest.raises(StreamError, match=r"line 1: meta.scenario: recorded on 'paper-real', "
+    (cut / FILE).write_bytes(raw[:20])  # not even the manifest
+    with pytest.raises(StreamError, match=r"cut/session.mcap: \(header\): not an MCAP session"):
+        StreamReplay(cut)
+
+
+def _session_with(tmp_path, name, records):
+    """A session file whose calls are ``records`` ((device, method, message) each), written
+    through the real writer, bad messages included."""
+    from drivers.streams import StreamWriter
+
+    w = StreamWriter(tmp_path / name, {"scenario": "paper-real"}, views=False)
+    for n, (d, m, msg) in enumerate(records, start=1):
+        topic = f"/calls/{d}.{m}"
+        if topic not in w.sink.specs:
+            w.sink.specs[topic] = next(iter(w.sink.specs.values()))
+        w.sink.put(topic, msg, float(n), n)
+    w.close()
+    return tmp_path / name
+
+
+def test_a_damaged_or_foreign_session_names_the_file_the_call_and_the_field(recorded, tmp_path):
+    tmp, _, _ = recorded
+    good = ("clock", "now_s", {"a": [], "r": 1.0})
+    with pytest.raises(StreamError, match=r"bad/session.mcap: call 2: \(message\): not JSON"):
+        StreamReplay(_session_with(tmp_path, "bad", [good, ("clock", "now_s", b"{not json")]))
+    with pytest.raises(StreamError, match=r"call 2: r: malformed controller.decision"):
+        StreamReplay(_session_with(tmp_path, "dec", [good, (
+            "controller", "decision", {"a": [], "r": {"action": "box2", "info": {}}})]))
+    with pytest.raises(StreamError, match=r"call 2: channel: unknown call /calls/robot.teleport"):
+        StreamReplay(_session_with(tmp_path, "tp", [good, ("robot", "teleport", {"a": []})]))
+    with pytest.raises(StreamError, match=r"call 2: r: missing: neither a result nor an error"):
+        StreamReplay(_session_with(tmp_path, "nr", [good, ("clock", "now_s", {"a": []})]))
+    with pytest.raises(StreamError, match=r"manifest.scenario: recorded on 'paper-real', "
                                            r"replayed on 'paper-sim'"):
         open_session(load_scenario("paper-sim"), backend="replay", streams=tmp / "rec",
                      out=tmp_path / "x", web=False, keyboard=False)
-    with pytest.raises(StreamError, match=r"streams.jsonl: line 0: \(file\): missing"):
+    with pytest.raises(StreamError, match=r"session.mcap: \(file\): missing"):
         open_session(load_scenario("paper-real"), backend="replay", streams=tmp_path,
                      out=tmp_path / "y", web=False, keyboard=False)
-    with pytest.raises(BackendError, match="needs a stream recording"):
+    with pytest.raises(BackendError, match="needs a session"):
         open_session(load_scenario("paper-real"), backend="replay", out=tmp_path / "z",
                      web=False, keyboard=False)
     with pytest.raises(FileExistsError):  # a recording is never overwritten
         _run(tmp_path, "again", record_streams=tmp / "rec")
+
+
+def test_a_session_of_an_incompatible_version_is_refused_by_name(tmp_path):
+    from mcap.writer import Writer
+
+    (tmp_path / "old").mkdir()
+    with open(tmp_path / "old" / FILE, "wb") as f:  # what another format version would write
+        w = Writer(f)
+        w.start()
+        w.add_metadata("hrc-cell.session", {"format": "hrc-cell-session", "version": "2",
+                                             "manifest": "{}"})
+        w.finish()
+    with pytest.raises(StreamError, match=r"old/session.mcap: metadata.version: version '2', "
+                                           r"written by an incompatible hrc-cell; this one reads "
+                                           r"version 3"):
+        StreamReplay(tmp_path / "old")
+    with open(tmp_path / "old" / FILE, "wb") as f:
+        w = Writer(f)
+        w.start()
+        w.finish()
+    with pytest.raises(StreamError, match=r"metadata: no 'hrc-cell.session' record"):
+        StreamReplay(tmp_path / "old")
+
+
+def test_a_json_lines_recording_is_refused_by_name_and_converted(recorded, tmp_path):
+    """A version-2 ``streams.jsonl`` (the format before MCAP), written here from a session's
+    calls as the old writer wrote it, is refused by name; converted, it replays to the same
+    samples."""
+    from drivers.streams.legacy import convert
+
+    tmp, _, _ = recorded
+    rp = StreamReplay(tmp / "rec")
+    from drivers.streams import read_session
+
+    msgs = sorted((m for m in read_session(tmp / "rec").messages
+                   if m.topic.startswith("/calls/")), key=lambda m: m.sequence)
+    meta = {k: v for k, v in rp.meta.items() if k in (
+        "scenario", "backend", "realtime", "box_replacement", "initial_op", "robot",
+        "robot_extras", "robot_reconnects_itself", "session")}
+    lines = [json.dumps({"format": "hrc-cell-streams", "version": 2, "meta": meta})]
+    for m in msgs:
+        d, _, meth = m.topic[len("/calls/"):].partition(".")
+        lines.append(json.dumps({"d": d, "m": meth, **json.loads(m.data)}))
+    old = tmp_path / "old"
+    old.mkdir()
+    (old / "streams.jsonl").write_text("\n".join(lines) + "\n")
+    with pytest.raises(StreamError, match=r"old/streams.jsonl: format: a JSON-lines stream "
+                                           r"recording \(version 2.*hrc-cell streams .*--convert"):
+        StreamReplay(old)
+    path, n = convert(old)
+    assert path == old / FILE and n == len(msgs)
+    conv = StreamReplay(old)
+    assert conv.meta["converted_from"].endswith("streams.jsonl")
+    assert [(r["d"], r["m"], r["a"]) for r in conv.records] == \
+        [(r["d"], r["m"], r["a"]) for r in rp.records]
+    again, _ = _run(tmp_path, "conv", backend="replay", streams=old)
+    assert again.backend.streams.remaining == 0
+    assert (tmp_path / "conv" / "samples.csv").read_text() == \
+        (tmp / "live" / "samples.csv").read_text()
+    v1 = tmp_path / "v1"
+    v1.mkdir()
+    (v1 / "streams.jsonl").write_text(json.dumps({"format": "hrc-cell-streams", "version": 1,
+                                                  "meta": {}}) + "\n")
+    with pytest.raises(StreamError, match=r"version 1, recorded before scheduling decisions "
+                                           r"were: it cannot be converted"):
+        convert(v1)
 
 
 def test_the_command_line_records_and_replays(tmp_path):
@@ -144,7 +227,7 @@ def test_the_command_line_records_and_replays(tmp_path):
 
     live = run("--out", "live", "--record-streams", "rec")
     assert live.returncode == 0, live.stderr
-    assert json.loads(live.stdout.splitlines()[-1])["streams"] == "rec/streams.jsonl"
+    assert json.loads(live.stdout.splitlines()[-1])["streams"] == "rec/session.mcap"
     rep = run("--backend", "replay", "--streams", "rec", "--out", "rep")
     assert rep.returncode == 0, rep.stderr
     assert json.loads(rep.stdout.splitlines()[-1])["tasks"] == 3
@@ -152,7 +235,7 @@ def test_the_command_line_records_and_replays(tmp_path):
         (tmp_path / "live" / "samples.csv").read_text()
     other = run("--backend", "replay", "--streams", "rec", "--out", "rr", "--mode", "execute",
                 "--policy", "round-robin")
-    assert other.returncode == 1 and "replay diverged: rec/streams.jsonl: line" in other.stderr
+    assert other.returncode == 1 and "replay diverged: rec/session.mcap: call" in other.stderr
     assert "Traceback" not in other.stderr
     info = subprocess.run([sys.executable, "-m", "runtime.cli", "streams", "rec"],
                           capture_output=True, text=True, timeout=60, cwd=tmp_path)
@@ -183,7 +266,7 @@ def test_operator_commands_are_replayed_at_the_tick_they_were_taken(tmp_path):
     assert '"to": "paused"' in events and '"event": "resume"' in events
     taken = StreamReplay(tmp_path / "rec").summary()["commands"]
     assert [c["commands"] for c in taken] == [["pause"], ["resume"]]
-    assert taken[0]["line"] < taken[1]["line"]
+    assert taken[0]["seq"] < taken[1]["seq"]
     rep = open_session(cfg, backend="replay", streams=tmp_path / "rec", out=tmp_path / "rep",
                        max_tasks=3, seed=4, web=False, keyboard=False, autostart=True)
     try:
@@ -254,13 +337,15 @@ def test_a_killed_recording_keeps_every_call_written_and_replays_up_to_there(tmp
     try:
         deadline = time.monotonic() + 60
         f = tmp_path / "rec" / FILE
-        while time.monotonic() < deadline and (not f.exists() or f.stat().st_size < 200_000):
+        # a chunk of ~1 MB of messages, ~60 s of cell time, is written every ~3 s at pace 20:
+        # wait for three
+        while time.monotonic() < deadline and (not f.exists() or f.stat().st_size < 150_000):
             time.sleep(0.05)
         p.send_signal(signal.SIGKILL)  # no clean-up of any kind
     finally:
         p.wait(timeout=30)
     rp = StreamReplay(tmp_path / "rec")
-    assert len(rp.records) > 1000 and rp.meta["backend"] == "sim"
+    assert len(rp.records) > 1000 and rp.meta["backend"] == "sim" and not rp.complete
     r = subprocess.run([sys.executable, "-m", "runtime.cli", "run", "--config", "paper-real",
                         "--no-status", "--backend", "replay", "--streams", "rec", "--out", "rep"],
                        cwd=tmp_path, capture_output=True, text=True, timeout=120)
@@ -269,9 +354,10 @@ def test_a_killed_recording_keeps_every_call_written_and_replays_up_to_there(tmp
     assert "(replay, collect, policy random)" in r.stderr
     live = (tmp_path / "live" / "samples.csv").read_text().splitlines()
     rep = (tmp_path / "rep" / "samples.csv").read_text().splitlines()
-    # the replay wrote every sample the live run had written when it was killed (it may have
-    # got one tick further than the last flushed sample row)
-    assert len(rep) >= len(live) - 1 > 100 and rep[:len(live) - 1] == live[:-1]
+    # the replay wrote the samples of every complete chunk: what the live run wrote up to
+    # there (the chunk being filled when it was killed is lost, at most ~60 s of cell time)
+    assert len(rep) > 100 and rep == live[:len(rep)]
+    assert len(live) - len(rep) <= 60 * 10 + 2
 
 
 def test_a_recorded_error_replays_with_its_class_name_and_base(tmp_path):
@@ -330,7 +416,7 @@ def test_a_policy_switched_during_the_session_is_switched_in_the_replay_too(tmp_
     # the decisions taken, with their lines: round-robin's first two (boxes 0, 1) at tasks 5, 6
     boxes = [d["box"] for d in summary["decisions"]]
     assert len(boxes) == 8 and boxes[4:6] == [0, 1]
-    lines = [d["line"] for d in summary["decisions"]]
+    lines = [d["seq"] for d in summary["decisions"]]
     assert lines == sorted(set(lines))
     rep, _ = _run(tmp_path, "rep", seed=9, tasks=8, backend="replay", streams=tmp_path / "rec")
     assert rep.backend.streams.remaining == 0 and rep.controller.policy.name == "reactive"
