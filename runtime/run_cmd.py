@@ -16,13 +16,17 @@ On the ``sim`` backend the run is in virtual time, as fast as the CPU allows, un
 ``--pace`` asks for a multiple of real time (``--pace 1`` to watch it on the web page); it
 starts by itself and stops after the cell's ``tasks_per_run`` unless told otherwise.
 
-``--record-streams DIR`` also writes every call the controller makes on its devices (clock,
-robot, tracker, buttons) into DIR/streams.jsonl; ``--backend replay --streams DIR`` runs the
-controller on that recording instead of devices, as fast as it can and without live buttons.
-By default it runs the recorded mode, policy, model, seed, variant and task count, and so
-reproduces the session (the same dataset); with another ``--policy`` or ``--model`` it runs
-until that one first commands otherwise, and says where (exit 1). A recording cut short (a
-crash, a kill) replays up to its last complete line.
+``--record-streams DIR`` also records the session into DIR/session.mcap (MCAP: every call the
+controller makes on its devices, and the channels /cell/scene, /cell/state, /cell/decision,
+/cell/model_check that Foxglove shows with foxglove/hrc-cell.json); ``--backend replay
+--streams DIR`` runs the controller on that recording instead of devices, as fast as it can
+and without live buttons. By default it runs the recorded mode, policy, model, seed, variant
+and task count, and so reproduces the session (the same dataset); with another ``--policy`` or
+``--model`` it runs until that one first commands otherwise, and says where (exit 1); to watch
+another policy decide over the whole session, see ``hrc-cell replay --shadow``. A recording
+cut short (a crash, a kill) replays up to its last complete chunk. ``--foxglove`` serves the
+same channels live on a local WebSocket (Foxglove protocol, read-only;
+``[hmi] foxglove_host/foxglove_port``, 127.0.0.1:8766 by default).
 """
 
 from __future__ import annotations
@@ -43,9 +47,15 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--station", help="station file (TOML): HMI, buttons, robot host, "
                    "calibration file, timeouts (see runtime/controller/settings.py)")
     p.add_argument("--backend", choices=BACKENDS, default="sim")
-    p.add_argument("--record-streams", metavar="DIR", help="also record every device call "
-                   "into DIR/streams.jsonl (a new file), for `--backend replay`")
-    p.add_argument("--streams", metavar="DIR", help="replay backend: the stream recording")
+    p.add_argument("--record-streams", metavar="DIR", help="also record the session into "
+                   "DIR/session.mcap (a new file), for `--backend replay` and Foxglove")
+    p.add_argument("--streams", metavar="DIR", help="replay backend: the session (its "
+                   "directory or its .mcap file)")
+    p.add_argument("--foxglove", action="store_true", help="serve /cell/scene, /cell/state, "
+                   "/cell/decision, /cell/model_check live to Foxglove (WebSocket, "
+                   "[hmi] foxglove_host:foxglove_port, default 127.0.0.1:8766)")
+    p.add_argument("--foxglove-port", type=int, help="the Foxglove server's port (0: any free "
+                   "one; default the station's)")
     p.add_argument("--mode", choices=("collect", "execute"),
                    help="collect (default): random policy, for training data; execute: "
                    "--policy with --model (replay: default the recorded run's)")
@@ -73,8 +83,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--summary-json", help="write a JSON summary of the run to this file")
     p.set_defaults(func=cmd_run)
 
-    p = sub.add_parser("streams", help="what a stream recording holds (for --backend replay)")
-    p.add_argument("directory", help="the stream recording's directory")
+    p = sub.add_parser("streams", help="what a session holds (for --backend replay); "
+                       "--convert: a JSON-lines recording into a session file")
+    p.add_argument("directory", help="the session's directory (or its .mcap file)")
+    p.add_argument("--convert", action="store_true", help="convert DIR/streams.jsonl "
+                   "(version 2, before MCAP) into DIR/session.mcap, then summarize it")
     p.set_defaults(func=cmd_streams)
 
 
@@ -82,8 +95,13 @@ def cmd_streams(args) -> int:
     from drivers.streams import StreamError, StreamReplay
 
     try:
-        summary = StreamReplay(args.directory).summary()
-    except StreamError as e:
+        if args.convert:
+            from drivers.streams.legacy import convert
+
+            path, n = convert(args.directory)
+            print(f"converted {n} calls into {path}", file=sys.stderr)
+        summary = StreamReplay(args.directory, check_files=False).summary()
+    except (StreamError, FileExistsError) as e:
         print(f"hrc-cell streams: {e}", file=sys.stderr)
         return 2
     print(json.dumps(summary, indent=2))
@@ -155,6 +173,14 @@ def cmd_run(args) -> int:
                   f"{station.hmi.port}: {e.strerror} (use --port, or --no-web)", file=sys.stderr)
             return 2
         print(f"web page: {hmi.url}", file=sys.stderr)
+    if args.foxglove:
+        try:
+            fox = session.start_foxglove(args.foxglove_port)
+        except (OSError, RuntimeError, ValueError) as e:
+            session.close()
+            print(f"hrc-cell run: the Foxglove server cannot start: {e}", file=sys.stderr)
+            return 2
+        print(f"foxglove: {fox.url}", file=sys.stderr)
     old = {s: signal.signal(s, on_signal) for s in (signal.SIGINT, signal.SIGTERM)}
     try:
         print(f"recording into {session.out} ({args.backend}, {args.mode}, "

@@ -38,10 +38,13 @@ def _dumps(obj: dict) -> bytes:
 
 
 class ViewChannels:
-    """Snapshots in, ``(topic, bytes, t_s)`` messages out. ``layout``: the cell's layout."""
+    """Snapshots in, ``(topic, bytes, t_s)`` messages out. ``layout``: the cell's layout;
+    ``rate_hz``: at most that often in cell time (a recording), or, with ``every=True``, a
+    scene and a state for every snapshot (a live server that polls at its own rate)."""
 
-    def __init__(self, layout: dict, rate_hz: float = 10.0) -> None:
+    def __init__(self, layout: dict, rate_hz: float = 10.0, every: bool = False) -> None:
         self.layout = layout
+        self.every = every
         self.period_s = 1.0 / rate_hz
         self._next_t: float | None = None
         self._boxes_key: tuple | None = None
@@ -60,12 +63,13 @@ class ViewChannels:
             elif ev.get("kind") == "model_check":
                 out.append((_decision.MODEL_CHECK_TOPIC,
                             _dumps(_decision.model_check_message(ev)), ts))
-        if self._next_t is not None and t < self._next_t - 1e-6:
+        if not self.every and self._next_t is not None and t < self._next_t - 1e-6:
             return out
         self._next_t = t + self.period_s
         key = (tuple((b["name"], b["fill"]) for b in snapshot.get("boxes") or []),
                _scene.chosen_box(snapshot))
-        full = key != self._boxes_key or t - self._full_at >= FULL_SCENE_EVERY_S - 1e-6
+        full = (key != self._boxes_key or abs(t - self._full_at) >= FULL_SCENE_EVERY_S - 1e-6
+                or self.every)
         if full:
             self._boxes_key, self._full_at = key, t
         upd = _scene.scene_update(snapshot, self.layout, stamp(t), full=full)

@@ -710,7 +710,7 @@ class CellController:
     # A reconnect or a recovery blocks on the robot: in real time it runs on its own thread
     # and the tick takes its result when it is there. A recorded session records the tick
     # that took it; a replay runs the job where its device call was recorded and gives the
-    # result at that tick (drivers/streams.py).
+    # result at that tick (drivers/streams/replay.py).
     def _start_job(self, name: str, fn) -> None:
         streams = getattr(self.backend, "streams", None)
         if streams is not None and streams.replaying:
