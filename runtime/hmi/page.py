@@ -2,7 +2,9 @@
 
 It polls ``GET /api/status`` a few times a second and draws: the state and any pause reason,
 fault or warning; the current operation; the chosen box and the predicted s of every box; the
-box fill levels; a live plot of s over the last minute. Its buttons send
+box fill levels; a live plot of s over the last minute; a live top view of the cell (SVG, from
+the status's ``layout``): the robot base, the pick point, the boxes filled to their level, the
+TCP, the operator with the safety distances around them, the chosen box outlined. Its buttons send
 ``POST /api/button {"button": name}``: one per operator operation (from the status), and
 start, pause, resume/ack, finish, stop, boxes replaced. A policy/model form sends
 ``POST /api/policy``. A token given in the page address (``/?token=...``) is sent with every
@@ -29,6 +31,9 @@ PAGE = """<!doctype html>
  #warnings div { color: #a40; } #fault { color: #c00; white-space: pre-wrap; }
  #message { min-height: 1.2em; color: #555; }
  canvas { background: #fff; border: 1px solid #ccc; }
+ #topview { background: #fafafa; border: 1px solid #ccc; }
+ #topview .chosen { stroke: #e6b800; stroke-width: 4; }
+ #topview text { font-size: 11px; fill: #333; }
 </style></head>
 <body>
 <h1>hrc-cell &mdash; <span id="cell"></span></h1>
@@ -67,6 +72,10 @@ PAGE = """<!doctype html>
   <table id="preds"><thead><tr><th>box</th><th id="pred-head">predicted s</th><th>fill</th>
    </tr></thead>
    <tbody></tbody></table>
+ </div>
+ <div class="card">
+  <div>Cell from above (robot base frame; rings: safety distances)</div>
+  <svg id="topview" width="420" height="320" viewBox="0 0 420 320"></svg>
  </div>
  <div class="card">
   <div>Switch policy at the next task:</div>
@@ -127,6 +136,76 @@ function plot(h) {
   });
   g.stroke();
 }
+const SVG = "http://www.w3.org/2000/svg";
+let tv = null;  // the top view's world-to-pixel map, built from the layout once
+function el(tag, attrs, parent) {
+  const e = document.createElementNS(SVG, tag);
+  for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
+  parent.appendChild(e); return e;
+}
+function buildTopView(L) {
+  const svg = document.getElementById("topview");
+  const pts = [L.robot_base_m, L.pick_m, ...L.boxes.map(b => b.position_m),
+               ...L.areas.map(a => a.position_m)];
+  const xs = pts.map(p => p[0]), ys = pts.map(p => p[1]);
+  const pad = 0.5, W = 420, H = 320;
+  const x0 = Math.min(...xs) - pad, x1 = Math.max(...xs) + pad;
+  const y0 = Math.min(...ys) - pad, y1 = Math.max(...ys) + pad;
+  const k = Math.min(W / (x1 - x0), H / (y1 - y0));
+  const px = x => (x - x0) * k + (W - (x1 - x0) * k) / 2;
+  const py = y => H - ((y - y0) * k + (H - (y1 - y0) * k) / 2);
+  tv = {px, py, k, boxes: {}};
+  for (const a of L.areas) {
+    el("circle", {cx: px(a.position_m[0]), cy: py(a.position_m[1]), r: 4, fill: "#bbb"}, svg);
+    el("text", {x: px(a.position_m[0]) + 6, y: py(a.position_m[1]) + 4}, svg).textContent = a.name;
+  }
+  const rings = el("g", {id: "tv-rings"}, svg);
+  for (const d of [...(L.safety_distances_m || [])].sort((a, b) => b - a))
+    el("circle", {class: "tv-ring", r: d * k, "data-distance-m": d, fill: "#f33",
+                  "fill-opacity": 0.08, stroke: "#d33", "stroke-opacity": 0.5}, rings);
+  el("circle", {id: "tv-base", cx: px(L.robot_base_m[0]), cy: py(L.robot_base_m[1]), r: 10,
+                fill: "#778"}, svg);
+  el("rect", {id: "tv-pick", x: px(L.pick_m[0]) - 6, y: py(L.pick_m[1]) - 6, width: 12,
+              height: 12, fill: "#f80"}, svg);
+  const bw = 0.30 * k, bh = 0.22 * k;
+  for (const b of L.boxes) {
+    const g = el("g", {id: "tv-box-" + b.name, "data-box": b.name}, svg);
+    const x = px(b.position_m[0]) - bw / 2, y = py(b.position_m[1]) - bh / 2;
+    const frame = el("rect", {x, y, width: bw, height: bh, fill: "#fff", stroke: "#555"}, g);
+    const fill = el("rect", {class: "tv-fill", x, y: y + bh, width: bw, height: 0,
+                             fill: "#4a4"}, g);
+    el("text", {x, y: y - 3}, g).textContent = b.name;
+    tv.boxes[b.name] = {g, frame, fill, y, bh};
+  }
+  el("circle", {id: "tv-op", r: 9, fill: "#c2c", visibility: "hidden"}, svg);
+  el("circle", {id: "tv-tcp", r: 7, fill: "#27f", visibility: "hidden"}, svg);
+}
+function renderTopView(st) {
+  if (!st.layout) return;
+  if (!tv) buildTopView(st.layout);
+  const chosen = st.box || st.last_box;
+  for (const b of st.boxes) {
+    const t = tv.boxes[b.name]; if (!t) continue;
+    const f = b.capacity ? Math.min(1, b.fill / b.capacity) : 0;
+    t.fill.setAttribute("height", f * t.bh); t.fill.setAttribute("y", t.y + t.bh * (1 - f));
+    t.fill.setAttribute("fill", "rgb(" + Math.round(255 * Math.min(1, 2 * f)) + "," +
+                        Math.round(255 * Math.min(1, 2 * (1 - f))) + ",30)");
+    t.g.dataset.fill = b.fill;
+    t.frame.classList.toggle("chosen", b.name === chosen);
+    t.g.classList.toggle("chosen-box", b.name === chosen);
+  }
+  const show = (id, p) => {
+    const e = document.getElementById(id);
+    e.setAttribute("visibility", p ? "visible" : "hidden");
+    if (p) { e.setAttribute("cx", tv.px(p[0])); e.setAttribute("cy", tv.py(p[1])); }
+  };
+  show("tv-tcp", st.x_r_m); show("tv-op", st.x_h_m);
+  const rings = document.getElementById("tv-rings");
+  rings.setAttribute("visibility", st.x_h_m ? "visible" : "hidden");
+  if (st.x_h_m) for (const c of rings.children) {
+    c.setAttribute("cx", tv.px(st.x_h_m[0])); c.setAttribute("cy", tv.py(st.x_h_m[1]));
+  }
+}
 function render(st) {
   document.getElementById("cell").textContent = st.cell || "";
   const se = document.getElementById("state");
@@ -170,6 +249,7 @@ function render(st) {
     tb.appendChild(tr);
   }
   plot(st.history);
+  renderTopView(st);
 }
 async function poll() {
   try {

@@ -72,3 +72,42 @@ def test_the_page_with_a_token(live, browser, wait_until):
                            timeout=10_000)
     page.click("#btn-pause")
     wait_until(lambda: s.controller.state == "paused", 5, "pause with the token")
+
+
+def test_the_top_view_follows_the_operator_and_the_chosen_box(live, browser, wait_until):
+    """The page's top view (SVG) draws the layout once and moves the operator, the TCP and the
+    chosen box's outline as the controller reports them."""
+    s = live(pace=8.0)
+    ctl = s.controller
+    page = browser.new_page()
+    page.goto(s.hmi.url)
+    page.wait_for_function("document.getElementById('tv-op') !== null", timeout=10_000)
+    names = [b.name for b in ctl.cfg.robot.boxes]
+    assert page.locator("#topview g[data-box]").count() == len(names)
+    assert page.locator("#topview .tv-ring").count() == len(ctl.cfg.safety.thresholds_m)
+    read = """() => {
+        const op = document.getElementById('tv-op'), g = document.querySelector('.chosen-box');
+        return {op: op.getAttribute('visibility') === 'visible'
+                    ? [+op.getAttribute('cx'), +op.getAttribute('cy')] : null,
+                chosen: g ? g.dataset.box : null,
+                ring: [+document.querySelector('.tv-ring').getAttribute('cx')]}; }"""
+    seen_op, seen_box = set(), set()
+    start = ctl.tasks_done
+    while ctl.tasks_done < start + 3:  # three tasks: at least two boxes chosen in turn
+        v = page.evaluate(read)
+        if v["op"] is not None:
+            seen_op.add(tuple(round(c) for c in v["op"]))
+            assert abs(v["ring"][0] - v["op"][0]) < 1e-6  # the rings go with the operator
+        if v["chosen"]:
+            seen_box.add(v["chosen"])
+        page.wait_for_timeout(100)
+        assert not ctl.finished
+    assert len(seen_op) > 3  # the operator moved on the page
+    assert len(seen_box) >= 2 and seen_box <= set(names)
+    # and what the page shows is what the controller says, once the page has polled again
+    def shown() -> bool:
+        snap = ctl.snapshot(history=False)
+        return page.evaluate(read)["chosen"] == (snap["box"] or snap["last_box"])
+
+    wait_until(shown, 5, "the page to show the chosen box")
+    page.screenshot(path=str(s.out / "topview.png"))
