@@ -14,6 +14,7 @@ import sys
 COMMAND_MODULES: tuple[str, ...] = (
     "runtime.commands",
     "runtime.run_cmd",
+    "runtime.replay_cmd",
     "calibration.cli",
     "sim_backends.ur_emulator.cli",
     "drivers.realsense.cli",

@@ -224,3 +224,20 @@ def cmd_run(args) -> int:
             json.dump(summary, f, indent=2)
     print(json.dumps(summary))
     return 0 if ctl.fault_reason is None else 1
+
+
+def main_replay(session: str, out: str, config: str | None = None) -> int:
+    """`hrc-cell replay SESSION` (strict): `hrc-cell run --backend replay` on the session's
+    own scenario, without the web page and the status line."""
+    from drivers.streams import read_meta
+
+    scenario = config or read_meta(session).get("scenario")
+    return main_args(["--config", str(scenario), "--backend", "replay", "--streams", session,
+                      "--out", out, "--no-web", "--no-status"])
+
+
+def main_args(argv: list[str]) -> int:
+    p = argparse.ArgumentParser(prog="hrc-cell")
+    register(p.add_subparsers())
+    args = p.parse_args(["run", *argv])
+    return args.func(args)

@@ -26,7 +26,6 @@ from drivers.streams.codec import CALLS, ROBOT_EXTRAS, _args, _flat
 from drivers.streams.mcapfile import CALL_PREFIX, FILE, ChannelSpec, SessionSink
 from drivers.streams.schemas import call_schema, encoded
 
-
 #: a chunk is written when it holds this many bytes of messages, or after FLUSH_S seconds
 CHUNK_BYTES = 1024 * 1024
 FLUSH_S = 30.0
