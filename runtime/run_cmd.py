@@ -35,6 +35,7 @@ import argparse
 import json
 import signal
 import sys
+from pathlib import Path
 
 from runtime.backends import BACKENDS
 
@@ -228,11 +229,20 @@ def cmd_run(args) -> int:
 
 def main_replay(session: str, out: str, config: str | None = None) -> int:
     """`hrc-cell replay SESSION` (strict): `hrc-cell run --backend replay` on the session's
-    own scenario, without the web page and the status line."""
+    own cell (a packaged scenario, or the cell file the manifest holds, written into ``out``),
+    without the web page and the status line."""
     from drivers.streams import read_meta
+    from runtime.config import scenario_names
 
-    scenario = config or read_meta(session).get("scenario")
-    return main_args(["--config", str(scenario), "--backend", "replay", "--streams", session,
+    meta = read_meta(session)
+    if config is None:
+        config = meta.get("scenario")
+        toml = (meta.get("cell") or {}).get("toml")
+        if config not in scenario_names() and toml:
+            Path(out).mkdir(parents=True, exist_ok=True)
+            config = str(Path(out) / "cell.toml")
+            Path(config).write_text(toml)
+    return main_args(["--config", str(config), "--backend", "replay", "--streams", session,
                       "--out", out, "--no-web", "--no-status"])
 
 

@@ -120,14 +120,12 @@ def shadow_replay(session: str | Path, policy: str, model_dir: str | Path | None
                   camera_frames: int | None = None) -> ShadowReport:
     """Run the shadow replay and write the report into ``out``."""
     from drivers.streams import read_meta
-    from runtime.config import load_scenario
+    from runtime.controller.manifest import recorded_cell
     from runtime.controller.session import build_policy, load_model, open_session
 
     meta = read_meta(session)
     rec = meta.get("session") or {}
-    cfg = load_scenario(config or meta.get("scenario"))
-    if rec.get("variant") in (1, 2):
-        cfg = cfg.with_variant(rec["variant"])
+    cfg = recorded_cell(meta, session, config)
     model = load_model(model_dir, cfg) if model_dir else None
     seed = rec.get("seed", 0) if seed is None else seed
     p = build_policy(policy, cfg, model, seed, mc_budget_s)

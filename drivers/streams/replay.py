@@ -74,6 +74,14 @@ def check_camera(path: Path, meta: dict) -> Path | None:
     return f
 
 
+def _camera_summary(path: Path, meta: dict) -> dict | None:
+    cam = meta.get("camera")
+    if not isinstance(cam, dict) or not cam.get("file"):
+        return None
+    f = path.parent / str(cam["file"])
+    return {"file": str(f), "present": f.is_file(), "bytes": cam.get("bytes")}
+
+
 class StreamReplay:
     """A session read back (the calls validated one by one; a chunk cut by a crash while
     writing is set aside and said in ``partial_tail``), and its replay devices."""
@@ -144,7 +152,7 @@ class StreamReplay:
         return {
             "path": str(self.path), "meta": self.meta, "calls": len(self.records),
             "partial_tail": self.partial_tail, "complete": self.complete,
-            "camera": None if self.camera is None else str(self.camera),
+            "camera": _camera_summary(self.path, self.meta),
             "clock_s": None if not clock else [round(clock[0], 3), round(clock[-1], 3)],
             "duration_s": None if not clock else round(clock[-1] - clock[0], 3),
             "calls_by_kind": dict(sorted(kinds.items())),

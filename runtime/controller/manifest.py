@@ -58,6 +58,34 @@ def _json_file(path: str | Path) -> Any:
         return {"error": f"{type(e).__name__}: {e}"}
 
 
+def _text(path: str) -> str | None:
+    try:
+        return Path(path).read_text(encoding="utf-8")
+    except OSError:
+        return None
+
+
+def recorded_cell(meta: dict, session: str | Path, config: str | None = None) -> CellConfig:
+    """The cell a session was recorded on: ``config`` if given, else the packaged scenario of
+    that name, else the cell file's text the manifest holds (a session is self-contained);
+    with the recorded variant."""
+    import tomllib
+
+    from runtime.config import ConfigError, load_scenario, parse_config, scenario_names
+
+    name = meta.get("scenario")
+    cell = meta.get("cell") or {}
+    if config is not None or name in scenario_names():
+        cfg = load_scenario(config or name)
+    elif cell.get("toml"):
+        cfg = parse_config(tomllib.loads(cell["toml"]), f"{session}: manifest.cell.toml")
+    else:
+        raise ConfigError(str(session), "manifest.scenario", f"{name!r} is not a packaged "
+                          "scenario and the manifest holds no cell file: give --config")
+    v = (meta.get("session") or {}).get("variant")
+    return cfg.with_variant(v) if v in (1, 2) and v != cfg.variant else cfg
+
+
 def session_manifest(cfg: CellConfig, station: StationConfig, *,
                      model_dir: str | Path | None = None, camera_file: str | None = None,
                      camera_bytes: int | None = None) -> dict:
@@ -71,7 +99,8 @@ def session_manifest(cfg: CellConfig, station: StationConfig, *,
         "start_time": _dt.datetime.fromtimestamp(now_ns / 1e9, _dt.UTC).isoformat(),
         "start_time_ns": now_ns,
         "versions": versions(),
-        "cell": {"name": cfg.name, "source": cfg.source, "config": _jsonable(cfg)},
+        "cell": {"name": cfg.name, "source": cfg.source, "toml": _text(cfg.source),
+                 "config": _jsonable(cfg)},
         "station": {"source": station.source, "config": st},
         "calibration": None if not cal else {"file": str(cal), "content": _json_file(cal)},
         "model": None if model_dir is None else {
