@@ -38,6 +38,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+import mcap.writer as _mcap_writer
 from mcap.exceptions import McapError
 from mcap.records import Channel as McapChannel
 from mcap.records import Chunk, Footer, Message, Metadata
@@ -46,6 +47,31 @@ from mcap.stream_reader import StreamReader, breakup_chunk
 from mcap.writer import CompressionType, IndexType, Writer
 
 from drivers.streams.errors import StreamError
+
+
+class _ZstdOffTheGil:
+    """What ``mcap.writer`` calls ``zstandard``: the same module, but ``compress`` runs on
+    zstd's own worker thread (``threads=1``), without Python's GIL. The library's call,
+    ``zstandard.compress``, holds the GIL for the whole chunk (~10 ms for 1 MB here), and a
+    tick that wakes meanwhile waits for it (measured: p99 of a 2 ms sleep 19 ms against 0.6 ms
+    this way). The output is a standard zstd frame (level 3, content size written)."""
+
+    def __init__(self, module) -> None:
+        self._module = module
+        self._local = threading.local()  # a compressor is not shared between threads
+
+    def compress(self, data: bytes) -> bytes:
+        c = getattr(self._local, "c", None)
+        if c is None:
+            c = self._local.c = self._module.ZstdCompressor(level=3, threads=1)
+        return c.compress(data)
+
+    def __getattr__(self, name: str):
+        return getattr(self._module, name)
+
+
+if not isinstance(_mcap_writer.zstandard, _ZstdOffTheGil) and _mcap_writer.zstandard:
+    _mcap_writer.zstandard = _ZstdOffTheGil(_mcap_writer.zstandard)
 
 FORMAT = "hrc-cell-session"
 VERSION = 3
@@ -120,6 +146,12 @@ class SessionSink:
                               f"{type(self.error).__name__}: {self.error}")
         self._q.put((topic, data, t_s, sequence))
 
+    def put_many(self, items: list[tuple[str, Any, float | None, int]]) -> None:
+        """Queue several messages (``put``'s arguments each) at once: one wake-up."""
+        if self.error is not None:
+            self.put("", b"", None)  # raises
+        self._q.put(("", items, None, 0))
+
     def put_derived(self, fn: Derive, item: Any) -> None:
         self._q.put((None, fn, item, 0))
 
@@ -153,9 +185,13 @@ class SessionSink:
                     return
                 if item:
                     topic, data, t_s, seq = item
-                    if topic is None:  # derived: data is the function, t_s the item
+                    if topic == "":  # several
+                        for tp, payload, ts, sq in data:
+                            self._add(tp, payload, ts, sq)
+                    elif topic is None:  # derived: data is the function, t_s the item
                         for tp, payload, ts in data(t_s, self.stamp_ns):
                             self._add(tp, payload, ts, 0)
+                        time.sleep(0)  # hand the GIL to a waiting tick (else it waits 5 ms)
                     else:
                         self._add(topic, data, t_s, seq)
                 if (self._pending >= self.chunk_bytes
@@ -170,8 +206,10 @@ class SessionSink:
         # a chunk's messages go in grouped by channel (compresses to about half of the
         # interleaved order); readers order them by log time, the replay by sequence
         buf, self._buf = self._buf, []
-        for cid, ns, data, seq in sorted(buf, key=lambda m: m[0]):
+        for i, (cid, ns, data, seq) in enumerate(sorted(buf, key=lambda m: m[0])):
             self._w.add_message(cid, ns, data, ns, seq)
+            if i % 128 == 127:
+                time.sleep(0)  # let the tick thread have the GIL: it waits < a slice
         self._w.flush()  # closes the chunk, writes it, flushes the file
         self._pending = 0
         self._last_flush = time.monotonic()

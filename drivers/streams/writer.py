@@ -60,14 +60,25 @@ class StreamWriter:
                                 chunk_bytes=CHUNK_BYTES if chunk_bytes is None else chunk_bytes,
                                 flush_s=FLUSH_S if flush_s is None else flush_s)
         self._lock = threading.Lock()
+        self._batch: list[tuple] = []
         self._seq = 0
         self._clock_s: float | None = None
         self._topics = {k: f"{CALL_PREFIX}{k[0]}.{k[1]}" for k in CALLS}
 
     def _write(self, device: str, method: str, rec: dict) -> None:
+        # kept here until the tick is over (view() hands them over in one go): waking the
+        # writer's thread at every call would make the tick wait for the GIL and for a core
         with self._lock:
             self._seq += 1
-            self.sink.put(self._topics[(device, method)], rec, self._clock_s, self._seq)
+            self._batch.append((self._topics[(device, method)], rec, self._clock_s,
+                                self._seq))
+            if len(self._batch) >= 256:  # no views handed (a loop of one's own): go anyway
+                self._push()
+
+    def _push(self) -> None:
+        batch, self._batch = self._batch, []
+        if batch:
+            self.sink.put_many(batch)
 
     @property
     def calls(self) -> int:
@@ -123,10 +134,14 @@ class StreamWriter:
         """The controller's status snapshot after a tick (and the decision / model check events
         of that tick): the writer's thread derives the scene, state, decision and model check
         messages from it (at most 10 Hz of cell time for the scene and state)."""
+        with self._lock:
+            self._push()
         if self._views is not None:
             self.sink.put_derived(self._views.messages, (snapshot, list(events)))
 
     def close(self) -> None:
+        with self._lock:
+            self._push()
         self.sink.close()
 
 
