@@ -107,7 +107,7 @@ def test_monte_carlo_is_deterministic_for_a_seed():
 
 
 def test_a_monte_carlo_decision_given_its_live_rollout_count_repeats_it():
-    """The replay's way (drivers/streams.py): a decision that ran on a time budget is repeated
+    """The replay's way (drivers/streams/): a decision that ran on a time budget is repeated
     exactly with ``ctx.budget_rollouts``, also when a decision before it was cut short."""
     m = DistanceModel()
     live = MonteCarloPolicy(m, budget_s=0.03, seed=4)
