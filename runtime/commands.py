@@ -159,6 +159,22 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "OUT/spread-vVARIANT.json)")
     p.set_defaults(func=cmd_spread)
 
+    p = sub.add_parser("suite", help="collect, train and evaluate every cell of the scenario "
+                       "suite: which policy for which cell, in one table")
+    p.add_argument("--scenarios", help="comma-separated packaged names or TOML files "
+                   "(default: the suite, " + ", ".join(_suite_names()) + ")")
+    p.add_argument("--out", default="out/suite", help="directory for the data sets, models "
+                   "(reused when already there) and suite.json")
+    p.add_argument("--minutes", type=POS_FLOAT, default=180.0, help="minutes of data per cell")
+    p.add_argument("--runs", type=POS_INT, default=20)
+    p.add_argument("--tasks", type=POS_INT, help="tasks per run (default: each cell's)")
+    p.add_argument("--variants", default="1,2", help="variants to evaluate (comma-separated)")
+    p.add_argument("--seed", type=int, default=1000, help="seed of the evaluation runs")
+    p.add_argument("--data-seed", type=int, default=0)
+    p.add_argument("--mc-budget-s", type=POS_FLOAT, default=0.05)
+    p.add_argument("--workers", type=POS_INT)
+    p.set_defaults(func=cmd_suite)
+
     p = sub.add_parser("paper", help="regenerate the paper's Tables I-III into a report")
     p.add_argument("--out", default="out/paper")
     p.add_argument("--quick", action="store_true", help="fewer runs (a smoke test)")
@@ -170,7 +186,7 @@ def cmd_scenarios(args) -> int:
 
     for n in scenario_names():
         c = load_scenario(n)
-        print(f"{n:<14} {c.description}")
+        print(f"{n:<16} {c.description}")
     return 0
 
 
@@ -258,7 +274,14 @@ def run_evaluation(cfg, policies: list[str], model: str | None, mc_model: str | 
                    plot: str | None = None, title: str | None = None,
                    model_for: dict | None = None, extra_models: dict | None = None,
                    paper: dict | None = None, aliases: dict | None = None) -> tuple[dict, str]:
-    from runtime.evaluation import PAPER_REAL, evaluate, format_table, histogram_png, write_json
+    from runtime.evaluation import (
+        PAPER_REAL,
+        evaluate,
+        format_table,
+        histogram_png,
+        recommend,
+        write_json,
+    )
 
     models = dict(extra_models or {})
     if model:
@@ -274,10 +297,13 @@ def run_evaluation(cfg, policies: list[str], model: str | None, mc_model: str | 
     ref = paper if paper is not None else (PAPER_REAL.get(cfg.variant)
                                            if cfg.name == "paper-real" else None)
     table = format_table(stats, ref, title)
+    rec = recommend(stats)
+    if rec["text"]:
+        table += "\n" + rec["text"]
     if json_path:
         write_json(stats, json_path, {"scenario": cfg.name, "variant": cfg.variant,
                                       "runs": runs, "seed": seed, "mc_budget_s": mc_budget_s,
-                                      "models": models})
+                                      "models": models, "recommendation": rec})
     if plot:
         histogram_png(stats, plot, title)
     return stats, table
@@ -297,34 +323,53 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
+DEMO_POLICIES = ["random", "round-robin", "reactive", "greedy-paper", "greedy",
+                 "monte-carlo-ops", "oracle"]
+
+
 @_user_errors("demo")
 def cmd_demo(args) -> int:
+    """paper-real's busy operator, end to end: collect, train the cell's model and the
+    paper's side by side, evaluate every policy against the same operator runs, and say what
+    the learned scheduler gains over random and over reactive."""
     from runtime.config import load_scenario
-    from runtime.learning.train import train_from_dataset
+    from runtime.jobs import CELL_MODEL, PAPER_MODEL, ensure_dataset, ensure_models
+    from runtime.suite import ALIASES, MODEL_FOR, summarize
+
+    def log(m: str) -> None:
+        print(f"demo: {m}", flush=True)
 
     out = Path(args.out)
     cfg = load_scenario("paper-real").with_variant(args.variant)
-    data = out / "data"
-    if (data / "samples.csv").exists():
-        print(f"demo: {data} exists; delete it to collect again")
-    else:
-        t0 = time.perf_counter()
-        n = collect(cfg, args.minutes, data, seed=0)
-        print(f"demo: collected {n} samples in {time.perf_counter() - t0:.1f} s")
-    models = {}
-    for name, h in (("model-greedy", cfg.learning.horizon_s),
-                    ("model-mc", cfg.learning.mc_horizon_s)):
-        res = train_from_dataset(data, cfg, out / name, horizon_s=h, progress=True)
-        models[name] = out / name
-        print(f"demo: {name}: K={res.k}, w={h:g} s, test MSE {res.test_mse * 1e3:.2f}e-3, "
-              f"{res.epochs} epochs in {res.train_s:.1f} s (heatmap: {out / name}/heatmap.png)")
-    _, table = run_evaluation(
-        cfg, ["random", "round-robin", "reactive", "greedy", "monte-carlo", "monte-carlo-fresh",
-              "monte-carlo-ops", "oracle"],
-        str(models["model-greedy"]), str(models["model-mc"]), args.runs, 1000, None, 0.1,
-        json_path=str(out / "evaluation.json"), plot=str(out / "scaling_hist.png"))
+    t_all = time.perf_counter()
+    t0 = time.perf_counter()
+    data = ensure_dataset(cfg, out / "data", args.minutes, seed=0, log=log)
+    log(f"data ready in {time.perf_counter() - t0:.0f} s ({data})")
+    t0 = time.perf_counter()
+    dirs = ensure_models(cfg, data, out, [CELL_MODEL, PAPER_MODEL], log=log)
+    log(f"models ready in {time.perf_counter() - t0:.0f} s: {dirs[CELL_MODEL.name]} "
+        f"({cfg.learning.features} inputs, target {cfg.learning.target}) and "
+        f"{dirs[PAPER_MODEL.name]} (the paper's: 12 inputs, mean s over "
+        f"{cfg.learning.horizon_s:g} s); heatmaps beside them")
+    t0 = time.perf_counter()
+    stats, table = run_evaluation(
+        cfg, DEMO_POLICIES, str(dirs[CELL_MODEL.name]), None, args.runs, 1000, None, 0.05,
+        json_path=str(out / "evaluation.json"), plot=str(out / "scaling_hist.png"),
+        model_for=MODEL_FOR, aliases=ALIASES,
+        extra_models={"paper": str(dirs[PAPER_MODEL.name])})
+    log(f"evaluated in {time.perf_counter() - t0:.0f} s")
     print(table)
-    print(f"demo: results in {out}/evaluation.json, {out}/scaling_hist.png")
+    s = summarize(stats)
+    g = s["policies"]["greedy"]
+    gp = s["policies"]["greedy-paper"]
+    print(f"demo: results in {out}/evaluation.json, {out}/scaling_hist.png "
+          f"({(time.perf_counter() - t_all) / 60:.1f} min)")
+    print(f"demo: greedy-paper (the paper's model) {gp['exec_time_s']:.1f} s per task: "
+          f"{gp['vs_random']:.2f}x random, {gp['vs_reactive']:.2f}x reactive")
+    print(f"demo: the learned scheduler (greedy on the {cfg.learning.features} inputs, target "
+          f"{cfg.learning.target}) {g['exec_time_s']:.1f} s per task: {g['vs_random']:.2f}x "
+          f"random, {g['vs_reactive']:.2f}x reactive, "
+          f"{(g['oracle_gain_share'] or 0) * 100:.0f}% of the oracle's gain over random")
     return 0
 
 
@@ -346,6 +391,33 @@ def cmd_spread(args) -> int:
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
     print(format_spread(doc))
+    return 0
+
+
+def _suite_names() -> tuple[str, ...]:
+    from runtime.suite import SUITE
+
+    return SUITE
+
+
+@_user_errors("suite")
+def cmd_suite(args) -> int:
+    from runtime.suite import format_suite, run_suite
+
+    try:
+        variants = tuple(int(v) for v in args.variants.split(",") if v.strip())
+    except ValueError:
+        raise ValueError(f"--variants: not a comma-separated list of 1 and 2: "
+                         f"{args.variants!r}") from None
+    if not variants or any(v not in (1, 2) for v in variants):
+        raise ValueError(f"--variants: expected 1, 2 or 1,2, got {args.variants!r}")
+    names = [s.strip() for s in args.scenarios.split(",") if s.strip()] if args.scenarios \
+        else None
+    doc = run_suite(Path(args.out), names, args.minutes, args.runs, args.seed, variants,
+                    args.tasks, args.data_seed, args.mc_budget_s, args.workers,
+                    log=lambda m: print(m, file=sys.stderr, flush=True))
+    print(format_suite(doc))
+    print(f"suite: {Path(args.out) / 'suite.json'} ({doc['elapsed_s'] / 60:.1f} min)")
     return 0
 
 

@@ -9,6 +9,7 @@ all ticks of the tasks, and the number of selections. Runs are spread over worke
 from __future__ import annotations
 
 import json
+import math
 import multiprocessing as mp
 import os
 import time
@@ -21,13 +22,14 @@ import numpy as np
 from runtime.episode import EpisodeRunner
 from runtime.scheduling import make_policy
 
-# The paper's numbers (Tables II and III), for the side-by-side table.
+# The paper's numbers (Tables II and III), for the side-by-side table. greedy-paper is the
+# paper's greedy (its 12 inputs, the mean s target); greedy in our tables is the cell's model.
 PAPER_REAL = {
     1: {"random": (24.7, 6.6, 0.60), "round-robin": (26.8, 5.9, 0.55),
-        "reactive": (24.5, 4.7, 0.60), "greedy": (18.6, 1.7, 0.74),
+        "reactive": (24.5, 4.7, 0.60), "greedy-paper": (18.6, 1.7, 0.74),
         "monte-carlo": (20.3, 3.6, 0.72)},
     2: {"random": (24.9, 6.6, 0.59), "round-robin": (27.1, 6.6, 0.54),
-        "reactive": (25.1, 5.5, 0.59), "greedy": (20.2, 3.9, 0.68),
+        "reactive": (25.1, 5.5, 0.59), "greedy-paper": (20.2, 3.9, 0.68),
         "monte-carlo": (20.7, 3.9, 0.66)},
 }
 PAPER_SIM = {"greedy": (17.7, 2.1, 0.82), "greedy-inacc-1": (18.7, 3.2, 0.78),
@@ -48,6 +50,7 @@ class PolicyStats:
     selections: int = 0
     fallbacks: int = 0
     wall_s: float = 0.0
+    run_means_s: dict[int, float] = field(default_factory=dict)  # run seed -> exec time/task
 
     def to_json(self) -> dict:
         ex = np.asarray(self.exec_times_s)
@@ -100,7 +103,7 @@ def _run_one(job: tuple) -> tuple:
     hist = np.histogram(s, HIST_BINS)[0]
     return (label, [t.exec_time_s for t in res.tasks], hist, float(s.sum()), int(s.size),
             len(res.tasks), sum(t.fallback is not None for t in res.tasks),
-            time.perf_counter() - t0)
+            time.perf_counter() - t0, run_seed)
 
 
 def evaluate(cfg, policies: list[str], models: dict[str, str], runs: int = 20, seed: int = 0,
@@ -165,9 +168,11 @@ def evaluate(cfg, policies: list[str], models: dict[str, str], runs: int = 20, s
 
 
 def _accumulate(stats: dict[str, PolicyStats], out: tuple) -> None:
-    policy, ex, hist, s_sum, s_n, n_sel, n_fallback, wall = out
+    policy, ex, hist, s_sum, s_n, n_sel, n_fallback, wall, run_seed = out
     st = stats[policy]
     st.exec_times_s += ex
+    if ex:
+        st.run_means_s[run_seed] = float(np.mean(ex))
     st.s_hist = st.s_hist + hist
     st.s_sum += s_sum
     st.s_n += s_n
@@ -187,6 +192,7 @@ def format_table(stats: dict[str, PolicyStats], paper: dict | None, title: str) 
                      f"{j['scaling_mean']:>8.2f}{j['selections']:>12d}{ref_s}")
     if "random" in stats:
         r = stats["random"].to_json()["exec_time_s_mean"]
+        re_ = stats["reactive"].to_json()["exec_time_s_mean"] if "reactive" in stats else None
         parts = []
         o = stats.get("oracle")
         for name, st in stats.items():
@@ -194,6 +200,8 @@ def format_table(stats: dict[str, PolicyStats], paper: dict | None, title: str) 
                 continue
             e = st.to_json()["exec_time_s_mean"]
             txt = f"{name} {e / r:.2f}x random"
+            if re_ and name != "reactive":
+                txt += f", {e / re_:.2f}x reactive"
             if o is not None and name != "oracle":
                 oe = o.to_json()["exec_time_s_mean"]
                 if r - oe > 1e-9:
@@ -201,6 +209,61 @@ def format_table(stats: dict[str, PolicyStats], paper: dict | None, title: str) 
             parts.append(txt)
         lines.append("  " + "; ".join(parts))
     return "\n".join(lines)
+
+
+HEURISTICS = ("random", "round-robin", "reactive")
+EVALUATION_ONLY = ("oracle",)
+
+
+def compare(stats: dict[str, PolicyStats], a: str, b: str) -> tuple[float, float]:
+    """Paired comparison of two policies over the runs both did (each run is the same
+    operator for every policy): (mean of a's exec time per task minus b's [s], its standard
+    error [s])."""
+    runs = sorted(set(stats[a].run_means_s) & set(stats[b].run_means_s))
+    d = np.array([stats[a].run_means_s[r] - stats[b].run_means_s[r] for r in runs])
+    if d.size == 0:
+        return math.nan, math.nan
+    se = float(d.std(ddof=1) / math.sqrt(d.size)) if d.size > 1 else math.inf
+    return float(d.mean()), se
+
+
+def recommend(stats: dict[str, PolicyStats]) -> dict:
+    """Which policy for this cell: the fastest one that can run on a real cell (not the oracle),
+    and whether a heuristic (random, round-robin, reactive: no data, no training) is as good as
+    the best learned policy, i.e. the learned one is not faster by more than 2 standard errors
+    of the paired difference over the runs. Returns {"best", "best_learned", "best_heuristic",
+    "learned_vs_heuristic" (ratio of exec times), "margin_s", "margin_se_s", "heuristic_as_good",
+    "text"}."""
+    mean = {k: v.to_json()["exec_time_s_mean"] for k, v in stats.items()
+            if k not in EVALUATION_ONLY and v.exec_times_s}
+    heur = {k: v for k, v in mean.items() if k in HEURISTICS}
+    learned = {k: v for k, v in mean.items() if k not in HEURISTICS}
+    best = min(mean, key=mean.get) if mean else None
+    out = {"best": best, "best_learned": None, "best_heuristic": None,
+           "learned_vs_heuristic": None, "margin_s": None, "margin_se_s": None,
+           "heuristic_as_good": None, "text": ""}
+    if not heur or not learned:
+        out["text"] = f"best policy here: {best}" if best else ""
+        return out
+    bl, bh = min(learned, key=learned.get), min(heur, key=heur.get)
+    diff, se = compare(stats, bh, bl)  # > 0: the learned policy is faster
+    as_good = not (diff > 2.0 * se)
+    out.update(best_learned=bl, best_heuristic=bh,
+               learned_vs_heuristic=round(learned[bl] / heur[bh], 4),
+               margin_s=round(diff, 3), margin_se_s=round(se, 3), heuristic_as_good=as_good)
+    if as_good:
+        out["best"] = bh
+        out["text"] = (f"best policy here: {bh} (no data, no training needed). The heuristic "
+                       f"{bh} is as good as the best learned policy, {bl}: {heur[bh]:.2f} s "
+                       f"against {learned[bl]:.2f} s per task, a difference of "
+                       f"{diff:+.2f} s (standard error {se:.2f} s over the runs).")
+    else:
+        out["best"] = bl
+        out["text"] = (f"best policy here: {bl}, {learned[bl]:.2f} s per task against "
+                       f"{heur[bh]:.2f} s for the best heuristic, {bh}: "
+                       f"{learned[bl] / heur[bh]:.2f}x its time ({diff:.2f} s per task faster, "
+                       f"standard error {se:.2f} s over the runs).")
+    return out
 
 
 def write_json(stats: dict[str, PolicyStats], path: str | Path, extra: dict | None = None) -> None:

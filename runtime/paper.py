@@ -6,8 +6,11 @@ Table I   paper-sim with staircases of K = 3, 5, 10, 20 levels (thresholds evenl
 Table II  paper-sim, K = 5 world: greedy with the K = 5 model, greedy with a model trained on a
           K = 3 world (greedy-inacc-1), greedy with a model trained on thresholds x1.2
           (greedy-inacc-2), random.
-Table III paper-real, variants 1 and 2: random, round-robin, reactive, greedy, monte-carlo,
-          and the oracle (the upper bound of a one-step scheduler).
+Table III paper-real (the busy operator), variants 1 and 2: random, round-robin, reactive,
+          the paper's greedy (greedy-paper: 12 inputs, mean s over w) and Monte Carlo (its
+          18 s model, planning during the pick), the cell's own model (motion inputs, the
+          place-time target) under greedy and monte-carlo-ops, and the oracle (the upper bound
+          of a one-step scheduler).
 
 Everything is written under the output directory: datasets, models (with heatmaps), the
 evaluation JSON files, the s histograms, and ``report.md`` with the tables beside the paper's.
@@ -38,11 +41,12 @@ def staircase_world(cfg: CellConfig, k: int, d_max_m: float = 2.0,
 
 
 def _train(data: Path, cfg: CellConfig, out: Path, horizon_s: float, layers: int | None = None,
-           split: str | None = None):
+           split: str | None = None, features: str = "paper", target: str = "mean_s"):
+    """The paper's model (its 12 inputs, the mean s target) unless told otherwise."""
     from runtime.learning.train import train_from_dataset
 
     return train_from_dataset(data, cfg, out, horizon_s=horizon_s, hidden_layers=layers,
-                              split=split)
+                              split=split, feature_set=features, target=target)
 
 
 def _dataset(cfg: CellConfig, out: Path, minutes: float, seed: int) -> Path:
@@ -177,15 +181,25 @@ def reproduce(out: Path, quick: bool = False) -> int:
     data = _dataset(real, out / "real" / "data", minutes or DATA_MINUTES["paper-real"], seed=7)
     _train(data, real, out / "real" / "model-greedy", real.learning.horizon_s)
     _train(data, real, out / "real" / "model-mc", real.learning.mc_horizon_s)
-    report += ["", "## Table III: paper-real, variants 1 and 2", ""]
+    _train(data, real, out / "real" / "model-cell", real.learning.horizon_s,
+           features=real.learning.features, target=real.learning.target)
+    report += ["", "## Table III: paper-real (the busy operator), variants 1 and 2", "",
+               "greedy-paper and monte-carlo are the paper's method (12 inputs, mean s over "
+               f"w = {real.learning.horizon_s:g} s and {real.learning.mc_horizon_s:g} s); "
+               f"greedy and monte-carlo-ops use the cell's model ({real.learning.features} "
+               f"inputs, target {real.learning.target}).", ""]
     for v in (1, 2):
         cfg = real.with_variant(v)
         stats, table = run_evaluation(
-            cfg, ["random", "round-robin", "reactive", "greedy", "monte-carlo",
-                  "monte-carlo-fresh", "monte-carlo-ops", "oracle"],
-            str(out / "real" / "model-greedy"), str(out / "real" / "model-mc"), runs_real, 1000,
+            cfg, ["random", "round-robin", "reactive", "greedy-paper", "monte-carlo",
+                  "greedy", "monte-carlo-ops", "oracle"],
+            str(out / "real" / "model-cell"), str(out / "real" / "model-mc"), runs_real, 1000,
             None, 0.05, json_path=str(out / f"table3_v{v}.json"),
-            plot=str(out / f"table3_v{v}_scaling_hist.png"), paper=PAPER_REAL[v])
+            plot=str(out / f"table3_v{v}_scaling_hist.png"), paper=PAPER_REAL[v],
+            model_for={"greedy-paper": "paper", "monte-carlo": "mc", "greedy": "main",
+                       "monte-carlo-ops": "main"},
+            aliases={"greedy-paper": "greedy"},
+            extra_models={"paper": str(out / "real" / "model-greedy")})
         print(table, flush=True)
         report += ["```", table, "```", ""]
         figures[f"table3_v{v}"] = {k: s.to_json() for k, s in stats.items()}
