@@ -173,6 +173,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--data-seed", type=int, default=0)
     p.add_argument("--mc-budget-s", type=POS_FLOAT, default=0.05)
     p.add_argument("--workers", type=POS_INT)
+    p.add_argument("--max-epochs", type=POS_INT, help="cap the trainings (a quick look; "
+                   "default: each cell's learning.max_epochs)")
     p.set_defaults(func=cmd_suite)
 
     p = sub.add_parser("paper", help="regenerate the paper's Tables I-III into a report")
@@ -415,6 +417,7 @@ def cmd_suite(args) -> int:
         else None
     doc = run_suite(Path(args.out), names, args.minutes, args.runs, args.seed, variants,
                     args.tasks, args.data_seed, args.mc_budget_s, args.workers,
+                    max_epochs=args.max_epochs,
                     log=lambda m: print(m, file=sys.stderr, flush=True))
     print(format_suite(doc))
     print(f"suite: {Path(args.out) / 'suite.json'} ({doc['elapsed_s'] / 60:.1f} min)")

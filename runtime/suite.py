@@ -63,14 +63,20 @@ def run_suite(out: Path, scenarios: list[str] | None = None, minutes: float = 18
               runs: int = 20, seed: int = 1000, variants: tuple[int, ...] = (1, 2),
               tasks: int | None = None, data_seed: int = 0, mc_budget_s: float = 0.05,
               workers: int | None = None, policies: tuple[str, ...] = POLICIES,
+              max_epochs: int | None = None,
               log: Callable[[str], None] = print) -> dict:
     """Collect, train and evaluate each scenario (see the module); returns the JSON document,
-    also written to ``out/suite.json``."""
+    also written to ``out/suite.json``. ``max_epochs`` caps the trainings (a quick look; the
+    scenarios' own ``learning.max_epochs`` otherwise)."""
+    from dataclasses import replace
+
     from runtime.evaluation import evaluate
 
     t0 = time.perf_counter()
     names = list(scenarios or SUITE)
     cfgs = [load_scenario(n) for n in names]  # a bad name fails before any work
+    if max_epochs is not None:
+        cfgs = [replace(c, learning=replace(c.learning, max_epochs=max_epochs)) for c in cfgs]
     out.mkdir(parents=True, exist_ok=True)
     doc: dict = {"scenarios": {}, "minutes": minutes, "runs": runs, "seed": seed,
                  "data_seed": data_seed, "variants": list(variants), "policies": list(policies)}
