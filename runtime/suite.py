@@ -38,11 +38,11 @@ MODEL_FOR = {"greedy-paper": "paper", "greedy": "main", "monte-carlo-fresh": "ma
 
 def summarize(stats: dict) -> dict:
     """The figures of one scenario and variant from its PolicyStats."""
-    from runtime.evaluation import recommend
+    from runtime.evaluation import EVALUATION_ONLY, HEURISTICS, recommend
 
     t = {k: v.to_json()["exec_time_s_mean"] for k, v in stats.items()}
     r, re_, o = t["random"], t["reactive"], t.get("oracle")
-    learned = {k: v for k, v in t.items() if k in LEARNED}
+    learned = {k: v for k, v in t.items() if k not in HEURISTICS + EVALUATION_ONLY}
     best = min(learned, key=learned.get)
     gain = (r - o) if o is not None else None
 
