@@ -166,7 +166,7 @@ def test_calibrate_against_the_ur_emulator(tmp_path):
         f'[poses]\ncount = 12\nholdout = 3\nseed = 5\naim_at_m = {list(sc.aim_at_m)}\n'
         '[motion]\nspeed_mps = 0.25\naccel_mps2 = 1.0\nsettle_s = 0.2\n'
         f'[robot]\nbackend = "ur"\nhost = "{host}"\n[camera]\nbackend = "synthetic"\n')
-    with EmulatorProcess(host=host, control_port=30121,
+    with EmulatorProcess(host=host, scenario="paper-real-calm", control_port=30121,
                          extra_args=["--human-position=-3,-3,0.25"]) as emu:
         # the integrator jogs the board in front of the camera first
         r = URRobot(host)

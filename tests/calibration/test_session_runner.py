@@ -272,7 +272,7 @@ def _sim_cell_rig(tmp_path, name):
     from runtime.config import load_scenario
     from sim_backends.cell import SimCell
 
-    cell = SimCell(load_scenario("paper-real"), seed=0, joint_model=False)
+    cell = SimCell(load_scenario("paper-real-calm"), seed=0, joint_model=False)
     robot = cell.robot
     robot.connect()
     sc = eye_to_hand_scene()

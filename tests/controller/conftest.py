@@ -16,7 +16,7 @@ from runtime.controller.settings import ControllerSettings, StationConfig
 
 @pytest.fixture
 def cfg():
-    return load_scenario("paper-real")
+    return load_scenario("paper-real-calm")
 
 
 def station(**controller) -> StationConfig:

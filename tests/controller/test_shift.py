@@ -136,7 +136,7 @@ def test_killing_the_run_loses_no_recorded_sample(tmp_path):
     """kill -9 of `hrc-cell run` mid-shift: every row written so far is readable."""
     out = tmp_path / "data"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "runtime.cli", "run", "--config", "paper-real", "--out",
+        [sys.executable, "-m", "runtime.cli", "run", "--config", "paper-real-calm", "--out",
          str(out), "--tasks", "100000", "--pace", "50", "--no-web", "--no-status"],
         cwd=ROOT, stdout=subprocess.PIPE, stderr=subprocess.PIPE, start_new_session=True)
     try:
@@ -162,8 +162,8 @@ def test_killing_the_run_loses_no_recorded_sample(tmp_path):
 def test_the_run_command_end_to_end(tmp_path):
     out = tmp_path / "data"
     r = subprocess.run(
-        [sys.executable, "-m", "runtime.cli", "run", "--config", "paper-real", "--out", str(out),
-         "--tasks", "14", "--no-web", "--variant", "2", "--summary-json",
+        [sys.executable, "-m", "runtime.cli", "run", "--config", "paper-real-calm", "--out",
+         str(out), "--tasks", "14", "--no-web", "--variant", "2", "--summary-json",
          str(tmp_path / "summary.json")],
         cwd=ROOT, capture_output=True, text=True, timeout=100)
     assert r.returncode == 0, r.stderr
@@ -172,7 +172,7 @@ def test_the_run_command_end_to_end(tmp_path):
     assert summary == json.loads((tmp_path / "summary.json").read_text())
     assert len(load_dataset(out)) == summary["samples"]
     assert "waiting_for_boxes" in r.stderr  # the status line showed the variant-2 wait
-    bad = subprocess.run([sys.executable, "-m", "runtime.cli", "run", "--config", "paper-real",
+    bad = subprocess.run([sys.executable, "-m", "runtime.cli", "run", "--config", "paper-real-calm",
                           "--mode", "execute", "--policy", "greedy", "--no-web"],
                          cwd=ROOT, capture_output=True, text=True, timeout=60)
     assert bad.returncode == 2 and "needs a trained model" in bad.stderr

@@ -8,7 +8,7 @@ from runtime.config import ConfigError, load_config, load_scenario, scenario_nam
 
 
 def test_packaged_scenarios_load():
-    assert {"paper-real", "paper-sim"} <= set(scenario_names())
+    assert {"paper-real", "paper-real-calm", "paper-sim"} <= set(scenario_names())
     real = load_scenario("paper-real")
     assert real.n_actions == 4 and len(real.human.areas) == 3
     assert real.safety.levels == (0.0, 0.25, 0.5, 0.75, 1.0)
@@ -29,7 +29,7 @@ def _write(tmp_path: Path, text: str) -> Path:
 def _real_text() -> str:
     from runtime.config import scenario_path
 
-    return scenario_path("paper-real").read_text()
+    return scenario_path("paper-real-calm").read_text()
 
 
 def test_missing_key_names_file_and_key(tmp_path):
@@ -79,7 +79,7 @@ def test_syntax_error_and_missing_file(tmp_path):
         load_config(_write(tmp_path, "[cell\nname = 1"))
     with pytest.raises(ConfigError, match="no such file"):
         load_config(tmp_path / "nope.toml")
-    with pytest.raises(ConfigError, match="unknown scenario"):
+    with pytest.raises(ConfigError, match="is not a packaged scenario"):
         load_scenario("no-such-scenario")
 
 

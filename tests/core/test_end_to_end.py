@@ -24,14 +24,14 @@ def test_greedy_beats_random_on_a_seeded_run(trained_model):
 def test_cli_collect_train_evaluate(tmp_path, trained_model):
     model_dir, _ = trained_model
     py = [sys.executable, "-m", "runtime.cli"]
-    out = subprocess.run(py + ["collect", "--scenario", "paper-real", "--minutes", "3",
+    out = subprocess.run(py + ["collect", "--scenario", "paper-real-calm", "--minutes", "3",
                                "--out", str(tmp_path / "d")], capture_output=True, text=True,
                          timeout=120)
     assert out.returncode == 0, out.stderr
     n = int(out.stdout.split("collected ")[1].split()[0])
     assert 1800 <= n < 1800 + 600  # 3 min at 10 Hz, ending at a task boundary
     js = tmp_path / "e.json"
-    out = subprocess.run(py + ["evaluate", "--scenario", "paper-real", "--variant", "2",
+    out = subprocess.run(py + ["evaluate", "--scenario", "paper-real-calm", "--variant", "2",
                                "--model", str(model_dir), "--policies",
                                "random,round-robin,reactive,greedy,monte-carlo,oracle",
                                "--runs", "2", "--tasks", "6", "--mc-budget-s", "0.02",
@@ -64,7 +64,7 @@ def test_the_method_does_not_need_a_staircase(tmp_path):
     from runtime.commands import collect
     from runtime.learning.train import train_from_dataset
 
-    cfg = load_scenario("paper-real").with_safety(kind="ssm", d_stop_m=0.5, d_full_m=1.6,
+    cfg = load_scenario("paper-real-calm").with_safety(kind="ssm", d_stop_m=0.5, d_full_m=1.6,
                                                   reaction_time_s=0.3)
     collect(cfg, 60.0, tmp_path / "data", seed=4, progress=False)
     res = train_from_dataset(tmp_path / "data", cfg, tmp_path / "model", horizon_s=14.0)
@@ -102,3 +102,16 @@ def test_cli_bad_input_is_one_line_naming_the_file_and_field(tmp_path, trained_m
     r = run("train", "--data", data, "--ema-decay", "1", "--out", str(tmp_path / "g"))
     assert r.returncode == 2 and "--ema-decay: expected a decay in [0, 1), got 1" in r.stderr
     assert not (tmp_path / "g").exists()
+
+
+def test_on_the_busy_cell_the_learned_scheduler_beats_reactive(busy_model):
+    """paper-real's busy operator: reactive (the box furthest from the operator now) is no
+    better than random, greedy on the cell's model (motion inputs, place time) beats both."""
+    model_dir, cfg = busy_model
+    m = SlowdownModel.load(model_dir, cfg)
+    assert m.feature_set == "motion" and m.target == "place_s"
+    stats = evaluate(cfg, ["random", "reactive", "greedy"], {"main": str(model_dir)}, runs=6,
+                     seed=2000, tasks_per_run=15, workers=1)
+    t = {k: v.to_json()["exec_time_s_mean"] for k, v in stats.items()}
+    assert t["reactive"] > 0.95 * t["random"]
+    assert t["greedy"] < 0.9 * t["reactive"]

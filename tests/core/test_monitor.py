@@ -133,4 +133,4 @@ def test_the_controller_warns_when_the_cell_changes_under_the_model(trained_mode
         from runtime.controller.settings import parse_station
 
         parse_station({"controller": {"model_check_ratio": 1.0}}, "st.toml",
-                      load_scenario("paper-real"))
+                      load_scenario("paper-real-calm"))

@@ -114,7 +114,7 @@ def test_monte_carlo_ops_in_variant_2_stays_in_the_shrinking_set():
 
     ops = OperationModel(("a", "b", "c"), np.array([[0, .5, .5], [.5, 0, .5], [.5, .5, 0]]),
                          [np.array([30.0, 45.0, 60.0])] * 3, 16.0)
-    p = make_policy("monte-carlo-ops", load_scenario("paper-real"), model=OpModel(ops),
+    p = make_policy("monte-carlo-ops", load_scenario("paper-real-calm"), model=OpModel(ops),
                     mc_budget_s=0.01)
     c = _ctx()
     c.boxes = BoxState(np.array([3, 3, 3]), 2, np.array([3, 1, 3]))

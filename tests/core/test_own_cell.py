@@ -28,8 +28,8 @@ def my_cell(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
     d = tmp_path_factory.mktemp("own")
     text = scenario_path("paper-real").read_text()
     text = text.replace('name = "paper-real"', 'name = "my-cell"')
-    text = text.replace("position_m = [0.0, 0.6, 0.05]", "position_m = [0.05, 0.6, 0.05]")
-    assert "[0.05, 0.6, 0.05]" in text
+    text = text.replace("position_m = [0.10, 0.65, 0.05]", "position_m = [0.05, 0.65, 0.05]")
+    assert "[0.05, 0.65, 0.05]" in text
     cell = d / "site" / "my-cell.toml"
     cell.parent.mkdir()
     cell.write_text(text)

@@ -54,7 +54,7 @@ def test_box_state_variants():
 
 @pytest.mark.parametrize("name", ["random", "round-robin", "reactive", "greedy", "monte-carlo"])
 def test_choices_stay_in_the_shrinking_set(name):
-    cfg = load_scenario("paper-real")
+    cfg = load_scenario("paper-real-calm")
     p = make_policy(name, cfg, model=DistanceModel(), seed=0, mc_budget_s=0.01)
     c = ctx(fill=(3, 0, 3, 0))
     for _ in range(10):
@@ -66,13 +66,13 @@ def test_choices_stay_in_the_shrinking_set(name):
 
 
 def test_round_robin_order_skips_full_boxes():
-    p = make_policy("round-robin", load_scenario("paper-real"))
+    p = make_policy("round-robin", load_scenario("paper-real-calm"))
     assert [p.select(ctx()).action for _ in range(5)] == [0, 1, 2, 3, 0]
     assert p.select(ctx(fill=(0, 3, 3, 0))).action == 3
 
 
 def test_reactive_takes_the_box_furthest_from_the_human():
-    p = make_policy("reactive", load_scenario("paper-real"))
+    p = make_policy("reactive", load_scenario("paper-real-calm"))
     assert p.select(ctx(x_h=(0.2, 1.0, 0.25))).action in (2, 3)
     assert p.select(ctx(x_h=(0.2, -1.0, 0.25))).action in (0, 1)
 
@@ -138,7 +138,7 @@ def test_reference_and_fast_monte_carlo_agree_on_values():
 
 
 def test_learned_policies_need_a_model():
-    cfg = load_scenario("paper-real")
+    cfg = load_scenario("paper-real-calm")
     for name in ("greedy", "monte-carlo"):
         with pytest.raises(ValueError, match="needs a trained model"):
             make_policy(name, cfg)

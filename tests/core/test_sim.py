@@ -38,7 +38,7 @@ def _park_human(cell, pos):
 
 
 def test_robot_moves_at_speed_times_s():
-    cfg = load_scenario("paper-real")
+    cfg = load_scenario("paper-real-calm")
     cell = SimCell(cfg, seed=0)
     cell.robot.connect()
     cell.human.hidden = False
@@ -64,7 +64,7 @@ def test_robot_moves_at_speed_times_s():
 
 
 def test_protective_stop_holds_the_robot():
-    cfg = load_scenario("paper-real")
+    cfg = load_scenario("paper-real-calm")
     cell = SimCell(cfg, seed=1)
     cell.robot.move_l(list(cell.robot.pos + np.array([0.0, 0.3, 0.0])) + [3.14, 0, 0], 0.17, 1)
     cell.step()
@@ -77,7 +77,7 @@ def test_protective_stop_holds_the_robot():
 
 
 def test_human_presses_button_when_starting_an_operation():
-    cfg = load_scenario("paper-real")
+    cfg = load_scenario("paper-real-calm")
     cell = SimCell(cfg, seed=3)
     cell.buttons.connect()
     presses = []
@@ -91,7 +91,7 @@ def test_human_presses_button_when_starting_an_operation():
 
 
 def test_fork_has_the_same_future():
-    cfg = load_scenario("paper-real")
+    cfg = load_scenario("paper-real-calm")
     cell = SimCell(cfg, seed=4)
     for _ in range(100):
         cell.step()
@@ -105,7 +105,7 @@ def test_fork_has_the_same_future():
 
 def test_task_sequence_nominal_duration():
     """With the human far away, a pick + place takes its nominal time."""
-    cfg = load_scenario("paper-real")
+    cfg = load_scenario("paper-real-calm")
     cell = SimCell(cfg, seed=0)
     _park_human(cell, [-9.0, 0.0, 0.25])
     geo = CellGeometry(cfg.robot)

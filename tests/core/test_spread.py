@@ -23,7 +23,7 @@ def figures(trainings: list[dict]) -> list[dict]:
 @pytest.fixture(scope="module")
 def two_trainings(tmp_path_factory):
     out = tmp_path_factory.mktemp("spread")
-    cfg = load_scenario("paper-real")
+    cfg = load_scenario("paper-real-calm")
     doc = spread(cfg, out, [1, 2], policies=["greedy"], log=lambda m: None, **KW)
     return cfg, out, doc
 
@@ -120,7 +120,7 @@ def test_a_model_trained_another_way_is_refused_with_the_field(two_trainings):
 
 
 def test_bad_requests_are_refused(tmp_path):
-    cfg = load_scenario("paper-real")
+    cfg = load_scenario("paper-real-calm")
     with pytest.raises(ValueError, match="random"):
         spread(cfg, tmp_path, [1], policies=["random"], log=lambda m: None, **KW)
     with pytest.raises(ValueError, match="repeat"):

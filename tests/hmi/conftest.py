@@ -19,7 +19,7 @@ def live(tmp_path):
     sessions = []
 
     def start(pace: float = 3.0, token: str = "", max_tasks: int = 200, **kw):
-        cfg = load_scenario("paper-real")
+        cfg = load_scenario("paper-real-calm")
         station = replace(StationConfig(), hmi=HmiSettings(port=0, token=token))
         s = open_session(cfg, station, out=tmp_path / f"data{len(sessions)}", web=True,
                          keyboard=False, autostart=True, max_tasks=max_tasks, **kw)

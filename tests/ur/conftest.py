@@ -39,7 +39,8 @@ def emulator_factory():
     started: list[EmulatorProcess] = []
 
     def start(*args: str, controller_version: str = "5.15.0.0") -> EmulatorProcess:
-        emu = EmulatorProcess(next_address(), controller_version=controller_version,
+        emu = EmulatorProcess(next_address(), scenario="paper-real-calm",
+                              controller_version=controller_version,
                               extra_args=list(args))
         started.append(emu)
         return emu.start()

@@ -22,7 +22,7 @@ from sim_backends.ur_emulator.process import EmulatorProcess  # noqa: E402
 
 
 def main(host: str) -> None:
-    emu = EmulatorProcess(host).start()
+    emu = EmulatorProcess(host, scenario="paper-real-calm").start()
     robot = URRobot(URRobotConfig(host=host, reconnect_interval_s=0.2, probe_timeout_s=0.5,
                                   reconnect_timeout_s=2.0, connect_timeout_s=2.0))
     robot.connect()

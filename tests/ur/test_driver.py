@@ -103,7 +103,7 @@ def test_move_l_position_only_keeps_the_orientation(robot, wait_motion):
 
 
 def test_move_j_and_named_poses(emulator, wait_motion):
-    cfg = load_scenario("paper-real")
+    cfg = load_scenario("paper-real-calm")
     robot = make_ur_robot_from_config(cfg.robot, host=emulator.host, reconnect_interval_s=0.2)
     robot.connect()
     try:

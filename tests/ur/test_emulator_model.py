@@ -22,7 +22,7 @@ from sim_backends.ur_emulator.server import EmulatorServer, _find_program_end
 
 @pytest.fixture
 def ctl():
-    return Controller(load_scenario("paper-real"),
+    return Controller(load_scenario("paper-real-calm"),
                       ControllerSettings(pstop_unlock_delay_s=1.0, script_start_delay_s=0.01))
 
 
@@ -234,7 +234,7 @@ def test_settings_are_validated():
         ControllerSettings(frequency_hz=0)
     with pytest.raises(ValueError, match="human"):
         ControllerSettings(human="teleport")
-    cfg = load_scenario("paper-real")
+    cfg = load_scenario("paper-real-calm")
     import dataclasses
     bad = dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, model="generic"))
     with pytest.raises(ValueError, match="robot.model"):

@@ -65,7 +65,7 @@ def test_walking_operator_mode(emulator_factory):
 
 
 def test_emulated_human_feeds_the_emulator(emulator):
-    cfg = load_scenario("paper-real")
+    cfg = load_scenario("paper-real-calm")
     # short operations and a fast walk, so that a press happens within the test
     areas = tuple(dataclasses.replace(a, dwell_s=(0.2, 0.4)) for a in cfg.human.areas)
     cfg = dataclasses.replace(cfg, human=dataclasses.replace(cfg.human, areas=areas,
@@ -93,7 +93,7 @@ def test_emulated_human_feeds_the_emulator(emulator):
 
 def test_emulated_human_goes_stale_without_the_emulator(emulator_factory):
     emu = emulator_factory()
-    human = EmulatedHuman(load_scenario("paper-real"), emu.host, seed=0, stale_after_s=0.2)
+    human = EmulatedHuman(load_scenario("paper-real-calm"), emu.host, seed=0, stale_after_s=0.2)
     human.tracker.connect()
     try:
         assert human.tracker.read_latest().status is TrackStatus.OK
@@ -110,6 +110,6 @@ def test_emulated_human_goes_stale_without_the_emulator(emulator_factory):
 def test_emulated_human_needs_a_running_emulator(free_host):
     from drivers.base import DeviceError
 
-    human = EmulatedHuman(load_scenario("paper-real"), free_host)
+    human = EmulatedHuman(load_scenario("paper-real-calm"), free_host)
     with pytest.raises(DeviceError, match="hrc-cell emulator --host"):
         human.tracker.connect()

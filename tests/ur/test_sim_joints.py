@@ -16,7 +16,7 @@ from sim_backends.cell import SimCell
 
 @pytest.fixture
 def cell():
-    return SimCell(load_scenario("paper-real"), seed=0)
+    return SimCell(load_scenario("paper-real-calm"), seed=0)
 
 
 def _run(cell, max_ticks=10_000):
@@ -71,7 +71,7 @@ def test_move_j_reaches_the_joint_target_at_speed_times_s(cell):
 
 
 def test_move_j_slows_with_the_safety_function():
-    cfg = load_scenario("paper-real")
+    cfg = load_scenario("paper-real-calm")
     slow = SimCell(cfg, seed=0)
     fast = SimCell(cfg, seed=0)
     # the operator right next to the pick point: the staircase gives s = 0.25 at 0.6-0.8 m
@@ -103,7 +103,7 @@ def test_move_l_changes_orientation_when_asked(cell):
 
 
 def test_move_j_needs_a_kinematic_model():
-    cfg = load_scenario("paper-real")
+    cfg = load_scenario("paper-real-calm")
     cfg = dataclasses.replace(cfg, robot=dataclasses.replace(cfg.robot, model="generic"))
     c = SimCell(cfg)
     assert np.all(np.isnan(c.robot.read_latest().q_rad))
