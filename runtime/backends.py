@@ -180,10 +180,13 @@ def _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce) -> Ba
     clock = WallClock()
     robot = _ur_robot(cfg, station, None)
     pc = station.perception
-    camera = (PlaybackCameraConfig(path=pc.recording, real_time=True) if pc.recording
-              else RealSenseCameraConfig(serial=pc.serial))
+    how = {"depth_alignment": pc.depth_alignment, "convert_on_read": pc.convert_on_read}
+    camera = (PlaybackCameraConfig(path=pc.recording, real_time=True, loop=pc.recording_loop,
+                                   **how) if pc.recording
+              else RealSenseCameraConfig(serial=pc.serial, **how))
     tracker = make_tracker_from_config(TrackerConfig(
-        camera=camera, extrinsics_path=pc.calibration, time_base="host", threaded=True))
+        camera=camera, extrinsics_path=pc.calibration, time_base="host", threaded=True,
+        worker=pc.worker))
     extra, web_src, kb = _extra_sources(cfg, station, clock, robot, use_web, keyboard,
                                         keyboard_stream, ur_di=station.buttons.ur_di is not False)
     buttons = CombinedButtons(extra, debounce)

@@ -191,6 +191,7 @@ def cmd_run(args) -> int:
         "mean_scaling": (round(ctl.scaling_sum / ctl.tasks_done, 4)
                          if ctl.tasks_done else None),
         "fault": ctl.fault_reason, "dataset": str(session.out),
+        "timing": ctl.timing.summary(ctl),
         **({"streams": str(streams.path)} if streams is not None else {}),
     }
     if args.summary_json:

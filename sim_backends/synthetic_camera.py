@@ -411,9 +411,11 @@ class SyntheticRecordingWriter:
 
     Use as a context manager; the ``.db3`` file is complete when the writer is closed."""
 
-    def __init__(self, path: str | os.PathLike[str], spec: SyntheticCameraSpec) -> None:
+    def __init__(self, path: str | os.PathLike[str], spec: SyntheticCameraSpec,
+                 compress: bool = True) -> None:
         self.path = Path(path)
         self.spec = spec
+        self.compress = compress  # False: raw images, as fast to play as a live camera
         self._objs: dict[str, Any] = {}
         self.frames_written = 0
 
@@ -464,7 +466,7 @@ class SyntheticRecordingWriter:
         ext.translation = [s.baseline_m, 0.0, 0.0]
         dprof.register_extrinsics_to(cprof, ext)
         dev.create_matcher(rs.matchers.default)
-        rec = rs.recorder(str(self.path), dev)
+        rec = rs.recorder(str(self.path), dev, bool(self.compress))
         sync = rs.syncer()
         ds.open(dprof)
         cs.open(cprof)
@@ -524,13 +526,18 @@ def write_recording(
     write_truth: bool = True,
     lead_in_frames: int = LEAD_IN_FRAMES,
     pace: bool = False,
+    compress: bool = True,
+    retime: bool = False,
 ) -> RecordingTruth:
     """Render ``frames`` and record them to ``path`` (.db3). Returns the ground truth.
 
     The recorder stamps messages with the wall-clock time they are written, and real-time
     playback follows those stamps; ``pace=True`` writes one frame per 1/fps of wall time, so
     real-time playback runs at the frame rate (otherwise it runs as fast as frames were
-    rendered). Frame-by-frame playback is the same either way."""
+    rendered). Frame-by-frame playback is the same either way. ``retime=True`` gets the
+    same result without the wait: the messages' stamps are rewritten afterwards to the
+    frames' own times (:func:`retime_recording`). ``compress=False`` stores raw images (3x
+    the size), so that playback costs no decoding, like a live camera."""
     spec = spec or SyntheticCameraSpec()
     T = DEFAULT_T_BASE_CAMERA if T_base_camera is None else np.asarray(T_base_camera, float)
     renderer = SceneRenderer(spec, T, options, seed)
@@ -548,7 +555,7 @@ def write_recording(
             if delay > 0:
                 time.sleep(delay)
 
-    with SyntheticRecordingWriter(path, spec) as w:
+    with SyntheticRecordingWriter(path, spec, compress=compress) as w:
         color0, depth0, _ = renderer.render(FrameSpec())
         for n in range(lead_in_frames):  # throw-away frames (playback may lose the first ones)
             wait(n)
@@ -560,10 +567,45 @@ def write_recording(
             wait(n)
             if not fs.drop:
                 w.write(color, depth, n, n * dt)
+    if retime:
+        retime_recording(path, spec.fps)
     if write_truth:
         truth_path = Path(str(path) + ".truth.json")
         truth_path.write_text(json.dumps(truth.to_dict(), indent=1))
     return truth
+
+
+def retime_recording(path: str | os.PathLike[str], fps: float) -> None:
+    """Stamp every message of a ``.db3`` written by :class:`SyntheticRecordingWriter` with its
+    frame's time (frame k at k / fps), so that real-time playback runs at ``fps`` however
+    fast the frames were written. rosbag2 keeps one row per message in ``messages`` with the
+    nanosecond ``timestamp`` real-time playback follows; the frame messages of each stream
+    (image, metadata, camera info) come once per frame, in order, so the k-th message of such
+    a topic belongs to frame k."""
+    import sqlite3
+
+    dt_ns = int(round(1e9 / fps))
+    con = sqlite3.connect(str(path))
+    try:
+        topics = {tid: name for tid, name in con.execute("SELECT id, name FROM topics")}
+        frame_topics = {tid for tid, name in topics.items() if "/image/" in name}
+        rows = con.execute("SELECT id, topic_id, timestamp FROM messages ORDER BY id").fetchall()
+        if not rows:
+            return
+        first = min(ts for _, tid, ts in rows if tid in frame_topics)
+        seen: dict[int, int] = {}
+        updates = []
+        for mid, tid, _ in rows:
+            if tid not in frame_topics:
+                continue
+            k = seen.get(tid, 0)
+            seen[tid] = k + 1
+            colour = "Color" in topics[tid]
+            updates.append((first + k * dt_ns + (1000 if colour else 0), mid))
+        con.executemany("UPDATE messages SET timestamp = ? WHERE id = ?", updates)
+        con.commit()
+    finally:
+        con.close()
 
 
 def straight_walk(

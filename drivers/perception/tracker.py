@@ -81,6 +81,9 @@ class TrackerConfig:
     new_track_confidence: float = 0.5
     new_track_frames: int = 3
     check_serial: bool = True  # refuse a transform file calibrated for another camera
+    # "thread": in this process (``threaded`` decides how); "process": in a worker process
+    # (drivers.perception.worker), away from the controller's threads and interpreter lock
+    worker: str = "thread"
 
 
 @dataclass
@@ -198,6 +201,16 @@ class CameraHumanTracker(HumanTracker):
         self.estimator.close()
         self._connected = False
 
+    def perf(self) -> dict:
+        """Perception figures so far (see drivers.perception.worker.ProcessHumanTracker.perf;
+        in this process the perception's CPU cannot be told from the rest: None)."""
+        pose = list(self.pose_ms_history)
+        return {"worker": "thread", "pid": None, "frames_processed": self.frames_processed,
+                "frames_arrived": int(getattr(self.camera, "frames_arrived", 0)
+                                      or getattr(self.camera, "frames_delivered", 0)),
+                "pose_ms_p50": float(np.median(pose)) if pose else None,
+                "cpu_ms_per_frame": None, "cpu_s": None}
+
     # ------------------------------------------------------------------ reading
 
     def read_latest(self) -> HumanEstimate:
@@ -295,7 +308,7 @@ class CameraHumanTracker(HumanTracker):
         t0 = time.perf_counter()
         t_est = frame.host_t_s if self.time_base == "host" else frame.t_s
         diag = FrameDiagnostics(frame=frame)
-        if frame.depth is None:
+        if not frame.has_depth:
             raise CameraError(f"{self.camera.name}: frame {frame.frame_number} has no depth")
         pose = self.estimator.estimate(frame.color)
         t1 = time.perf_counter()
@@ -306,7 +319,7 @@ class CameraHumanTracker(HumanTracker):
             meas = TorsoMeasurement(None, 0.0, "none", "no person detected")
         else:
             meas = measure_torso(
-                pose, frame.depth_m(), frame.intrinsics, self._up_cam, self.cfg.torso
+                pose, frame.depth_view(), frame.intrinsics, self._up_cam, self.cfg.torso
             )
         diag.measurement = meas
         if not meas.ok:
@@ -341,8 +354,20 @@ class CameraHumanTracker(HumanTracker):
         return est
 
 
-def make_tracker_from_config(cfg: TrackerConfig) -> CameraHumanTracker:
-    """Camera, MediaPipe pose and the transform file from ``cfg`` (heavy imports happen here)."""
+def make_tracker_from_config(cfg: TrackerConfig) -> HumanTracker:
+    """Camera, MediaPipe pose and the transform file from ``cfg`` (heavy imports happen here);
+    with ``worker = "process"`` all of it in a worker process
+    (:class:`drivers.perception.worker.ProcessHumanTracker`)."""
+    if cfg.worker not in ("thread", "process"):
+        raise DeviceError(f"tracker.worker: expected 'thread' or 'process', got {cfg.worker!r}")
+    if cfg.worker == "process":
+        from drivers.perception.worker import ProcessHumanTracker
+
+        if not cfg.extrinsics_path:
+            raise DeviceError("tracker.extrinsics_path: no camera-to-robot transform file "
+                              "given")
+        CameraExtrinsics.load(cfg.extrinsics_path)  # a bad file fails here, not in the worker
+        return ProcessHumanTracker(cfg)
     from drivers.perception.pose import MediaPipePoseEstimator
     from drivers.realsense.camera import make_camera_from_config
 

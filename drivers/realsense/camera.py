@@ -33,6 +33,7 @@ import os
 from abc import abstractmethod
 from dataclasses import dataclass
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -68,6 +69,9 @@ class Frame:
     frame_number: int  # colour frame number from the device / recording
     host_t_s: float  # time.monotonic() when the frame reached this process
     dropped_frames: int = 0  # frames lost between the previous frame handed out and this one
+    # depth aligned only where it is read (drivers.perception.align.PatchAlignedDepth), when
+    # the camera aligns patches instead of the whole frame; ``depth`` is then None
+    aligned_depth: Any = None
 
     @property
     def width(self) -> int:
@@ -77,11 +81,24 @@ class Frame:
     def height(self) -> int:
         return int(self.color.shape[0])
 
+    @property
+    def has_depth(self) -> bool:
+        return self.depth is not None or self.aligned_depth is not None
+
     def depth_m(self) -> np.ndarray:
         """The aligned depth in metres (float32); 0 where the sensor has no measurement."""
+        if self.aligned_depth is not None:
+            return self.aligned_depth.full()
         if self.depth is None:
             raise CameraError("this frame has no depth image")
         return self.depth.astype(np.float32) * np.float32(self.depth_scale_m)
+
+    def depth_view(self) -> Any:
+        """The aligned depth in metres as the tracker reads it: an array, or, when the camera
+        aligns patches, an array-like that aligns each slice when it is read (cheaper)."""
+        if self.aligned_depth is not None:
+            return self.aligned_depth
+        return self.depth_m()
 
 
 class Camera(Device):
@@ -129,11 +146,18 @@ class RealSenseCameraConfig:
     record_to: str = ""  # if set, also record the streams to this .db3 file
     warmup_frames: int = 0  # frames to discard after start (auto-exposure settling)
     timeout_s: float = 5.0  # a wait longer than this for a frame is a device failure
+    # "patches": align only the depth the tracker reads (drivers.perception.align); "frame":
+    # rs.align on the whole frame (also used when the streams have lens distortion)
+    depth_alignment: str = "patches"
+    # True: a frame is converted (aligned, copied) only when the consumer takes it, so frames
+    # it skips cost nothing; False: every frame as it arrives (the behaviour before)
+    convert_on_read: bool = True
 
     def validate(self) -> None:
         _check_positive("camera.width", self.width)
         _check_positive("camera.height", self.height)
         _check_positive("camera.fps", self.fps)
+        _check_alignment(self.depth_alignment)
         if self.record_to and not self.record_to.endswith(".db3"):
             raise CameraError(
                 f"camera.record_to: {self.record_to!r}: pyrealsense2 2.59 records .db3 files "
@@ -153,13 +177,26 @@ class PlaybackCameraConfig:
     verify: bool = True  # check a .db3 file's integrity (SQLite) before playing it
     # frame by frame: decode + align up to this many frames ahead in a thread (0: no thread)
     prefetch_frames: int = 2
+    depth_alignment: str = "patches"  # as RealSenseCameraConfig
+    convert_on_read: bool = True  # real time: as RealSenseCameraConfig
+    # real time: play the file again and again, as one continuous stream (frame numbers and
+    # timestamps go on counting across the restarts), for runs longer than the recording
+    loop: bool = False
 
     def validate(self) -> None:
         if not self.path:
             raise RecordingError("camera.path: no recording file given")
+        _check_alignment(self.depth_alignment)
+        if self.loop and not self.real_time:
+            raise RecordingError("camera.loop: only real-time playback can loop")
 
 
 CameraConfig = RealSenseCameraConfig | PlaybackCameraConfig
+
+
+def _check_alignment(v: str) -> None:
+    if v not in ("patches", "frame"):
+        raise CameraError(f"camera.depth_alignment: expected 'patches' or 'frame', got {v!r}")
 
 
 def _check_positive(key: str, v: int) -> None:

@@ -127,7 +127,7 @@ def cmd_play(args: argparse.Namespace) -> int:
                     break
                 n += 1
                 dropped += f.dropped_frames
-                valid = float((f.depth > 0).mean()) if f.depth is not None else 0.0
+                valid = float((f.depth_m() > 0).mean()) if f.has_depth else 0.0
                 print(json.dumps({"frame": f.frame_number, "t_s": round(f.t_s, 6),
                                   "dropped_frames": f.dropped_frames,
                                   "depth_valid_fraction": round(valid, 3)}))  # fmt: skip

@@ -71,8 +71,20 @@ def _to_rgb(color_frame: Any) -> np.ndarray:
 class _PipelineCamera(Camera):
     """What the live and the playback camera share."""
 
-    def __init__(self, align: bool, require_depth: bool, timeout_s: float) -> None:
+    def __init__(self, align: bool, require_depth: bool, timeout_s: float,
+                 depth_alignment: str = "frame", convert_on_read: bool = False,
+                 loop: bool = False) -> None:
         self._want_align = align
+        self._want_patches = align and depth_alignment == "patches"
+        self._convert_on_read = convert_on_read
+        self._loop = loop
+        self._patch_geom: tuple | None = None  # (depth intr, colour intr, R, t) for patches
+        # looping playback: what the restarts add to the file's frame numbers and timestamps
+        self._fn_base = 0
+        self._t_base_ms = 0.0
+        self._raw_last: tuple[int, float] | None = None
+        self._period_ms = 1000.0 / 30
+        self.frames_arrived = 0  # framesets the reader thread received (converted or not)
         self._require_depth = require_depth
         self._timeout_s = float(timeout_s)
         self._pipe: Any = None
@@ -166,17 +178,55 @@ class _PipelineCamera(Camera):
             except RuntimeError:
                 self._depth_scale = 0.001
             if self._want_align:
-                self._align = rs.align(rs.stream.color)
+                self._patch_geom = self._patch_geometry(streams) if self._want_patches else None
+                if self._patch_geom is None:
+                    self._align = rs.align(rs.stream.color)
+        self._period_ms = 1000.0 / fps
+        self._fn_base, self._t_base_ms, self._raw_last = 0, 0.0, None
+        self.frames_arrived = 0
 
-    def _convert(self, fs: Any) -> Frame | None:
-        """A frameset -> Frame; None if it lacks a stream we need (counted as dropped)."""
-        host_t = time.monotonic()
+    def _patch_geometry(self, streams: dict) -> tuple | None:
+        """Depth and colour intrinsics and the depth-to-colour transform, when the patches can
+        be aligned exactly (pinhole streams); else None (rs.align on the whole frame)."""
+        from drivers.perception.align import patch_alignment_possible
+
+        dprof = streams[rs.stream.depth].as_video_stream_profile()
+        cprof = streams[rs.stream.color].as_video_stream_profile()
+        di = CameraIntrinsics.from_rs(dprof.get_intrinsics())
+        ci = CameraIntrinsics.from_rs(cprof.get_intrinsics())
+        if not patch_alignment_possible(di, ci):
+            return None
+        ext = dprof.get_extrinsics_to(cprof)
+        R = np.array(ext.rotation, dtype=float).reshape(3, 3).T  # librealsense: column-major
+        return di, ci, R, np.array(ext.translation, dtype=float)
+
+    def _number(self, c: Any) -> tuple[int, float]:
+        """(frame number, timestamp ms) of a colour frame; a looping playback's restarts
+        continue the count."""
+        fn, t = int(c.get_frame_number()), float(c.get_timestamp())
+        if self._loop:
+            last = self._raw_last
+            if last is not None and fn < last[0]:  # the file started again
+                self._fn_base += last[0] + 1
+                self._t_base_ms += last[1] + self._period_ms
+            self._raw_last = (fn, t)
+            return fn + self._fn_base, t + self._t_base_ms
+        return fn, t
+
+    def _convert(self, fs: Any, host_t: float | None = None,
+                 number: tuple[int, float] | None = None) -> Frame | None:
+        """A frameset -> Frame; None if it lacks a stream we need (counted as dropped).
+        ``host_t``: when it arrived (default now); ``number``: its (frame number, timestamp
+        ms) if already taken (see :meth:`_number`)."""
+        host_t = time.monotonic() if host_t is None else host_t
         if self._align is not None:
             fs = self._align.process(fs)
         c = fs.get_color_frame()
         d = fs.get_depth_frame()
+        if c and number is None:
+            number = self._number(c)
         if c:
-            self._last_seen_fn = max(self._last_seen_fn or 0, int(c.get_frame_number()))
+            self._last_seen_fn = max(self._last_seen_fn or 0, number[0])
         if not c or (self._require_depth and not d):
             self._skipped_incomplete += 1
             return None
@@ -185,13 +235,21 @@ class _PipelineCamera(Camera):
             self._skipped_incomplete += 1
             return None
         depth = None
+        aligned = None
         scale = self._depth_scale
         if d:
-            depth = np.asanyarray(d.get_data()).copy()
             try:
                 scale = float(d.get_units())
             except (AttributeError, RuntimeError):
                 pass
+            raw = np.asanyarray(d.get_data()).copy()
+            if self._patch_geom is not None:
+                from drivers.perception.align import PatchAlignedDepth
+
+                di, ci, R, t = self._patch_geom
+                aligned = PatchAlignedDepth(raw, scale, di, ci, R, t)
+            else:
+                depth = raw
         assert self._intr is not None
         intr = self._intr
         if c.get_width() != intr.width or c.get_height() != intr.height:
@@ -201,9 +259,10 @@ class _PipelineCamera(Camera):
             depth=depth,
             depth_scale_m=scale,
             intrinsics=intr,
-            t_s=float(c.get_timestamp()) / 1000.0,
-            frame_number=int(c.get_frame_number()),
+            t_s=number[1] / 1000.0,
+            frame_number=number[0],
             host_t_s=host_t,
+            aligned_depth=aligned,
         )
 
     def _hand_out(self, frame: Frame) -> Frame:
@@ -250,14 +309,37 @@ class _PipelineCamera(Camera):
                         self._cond.notify_all()
                     return
                 continue
-            last_frame_t = time.monotonic()
-            frame = self._convert(fs)
-            if frame is None:
-                continue
+            last_frame_t = host_t = time.monotonic()
+            self.frames_arrived += 1
+            if self._convert_on_read:
+                # keep the frameset as it came: the consumer converts the one it takes, so
+                # the frames it skips are never aligned or copied
+                c = fs.get_color_frame()
+                if not c:
+                    self._skipped_incomplete += 1
+                    continue
+                fs.keep()
+                item: Any = (fs, host_t, self._number(c))
+            else:
+                item = self._convert(fs, host_t)
+                if item is None:
+                    continue
             with self._cond:
-                self._latest = frame
+                self._latest = item
                 self._latest_seq += 1
                 self._cond.notify_all()
+
+    def _take_latest(self) -> Frame | None:
+        """The newest item as a Frame (converted here, in the consumer's thread, when the
+        reader keeps framesets); None if it lacks a stream (counted)."""
+        item = self._latest
+        if not isinstance(item, tuple):
+            return item
+        frame = self._convert(item[0], item[1], item[2])
+        with self._cond:
+            if self._latest is item:
+                self._latest = frame  # a second read of the same frame does not convert again
+        return frame
 
     def _threaded_read_latest(self) -> Frame | None:
         with self._cond:
@@ -268,23 +350,28 @@ class _PipelineCamera(Camera):
                     raise self._end_error()
                 return None
             self._given_seq = self._latest_seq
-            return self._hand_out(self._latest)
+        frame = self._take_latest()
+        return None if frame is None else self._hand_out(frame)
 
     def _threaded_read(self, timeout_s: float) -> Frame:
         deadline = time.monotonic() + timeout_s
-        with self._cond:
-            while self._latest_seq <= self._given_seq:
-                if self._thread_error is not None:
-                    raise self._thread_error
-                if self._eof:
-                    raise self._end_error()
-                left = deadline - time.monotonic()
-                if left <= 0:
-                    raise FrameTimeout(f"{self._describe()}: no frame within {timeout_s:.1f} s")
-                self._cond.wait(left)
-            self._given_seq = self._latest_seq
-            assert self._latest is not None
-            return self._hand_out(self._latest)
+        while True:
+            with self._cond:
+                while self._latest_seq <= self._given_seq:
+                    if self._thread_error is not None:
+                        raise self._thread_error
+                    if self._eof:
+                        raise self._end_error()
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        raise FrameTimeout(
+                            f"{self._describe()}: no frame within {timeout_s:.1f} s")
+                    self._cond.wait(left)
+                self._given_seq = self._latest_seq
+                assert self._latest is not None
+            frame = self._take_latest()
+            if frame is not None:
+                return self._hand_out(frame)
 
     def _end_error(self) -> CameraError:
         return EndOfRecording(f"{self._describe()}: end of recording")
@@ -297,7 +384,8 @@ class RealSenseCamera(_PipelineCamera):
 
     def __init__(self, cfg: RealSenseCameraConfig) -> None:
         cfg.validate()
-        super().__init__(cfg.align_depth_to_color, cfg.enable_depth, cfg.timeout_s)
+        super().__init__(cfg.align_depth_to_color, cfg.enable_depth, cfg.timeout_s,
+                         cfg.depth_alignment, cfg.convert_on_read)
         self.cfg = cfg
 
     def _describe(self) -> str:
@@ -393,7 +481,8 @@ class PlaybackCamera(_PipelineCamera):
 
     def __init__(self, cfg: PlaybackCameraConfig) -> None:
         cfg.validate()
-        super().__init__(cfg.align_depth_to_color, cfg.require_depth, cfg.timeout_s)
+        super().__init__(cfg.align_depth_to_color, cfg.require_depth, cfg.timeout_s,
+                         cfg.depth_alignment, cfg.convert_on_read and cfg.real_time, cfg.loop)
         self.cfg = cfg
         self.info: RecordingInfo | None = None
         self._playback: Any = None
@@ -416,7 +505,7 @@ class PlaybackCamera(_PipelineCamera):
         pipe = rs.pipeline()
         rc = rs.config()
         try:
-            rc.enable_device_from_file(str(self.cfg.path), repeat_playback=False)
+            rc.enable_device_from_file(str(self.cfg.path), repeat_playback=self.cfg.loop)
             profile = pipe.start(rc)
         except RuntimeError as e:
             raise RecordingError(f"{self.cfg.path}: cannot play the recording: {e}") from None

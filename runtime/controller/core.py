@@ -67,6 +67,7 @@ from runtime.controller.machine import (
 )
 from runtime.controller.planner import DecisionRunner
 from runtime.controller.settings import COMMAND_BUTTONS, ControllerSettings
+from runtime.controller.timing import TickTiming
 from runtime.learning.monitor import ModelFitMonitor
 from runtime.scheduling.base import BoxState, Decision, DecisionContext, GoalTable, Policy
 from runtime.tasks import CellGeometry, MotionFailed, Sequencer, Step, StepKind
@@ -252,6 +253,7 @@ class CellController:
         self.samples = 0
         self._rec_tick = 0
         self.ticks = 0
+        self.timing = TickTiming(bool(backend.realtime), cfg.scheduler.stale_human_s)
         # bounded views for the HMI
         self.history: deque[tuple[float, float]] = deque(maxlen=history_len)
         self.transitions: deque[dict] = deque(maxlen=50)
@@ -491,6 +493,7 @@ class CellController:
         """One control step; never blocks (blocking calls go to worker threads)."""
         with self._lock:
             self.now_s = now = self.clock.now_s()
+            self.timing.start(now)
             self.ticks += 1
             rs = self._read_robot()
             self._watch_link(rs, now)
@@ -502,6 +505,7 @@ class CellController:
             self._update_pause()
             self._run_state(now)
             self._record(now)
+            self.timing.end(self)
 
     def _read_robot(self) -> RobotState | None:
         try:
@@ -594,6 +598,7 @@ class CellController:
         except DeviceError as e:
             est = None
             self._warn("human", f"human tracker failed: {e}")
+        self.timing.human(est, now)
         fresh = (est is not None and est.ok
                  and now - est.t_s <= self.cfg.scheduler.stale_human_s)
         self.x_h = est.position_m if fresh else None
@@ -1024,6 +1029,7 @@ class CellController:
                 "transitions": list(self.transitions)[-10:],
                 "mean_exec_time_s": (round(self.exec_time_sum_s / self.tasks_done, 3)
                                      if self.tasks_done else None),
+                "timing": self.timing.status(self),
             }
             if history:
                 out["history"] = {"t_s": [round(t, 2) for t, _ in self.history],

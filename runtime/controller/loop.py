@@ -44,10 +44,11 @@ def run_loop(controller, *, pace: float = 0.0, max_time_s: float | None = None,
     t_next = t0
     ticks = overruns = 0
     stop_sent = False
+    timing = getattr(controller, "timing", None)  # runtime.controller.timing.TickTiming
     try:
         while not controller.finished:
             k += 1
-            t_next = anchor + k * dt
+            t_next = due = anchor + k * dt
             if realtime:
                 now = clock.now_s()
                 if now > t_next + dt:  # late by more than a tick: start again from now
@@ -59,6 +60,8 @@ def run_loop(controller, *, pace: float = 0.0, max_time_s: float | None = None,
                 ahead = (t_next - t0) / pace - (time.monotonic() - w0)
                 if ahead > 0:
                     time.sleep(ahead)
+            if timing is not None:
+                timing.due_s = due  # the tick's lateness is measured against this
             controller.tick()
             ticks += 1
             if on_tick is not None:

@@ -51,6 +51,10 @@ default, so a station file lists only what differs::
     serial = ""                  # RealSense serial; "" = the only one connected
     recording = ""               # replay this .db3/.bag in real time instead of the live camera
                                  #   (hardware-in-the-loop replay of a recorded session)
+    recording_loop = false       # play the recording again and again (runs longer than it)
+    worker = "process"           # perception in a worker process ("thread": in this one)
+    depth_alignment = "patches"  # align only the depth the tracker reads ("frame": rs.align)
+    convert_on_read = true       # convert only the frames the tracker takes (false: every one)
 
 Errors name the file and the dotted key, as the cell file's do.
 """
@@ -119,6 +123,10 @@ class PerceptionSettings:
     calibration: str = ""
     serial: str = ""
     recording: str = ""
+    recording_loop: bool = False  # play the recording again and again (long runs, benchmarks)
+    worker: str = "process"  # "process": perception in a worker process; "thread": in this one
+    depth_alignment: str = "patches"  # "patches": align only what is read; "frame": rs.align
+    convert_on_read: bool = True  # False: convert (align, copy) every frame as it arrives
 
 
 @dataclass(frozen=True)
@@ -260,11 +268,18 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
     em.unknown_keys({"control_port"})
     control_port = em.int("control_port", default=30100, min=1)
     p = root.sub("perception", required=False)
-    p.unknown_keys({"calibration", "serial", "recording"})
+    p.unknown_keys({"calibration", "serial", "recording", "recording_loop", "worker",
+                    "depth_alignment", "convert_on_read"})
+    dp = PerceptionSettings()
     perception = PerceptionSettings(
         calibration=p.str("calibration", default=""),
         serial=p.str("serial", default=""),
         recording=p.str("recording", default=""),
+        recording_loop=p.bool("recording_loop", default=dp.recording_loop),
+        worker=p.str("worker", default=dp.worker, choices=("process", "thread")),
+        depth_alignment=p.str("depth_alignment", default=dp.depth_alignment,
+                              choices=("patches", "frame")),
+        convert_on_read=p.bool("convert_on_read", default=dp.convert_on_read),
     )
     return StationConfig(source, controller, hmi, buttons, robot, perception, control_port)
 

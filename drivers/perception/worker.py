@@ -1,0 +1,251 @@
+"""The human tracker in a worker process: :class:`ProcessHumanTracker`.
+
+On the cell PC the controller's process also runs the 500 Hz RTDE reader, the 10 Hz tick,
+the recorder and the web page; MediaPipe, the depth alignment and the frame copies in the same
+process compete with them for the interpreter (the GIL) as well as for the cores. Here the
+whole chain (camera or recording, MediaPipe, centroid, transform, filter:
+:class:`drivers.perception.tracker.CameraHumanTracker`) runs in a child process (``spawn``),
+which works on the newest frame each time it is free and sends each estimate (a few numbers)
+through a pipe; the parent keeps the newest one. ``read_latest`` never blocks, and says
+``STALE`` as the threaded tracker does (nothing for ``stale_after_s``, the end of a
+recording, a failed camera). Errors at start-up (a missing recording, a wrong calibration
+file, no camera) are raised by :meth:`connect` with the worker's message.
+
+The worker's CPU time (every thread of that process: decoding, alignment, MediaPipe) comes
+with each estimate, so :meth:`perf` gives the perception's CPU per processed frame as
+measured, not estimated. The worker exits when the parent closes the pipe or dies.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+import multiprocessing as mp
+import os
+import threading
+import time
+from collections import deque
+from typing import Any
+
+import numpy as np
+
+from drivers.base import (
+    DeviceError,
+    DeviceNotConnectedError,
+    HumanEstimate,
+    HumanTracker,
+    TrackStatus,
+)
+
+log = logging.getLogger(__name__)
+
+_START_TIMEOUT_S = 60.0  # importing MediaPipe and opening the camera in a fresh process
+
+
+def _pack(est: HumanEstimate) -> tuple:
+    pos = None if est.position_m is None else tuple(float(v) for v in est.position_m)
+    return (est.t_s, est.status.value, pos, est.confidence, est.frame_index, est.dropped_frames)
+
+
+def _unpack(t: tuple) -> HumanEstimate:
+    pos = None if t[2] is None else np.array(t[2], dtype=float)
+    return HumanEstimate(t[0], TrackStatus(t[1]), pos, t[3], t[4], t[5])
+
+
+def _worker_main(cfg: Any, conn: Any) -> None:  # pragma: no cover - runs in the child
+    """The child: build the tracker, then process the newest frame, again and again."""
+    from drivers.perception.tracker import make_tracker_from_config
+
+    stop = threading.Event()
+
+    def watch_parent() -> None:
+        try:
+            while not stop.is_set():
+                if conn.poll(0.5):
+                    if conn.recv() == "stop":
+                        break
+                if os.getppid() == 1:
+                    break
+        except (EOFError, OSError):
+            pass
+        stop.set()
+
+    try:
+        tracker = make_tracker_from_config(dataclasses.replace(cfg, worker="thread",
+                                                               threaded=False))
+        tracker.connect()
+    except BaseException as e:  # noqa: BLE001 - handed to the parent's connect()
+        conn.send(("error", f"{e}"))
+        return
+    conn.send(("ready", tracker.camera.serial))
+    threading.Thread(target=watch_parent, daemon=True).start()
+    cam = tracker.camera
+    last_n = -1
+    try:
+        while not stop.is_set():
+            est = tracker.step(max(0.2, cfg.stale_after_s))
+            if tracker.error is not None:
+                conn.send(("error", f"{tracker.error}"))
+                break
+            if tracker.finished:
+                conn.send(("finished", ""))
+                break
+            if tracker.frames_processed == last_n:
+                continue  # a timeout: no new frame (staleness is judged by the parent)
+            last_n = tracker.frames_processed
+            d = tracker.last
+            conn.send(("est", _pack(est), d.pose_ms, d.total_ms, last_n,
+                       int(getattr(cam, "frames_arrived", 0) or cam.frames_delivered),
+                       time.process_time()))
+    except (BrokenPipeError, EOFError, OSError):
+        pass
+    finally:
+        stop.set()
+        tracker.disconnect()
+
+
+class ProcessHumanTracker(HumanTracker):
+    """:class:`~drivers.perception.tracker.CameraHumanTracker` in a worker process (module
+    docstring). ``cfg`` is a :class:`~drivers.perception.tracker.TrackerConfig`."""
+
+    name = "camera_human_tracker"
+
+    def __init__(self, cfg: Any) -> None:
+        self.cfg = cfg
+        self._proc: Any = None
+        self._conn: Any = None
+        self._rx: threading.Thread | None = None
+        self._lock = threading.Lock()
+        self._latest: HumanEstimate | None = None
+        self._latest_host_t = 0.0
+        self._last_ok: HumanEstimate | None = None
+        self._last_given_fn: int | None = None
+        self.finished = False
+        self.error: str | None = None
+        self.serial = ""
+        self.frames_processed = 0
+        self.frames_arrived = 0
+        self.cpu_s = 0.0  # the worker process's CPU time so far
+        self._first: tuple[int, float] | None = None  # (frames, cpu_s) at the first estimate
+        self.pose_ms_history: deque[float] = deque(maxlen=5000)
+        self.latency_ms_history: deque[float] = deque(maxlen=5000)
+
+    @property
+    def is_connected(self) -> bool:
+        return self._proc is not None
+
+    @property
+    def pid(self) -> int | None:
+        return None if self._proc is None else self._proc.pid
+
+    def connect(self) -> None:
+        if self._proc is not None:
+            return
+        ctx = mp.get_context("spawn")
+        parent, child = ctx.Pipe(duplex=True)
+        proc = ctx.Process(target=_worker_main, args=(self.cfg, child), daemon=True,
+                           name="hrc-perception")
+        proc.start()
+        child.close()
+        if not parent.poll(_START_TIMEOUT_S):
+            proc.kill()
+            raise DeviceError(f"{self.name}: the perception worker did not start within "
+                              f"{_START_TIMEOUT_S:.0f} s")
+        try:
+            kind, text = parent.recv()
+        except EOFError:
+            proc.join(5)
+            raise DeviceError(f"{self.name}: the perception worker exited at start-up (exit "
+                              f"code {proc.exitcode})") from None
+        if kind != "ready":
+            proc.join(5)
+            raise DeviceError(text)
+        self.serial = text
+        self._proc, self._conn = proc, parent
+        self.finished, self.error = False, None
+        self._latest = self._last_ok = None
+        self._last_given_fn = None
+        self._rx = threading.Thread(target=self._receive, name="perception-rx", daemon=True)
+        self._rx.start()
+
+    def _receive(self) -> None:
+        conn = self._conn
+        while True:
+            try:
+                msg = conn.recv()
+            except (EOFError, OSError):
+                if self._proc is not None and not self.finished and self.error is None:
+                    self.error = "the perception worker exited"
+                return
+            kind = msg[0]
+            if kind == "est":
+                _, packed, pose_ms, total_ms, n, arrived, cpu_s = msg
+                est = _unpack(packed)
+                with self._lock:
+                    self._latest = est
+                    self._latest_host_t = time.monotonic()
+                    if est.ok:
+                        self._last_ok = est
+                    self.frames_processed, self.frames_arrived, self.cpu_s = n, arrived, cpu_s
+                    if self._first is None:
+                        self._first = (n, cpu_s)
+                    self.pose_ms_history.append(pose_ms)
+                    self.latency_ms_history.append(total_ms)
+            elif kind == "finished":
+                self.finished = True
+                return
+            elif kind == "error":
+                self.error = msg[1]
+                log.error("%s: %s", self.name, msg[1])
+                return
+
+    def disconnect(self) -> None:
+        proc, conn = self._proc, self._conn
+        self._proc = None
+        if conn is not None:
+            try:
+                conn.send("stop")
+            except (BrokenPipeError, OSError):
+                pass
+        if proc is not None:
+            proc.join(5)
+            if proc.is_alive():
+                proc.kill()
+                proc.join(2)
+        if conn is not None:
+            conn.close()
+        if self._rx is not None:
+            self._rx.join(2)
+            self._rx = None
+
+    def read_latest(self) -> HumanEstimate:
+        if self._proc is None:
+            raise DeviceNotConnectedError(f"{self.name}: not connected")
+        with self._lock:
+            est, host_t, ok = self._latest, self._latest_host_t, self._last_ok
+        if est is None:
+            return HumanEstimate(time.monotonic(), TrackStatus.STALE)
+        if (self.error is not None or self.finished
+                or time.monotonic() - host_t > self.cfg.stale_after_s):
+            ref = ok or est
+            return HumanEstimate(ref.t_s, TrackStatus.STALE, ref.position_m, 0.0,
+                                 ref.frame_index, 0)
+        dropped = est.dropped_frames
+        if self._last_given_fn is not None:
+            dropped = max(0, est.frame_index - self._last_given_fn - 1)
+        self._last_given_fn = est.frame_index
+        return dataclasses.replace(est, dropped_frames=dropped)
+
+    def perf(self) -> dict:
+        """Perception figures so far: frames processed and arrived, the pose network's time
+        (median of the recent frames), the worker's CPU per processed frame."""
+        with self._lock:
+            pose = list(self.pose_ms_history)
+            first, n, cpu = self._first, self.frames_processed, self.cpu_s
+        per_frame = None
+        if first is not None and n > first[0]:
+            per_frame = (cpu - first[1]) * 1000.0 / (n - first[0])
+        return {"worker": "process", "pid": self.pid, "frames_processed": n,
+                "frames_arrived": self.frames_arrived,
+                "pose_ms_p50": float(np.median(pose)) if pose else None,
+                "cpu_ms_per_frame": per_frame, "cpu_s": cpu}
