@@ -528,6 +528,7 @@ def write_recording(
     pace: bool = False,
     compress: bool = True,
     retime: bool = False,
+    lead_in: FrameSpec | None = None,
 ) -> RecordingTruth:
     """Render ``frames`` and record them to ``path`` (.db3). Returns the ground truth.
 
@@ -537,7 +538,9 @@ def write_recording(
     rendered). Frame-by-frame playback is the same either way. ``retime=True`` gets the
     same result without the wait: the messages' stamps are rewritten afterwards to the
     frames' own times (:func:`retime_recording`). ``compress=False`` stores raw images (3x
-    the size), so that playback costs no decoding, like a live camera."""
+    the size), so that playback costs no decoding, like a live camera. ``lead_in``: what the
+    throw-away first frames show (default: the empty scene; a looping recording shows its
+    first frame there, so that the restart is seamless)."""
     spec = spec or SyntheticCameraSpec()
     T = DEFAULT_T_BASE_CAMERA if T_base_camera is None else np.asarray(T_base_camera, float)
     renderer = SceneRenderer(spec, T, options, seed)
@@ -556,7 +559,7 @@ def write_recording(
                 time.sleep(delay)
 
     with SyntheticRecordingWriter(path, spec, compress=compress) as w:
-        color0, depth0, _ = renderer.render(FrameSpec())
+        color0, depth0, _ = renderer.render(lead_in or FrameSpec())
         for n in range(lead_in_frames):  # throw-away frames (playback may lose the first ones)
             wait(n)
             w.write(color0, depth0, n, n * dt)
@@ -636,6 +639,52 @@ def eased_walk(
         f = (1.0 - np.cos(np.pi * i / max(1, n_frames - 1))) / 2.0
         out.append(FrameSpec(people=(Person(tuple(a + f * (b - a))),), **frame_kw))
     return out
+
+
+@dataclass
+class OperatorRound:
+    """An operator going round a list of stops (work areas): the frames, and per frame the
+    true torso centre (also while out of the camera's view) and the stop being worked at
+    (None while walking)."""
+
+    frames: list[FrameSpec]
+    positions_m: np.ndarray  # (n, 3) robot base frame
+    stop: list[int | None]
+
+
+def operator_round(
+    stops_m: list[Any],
+    dwell_s: float = 3.0,
+    walk_speed_mps: float = 0.8,
+    fps: int = 30,
+    out_of_view: tuple[int, ...] = (),
+) -> OperatorRound:
+    """Stand ``dwell_s`` at each stop in turn, walking between them (cosine easing, mean speed
+    ``walk_speed_mps``), and back to the first: the last frame leads into the first, so the
+    recording can loop. At the stops listed in ``out_of_view`` (and on the way to and from
+    them, for the second nearer the stop) the operator is not in the picture."""
+    frames: list[FrameSpec] = []
+    pos: list[np.ndarray] = []
+    stop: list[int | None] = []
+    n_dwell = max(1, int(round(dwell_s * fps)))
+    pts = [np.asarray(p, float) for p in stops_m]
+    for i, a in enumerate(pts):
+        b = pts[(i + 1) % len(pts)]
+        hidden = i in out_of_view
+        for _ in range(n_dwell):
+            frames.append(FrameSpec() if hidden else FrameSpec(people=(Person(tuple(a)),)))
+            pos.append(a)
+            stop.append(i)
+        n_walk = max(2, int(round(float(np.linalg.norm(b - a)) / walk_speed_mps * fps)))
+        for k in range(n_walk):
+            f = (1.0 - np.cos(np.pi * (k + 1) / n_walk)) / 2.0
+            p = a + f * (b - a)
+            near_hidden = ((hidden and k < fps) or
+                           ((i + 1) % len(pts) in out_of_view and k >= n_walk - fps))
+            frames.append(FrameSpec() if near_hidden else FrameSpec(people=(Person(tuple(p)),)))
+            pos.append(p)
+            stop.append(None)
+    return OperatorRound(frames, np.array(pos), stop)
 
 
 # --------------------------------------------------------------------------- command line

@@ -84,6 +84,9 @@ class TrackerConfig:
     # "thread": in this process (``threaded`` decides how); "process": in a worker process
     # (drivers.perception.worker), away from the controller's threads and interpreter lock
     worker: str = "thread"
+    # worker "process": "consumer" processes one frame per read of the consumer, ready just
+    # before it; "max_rate" frames back to back (drivers.perception.worker)
+    schedule: str = "consumer"
 
 
 @dataclass
@@ -360,6 +363,9 @@ def make_tracker_from_config(cfg: TrackerConfig) -> HumanTracker:
     (:class:`drivers.perception.worker.ProcessHumanTracker`)."""
     if cfg.worker not in ("thread", "process"):
         raise DeviceError(f"tracker.worker: expected 'thread' or 'process', got {cfg.worker!r}")
+    if cfg.schedule not in ("consumer", "max_rate"):
+        raise DeviceError(f"tracker.schedule: expected 'consumer' or 'max_rate', got "
+                          f"{cfg.schedule!r}")
     if cfg.worker == "process":
         from drivers.perception.worker import ProcessHumanTracker
 

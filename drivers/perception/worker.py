@@ -5,8 +5,18 @@ the recorder and the web page; MediaPipe, the depth alignment and the frame copi
 process compete with them for the interpreter (the GIL) as well as for the cores. Here the
 whole chain (camera or recording, MediaPipe, centroid, transform, filter:
 :class:`drivers.perception.tracker.CameraHumanTracker`) runs in a child process (``spawn``),
-which works on the newest frame each time it is free and sends each estimate (a few numbers)
-through a pipe; the parent keeps the newest one. ``read_latest`` never blocks, and says
+which works on the newest frame and sends each estimate (a few numbers) through a pipe; the
+parent keeps the newest one.
+
+When it works (``TrackerConfig.schedule``): ``"consumer"`` (the default) processes one frame
+per read of the consumer, timed so that the estimate is ready just before the next read (the
+controller reads once per 10 Hz tick; the parent tells the worker when the next read is due,
+and the worker starts on the newest frame that much earlier than its recent 90th-percentile
+processing time, plus 5 ms). The 10 Hz sample then gets an estimate that is the processing
+time plus at most one camera frame interval old, and perception costs a third of 30 fps.
+``"max_rate"`` processes frames back to back, as fast as it can (the frames it skips are never
+converted): more estimates, but each one waits on average half a processing time before a tick
+takes it, and on 2 cores 30 fps of MediaPipe leaves little for the rest of the cell. ``read_latest`` never blocks, and says
 ``STALE`` as the threaded tracker does (nothing for ``stale_after_s``, the end of a
 recording, a failed camera). Errors at start-up (a missing recording, a wrong calibration
 file, no camera) are raised by :meth:`connect` with the worker's message.
@@ -40,6 +50,7 @@ from drivers.base import (
 log = logging.getLogger(__name__)
 
 _START_TIMEOUT_S = 60.0  # importing MediaPipe and opening the camera in a fresh process
+PACE_MARGIN_S = 0.005  # schedule "consumer": the estimate is meant to be ready this early
 
 
 def _pack(est: HumanEstimate) -> tuple:
@@ -57,18 +68,25 @@ def _worker_main(cfg: Any, conn: Any) -> None:  # pragma: no cover - runs in the
     from drivers.perception.tracker import make_tracker_from_config
 
     stop = threading.Event()
+    due: list[float | None] = [None]  # when the consumer reads next (schedule "consumer")
+    new_due = threading.Event()
 
     def watch_parent() -> None:
         try:
             while not stop.is_set():
                 if conn.poll(0.5):
-                    if conn.recv() == "stop":
+                    msg = conn.recv()
+                    if msg == "stop":
                         break
+                    if isinstance(msg, tuple) and msg[0] == "due":
+                        due[0] = msg[1]
+                        new_due.set()
                 if os.getppid() == 1:
                     break
         except (EOFError, OSError):
             pass
         stop.set()
+        new_due.set()
 
     try:
         tracker = make_tracker_from_config(dataclasses.replace(cfg, worker="thread",
@@ -81,9 +99,27 @@ def _worker_main(cfg: Any, conn: Any) -> None:  # pragma: no cover - runs in the
     threading.Thread(target=watch_parent, daemon=True).start()
     cam = tracker.camera
     last_n = -1
+    served: float | None = None
+    took: deque[float] = deque(maxlen=20)  # recent wall time of one step (s)
+    paced = cfg.schedule == "consumer"
     try:
         while not stop.is_set():
+            if paced and due[0] is not None:
+                d = due[0]
+                if d == served:  # this read is served: wait for the next one
+                    new_due.wait(0.5)
+                    new_due.clear()
+                    if due[0] == served:
+                        served = None  # the consumer stopped reading: run free until it does
+                    continue
+                lead = (float(np.percentile(took, 90)) if took else 0.05) + PACE_MARGIN_S
+                wait = d - lead - time.monotonic()
+                if wait > 0 and stop.wait(wait):
+                    break
+                served = d
+            t0 = time.monotonic()
             est = tracker.step(max(0.2, cfg.stale_after_s))
+            took.append(time.monotonic() - t0)
             if tracker.error is not None:
                 conn.send(("error", f"{tracker.error}"))
                 break
@@ -129,6 +165,7 @@ class ProcessHumanTracker(HumanTracker):
         self._first: tuple[int, float] | None = None  # (frames, cpu_s) at the first estimate
         self.pose_ms_history: deque[float] = deque(maxlen=5000)
         self.latency_ms_history: deque[float] = deque(maxlen=5000)
+        self._reads: deque[float] = deque(maxlen=11)  # when the consumer read (schedule)
 
     @property
     def is_connected(self) -> bool:
@@ -218,9 +255,25 @@ class ProcessHumanTracker(HumanTracker):
             self._rx.join(2)
             self._rx = None
 
+    def _announce_next_read(self) -> None:
+        """Schedule "consumer": tell the worker when the next read is due (this one plus the
+        median interval between reads), so that it starts on the newest frame just in time."""
+        now = time.monotonic()
+        self._reads.append(now)
+        if self.cfg.schedule != "consumer" or len(self._reads) < 3:
+            return
+        r = list(self._reads)
+        period = float(np.median(np.diff(r)))
+        if 0.02 <= period <= 1.0:
+            try:
+                self._conn.send(("due", now + period))
+            except (BrokenPipeError, OSError):
+                pass
+
     def read_latest(self) -> HumanEstimate:
         if self._proc is None:
             raise DeviceNotConnectedError(f"{self.name}: not connected")
+        self._announce_next_read()
         with self._lock:
             est, host_t, ok = self._latest, self._latest_host_t, self._last_ok
         if est is None:

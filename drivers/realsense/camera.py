@@ -146,9 +146,10 @@ class RealSenseCameraConfig:
     record_to: str = ""  # if set, also record the streams to this .db3 file
     warmup_frames: int = 0  # frames to discard after start (auto-exposure settling)
     timeout_s: float = 5.0  # a wait longer than this for a frame is a device failure
-    # "patches": align only the depth the tracker reads (drivers.perception.align); "frame":
-    # rs.align on the whole frame (also used when the streams have lens distortion)
-    depth_alignment: str = "patches"
+    # "frame": rs.align on the whole frame (``Frame.depth``); "patches": align only the depth
+    # that is read (``Frame.aligned_depth``, drivers.perception.align; the tracker's choice on
+    # the cell, ~5 ms less per frame; streams with lens distortion are aligned whole)
+    depth_alignment: str = "frame"
     # True: a frame is converted (aligned, copied) only when the consumer takes it, so frames
     # it skips cost nothing; False: every frame as it arrives (the behaviour before)
     convert_on_read: bool = True
@@ -177,7 +178,7 @@ class PlaybackCameraConfig:
     verify: bool = True  # check a .db3 file's integrity (SQLite) before playing it
     # frame by frame: decode + align up to this many frames ahead in a thread (0: no thread)
     prefetch_frames: int = 2
-    depth_alignment: str = "patches"  # as RealSenseCameraConfig
+    depth_alignment: str = "frame"  # as RealSenseCameraConfig
     convert_on_read: bool = True  # real time: as RealSenseCameraConfig
     # real time: play the file again and again, as one continuous stream (frame numbers and
     # timestamps go on counting across the restarts), for runs longer than the recording

@@ -55,6 +55,8 @@ default, so a station file lists only what differs::
     worker = "process"           # perception in a worker process ("thread": in this one)
     depth_alignment = "patches"  # align only the depth the tracker reads ("frame": rs.align)
     convert_on_read = true       # convert only the frames the tracker takes (false: every one)
+    schedule = "consumer"        # worker: one frame per tick, ready just before it ("max_rate":
+                                 #   frames back to back)
 
 Errors name the file and the dotted key, as the cell file's do.
 """
@@ -127,6 +129,7 @@ class PerceptionSettings:
     worker: str = "process"  # "process": perception in a worker process; "thread": in this one
     depth_alignment: str = "patches"  # "patches": align only what is read; "frame": rs.align
     convert_on_read: bool = True  # False: convert (align, copy) every frame as it arrives
+    schedule: str = "consumer"  # worker: one frame per tick, just in time ("max_rate": all)
 
 
 @dataclass(frozen=True)
@@ -269,7 +272,7 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
     control_port = em.int("control_port", default=30100, min=1)
     p = root.sub("perception", required=False)
     p.unknown_keys({"calibration", "serial", "recording", "recording_loop", "worker",
-                    "depth_alignment", "convert_on_read"})
+                    "depth_alignment", "convert_on_read", "schedule"})
     dp = PerceptionSettings()
     perception = PerceptionSettings(
         calibration=p.str("calibration", default=""),
@@ -280,6 +283,7 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
         depth_alignment=p.str("depth_alignment", default=dp.depth_alignment,
                               choices=("patches", "frame")),
         convert_on_read=p.bool("convert_on_read", default=dp.convert_on_read),
+        schedule=p.str("schedule", default=dp.schedule, choices=("consumer", "max_rate")),
     )
     return StationConfig(source, controller, hmi, buttons, robot, perception, control_port)
 

@@ -166,7 +166,7 @@ class TickTiming:
                 "frames_arrived": p.get("frames_arrived"),
                 "pose_ms_p50": p.get("pose_ms_p50"),
                 "perception_cpu_ms_per_frame": p.get("cpu_ms_per_frame"),
-                "perception_pid": p.get("pid"),
+                "perception_pid": p.get("pid"), "frame_index": self._last_fn,
                 "rtde_packages": getattr(robot, "packages_received", None)}
 
     def summary(self, ctl: Any) -> dict:

@@ -1,0 +1,531 @@
+"""Benchmark: the whole cell in real time on this PC, as the operator starts it.
+
+    .venv/bin/python bench/realtime_cell.py [--minutes 10] [--soak] [--perception optimized]
+
+``hrc-cell run --backend real --mode execute --policy greedy`` (a subprocess, started as an
+operator starts it, with a station file) drives:
+
+- the UR controller emulator (its own process; the real ur_rtde client over loopback) in place
+  of the arm; its operator position is fed from the recording's ground truth, so that the
+  emulated safety function slows the robot where the camera sees the operator;
+- a 30 fps 640x480 RealSense recording played in real time in place of the camera: a
+  synthetic operator going round the cell's three areas (3 s at each, walking at 0.8 m/s;
+  ``sim_backends.synthetic_camera.operator_round``), stored uncompressed (no decoding: as
+  cheap to deliver as a live camera) and looped for as long as the run lasts (the frame
+  numbers and times go on across the restarts); the operator's button for an area is pressed
+  (a UR digital input, through the emulator) when the operator arrives there;
+- greedy with a model trained here on 60 min of simulated data (cached in
+  ``out/realtime_cell/``, or ``--model``);
+- the web page open in headless Chromium (it polls the status, as on the cell), stream
+  recording on (``--record-streams``), the 10 Hz dataset recorded.
+
+After a warm-up (the first estimate used, the robot moving) the window runs ``--minutes``
+of wall time. The last stdout line is one JSON object: ``tick_overrun_ms_p99`` (tick start
+lateness), ``tick_ms_p99``, ``x_h_age_ms_p99`` (at each 10 Hz sample, the age of the newest
+human estimate, from the frame's arrival), ``frames_processed_pct``, ``rtde_packages_per_s``
+with ``emulator_sent_per_s`` and ``rtde_received_pct``, ``decision_ms_p99``,
+``samples_expected`` / ``samples_recorded`` (10 Hz slots while recording vs rows written),
+``cpu_pct`` per process, ``rss_growth_pct`` (after the first minute, or the first third of a
+shorter run), ``pose_ms_p50`` (the pose network alone, in the run), ``perception_cpu_ms_per_
+frame`` (the perception worker's CPU per processed frame), the targets' ratios and whether
+each is met, and the machine's load.
+
+``--perception`` chooses what the gains are measured against: ``optimized`` (default: worker
+process, one frame per tick just in time, patches aligned, frames converted when taken),
+``max-rate`` (frames back to back), ``frame-align`` (and the whole frame aligned), ``eager``
+(and every frame converted as it arrives), ``thread`` (all that in the controller's process,
+as before: the perception's CPU then cannot be told apart).
+
+``--soak`` (``make soak``: 120 minutes) injects faults at random through the emulator's control
+channel (protective stops, connection drops, a frozen stream) and the recording has the
+operator leave the camera's view at the refill shelf; the bench acknowledges a protective stop
+as the operator would (the web page's ack, repeated until the robot unlocks) and adds
+``faults_injected``, ``faults_recovered``, ``max_recovery_s``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import random
+import signal
+import subprocess
+import sys
+import tempfile
+import threading
+import time
+import urllib.request
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT))
+
+from runtime.config import load_scenario  # noqa: E402
+from sim_backends.ur_emulator.process import EmulatorProcess, free_loopback_host  # noqa: E402
+
+PY = sys.executable
+CACHE = ROOT / "out" / "realtime_cell"
+RECORDING_STATES = {"picking", "selecting", "placing", "waiting_for_boxes"}
+ACTIVE = {"homing", "picking", "selecting", "placing", "waiting_for_boxes"}
+PERCEPTION = {  # what the gains are measured against (--perception)
+    "optimized": {"worker": "process", "schedule": "consumer", "depth_alignment": "patches",
+                  "convert_on_read": True},
+    "max-rate": {"worker": "process", "schedule": "max_rate", "depth_alignment": "patches",
+                 "convert_on_read": True},
+    "frame-align": {"worker": "process", "schedule": "max_rate", "depth_alignment": "frame",
+                    "convert_on_read": True},
+    "eager": {"worker": "process", "schedule": "max_rate", "depth_alignment": "frame",
+              "convert_on_read": False},
+    "thread": {"worker": "thread", "schedule": "max_rate", "depth_alignment": "frame",
+               "convert_on_read": False},
+}
+
+
+def log(msg: str) -> None:
+    print(f"[{time.strftime('%H:%M:%S')}] {msg}", flush=True)
+
+
+# --------------------------------------------------------------------------- set-up
+def trained_model(cache: Path) -> Path:
+    model = cache / "model"
+    if (model / "model.json").exists():
+        return model
+    data = cache / "data"
+    log("collecting 60 min of simulated data and training greedy's model (cached)")
+    subprocess.run([PY, "-m", "runtime.cli", "collect", "--scenario", "paper-real",
+                    "--minutes", "60", "--out", str(data), "--seed", "7"], check=True,
+                   cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    subprocess.run([PY, "-m", "runtime.cli", "train", "--data", str(data), "--out",
+                    str(model)], check=True, cwd=ROOT, stdout=subprocess.DEVNULL,
+                   stderr=subprocess.DEVNULL)
+    return model
+
+
+def recording(cache: Path, cfg, soak: bool):
+    """The looping recording of the operator's round, its calibration file and its truth."""
+    from sim_backends.synthetic_camera import (
+        DEFAULT_T_BASE_CAMERA,  # noqa: F401 - the default the bench replaces
+        FrameSpec,
+        SyntheticCameraSpec,
+        look_at,
+        operator_round,
+        write_recording,
+    )
+
+    stops = [a.position_m for a in cfg.human.areas]
+    hidden = tuple(j for j, a in enumerate(cfg.human.areas) if not a.shared) if soak else ()
+    rnd = operator_round(stops, dwell_s=3.0, walk_speed_mps=0.8, out_of_view=hidden)
+    name = "round-soak" if soak else "round"
+    path = cache / f"{name}.db3"
+    cal = cache / f"{name}-camera-to-robot.json"
+    # a camera 3 m in front of the robot, 1.05 m up, that sees the three areas
+    T = look_at([3.0, 0.0, 1.05], [0.0, 0.0, 1.05])
+    if not path.exists() or not cal.exists():
+        log(f"writing the {len(rnd.frames) / 30:.1f} s looping recording {path.name}")
+        first = rnd.frames[0] if rnd.frames[0].people else FrameSpec()
+        truth = write_recording(path, rnd.frames, SyntheticCameraSpec(), T_base_camera=T,
+                                seed=3, compress=False, retime=True, lead_in=first,
+                                write_truth=False)
+        truth.extrinsics.save(cal)
+    return path, cal, rnd
+
+
+# --------------------------------------------------------------------------- /proc
+def _proc_children() -> dict[int, list[int]]:
+    kids: dict[int, list[int]] = {}
+    for d in os.listdir("/proc"):
+        if d.isdigit():
+            try:
+                with open(f"/proc/{d}/stat") as f:
+                    ppid = int(f.read().rsplit(")", 1)[1].split()[1])
+                kids.setdefault(ppid, []).append(int(d))
+            except (OSError, ValueError, IndexError):
+                pass
+    return kids
+
+
+def _descendants(pid: int) -> list[int]:
+    kids = _proc_children()
+    out, todo = [], [pid]
+    while todo:
+        p = todo.pop()
+        out.append(p)
+        todo.extend(kids.get(p, []))
+    return out
+
+
+def cpu_s(pid: int) -> float | None:
+    try:
+        with open(f"/proc/{pid}/stat") as f:
+            v = f.read().rsplit(")", 1)[1].split()
+        return (int(v[11]) + int(v[12])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError):
+        return None
+
+
+def rss_mb(pid: int) -> float | None:
+    try:
+        with open(f"/proc/{pid}/status") as f:
+            for line in f:
+                if line.startswith("VmRSS:"):
+                    return int(line.split()[1]) / 1024.0
+    except OSError:
+        return None
+    return None
+
+
+def classify(pids: dict[str, int | None]) -> dict[str, list[int]]:
+    """Process groups: the named pids, and chromium = this bench's other descendants."""
+    named = {k: [v] for k, v in pids.items() if v}
+    taken = {v for v in pids.values() if v}
+    me = os.getpid()
+    rest = [p for p in _descendants(me) if p not in taken and p != me
+            and p not in set(_descendants(pids.get("hrc_cell") or -1))
+            and p not in set(_descendants(pids.get("emulator") or -1))]
+    named["chromium"] = rest
+    named["bench"] = [me]
+    return named
+
+
+def cpu_of(groups: dict[str, list[int]]) -> dict[str, float]:
+    return {k: sum(c for c in (cpu_s(p) for p in v) if c is not None) for k, v in groups.items()}
+
+
+# --------------------------------------------------------------------------- the run
+class Run:
+    def __init__(self, args) -> None:
+        self.args = args
+        self.cfg = load_scenario("paper-real")
+        self.status: dict = {}
+        self.status_t = 0.0
+        self.stop = threading.Event()
+        self.faults: list[dict] = []
+        self.errors: list[str] = []
+
+    def get_status(self) -> dict:
+        with urllib.request.urlopen(self.url + "api/status", timeout=5) as r:
+            st = json.loads(r.read())
+        self.status, self.status_t = st, time.monotonic()
+        return st
+
+    def press(self, button: str) -> None:
+        req = urllib.request.Request(self.url + "api/button", method="POST",
+                                     data=json.dumps({"button": button}).encode(),
+                                     headers={"Content-Type": "application/json"})
+        urllib.request.urlopen(req, timeout=5).read()
+
+    # the operator: where the recording shows them, and their buttons
+    def feed_operator(self, emu: EmulatorProcess, rnd, lead_in: int) -> None:
+        n_loop = len(rnd.frames) + lead_in
+        last_stop = None
+        di = {j: j for j in range(len(self.cfg.human.areas))}  # DI j = operation j
+        while not self.stop.is_set():
+            t = self.status.get("timing") or {}
+            fn = t.get("frame_index")
+            if fn is not None:
+                k = int(fn + (time.monotonic() - self.status_t) * 30.0) % n_loop
+                i = max(0, k - lead_in)
+                try:
+                    emu.control.set_human(rnd.positions_m[i].tolist())
+                    stop = rnd.stop[i]
+                    if stop is not None and stop != last_stop:
+                        emu.control.set_digital_input(di[stop], True, duration_s=0.3)
+                        last_stop = stop
+                except Exception as e:  # noqa: BLE001 - a dropped control channel recovers
+                    self.errors.append(f"operator feed: {e}")
+            self.stop.wait(0.05)
+
+    def poll(self) -> None:
+        while not self.stop.is_set():
+            try:
+                self.get_status()
+            except Exception as e:  # noqa: BLE001
+                self.errors.append(f"status: {e}")
+            self.stop.wait(0.2)
+
+    def inject_faults(self, emu: EmulatorProcess, rng: random.Random) -> None:
+        kinds = ("protective_stop", "drop", "freeze")
+        while not self.stop.wait(rng.uniform(60.0, 150.0)):
+            st = self.status
+            if st.get("state") not in ACTIVE or st.get("pause_reasons"):
+                continue
+            kind = rng.choice(kinds)
+            t0 = time.monotonic()
+            log(f"fault: {kind}")
+            try:
+                if kind == "protective_stop":
+                    emu.control.protective_stop()
+                elif kind == "drop":
+                    emu.control.drop(refuse_s=rng.uniform(0.5, 3.0))
+                else:
+                    emu.control.freeze()
+                    self.stop.wait(rng.uniform(1.0, 4.0))
+                    emu.control.unfreeze()
+            except Exception as e:  # noqa: BLE001
+                self.errors.append(f"fault {kind}: {e}")
+            f = {"kind": kind, "t": t0, "recovered_s": None}
+            self.faults.append(f)
+            seen_pause = False
+            deadline = time.monotonic() + 120.0
+            last_ack = 0.0
+            while time.monotonic() < deadline and not self.stop.is_set():
+                st = self.status
+                reasons = st.get("pause_reasons") or []
+                if reasons or st.get("state") == "paused":
+                    seen_pause = True
+                    if ({"protective_stop", "robot_not_running"} & set(reasons)
+                            and time.monotonic() - last_ack > 2.0):
+                        try:
+                            self.press("ack")  # the operator acknowledges on the web page
+                        except Exception as e:  # noqa: BLE001
+                            self.errors.append(f"ack: {e}")
+                        last_ack = time.monotonic()
+                elif seen_pause and st.get("state") in ACTIVE:
+                    f["recovered_s"] = round(time.monotonic() - t0, 2)
+                    log(f"recovered from {kind} in {f['recovered_s']} s")
+                    break
+                elif not seen_pause and time.monotonic() - t0 > 10.0:
+                    f["recovered_s"] = round(time.monotonic() - t0, 2)  # never paused
+                    f["no_pause"] = True
+                    break
+                time.sleep(0.1)
+
+    def run(self) -> dict:
+        a = self.args
+        cache = Path(a.cache)
+        cache.mkdir(parents=True, exist_ok=True)
+        model = Path(a.model) if a.model else trained_model(cache)
+        rec, cal, rnd = recording(cache, self.cfg, a.soak)
+        from sim_backends.synthetic_camera import LEAD_IN_FRAMES
+
+        out = Path(a.out) if a.out else Path(tempfile.mkdtemp(prefix="realtime-cell-"))
+        out.mkdir(parents=True, exist_ok=True)
+        host = free_loopback_host(200 + os.getpid() % 50)
+        port = _free_port()
+        station = out / "station.toml"
+        perc = PERCEPTION[a.perception]
+        station.write_text(
+            f'[robot]\nhost = "{host}"\n\n[perception]\ncalibration = "{cal}"\n'
+            f'recording = "{rec}"\nrecording_loop = true\nworker = "{perc["worker"]}"\n'
+            f'schedule = "{perc["schedule"]}"\n'
+            f'depth_alignment = "{perc["depth_alignment"]}"\n'
+            f'convert_on_read = {str(perc["convert_on_read"]).lower()}\n\n'
+            f'[buttons]\nkeyboard = false\n\n[hmi]\nport = {port}\n')
+        load0 = os.getloadavg()
+        emu = EmulatorProcess(host, scenario="paper-real", log_path=out / "emulator.log",
+                              extra_args=["--human", "fed"])
+        emu.start()
+        cmd = [PY, "-m", "runtime.cli", "run", "--config", "paper-real", "--station",
+               str(station), "--backend", "real", "--mode", "execute", "--policy", "greedy",
+               "--model", str(model), "--out", str(out / "data"), "--record-streams",
+               str(out / "streams"), "--summary-json", str(out / "summary.json"),
+               "--autostart"]
+        log(f"hrc-cell run ({a.perception}) -> {out}")
+        logf = open(out / "run.log", "w")  # noqa: SIM115
+        proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=logf, text=True)
+        self.url = f"http://127.0.0.1:{port}/"
+        threads = []
+        browser = pw = None
+        try:
+            deadline = time.monotonic() + 120
+            while True:
+                try:
+                    self.get_status()
+                    break
+                except Exception:  # noqa: BLE001 - not listening yet
+                    if proc.poll() is not None or time.monotonic() > deadline:
+                        raise SystemExit(f"hrc-cell run did not start: see {out / 'run.log'}")
+                    time.sleep(0.5)
+            for fn, fargs in ((self.poll, ()),
+                              (self.feed_operator, (emu, rnd, LEAD_IN_FRAMES))):
+                th = threading.Thread(target=fn, args=fargs, daemon=True)
+                th.start()
+                threads.append(th)
+            if not a.no_browser:
+                from playwright.sync_api import sync_playwright
+
+                pw = sync_playwright().start()
+                browser = pw.chromium.launch(executable_path="/usr/bin/chromium", args=[
+                    "--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                    "--disable-component-update", "--disable-sync", "--no-first-run"])
+                page = browser.new_page()
+                page.goto(self.url)
+            # warm-up: the robot works and the first estimate is used
+            deadline = time.monotonic() + 120
+            while not (self.status.get("x_h_m") and self.status.get("state") in ACTIVE):
+                if proc.poll() is not None or time.monotonic() > deadline:
+                    raise SystemExit(f"the cell did not start working: see {out / 'run.log'}")
+                time.sleep(0.2)
+            pids = {"hrc_cell": proc.pid, "emulator": emu.proc.pid,
+                    "perception": (self.status.get("timing") or {}).get("perception_pid")}
+            groups = classify(pids)
+            t1 = time.monotonic()
+            cpu1 = cpu_of(groups)
+            st1 = self.get_status()["timing"]
+            emu1 = emu.control.status()["stats"]
+            if a.soak:
+                th = threading.Thread(target=self.inject_faults,
+                                      args=(emu, random.Random(a.seed)), daemon=True)
+                th.start()
+                threads.append(th)
+            window = a.minutes * 60.0
+            ref_t = min(60.0, window / 3.0)
+            rss_ref = None
+            page_state = None
+            while time.monotonic() - t1 < window:
+                if proc.poll() is not None:
+                    raise SystemExit(f"hrc-cell run ended early: see {out / 'run.log'}")
+                if rss_ref is None and time.monotonic() - t1 >= ref_t:
+                    rss_ref = {k: rss_mb(v) for k, v in pids.items() if v}
+                time.sleep(1.0)
+            if page is not None:
+                page_state = page.inner_text("#state")
+            t2 = time.monotonic()
+            cpu2 = cpu_of(groups)
+            st2 = self.get_status()["timing"]
+            emu2 = emu.control.status()["stats"]
+            rss_end = {k: rss_mb(v) for k, v in pids.items() if v}
+            self.stop.set()
+            proc.send_signal(signal.SIGINT)
+            proc.wait(120)
+        finally:
+            self.stop.set()
+            if proc.poll() is None:
+                proc.kill()
+                proc.wait(10)
+            logf.close()
+            if browser is not None:
+                browser.close()
+            if pw is not None:
+                pw.stop()
+            emu.stop()
+        summary = json.loads((out / "summary.json").read_text())
+        return self.figures(out, summary, t2 - t1, cpu1, cpu2, st1, st2, emu1, emu2, rss_ref,
+                            rss_end, load0, page_state)
+
+    # ------------------------------------------------------------------ figures
+    def figures(self, out, summary, dt, cpu1, cpu2, st1, st2, emu1, emu2, rss_ref, rss_end,
+                load0, page_state) -> dict:
+        from runtime.dataset import read_events
+
+        tm = summary["timing"]
+        perc = tm.get("perception") or {}
+        events = read_events(out / "data")
+        decisions = [e["policy_wall_s"] * 1000.0 for e in events
+                     if e["kind"] == "decision" and "policy_wall_s" in e]
+        expected, recorded = samples(out / "data" / "samples.csv")
+        sent = (emu2["sent_ticks"] - emu1["sent_ticks"]) / dt
+        got = (st2["rtde_packages"] - st1["rtde_packages"]) / dt
+        arrived = (st2["frames_arrived"] or 0) - (st1["frames_arrived"] or 0)
+        processed = (st2["frames_processed"] or 0) - (st1["frames_processed"] or 0)
+        pose = perc.get("pose_ms_p50")
+        cpu_frame = perc.get("cpu_ms_per_frame")
+        age99 = tm["x_h_age_ms"]["p99"]
+        over99 = tm["tick_overrun_ms"]["p99"]
+        growth = {k: round(100.0 * (rss_end[k] - rss_ref[k]) / rss_ref[k], 2)
+                  for k in rss_end if rss_ref and rss_ref.get(k) and rss_end.get(k)}
+        res = {
+            "minutes": round(dt / 60.0, 2),
+            "perception_mode": self.args.perception,
+            "tick_overrun_ms_p99": over99,
+            "tick_ms_p99": tm["tick_ms"]["p99"],
+            "x_h_age_ms_p50": tm["x_h_age_ms"]["p50"],
+            "x_h_age_ms_p99": age99,
+            "frames_processed_pct": round(100.0 * processed / arrived, 1) if arrived else None,
+            "rtde_packages_per_s": round(got, 1),
+            "emulator_sent_per_s": round(sent, 1),
+            "rtde_received_pct": round(100.0 * got / sent, 2) if sent else None,
+            "decision_ms_p99": (round(float(np.percentile(decisions, 99)), 2)
+                                if decisions else None),
+            "decisions": len(decisions),
+            "samples_expected": expected,
+            "samples_recorded": recorded,
+            "cpu_pct": {k: round(100.0 * (cpu2[k] - cpu1.get(k, 0.0)) / dt, 1) for k in cpu2},
+            "rss_mb": {k: round(v, 1) for k, v in rss_end.items() if v},
+            "rss_growth_pct": growth,
+            "pose_ms_p50": None if pose is None else round(pose, 2),
+            "perception_cpu_ms_per_frame": None if cpu_frame is None else round(cpu_frame, 2),
+            "tasks": summary.get("tasks"),
+            "late_ticks": tm.get("late_ticks"),
+            "overload_warnings": sum(1 for e in events if e["kind"] == "warning"
+                                     and str(e.get("warning", "")).startswith("overload")),
+            "page_state": page_state,
+            "fault": summary.get("fault"),
+            "cpu_cores": os.cpu_count(),
+            "load_avg_1min_before": round(load0[0], 2),
+            "load_avg_1min_after": round(os.getloadavg()[0], 2),
+        }
+        if pose:
+            res["x_h_age_p99_over_pose_p50"] = round(age99 / pose, 2) if age99 else None
+            res["perception_cpu_over_pose"] = round(cpu_frame / pose, 2) if cpu_frame else None
+        res["targets_met"] = {
+            "x_h_age_p99_le_1.5x_pose_p50": (res.get("x_h_age_p99_over_pose_p50") or 99) <= 1.5,
+            "perception_cpu_le_1.3x_pose": (res.get("perception_cpu_over_pose") or 99) <= 1.3,
+            "rtde_received_ge_95pct": (res["rtde_received_pct"] or 0) >= 95.0,
+            "tick_overrun_p99_le_20ms": (over99 if over99 is not None else 99) <= 20.0,
+            "no_sample_lost": recorded >= expected,
+            "rss_growth_lt_5pct": bool(growth) and max(growth.values()) < 5.0,
+        }
+        if self.args.soak:
+            rec = [f for f in self.faults if f["recovered_s"] is not None]
+            res["faults_injected"] = len(self.faults)
+            res["faults_recovered"] = len(rec)
+            res["max_recovery_s"] = max((f["recovered_s"] for f in rec), default=None)
+            res["faults"] = {k: sum(1 for f in self.faults if f["kind"] == k)
+                             for k in ("protective_stop", "drop", "freeze")}
+            res["targets_met"]["every_fault_recovered"] = len(rec) == len(self.faults)
+        res["bench_errors"] = self.errors[-5:]
+        res["out"] = str(out)
+        return res
+
+
+def samples(csv_path: Path) -> tuple[int, int]:
+    """(10 Hz slots while recording, rows written): per recording span (``run`` id), the slots
+    from its first row to its last; a late or lost tick shows as a gap."""
+    import csv
+
+    spans: dict[str, list[float]] = {}
+    rows = 0
+    with open(csv_path) as f:
+        for r in csv.DictReader(f):
+            spans.setdefault(r["run"], []).append(float(r["t_s"]))
+            rows += 1
+    expected = sum(int(round((max(t) - min(t)) / 0.1)) + 1 for t in spans.values())
+    return expected, rows
+
+
+def _free_port() -> int:
+    import socket
+
+    s = socket.socket()
+    s.bind(("127.0.0.1", 0))
+    p = s.getsockname()[1]
+    s.close()
+    return p
+
+
+def main() -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--minutes", type=float, default=None,
+                    help="measurement window, wall time (default 10; --soak: 120)")
+    ap.add_argument("--soak", action="store_true", help="inject faults; the operator leaves "
+                    "the camera's view at the refill shelf")
+    ap.add_argument("--perception", choices=tuple(PERCEPTION), default="optimized")
+    ap.add_argument("--model", help="greedy's model (default: trained here, cached)")
+    ap.add_argument("--out", help="keep the run's files here (default: a temporary directory)")
+    ap.add_argument("--cache", default=str(CACHE))
+    ap.add_argument("--seed", type=int, default=14, help="fault injection's seed")
+    ap.add_argument("--no-browser", action="store_true")
+    args = ap.parse_args()
+    if args.minutes is None:
+        args.minutes = 120.0 if args.soak else 10.0
+    res = Run(args).run()
+    print(json.dumps(res))
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())

@@ -1,0 +1,170 @@
+"""The whole cell in real time, wired as bench/realtime_cell.py runs it, for about 30 s of wall
+time: the real backend (the real ur_rtde client against the emulator process, the camera
+tracker in its worker process playing a looping 30 fps recording of an operator going round
+the areas, the operator's buttons on UR digital inputs), greedy with a trained model, stream
+recording on, the web page open in headless Chromium. Checked: estimates arrive, every 10 Hz
+sample slot while recording has its row, the page shows the controller's state. No timing is
+asserted (bench/realtime_cell.py measures it).
+
+And the operator's overload warning: a tracker made slow on purpose (each pose estimate takes
+0.7 s) makes the human estimate older than the scheduler accepts; the warning shows on the
+status line and the web page and is recorded as an event."""
+
+from __future__ import annotations
+
+import threading
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+from runtime.config import load_config
+from runtime.controller.session import open_session
+from runtime.controller.settings import parse_station
+from runtime.dataset import load_dataset, read_events
+
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(300)]
+
+CELL = Path(__file__).with_name("fast-cell.toml")
+BROWSER_ARGS = ["--no-sandbox", "--disable-gpu", "--disable-background-networking",
+                "--disable-component-update", "--disable-sync", "--no-first-run"]
+
+
+@pytest.fixture(scope="module")
+def round_recording(tmp_path_factory):
+    """A 320x240 looping recording of the operator going round fast-cell's areas."""
+    from sim_backends.synthetic_camera import (
+        SyntheticCameraSpec,
+        look_at,
+        operator_round,
+        write_recording,
+    )
+
+    cfg = load_config(CELL)
+    d = tmp_path_factory.mktemp("round")
+    rnd = operator_round([a.position_m for a in cfg.human.areas], dwell_s=1.0,
+                         walk_speed_mps=1.2)
+    truth = write_recording(d / "round.db3", rnd.frames, SyntheticCameraSpec(width=320,
+                            height=240), T_base_camera=look_at([3.0, 0.0, 1.05],
+                                                               [0.0, 0.0, 1.05]),
+                            seed=5, retime=True, compress=False, lead_in=rnd.frames[0],
+                            write_truth=False)
+    return d / "round.db3", truth.extrinsics.save(d / "camera-to-robot.json"), rnd
+
+
+@pytest.fixture(scope="module")
+def model(tmp_path_factory):
+    from runtime.commands import collect
+    from runtime.learning.train import train_from_dataset
+
+    cfg = load_config(CELL)
+    d = tmp_path_factory.mktemp("model")
+    collect(cfg, 20.0, d / "data", seed=3, progress=False)
+    train_from_dataset(d / "data", cfg, d / "model")
+    return d / "model"
+
+
+@pytest.fixture(scope="module")
+def browser():
+    from playwright.sync_api import sync_playwright
+
+    with sync_playwright() as p:
+        b = p.chromium.launch(executable_path="/usr/bin/chromium", args=BROWSER_ARGS)
+        yield b
+        b.close()
+
+
+def _session(emulator, rec, cal, tmp_path, worker: str, model=None):
+    cfg = load_config(CELL)
+    station = parse_station({
+        "robot": {"host": emulator.host, "reconnect_interval_s": 0.2, "connect_timeout_s": 3.0},
+        "perception": {"calibration": str(cal), "recording": str(rec), "recording_loop": True,
+                       "worker": worker},
+        "buttons": {"keyboard": False},
+        "hmi": {"port": 0},
+    }, "test-station", cfg)
+    kw = {"mode": "execute", "policy": "greedy", "model_dir": model} if model else {}
+    s = open_session(cfg, station, backend="real", out=tmp_path / "data", autostart=True,
+                     web=True, record_streams=tmp_path / "streams", **kw)
+    s.start_web()
+    return s
+
+
+def test_the_cell_in_real_time_wiring(emulator, round_recording, model, browser, tmp_path,
+                                      wait_until):
+    rec, cal, rnd = round_recording
+    s = _session(emulator, rec, cal, tmp_path, "process", model)
+    ctl = s.controller
+    th = threading.Thread(target=s.run, daemon=True)
+    try:
+        th.start()
+        page = browser.new_page()
+        page.goto(s.hmi.url)
+        wait_until(lambda: ctl.x_h is not None, 60, "a human estimate from the worker")
+        # the operator arrives at area 0 and presses its button (UR DI 0)
+        emulator.control.set_human(list(rnd.positions_m[0]))
+        emulator.control.set_digital_input(0, True, duration_s=0.3)
+        wait_until(lambda: ctl.h_op == 0, 10, "the operator's button")
+        wait_until(lambda: ctl.tasks_done >= 1, 120, "a task done")
+        n_fns = set()
+        t_end = time.monotonic() + 5.0  # estimates keep arriving (new frames)
+        while time.monotonic() < t_end:
+            n_fns.add(ctl.tracker.read_latest().frame_index)
+            time.sleep(0.1)
+        assert len(n_fns) > 3
+        page.wait_for_function(
+            "['picking','selecting','placing','homing'].includes("
+            "document.getElementById('state').textContent)", timeout=10_000)
+        st = ctl.snapshot(history=False)
+        assert st["timing"]["frames_processed"] > 0 and st["timing"]["rtde_packages"] > 0
+        assert st["timing"]["perception_pid"] is not None  # the tracker's worker process
+    finally:
+        ctl.command("stop", "test")
+        th.join(30)
+        s.close()
+    assert ctl.state == "stopped" and ctl.fault_reason is None
+    ds = load_dataset(s.out)
+    ev = read_events(s.out)
+    # every 10 Hz slot of every recording span has its row
+    for run in np.unique(ds.run):
+        t = np.sort(ds.t_s[ds.run == run])
+        assert len(t) == int(round((t[-1] - t[0]) / 0.1)) + 1, f"samples lost in run {run}"
+    assert np.isfinite(ds.x_h[:, 0]).sum() > 10  # the camera's estimates reached the samples
+    assert any(e["kind"] == "decision" and e["policy"] == "greedy" for e in ev)
+    assert (tmp_path / "streams" / "streams.jsonl").stat().st_size > 0
+
+
+def test_a_slow_tracker_raises_the_overload_warning(emulator, round_recording, browser,
+                                                    tmp_path, wait_until, monkeypatch):
+    from drivers.perception import pose
+    from runtime.hmi.status import format_status
+
+    real = pose.MediaPipePoseEstimator.estimate
+
+    def slow(self, rgb):
+        time.sleep(0.7)  # the PC cannot keep up (on purpose)
+        return real(self, rgb)
+
+    monkeypatch.setattr(pose.MediaPipePoseEstimator, "estimate", slow)
+    rec, cal, _ = round_recording
+    s = _session(emulator, rec, cal, tmp_path, "thread")  # in this process: the patch applies
+    ctl = s.controller
+    th = threading.Thread(target=s.run, daemon=True)
+    try:
+        th.start()
+        page = browser.new_page()
+        page.goto(s.hmi.url)
+        wait_until(lambda: "overload_perception" in ctl.warnings, 90, "the overload warning")
+        text = ctl.warnings["overload_perception"]
+        assert "cannot keep up" in text and "older" not in text or "old" in text
+        assert "cannot keep up" in format_status(ctl.snapshot(history=False), width=1000)
+        page.wait_for_function(
+            "document.querySelector('#warnings .warning[data-key=\"overload_perception\"]')"
+            " !== null", timeout=10_000)
+    finally:
+        ctl.command("stop", "test")
+        th.join(30)
+        s.close()
+    ev = read_events(s.out)
+    assert any(e["kind"] == "warning" and e["warning"] == "overload_perception" for e in ev)
