@@ -4,7 +4,7 @@ PY := .venv/bin/python
 STAMP := .venv/.installed
 OUT ?= out
 
-.PHONY: setup demo test lint bench paper spread clean
+.PHONY: setup demo test lint bench soak paper spread clean
 
 setup: $(STAMP)
 
@@ -23,6 +23,10 @@ lint: setup
 
 bench: setup
 	for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+
+# the whole cell in real time for 2 hours with faults injected (not in CI; bench/realtime_cell.py)
+soak: setup
+	$(PY) bench/realtime_cell.py --soak --minutes 120 --out $(OUT)/soak
 
 paper: setup
 	$(PY) -m runtime.cli paper --out $(OUT)/paper

@@ -337,7 +337,8 @@ class Run:
                     break
                 except Exception:  # noqa: BLE001 - not listening yet
                     if proc.poll() is not None or time.monotonic() > deadline:
-                        raise SystemExit(f"hrc-cell run did not start: see {out / 'run.log'}")
+                        raise SystemExit(f"hrc-cell run did not start: see "
+                                         f"{out / 'run.log'}") from None
                     time.sleep(0.5)
             for fn, fargs in ((self.poll, ()),
                               (self.feed_operator, (emu, rnd, LEAD_IN_FRAMES))):

@@ -16,7 +16,9 @@ processing time, plus 5 ms). The 10 Hz sample then gets an estimate that is the 
 time plus at most one camera frame interval old, and perception costs a third of 30 fps.
 ``"max_rate"`` processes frames back to back, as fast as it can (the frames it skips are never
 converted): more estimates, but each one waits on average half a processing time before a tick
-takes it, and on 2 cores 30 fps of MediaPipe leaves little for the rest of the cell. ``read_latest`` never blocks, and says
+takes it, and on 2 cores 30 fps of MediaPipe leaves little for the rest of the cell.
+
+``read_latest`` never blocks, and says
 ``STALE`` as the threaded tracker does (nothing for ``stale_after_s``, the end of a
 recording, a failed camera). Errors at start-up (a missing recording, a wrong calibration
 file, no camera) are raised by :meth:`connect` with the worker's message.
@@ -117,6 +119,9 @@ def _worker_main(cfg: Any, conn: Any) -> None:  # pragma: no cover - runs in the
                 if wait > 0 and stop.wait(wait):
                     break
                 served = d
+                new_due.clear()  # wake up for the next read only
+                if due[0] != d:
+                    new_due.set()
             t0 = time.monotonic()
             est = tracker.step(max(0.2, cfg.stale_after_s))
             took.append(time.monotonic() - t0)
