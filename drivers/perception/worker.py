@@ -30,6 +30,7 @@ measured, not estimated. The worker exits when the parent closes the pipe or die
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import logging
 import multiprocessing as mp
@@ -53,6 +54,25 @@ log = logging.getLogger(__name__)
 
 _START_TIMEOUT_S = 60.0  # importing MediaPipe and opening the camera in a fresh process
 PACE_MARGIN_S = 0.005  # schedule "consumer": the estimate is meant to be ready this early
+
+
+@contextlib.contextmanager
+def _single_thread_blas():
+    """Start the worker with numpy's OpenBLAS on one thread. Its extra thread busy-waits
+    (``sched_yield`` in ``blas_thread_server``) after every matrix call of the tracker's small
+    matrices: measured here, half a core of the perception process, more than MediaPipe."""
+    keys = ("OPENBLAS_NUM_THREADS",)
+    old = {k: os.environ.get(k) for k in keys}
+    for k in keys:
+        os.environ[k] = "1"
+    try:
+        yield
+    finally:
+        for k, v in old.items():
+            if v is None:
+                os.environ.pop(k, None)
+            else:
+                os.environ[k] = v
 
 
 def _pack(est: HumanEstimate) -> tuple:
@@ -187,7 +207,8 @@ class ProcessHumanTracker(HumanTracker):
         parent, child = ctx.Pipe(duplex=True)
         proc = ctx.Process(target=_worker_main, args=(self.cfg, child), daemon=True,
                            name="hrc-perception")
-        proc.start()
+        with _single_thread_blas():
+            proc.start()
         child.close()
         if not parent.poll(_START_TIMEOUT_S):
             proc.kill()
