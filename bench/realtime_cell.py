@@ -248,7 +248,8 @@ class Run:
 
     def inject_faults(self, emu: EmulatorProcess, rng: random.Random) -> None:
         kinds = ("protective_stop", "drop", "freeze")
-        while not self.stop.wait(rng.uniform(60.0, 150.0)):
+        every = self.args.fault_every_s
+        while not self.stop.wait(rng.uniform(0.5 * every, 1.5 * every)):
             st = self.status
             if st.get("state") not in ACTIVE or st.get("pause_reasons"):
                 continue
@@ -519,6 +520,8 @@ def main() -> int:
     ap.add_argument("--out", help="keep the run's files here (default: a temporary directory)")
     ap.add_argument("--cache", default=str(CACHE))
     ap.add_argument("--seed", type=int, default=14, help="fault injection's seed")
+    ap.add_argument("--fault-every-s", type=float, default=100.0,
+                    help="--soak: mean time between faults (uniform in 0.5x-1.5x)")
     ap.add_argument("--no-browser", action="store_true")
     args = ap.parse_args()
     if args.minutes is None:

@@ -801,9 +801,18 @@ class CellController:
             rs = self.robot.read_latest()
         except DeviceError:
             rs = None
-        if rs is None or not rs.connected:
+        # a frozen stream: the driver refuses motions on stale readings before its watchdog
+        # calls the connection lost, so an old reading is a link problem here too (a pause
+        # that clears after fresh readings, not a fault)
+        stale = self.now_s - rs.t_s > min(self.settings.robot_stale_s, 2 * self.tick_s) \
+            if rs is not None else True
+        if rs is None or not rs.connected or stale:
+            if "connection_lost" not in self.pause_reasons:
+                self._event("connection_lost", connected=None if rs is None else rs.connected,
+                            reading_age_s=None if rs is None else round(self.now_s - rs.t_s, 3))
             self.pause_reasons.add("connection_lost")
             self.link_ok = False
+            self._fresh_since = None
             return True
         if rs.protective_stop or rs.emergency_stop or not rs.program_running:
             self._watch_safety(rs)
