@@ -157,7 +157,7 @@ def test_a_slow_tracker_raises_the_overload_warning(emulator, round_recording, b
         page.goto(s.hmi.url)
         wait_until(lambda: "overload_perception" in ctl.warnings, 90, "the overload warning")
         text = ctl.warnings["overload_perception"]
-        assert "cannot keep up" in text and "older" not in text or "old" in text
+        assert "cannot keep up" in text and "s old when used" in text
         assert "cannot keep up" in format_status(ctl.snapshot(history=False), width=1000)
         page.wait_for_function(
             "document.querySelector('#warnings .warning[data-key=\"overload_perception\"]')"
