@@ -40,7 +40,8 @@ as before: the perception's CPU then cannot be told apart).
 channel (protective stops, connection drops, a frozen stream) and the recording has the
 operator leave the camera's view at the refill shelf; the bench acknowledges a protective stop
 as the operator would (the web page's ack, repeated until the robot unlocks) and adds
-``faults_injected``, ``faults_recovered``, ``max_recovery_s``.
+``faults_injected``, ``faults_recovered``, ``max_recovery_s`` and ``controller_faults`` (a
+fault, not a pause: the bench resets and starts again as the operator would, and counts it).
 """
 
 from __future__ import annotations
@@ -203,6 +204,7 @@ class Run:
         self.status_t = 0.0
         self.stop = threading.Event()
         self.faults: list[dict] = []
+        self.controller_faults: list[str] = []
         self.errors: list[str] = []
 
     def get_status(self) -> dict:
@@ -245,6 +247,23 @@ class Run:
             except Exception as e:  # noqa: BLE001
                 self.errors.append(f"status: {e}")
             self.stop.wait(0.2)
+
+    def operator_resets(self) -> None:
+        """A fault (not a pause) needs the operator: count it, reset and start again, so that
+        the rest of a soak still measures."""
+        while not self.stop.wait(1.0):
+            st = self.status
+            if st.get("state") != "faulted":
+                continue
+            self.controller_faults.append(str(st.get("fault")))
+            log(f"controller fault: {st.get('fault')}; the operator resets and starts")
+            try:
+                self.press("reset")
+                self.stop.wait(1.0)
+                self.press("start")
+            except Exception as e:  # noqa: BLE001
+                self.errors.append(f"reset: {e}")
+            self.stop.wait(3.0)
 
     def inject_faults(self, emu: EmulatorProcess, rng: random.Random) -> None:
         kinds = ("protective_stop", "drop", "freeze")
@@ -369,10 +388,11 @@ class Run:
             st1 = self.get_status()["timing"]
             emu1 = emu.control.status()["stats"]
             if a.soak:
-                th = threading.Thread(target=self.inject_faults,
-                                      args=(emu, random.Random(a.seed)), daemon=True)
-                th.start()
-                threads.append(th)
+                for fn, fargs in ((self.inject_faults, (emu, random.Random(a.seed))),
+                                  (self.operator_resets, ())):
+                    th = threading.Thread(target=fn, args=fargs, daemon=True)
+                    th.start()
+                    threads.append(th)
             window = a.minutes * 60.0
             ref_t = min(60.0, window / 3.0)
             rss_ref = None
@@ -478,7 +498,9 @@ class Run:
             res["max_recovery_s"] = max((f["recovered_s"] for f in rec), default=None)
             res["faults"] = {k: sum(1 for f in self.faults if f["kind"] == k)
                              for k in ("protective_stop", "drop", "freeze")}
-            res["targets_met"]["every_fault_recovered"] = len(rec) == len(self.faults)
+            res["controller_faults"] = self.controller_faults
+            res["targets_met"]["every_fault_recovered"] = (len(rec) == len(self.faults)
+                                                           and not self.controller_faults)
         res["bench_errors"] = self.errors[-5:]
         res["out"] = str(out)
         return res

@@ -76,6 +76,9 @@ log = logging.getLogger("hrc_cell.controller")
 
 SAMPLE_PERIOD_S = 0.1  # the learning dataset is sampled at 10 Hz
 UR_ROBOT_MODE_RUNNING = 7
+#: why the UR driver refuses a motion when the link is the problem (drivers/ur/driver.py
+#: URRobot._motion_blocker): such a failed motion is a lost connection, not a fault
+LINK_REFUSALS = ("readings are stale", "connection lost", "not connected")
 #: pause reasons that need the operator's acknowledgement (the others clear by themselves)
 ACK_REASONS = frozenset({"operator", "protective_stop", "emergency_stop", "robot_not_running"})
 
@@ -794,7 +797,7 @@ class CellController:
         self._event("fault", reason=reason, state=self.state, task=self.task)
         self._send("fault", reason)
 
-    def _robot_problem(self) -> bool:
+    def _robot_problem(self, err: Exception | None = None) -> bool:
         """Re-read the robot after a refused or failed motion: a stop or a lost link explains
         it, and is a pause, not a fault."""
         try:
@@ -802,10 +805,12 @@ class CellController:
         except DeviceError:
             rs = None
         # a frozen stream: the driver refuses motions on stale readings before its watchdog
-        # calls the connection lost, so an old reading is a link problem here too (a pause
-        # that clears after fresh readings, not a fault)
+        # calls the connection lost (and, on a loaded PC, until its watchdog has seen the
+        # readings fresh again), so an old reading, or a motion refused for the link's sake,
+        # is a link problem here too: a pause that clears after fresh readings, not a fault
         stale = self.now_s - rs.t_s > min(self.settings.robot_stale_s, 2 * self.tick_s) \
             if rs is not None else True
+        stale = stale or any(w in str(err or "") for w in LINK_REFUSALS)
         if rs is None or not rs.connected or stale:
             if "connection_lost" not in self.pause_reasons:
                 self._event("connection_lost", connected=None if rs is None else rs.connected,
@@ -825,7 +830,7 @@ class CellController:
         try:
             done = self.seq.tick(now)
         except (MotionFailed, DeviceError) as e:
-            if self._robot_problem():
+            if self._robot_problem(e):
                 self._update_pause()
             else:
                 self._fault(f"motion failed: {e}")

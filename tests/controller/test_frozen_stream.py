@@ -47,3 +47,27 @@ def test_a_motion_refused_on_a_frozen_stream_pauses_and_resumes(make_session, h)
     h.run_until(ctl, lambda: ctl.finished)
     assert ctl.tasks_done == 3 and ctl.fault_reason is None
     assert len(load_dataset(ctl.recorder.dir)) == ctl.samples
+
+
+def test_a_motion_refused_for_the_link_on_fresh_readings_is_a_pause(make_session, h):
+    """On a loaded PC the driver's watchdog can still call the readings stale for a moment
+    after fresh ones arrived again (its state lags): the refusal's reason says it is the
+    link, and the controller pauses and retries instead of faulting."""
+    s = make_session(h.station(fresh_s=0.3), max_tasks=2, autostart=True)
+    ctl, robot = s.controller, s.backend.sim.robot
+    h.run_until(ctl, lambda: ctl.state == "placing")
+    real_move_l, refused = robot.move_l, []
+
+    def move_l(pose, speed, accel):
+        if not refused:  # once: the driver's state lags behind its fresh readings
+            refused.append(ctl.now_s)
+            robot._state, robot._message = MotionState.FAILED, "readings are stale"
+            return
+        real_move_l(pose, speed, accel)
+
+    robot.move_l = move_l
+    h.run_until(ctl, lambda: refused and ctl.state != "placing", max_s=60, what="the refusal")
+    assert ctl.fault_reason is None and ctl.state == "paused"
+    assert "connection_lost" in ctl.pause_reasons
+    h.run_until(ctl, lambda: ctl.finished, max_s=600, what="the end of the shift")
+    assert ctl.tasks_done == 2 and ctl.fault_reason is None
