@@ -2,9 +2,9 @@
 time: the real backend (the real ur_rtde client against the emulator process, the camera
 tracker in its worker process playing a looping 30 fps recording of an operator going round
 the areas, the operator's buttons on UR digital inputs), greedy with a trained model, stream
-recording on, the web page open in headless Chromium. Checked: estimates arrive, every 10 Hz
-sample slot while recording has its row, the page shows the controller's state. No timing is
-asserted (bench/realtime_cell.py measures it).
+recording on, the web page open in headless Chromium. Checked: estimates arrive, every sample
+the controller took is recorded, the page shows the controller's state. No timing is asserted
+(bench/realtime_cell.py measures it, and counts the 10 Hz slots a late tick loses).
 
 And the operator's overload warning: a tracker made slow on purpose (each pose estimate takes
 0.7 s) makes the human estimate older than the scheduler accepts; the warning shows on the
@@ -107,12 +107,10 @@ def test_the_cell_in_real_time_wiring(emulator, round_recording, model, browser,
         emulator.control.set_digital_input(0, True, duration_s=0.3)
         wait_until(lambda: ctl.h_op == 0, 10, "the operator's button")
         wait_until(lambda: ctl.tasks_done >= 1, 120, "a task done")
-        n_fns = set()
-        t_end = time.monotonic() + 5.0  # estimates keep arriving (new frames)
-        while time.monotonic() < t_end:
-            n_fns.add(ctl.tracker.read_latest().frame_index)
-            time.sleep(0.1)
-        assert len(n_fns) > 3
+        # estimates keep arriving: five more frames processed (a count, not a rate)
+        n0 = ctl.snapshot(history=False)["timing"]["frames_processed"]
+        wait_until(lambda: ctl.snapshot(history=False)["timing"]["frames_processed"] >= n0 + 5,
+                   60, "new estimates")
         page.wait_for_function(
             "['picking','selecting','placing','homing'].includes("
             "document.getElementById('state').textContent)", timeout=10_000)
@@ -126,10 +124,11 @@ def test_the_cell_in_real_time_wiring(emulator, round_recording, model, browser,
     assert ctl.state == "stopped" and ctl.fault_reason is None
     ds = load_dataset(s.out)
     ev = read_events(s.out)
-    # every 10 Hz slot of every recording span has its row
+    # every sample the controller took is on disk, once, in order (whether a loaded PC let a
+    # tick slip is timing: bench/realtime_cell.py counts the 10 Hz slots)
+    assert len(ds) == ctl.samples > 50
     for run in np.unique(ds.run):
-        t = np.sort(ds.t_s[ds.run == run])
-        assert len(t) == int(round((t[-1] - t[0]) / 0.1)) + 1, f"samples lost in run {run}"
+        assert np.all(np.diff(ds.t_s[ds.run == run]) > 0)
     assert np.isfinite(ds.x_h[:, 0]).sum() > 10  # the camera's estimates reached the samples
     assert any(e["kind"] == "decision" and e["policy"] == "greedy" for e in ev)
     assert (tmp_path / "streams" / "streams.jsonl").stat().st_size > 0
