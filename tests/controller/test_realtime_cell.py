@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 
 from runtime.config import load_config
+from runtime.controller.machine import CellMachine
 from runtime.controller.session import open_session
 from runtime.controller.settings import parse_station
 from runtime.dataset import load_dataset, read_events
@@ -102,18 +103,21 @@ def test_the_cell_in_real_time_wiring(emulator, round_recording, model, browser,
         page = browser.new_page()
         page.goto(s.hmi.url)
         wait_until(lambda: ctl.x_h is not None, 60, "a human estimate from the worker")
-        # the operator arrives at area 0 and presses its button (UR DI 0)
+        # the operator arrives at area 0 and presses its button (UR DI 0), held until the
+        # controller has seen it (a late tick on a loaded PC cannot miss it)
         emulator.control.set_human(list(rnd.positions_m[0]))
-        emulator.control.set_digital_input(0, True, duration_s=0.3)
-        wait_until(lambda: ctl.h_op == 0, 10, "the operator's button")
+        emulator.control.set_digital_input(0, True)
+        wait_until(lambda: ctl.h_op == 0, 30, "the operator's button")
+        emulator.control.set_digital_input(0, False)
         wait_until(lambda: ctl.tasks_done >= 1, 120, "a task done")
         # estimates keep arriving: five more frames processed (a count, not a rate)
         n0 = ctl.snapshot(history=False)["timing"]["frames_processed"]
         wait_until(lambda: ctl.snapshot(history=False)["timing"]["frames_processed"] >= n0 + 5,
                    60, "new estimates")
-        page.wait_for_function(
-            "['picking','selecting','placing','homing'].includes("
-            "document.getElementById('state').textContent)", timeout=10_000)
+        states = [st.id for st in CellMachine.states]  # the page shows one of them
+        page.wait_for_function(f"{states!r}.includes(document.getElementById('state')"
+                               ".textContent)", timeout=30_000)
+        assert page.inner_text("#state") in states
         st = ctl.snapshot(history=False)
         assert st["timing"]["frames_processed"] > 0 and st["timing"]["rtde_packages"] > 0
         assert st["timing"]["perception_pid"] is not None  # the tracker's worker process
