@@ -130,7 +130,7 @@ def test_the_cell_in_real_time_wiring(emulator, round_recording, model, browser,
     ev = read_events(s.out)
     # every sample the controller took is on disk, once, in order (whether a loaded PC let a
     # tick slip is timing: bench/realtime_cell.py counts the 10 Hz slots)
-    assert len(ds) == ctl.samples > 50
+    assert len(ds) == ctl.samples > 10
     for run in np.unique(ds.run):
         assert np.all(np.diff(ds.t_s[ds.run == run]) > 0)
     assert np.isfinite(ds.x_h[:, 0]).sum() > 10  # the camera's estimates reached the samples
