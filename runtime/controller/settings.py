@@ -51,6 +51,12 @@ default, so a station file lists only what differs::
     serial = ""                  # RealSense serial; "" = the only one connected
     recording = ""               # replay this .db3/.bag in real time instead of the live camera
                                  #   (hardware-in-the-loop replay of a recorded session)
+    recording_loop = false       # play the recording again and again (runs longer than it)
+    worker = "process"           # perception in a worker process ("thread": in this one)
+    depth_alignment = "patches"  # align only the depth the tracker reads ("frame": rs.align)
+    convert_on_read = true       # convert only the frames the tracker takes (false: every one)
+    schedule = "consumer"        # worker: one frame per tick, ready just before it ("max_rate":
+                                 #   frames back to back)
 
 Errors name the file and the dotted key, as the cell file's do.
 """
@@ -124,6 +130,11 @@ class PerceptionSettings:
     calibration: str = ""
     serial: str = ""
     recording: str = ""
+    recording_loop: bool = False  # play the recording again and again (long runs, benchmarks)
+    worker: str = "process"  # "process": perception in a worker process; "thread": in this one
+    depth_alignment: str = "patches"  # "patches": align only what is read; "frame": rs.align
+    convert_on_read: bool = True  # False: convert (align, copy) every frame as it arrives
+    schedule: str = "consumer"  # worker: one frame per tick, just in time ("max_rate": all)
 
 
 @dataclass(frozen=True)
@@ -276,11 +287,19 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
     em.unknown_keys({"control_port"})
     control_port = em.int("control_port", default=30100, min=1)
     p = root.sub("perception", required=False)
-    p.unknown_keys({"calibration", "serial", "recording"})
+    p.unknown_keys({"calibration", "serial", "recording", "recording_loop", "worker",
+                    "depth_alignment", "convert_on_read", "schedule"})
+    dp = PerceptionSettings()
     perception = PerceptionSettings(
         calibration=p.str("calibration", default=""),
         serial=p.str("serial", default=""),
         recording=p.str("recording", default=""),
+        recording_loop=p.bool("recording_loop", default=dp.recording_loop),
+        worker=p.str("worker", default=dp.worker, choices=("process", "thread")),
+        depth_alignment=p.str("depth_alignment", default=dp.depth_alignment,
+                              choices=("patches", "frame")),
+        convert_on_read=p.bool("convert_on_read", default=dp.convert_on_read),
+        schedule=p.str("schedule", default=dp.schedule, choices=("consumer", "max_rate")),
     )
     return StationConfig(source, controller, hmi, buttons, robot, perception, control_port)
 
