@@ -135,7 +135,7 @@ def test_the_cell_in_real_time_wiring(emulator, round_recording, model, browser,
         assert np.all(np.diff(ds.t_s[ds.run == run]) > 0)
     assert np.isfinite(ds.x_h[:, 0]).sum() > 10  # the camera's estimates reached the samples
     assert any(e["kind"] == "decision" and e["policy"] == "greedy" for e in ev)
-    assert (tmp_path / "streams" / "streams.jsonl").stat().st_size > 0
+    assert (tmp_path / "streams" / "session.mcap").stat().st_size > 0
 
 
 def test_a_slow_tracker_raises_the_overload_warning(emulator, round_recording, browser,

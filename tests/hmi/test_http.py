@@ -31,7 +31,7 @@ def _req(s, method, path, body=None, headers=None):
 def test_status_and_buttons_over_http(live):
     s = live(pace=3.0)
     code, st = _req(s, "GET", "/api/status")
-    assert code == 200 and st["cell"] == "paper-real" and st["backend"] == "sim"
+    assert code == 200 and st["cell"] == "paper-real-calm" and st["backend"] == "sim"
     assert {"state", "s", "predictions", "boxes", "history", "warnings"} <= set(st)
     deadline = time.monotonic() + 10
     while s.controller.state not in ("picking", "placing") and time.monotonic() < deadline:
