@@ -38,7 +38,7 @@ def test_a_recorded_session_replays_to_the_same_dataset(recorded, tmp_path):
     tmp, live, res = recorded
     assert live.controller.tasks_done == TASKS and res.final_state == "stopped"
     rp = StreamReplay(tmp / "rec")
-    assert rp.meta["backend"] == "sim" and rp.meta["scenario"] == "paper-real-calm"
+    assert rp.meta["backend"] == "sim" and rp.meta["scenario"] == "paper-real"
     assert not rp.partial_tail and len(rp.records) > 4 * res.ticks  # 4-5 calls per tick
     kinds = {(r["d"], r["m"]) for r in rp.records}
     assert {("clock", "now_s"), ("robot", "read_latest"), ("robot", "move_l"),
