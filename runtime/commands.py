@@ -325,8 +325,8 @@ def cmd_evaluate(args) -> int:
     return 0
 
 
-DEMO_POLICIES = ["random", "round-robin", "reactive", "greedy-paper", "greedy",
-                 "monte-carlo-ops", "oracle"]
+DEMO_POLICIES = ["random", "round-robin", "reactive", "nearest-reactive", "greedy-paper",
+                 "greedy", "monte-carlo-ops", "oracle"]
 
 
 @_user_errors("demo")

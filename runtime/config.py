@@ -443,8 +443,8 @@ def _parse_learning(r: _Reader) -> LearningConfig:
 
 
 # policies a cell can run (the oracle needs the simulated future: evaluation only)
-CELL_POLICIES = ("random", "round-robin", "reactive", "greedy", "monte-carlo", "monte-carlo-fresh",
-                 "monte-carlo-ops")
+CELL_POLICIES = ("random", "round-robin", "reactive", "nearest-reactive", "greedy", "monte-carlo",
+                 "monte-carlo-fresh", "monte-carlo-ops")
 
 
 def _parse_scheduler(r: _Reader) -> SchedulerConfig:

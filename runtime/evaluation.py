@@ -211,7 +211,7 @@ def format_table(stats: dict[str, PolicyStats], paper: dict | None, title: str) 
     return "\n".join(lines)
 
 
-HEURISTICS = ("random", "round-robin", "reactive")
+HEURISTICS = ("random", "round-robin", "reactive", "nearest-reactive")
 EVALUATION_ONLY = ("oracle",)
 
 

@@ -28,8 +28,8 @@ from runtime.jobs import CELL_MODEL, PAPER_MODEL, ensure_dataset, ensure_models
 
 #: the packaged cells of the suite (README, "Scenarios", says how they differ)
 SUITE = ("paper-real", "paper-real-calm", "cyclic-line", "crossing")
-POLICIES = ("random", "round-robin", "reactive", "greedy-paper", "greedy", "monte-carlo-ops",
-            "oracle")
+POLICIES = ("random", "round-robin", "reactive", "nearest-reactive", "greedy-paper", "greedy",
+            "monte-carlo-ops", "oracle")
 LEARNED = ("greedy-paper", "greedy", "monte-carlo-fresh", "monte-carlo-ops")
 ALIASES = {"greedy-paper": "greedy"}
 MODEL_FOR = {"greedy-paper": "paper", "greedy": "main", "monte-carlo-fresh": "main",

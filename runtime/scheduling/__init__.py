@@ -27,8 +27,8 @@ from runtime.scheduling.base import (
     Policy,
 )
 
-POLICIES = ("random", "round-robin", "reactive", "greedy", "monte-carlo", "monte-carlo-fresh",
-            "monte-carlo-ops", "oracle")
+POLICIES = ("random", "round-robin", "reactive", "nearest-reactive", "greedy", "monte-carlo",
+            "monte-carlo-fresh", "monte-carlo-ops", "oracle")
 
 __all__ = ["POLICIES", "BoxState", "Decision", "DecisionContext", "GoalTable",
            "NoActionAvailable", "Policy", "make_policy"]
@@ -38,6 +38,7 @@ def make_policy(name: str, cfg, model=None, seed: int = 0,
                 simulate: Callable[[int], float] | None = None,
                 mc_budget_s: float | None = None) -> Policy:
     from runtime.scheduling.baselines import (
+        NearestReactivePolicy,
         OraclePolicy,
         RandomPolicy,
         ReactivePolicy,
@@ -50,6 +51,8 @@ def make_policy(name: str, cfg, model=None, seed: int = 0,
         p = RoundRobinPolicy()
     elif name == "reactive":
         p = ReactivePolicy(None if model is None else model.goal_table.mu)
+    elif name == "nearest-reactive":
+        p = NearestReactivePolicy()
     elif name in ("greedy", "monte-carlo", "monte-carlo-fresh", "monte-carlo-ops"):
         if model is None:
             raise ValueError(f"policy {name!r} needs a trained model (--model DIR)")

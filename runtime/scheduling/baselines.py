@@ -64,6 +64,30 @@ class ReactivePolicy:
         return Decision(avail[int(np.argmax(dist))])
 
 
+class NearestReactivePolicy:
+    """A heuristic that knows the cell's geometry: among the boxes nearest to the pick point
+    (their distance within ``tolerance_m`` of the nearest one's: the shortest place motions),
+    the one furthest from the human now (reactive's rule); without a fresh human estimate, the
+    first of them. Not one of the paper's baselines: it says how much of a learned scheduler's
+    margin a cell's layout alone explains."""
+
+    name = "nearest-reactive"
+
+    def __init__(self, tolerance_m: float = 0.05) -> None:
+        self.tolerance_m = tolerance_m
+
+    def select(self, ctx: DecisionContext) -> Decision:
+        avail = np.array(require_available(ctx))
+        d0 = np.linalg.norm(ctx.action_goals[avail] - ctx.pick_m, axis=1)
+        near = avail[d0 <= d0.min() + self.tolerance_m]
+        if ctx.x_h is None:
+            d = Decision(int(near[0]))
+            d.info["fallback"] = "nearest box (no human estimate)"
+            return d
+        dist = np.linalg.norm(ctx.action_goals[near] - ctx.x_h, axis=1)
+        return Decision(int(near[int(np.argmax(dist))]))
+
+
 class OraclePolicy:
     """Evaluation only: tries every available box on a fork of the simulated world (true safety
     function, true future human motion) and takes the one whose place action ends soonest.

@@ -52,7 +52,8 @@ def test_box_state_variants():
     assert v1.available() == [0, 1]  # replaced at once
 
 
-@pytest.mark.parametrize("name", ["random", "round-robin", "reactive", "greedy", "monte-carlo"])
+@pytest.mark.parametrize("name", ["random", "round-robin", "reactive", "nearest-reactive",
+                                  "greedy", "monte-carlo"])
 def test_choices_stay_in_the_shrinking_set(name):
     cfg = load_scenario("paper-real-calm")
     p = make_policy(name, cfg, model=DistanceModel(), seed=0, mc_budget_s=0.01)
@@ -63,6 +64,19 @@ def test_choices_stay_in_the_shrinking_set(name):
     assert p.select(c).action == 3
     with pytest.raises(NoActionAvailable):
         p.select(ctx(fill=(3, 3, 3, 3)))
+
+
+def test_nearest_reactive_takes_the_nearest_pair_and_in_it_the_far_box():
+    p = make_policy("nearest-reactive", load_scenario("paper-real-calm"))
+    # boxes 0 and 3 are 0.695 m from the pick point, 1 and 2 0.706 m: within 5 cm, all four
+    # count as nearest; the operator on the left: the right box furthest from them
+    assert p.select(ctx(x_h=(0.2, 1.0, 0.25), variant=1)).action == 2
+    far = ctx(x_h=(0.2, 1.0, 0.25), variant=1)
+    far.action_goals = GOALS + np.array([[0.0, 0.0, 0.0], [0.3, 0.3, 0.0], [0.3, -0.3, 0.0],
+                                         [0.0, 0.0, 0.0]])  # 1 and 2 moved out of the pair
+    assert p.select(far).action == 3
+    d = p.select(ctx(x_h=None, variant=1))
+    assert d.action == 0 and "nearest box" in d.info["fallback"]
 
 
 def test_round_robin_order_skips_full_boxes():

@@ -53,8 +53,8 @@ def test_the_suite_end_to_end_on_a_tiny_configuration(tmp_path):
         assert e["features"] == "motion" and e["target"] == "place_s"
         for v in ("v1", "v2"):
             s = e[v]
-            assert set(s["policies"]) == {"random", "round-robin", "reactive", "greedy-paper",
-                                          "greedy", "monte-carlo-ops", "oracle"}
+            assert set(s["policies"]) == {"random", "round-robin", "reactive", "nearest-reactive",
+                                          "greedy-paper", "greedy", "monte-carlo-ops", "oracle"}
             assert s["best_learned"] in ("greedy-paper", "greedy", "monte-carlo-ops")
             best = s["policies"][s["best_learned"]]
             assert s["learned_vs_reactive"] == best["vs_reactive"]
