@@ -180,6 +180,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p = sub.add_parser("paper", help="regenerate the paper's Tables I-III into a report")
     p.add_argument("--out", default="out/paper")
     p.add_argument("--quick", action="store_true", help="fewer runs (a smoke test)")
+    p.add_argument("--tables", default="1,2,3", help="which tables (comma-separated: 1, 2, 3; "
+                   "Table III alone skips the paper-sim trainings)")
     p.set_defaults(func=cmd_paper)
 
 
@@ -428,4 +430,11 @@ def cmd_suite(args) -> int:
 def cmd_paper(args) -> int:
     from runtime.paper import reproduce
 
-    return reproduce(Path(args.out), quick=args.quick)
+    try:
+        tables = tuple(sorted({int(v) for v in args.tables.split(",") if v.strip()}))
+    except ValueError:
+        tables = ()
+    if not tables or any(t not in (1, 2, 3) for t in tables):
+        raise ValueError(f"--tables: expected a comma-separated subset of 1,2,3, got "
+                         f"{args.tables!r}")
+    return reproduce(Path(args.out), quick=args.quick, tables=tables)
