@@ -54,7 +54,7 @@ def test_collect_train_execute(make_session, cfg, tmp_path):
     r2 = train_from_dataset(s.out, small, m2, seed=0)
     a, b = SlowdownModel.load(m1, cfg), SlowdownModel.load(m2, cfg)
     assert a.meta["data"]["fingerprint"] == ds.fingerprint() == b.meta["data"]["fingerprint"]
-    X = np.random.default_rng(0).normal(0.0, 0.5, (64, 12)).astype(np.float32)
+    X = np.random.default_rng(0).normal(0.0, 0.5, (64, len(a.meta["features"]))).astype(np.float32)
     assert np.array_equal(a.predict(X), b.predict(X))
     assert r1.test_mse == r2.test_mse
     # the goal table learned from the operator's button presses: each operation's mean

@@ -7,7 +7,7 @@ import pytest
 import torch
 
 from runtime.learning.clusters import estimate_k
-from runtime.learning.features import FEATURES, window_mean
+from runtime.learning.features import FEATURE_SETS, window_mean
 from runtime.learning.model import ModelError, SlowdownModel
 from runtime.learning.network import FoldedNet, SlowdownNet
 
@@ -66,13 +66,14 @@ def test_model_load_errors(trained_model, tmp_path):
 
     model_dir, cfg = trained_model
     m = SlowdownModel.load(model_dir, cfg)
-    assert tuple(m.meta["features"]) == FEATURES
+    assert tuple(m.meta["features"]) == FEATURE_SETS[cfg.learning.features]
     # a model for other features
     meta = json.loads((model_dir / "model.json").read_text())
     bad = tmp_path / "bad"
     bad.mkdir()
     (bad / "model.safetensors").write_bytes((model_dir / "model.safetensors").read_bytes())
-    meta2 = dict(meta, features=list(FEATURES[:9]) + ["v_h_x", "v_h_y", "v_h_z"])
+    feats = list(meta["features"])
+    meta2 = dict(meta, features=feats[:-3] + ["v_h_z", "a_h_x", "a_h_y"])
     (bad / "model.json").write_text(json.dumps(meta2))
     with pytest.raises(ModelError, match="features: model was trained on"):
         SlowdownModel.load(bad, cfg)
