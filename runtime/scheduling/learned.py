@@ -235,18 +235,27 @@ class MonteCarloPolicy:
 
 class ReferenceMonteCarlo:
     """A straightforward implementation of the paper's Alg. 2-4, for the benchmark only: one
-    thread per action, one torch predict call per rollout step."""
+    thread per action, one torch predict call per rollout step.
+
+    Anytime within ``budget_s`` (the benchmark's way), or, with ``max_rollouts``, exactly that
+    many rollouts per first action and no time limit (``budget_s=None``): a result that does
+    not depend on how fast the machine is, for the tests."""
 
     name = "monte-carlo-reference"
     decide_at = "start_of_pick"
 
-    def __init__(self, model, budget_s: float = 4.0, discount: float = 0.9, max_depth: int = 4,
-                 seed: int = 0) -> None:
+    def __init__(self, model, budget_s: float | None = 4.0, discount: float = 0.9,
+                 max_depth: int = 4, seed: int = 0, max_rollouts: int | None = None) -> None:
+        if budget_s is None and max_rollouts is None:
+            raise ValueError("ReferenceMonteCarlo needs a time budget or a rollout count")
+        if max_rollouts is not None and max_rollouts < 1:
+            raise ValueError(f"max_rollouts must be at least 1, not {max_rollouts}")
         self.model = model
         self.budget_s = budget_s
         self.discount = discount
         self.max_depth = max_depth
         self.seed = seed
+        self.max_rollouts = max_rollouts
         self.last_rollouts = 0
 
     def select(self, ctx: DecisionContext) -> Decision:
@@ -257,7 +266,8 @@ class ReferenceMonteCarlo:
             x_h = g_h = gt.mu[0]
         goals = np.asarray(ctx.action_goals, dtype=np.float32)
         results: dict[int, tuple[float, int]] = {}
-        deadline = time.perf_counter() + self.budget_s
+        deadline = math.inf if self.budget_s is None else time.perf_counter() + self.budget_s
+        limit = math.inf if self.max_rollouts is None else self.max_rollouts
 
         def evaluate(a: int, seed: int) -> None:
             rng = np.random.default_rng(seed)
@@ -265,7 +275,7 @@ class ReferenceMonteCarlo:
             boxes = ctx.boxes.copy()
             boxes.place(a)
             total, n = 0.0, 0
-            while time.perf_counter() < deadline:
+            while n < limit and time.perf_counter() < deadline:
                 b = boxes.copy()
                 ret, gamma = 0.0, 1.0
                 for _ in range(self.max_depth):

@@ -2,6 +2,7 @@
 Carlo planner that draws the operator's future from it (monte-carlo-ops)."""
 
 import json
+import math
 
 import numpy as np
 import pytest
@@ -89,13 +90,13 @@ def test_rollouts_use_the_learned_future_of_the_operator():
     stay = OperationModel(("a", "b", "c"), np.array([[0, 1, 0], [0, 0, 1], [1, 0, 0.]]),
                           [np.array([1e6]), np.array([1.0]), np.array([1.0])], 10.0)
     gamma, depth = 0.5, 3
-    mc = MonteCarloPolicy(OpModel(stay), budget_s=10, discount=gamma, max_depth=depth,
+    mc = MonteCarloPolicy(OpModel(stay), budget_s=math.inf, discount=gamma, max_depth=depth,
                           max_rollouts=2048, human="operations", decide_at="end_of_pick")
     d = mc.select(_ctx())
     future = sum(gamma ** (i + 1) for i in range(depth))
     # root 1 (g_h = mu_0 now) + every future step rewarded: the operator stays on a
     assert np.allclose(d.scores, 1.0 + future)
-    uni = MonteCarloPolicy(OpModel(stay), budget_s=10, discount=gamma, max_depth=depth,
+    uni = MonteCarloPolicy(OpModel(stay), budget_s=math.inf, discount=gamma, max_depth=depth,
                            max_rollouts=2048, human="uniform", decide_at="end_of_pick")
     du = uni.select(_ctx())
     # the paper's uniform goals: one step in three rewarded on average
@@ -146,7 +147,7 @@ class BoxZeroModel:
 
 def test_greedy_rollouts_save_the_good_box_for_later_steps():
     gamma = 0.5
-    mc = MonteCarloPolicy(BoxZeroModel(), budget_s=10, discount=gamma, max_depth=3,
+    mc = MonteCarloPolicy(BoxZeroModel(), budget_s=math.inf, discount=gamma, max_depth=3,
                           max_rollouts=256, rollout="greedy", decide_at="end_of_pick")
     c = _ctx()
     c.boxes = BoxState(np.array([2, 9, 9]), 2, np.array([0, 0, 0]))

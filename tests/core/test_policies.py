@@ -1,6 +1,8 @@
 """Each policy: choices within the available set, variant 2's shrinking set, the empty set,
 the learned policies' use of the model, and the fallbacks without a human estimate."""
 
+import math
+
 import numpy as np
 import pytest
 
@@ -97,9 +99,9 @@ def test_greedy_without_human_estimate_uses_the_goal_then_round_robin():
 def test_monte_carlo_is_deterministic_for_a_seed():
     """Human on the left: the right boxes are worth more; the estimate is reproducible."""
     m = DistanceModel()
-    mc = MonteCarloPolicy(m, budget_s=10.0, max_rollouts=20000, seed=3)
+    mc = MonteCarloPolicy(m, budget_s=math.inf, max_rollouts=20000, seed=3)
     d1 = mc.select(ctx(fill=(0, 0, 2, 0)))
-    d2 = MonteCarloPolicy(m, budget_s=10.0, max_rollouts=20000, seed=3).select(
+    d2 = MonteCarloPolicy(m, budget_s=math.inf, max_rollouts=20000, seed=3).select(
         ctx(fill=(0, 0, 2, 0)))
     assert d1.action == d2.action and np.allclose(d1.scores, d2.scores)
     assert d1.info["rollouts"] >= 20000
@@ -129,12 +131,18 @@ def test_a_monte_carlo_decision_given_its_live_rollout_count_repeats_it():
 
 
 def test_reference_and_fast_monte_carlo_agree_on_values():
+    """Budgets are rollout counts, not seconds: the same estimates on any machine, loaded or
+    not. 1,000 reference rollouts per action are within 0.03 of the fast planner for seeds
+    1-3 (measured), so the 0.05 tolerance is not met by one lucky seed."""
     m = DistanceModel()
     c = ctx(fill=(1, 0, 2, 0))
-    fast = MonteCarloPolicy(m, budget_s=5.0, max_rollouts=40000, seed=1).select(c)
-    ref = ReferenceMonteCarlo(m, budget_s=0.5, seed=1).select(c)
+    fast = MonteCarloPolicy(m, budget_s=math.inf, max_rollouts=40000, seed=1).select(c)
+    ref = ReferenceMonteCarlo(m, budget_s=None, max_rollouts=1000, seed=1).select(c)
+    assert ref.info["rollouts"] == 4 * 1000  # every box open, each evaluated 1,000 times
     ok = ~np.isnan(fast.scores)
     np.testing.assert_allclose(fast.scores[ok], ref.scores[ok], atol=0.05)
+    with pytest.raises(ValueError, match="time budget or a rollout count"):
+        ReferenceMonteCarlo(m, budget_s=None)
 
 
 def test_learned_policies_need_a_model():
