@@ -8,8 +8,10 @@ the clock, and whether it runs in real time. The controller cannot tell them apa
   the operation buttons; boxes (variant 2) are replaced after ``cell.box_replace_s``. The
   cell's fault-injection API is reachable as ``backend.sim``.
 - ``emulator``: the real ur_rtde client (``drivers.ur.URRobot``) against the UR controller
-  emulator (``sim_backends.ur_emulator``, a separate process at ``[robot] host``), with the
-  simulated operator; real time.
+  emulator (``sim_backends.ur_emulator``, a separate process), with the simulated operator;
+  real time. The backend starts the emulator itself when it connects and stops it when it
+  closes, unless the station names a running one with ``[robot] host``
+  (:mod:`runtime.emulator_link`).
 - ``real``: the UR5e over RTDE and the RealSense human tracker with the camera-to-robot
   calibration file (``[perception] calibration``; ``recording`` replays a recorded session
   instead of the live camera); operator buttons on the UR digital inputs (``[buttons] ur_di``,
@@ -56,9 +58,13 @@ class Backend:
     streams: object | None = None  # drivers.streams.StreamWriter / StreamReplay, if any
     web_buttons: WebButtons | None = None
     keyboard: KeyboardButtons | None = None
-    closers: list[Callable[[], None]] = field(default_factory=list)
+    emulator: object | None = None  # runtime.emulator_link.EmulatorLink (emulator backend)
+    openers: list[Callable[[], None]] = field(default_factory=list)  # before the devices
+    closers: list[Callable[[], None]] = field(default_factory=list)  # after them
 
     def connect(self) -> None:
+        for fn in self.openers:  # e.g. start the emulator process the robot connects to
+            fn()
         self.robot.connect()
         self.tracker.connect()
         self.buttons.connect()
@@ -157,17 +163,20 @@ def _ur_robot(cfg: CellConfig, station: StationConfig, default_host: str | None)
 
 
 def _make_emulator(cfg, station, seed, use_web, keyboard, keyboard_stream, debounce) -> Backend:
+    from runtime.emulator_link import emulator_link
     from sim_backends.ur_emulator.human import EmulatedHuman
 
+    link = emulator_link(cfg, station)  # [robot] host's, or one started at connect
     clock = WallClock()  # URRobot and EmulatedHuman stamp readings with time.monotonic()
-    robot = _ur_robot(cfg, station, "127.0.0.2")
+    robot = _ur_robot(cfg, station, link.host)
     human = EmulatedHuman(cfg, robot.host, seed=seed, control_port=station.emulator_control_port)
     extra, web_src, kb = _extra_sources(cfg, station, clock, robot, use_web, keyboard,
                                         keyboard_stream, ur_di=bool(station.buttons.ur_di))
     buttons = CombinedButtons([human.buttons, *extra], debounce)
     return Backend("emulator", robot, human.tracker, buttons, clock, realtime=True,
                    box_replacement="timer", initial_op=cfg.human.start_area, sim=human,
-                   web_buttons=web_src, keyboard=kb)
+                   web_buttons=web_src, keyboard=kb, emulator=link, openers=[link.open],
+                   closers=[link.close])
 
 
 def _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce) -> Backend:

@@ -40,8 +40,11 @@ default, so a station file lists only what differs::
     "0" = "op:packing"
 
     [robot]                      # emulator and real backends: drivers.ur.URRobotConfig fields
-    host = "192.168.1.10"        # default: 127.0.0.2 for the emulator; required for real
-    tcp_offset = [0, 0, 0.12, 0, 0, 0]
+    host = "192.168.1.10"        # real: required. emulator: an emulator already running there
+                                 #   (`hrc-cell emulator --host ...`); without it the emulator
+                                 #   backend starts one itself (127.0.0.2, or the next free
+                                 #   loopback address) and stops it at the end of the run
+    tcp_offset = [0, 0, 0.12, 0, 0, 0]  # an emulator the run starts gets the same offset
 
     [emulator]
     control_port = 30100         # the emulator's control channel (the simulated operator)
