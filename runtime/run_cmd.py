@@ -16,6 +16,11 @@ On the ``sim`` backend the run is in virtual time, as fast as the CPU allows, un
 ``--pace`` asks for a multiple of real time (``--pace 1`` to watch it on the web page); it
 starts by itself and stops after the cell's ``tasks_per_run`` unless told otherwise.
 
+On the ``emulator`` backend the run starts the UR controller emulator itself (a separate
+process on a free loopback address, 127.0.0.2 if free) and stops it at the end, unless the
+station file names a running one with ``[robot] host`` (started with ``hrc-cell emulator
+--host ADDRESS --scenario CELL``); ``--autostart`` starts the cell without the start button.
+
 ``--record-streams DIR`` also writes every call the controller makes on its devices (clock,
 robot, tracker, buttons) into DIR/streams.jsonl; ``--backend replay --streams DIR`` runs the
 controller on that recording instead of devices, as fast as it can and without live buttons.
