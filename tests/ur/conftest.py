@@ -86,7 +86,7 @@ def wait_motion(wait_until):
     """Wait until the robot's motion is no longer MOVING; returns the final status."""
     from drivers.base import MotionState
 
-    def wait(robot: URRobot, timeout_s: float = 10.0):
+    def wait(robot: URRobot, timeout_s: float = 30.0):
         st = wait_until(lambda: (s := robot.motion_status()).state is not MotionState.MOVING
                         and s, timeout_s, "motion to end")
         return st
@@ -98,7 +98,7 @@ def wait_motion(wait_until):
 def events_until(wait_until):
     """Collect a robot's events until one of ``kind`` arrives; returns all collected."""
 
-    def collect(robot: URRobot, kind: str, timeout_s: float = 10.0, seen: list | None = None):
+    def collect(robot: URRobot, kind: str, timeout_s: float = 30.0, seen: list | None = None):
         seen = [] if seen is None else seen
 
         deadline = time.monotonic() + timeout_s

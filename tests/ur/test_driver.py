@@ -36,14 +36,22 @@ def test_every_reading_equals_what_the_emulator_sent(emulator, robot_factory, wa
     ctl = emulator.control
     robot = robot_factory(emulator, keep_readings=5000)
     t_start = robot.read_latest().controller_time_s
+
+    def until_read(pred, what):  # wait for a reading that shows the change (not for a time)
+        wait_until(lambda: pred(robot.read_latest()), 20, what)
+
     robot.move_l([0.45, 0.15, 0.25] + DOWN, 0.25, 1.2)  # q and the pose change throughout
-    time.sleep(0.15)
-    ctl.set_digital_inputs((1 << 63) | 0b101)
-    time.sleep(0.15)
+    until_read(lambda r: r.controller_time_s > t_start + 0.1, "0.1 s of the motion")
+    bits = (1 << 63) | 0b101
+    ctl.set_digital_inputs(bits)
+    until_read(lambda r: r.digital_inputs == bits, "the digital inputs")
     ctl.set_human([0.45, 1.2, 0.25])  # s drops as the arm approaches
-    time.sleep(0.15)
+    t_human = robot.read_latest().controller_time_s
+    until_read(lambda r: r.controller_time_s > t_human + 0.1, "0.1 s with the operator near")
     ctl.set_speed_slider(0.8)
-    time.sleep(0.3)
+    until_read(lambda r: r.speed_slider == 0.8, "the speed slider")
+    t_end = robot.read_latest().controller_time_s
+    until_read(lambda r: r.controller_time_s > t_end + 0.1, "0.1 s more")
     readings = [r for r in robot.recent_readings() if r.controller_time_s > t_start]
     rows = {row["timestamp"]: row for row in ctl.history(since_timestamp=t_start)}
     assert len(readings) > 50
@@ -84,8 +92,10 @@ def test_move_l_reaches_the_pose_with_progress(robot, emulator, wait_until):
         time.sleep(0.01)
         st = robot.motion_status()
     assert st.state is MotionState.DONE and st.progress == 1.0, st
-    assert len(progress) > 20 and progress == sorted(progress)
-    assert 0.0 < progress[len(progress) // 2] < 1.0
+    # how many polls fall in the ~1.5 s motion depends on the machine: a few intermediate
+    # values, never decreasing, is what the driver must give
+    assert progress == sorted(progress)
+    assert len({p for p in progress if 0.0 < p < 1.0}) >= 3, progress
     r = robot.read_latest()
     np.testing.assert_allclose(r.tcp_pose[:3], target[:3], atol=1e-9)
     assert emulator.control.motion_log()[-1]["outcome"] == "done"
@@ -140,9 +150,10 @@ def test_stop_ends_an_async_motion_short_of_the_target(robot, emulator, wait_unt
     st = wait_until(lambda: (s := robot.motion_status()).state is not MotionState.MOVING and s,
                     5, "stop")
     assert st.state is MotionState.STOPPED and 0.2 < st.progress < 1.0
-    y = robot.read_latest().tcp_pose[1]
-    time.sleep(0.1)
-    assert robot.read_latest().tcp_pose[1] == y  # standing still
+    r0 = robot.read_latest()
+    later = wait_until(lambda: (r := robot.read_latest()).controller_time_s
+                       > r0.controller_time_s + 0.1 and r, 20, "0.1 s of controller time")
+    assert later.tcp_pose[1] == r0.tcp_pose[1]  # standing still
     assert emulator.control.motion_log()[-1]["outcome"] == "stopped"
 
 
@@ -164,13 +175,20 @@ def test_speed_scaling_lengthens_the_motion(emulator, robot_factory, wait_motion
     t_half = _timed_move(robot, emulator, wait_motion, 0.0)
     assert t_full == pytest.approx(0.2 / 0.25, abs=0.01)
     assert t_half == pytest.approx(2 * t_full, rel=0.02)
-    after = [r for r in robot.recent_readings() if r.controller_time_s > t0]
+    after = [r for r in robot.recent_readings() if r.controller_time_s >= t0]  # t0: at rest
     during = [r for r in after if 0.001 < r.tcp_pose[1] < 0.199]
     assert during and {r.speed_scaling for r in during} == {0.5}
-    # what the driver saw takes as long, in controller time: from leaving to reaching
-    left = next(r.controller_time_s for r in after if r.tcp_pose[1] < 0.2 - 1e-9)
-    arrived = next(r.controller_time_s for r in after if r.tcp_pose[1] <= 1e-9)
-    assert arrived - left == pytest.approx(t_half, abs=0.005)
+    # what the driver saw takes as long, in controller time: the motion's start and end (the
+    # emulator's log) lie between the readings either side of leaving and of arriving. A
+    # loaded machine makes the driver miss packages (ur_rtde keeps the newest), so the
+    # readings' gaps, not a fixed tolerance, bound the times.
+    m = emulator.control.motion_log()[-1]
+    i_left = next(i for i, r in enumerate(after) if r.tcp_pose[1] < 0.2 - 1e-9)
+    i_arr = next(i for i, r in enumerate(after) if r.tcp_pose[1] <= 1e-9)
+    assert 0 < i_left < i_arr
+    tick = 0.002 + 1e-9  # the log's times may be one control cycle off the pose (start, done)
+    for i, t in ((i_left, m["start_timestamp"]), (i_arr, m["end_timestamp"])):
+        assert after[i - 1].controller_time_s - tick <= t <= after[i].controller_time_s + tick
 
 
 def test_speed_slider_is_off_by_default_and_scales_when_enabled(emulator, robot_factory,
@@ -217,18 +235,21 @@ def test_digital_inputs_reach_the_readings(robot, emulator, wait_until):
 
 
 def test_read_fresh_and_ages(robot):
+    asked = time.monotonic()
     r = robot.read_fresh()
-    assert 0 <= time.monotonic() - r.t_s < robot.cfg.stale_after_s
+    # fresh when it was handed out (how long this thread then waits for the CPU is not the
+    # driver's doing)
+    assert asked - robot.cfg.stale_after_s < r.t_s <= time.monotonic()
     assert robot.control_ready and robot.packages_received > 0
     assert robot.status_bits == {"robot_status_bits": 0b11, "safety_status_bits": 0b1}
     np.testing.assert_allclose(robot.flange_pose(r)[:3], r.tcp_pose[:3], atol=1e-9)
 
 
-def test_cb3_controller_at_125_hz(emulator_factory, robot_factory, wait_motion):
+def test_cb3_controller_at_125_hz(emulator_factory, robot_factory, wait_motion, wait_until):
     emu = emulator_factory(controller_version="3.15.0.0")
     robot = robot_factory(emu, keep_readings=200)
     assert robot.frequency_hz == 125.0
-    time.sleep(0.3)
+    wait_until(lambda: len(robot.recent_readings()) >= 30, 20, "30 readings")
     ts = np.array([r.controller_time_s for r in robot.recent_readings()])
     assert np.allclose(np.diff(ts) / 0.008, np.round(np.diff(ts) / 0.008), atol=1e-6)
     robot.move_l([0.45, 0.05, 0.2] + DOWN, 0.25, 1.2)
@@ -285,7 +306,7 @@ def test_connect_error_unknown_variable(emulator, robot_factory):
 def test_connect_error_frozen_stream(emulator, robot_factory):
     emulator.control.freeze()
     dt = _connect_error(emulator, robot_factory, URConnectionError, "sent nothing")
-    assert dt < 10
+    assert dt < 30  # it gives up (connect_timeout_s 3 s and ur_rtde's 2.5 s): no hang
 
 
 @pytest.mark.slow  # ur_rtde waits its fixed 5 s for the script to start

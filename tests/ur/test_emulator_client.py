@@ -22,7 +22,7 @@ def test_default_recipe_decodes_every_variable(emulator, wait_until):
     ctl.set_speed_slider(0.3)
     r = rtde_receive.RTDEReceiveInterface(emulator.host)  # all the variables (58)
     try:
-        wait_until(lambda: r.getActualDigitalInputBits() == bits, 5, "digital inputs")
+        wait_until(lambda: r.getActualDigitalInputBits() == bits, 20, "digital inputs")
         st = ctl.status()
         assert r.getActualQ() == st["q"]
         assert r.getActualTCPPose() == st["tcp_pose"]
@@ -48,10 +48,12 @@ def test_cb3_version_streams_at_125_hz(emulator_factory, wait_until):
     r = rtde_receive.RTDEReceiveInterface(emu.host, -1.0, ["timestamp", "actual_q"])
     try:
         seen = set()
-        deadline = time.monotonic() + 1.0
-        while time.monotonic() < deadline:
+
+        def enough() -> bool:  # ~12 packages, however long a loaded machine takes
             seen.add(r.getTimestamp())
-            time.sleep(0.001)
+            return len(seen) > 12
+
+        wait_until(enough, 20, "a dozen packages")
         ts = np.array(sorted(seen))
         steps = np.round(np.diff(ts) / 0.008, 9)
         assert len(ts) > 10 and np.all(steps == np.round(steps)) and np.all(steps >= 1)
@@ -68,16 +70,13 @@ def test_unknown_and_rejected_variables_are_refused(emulator):
         rtde_receive.RTDEReceiveInterface(emulator.host, -1.0, ["timestamp", "actual_TCP_pose"])
 
 
-def test_input_registers_written_by_another_connection_are_in_use(emulator):
+def test_input_registers_written_by_another_connection_are_in_use(emulator, wait_until):
     io1 = rtde_io.RTDEIOInterface(emulator.host)
     try:
         with pytest.raises(RuntimeError, match="in use"):
             rtde_io.RTDEIOInterface(emulator.host)
         assert io1.setSpeedSlider(0.6)
-        deadline = time.monotonic() + 2
-        while emulator.control.status()["speed_slider"] != 0.6:
-            assert time.monotonic() < deadline
-            time.sleep(0.01)
+        wait_until(lambda: emulator.control.status()["speed_slider"] == 0.6, 20, "the slider")
     finally:
         io1.disconnect()
 
@@ -90,11 +89,11 @@ def test_control_interface_moves_stops_and_reports_async_progress(emulator, wait
         assert c.isProgramRunning()
         target = [0.6, 0.08, 0.2, 3.14159, 0.0, 0.0]
         assert c.moveL(target, 0.25, 1.2, False)  # synchronous: returns at the target
-        wait_until(lambda: abs(r.getActualTCPPose()[1] - 0.08) < 1e-9, 2, "pose streamed")
+        wait_until(lambda: abs(r.getActualTCPPose()[1] - 0.08) < 1e-9, 20, "pose streamed")
         np.testing.assert_allclose(r.getActualTCPPose(), target, atol=1e-9)
         assert c.moveL([0.6, -0.1, 0.2, 3.14159, 0.0, 0.0], 0.1, 1.2, True)
         assert c.getAsyncOperationProgress() >= 0  # running
-        wait_until(lambda: r.getActualTCPPose()[1] < 0.0, 5, "async motion under way")
+        wait_until(lambda: r.getActualTCPPose()[1] < 0.0, 20, "async motion under way")
         c.stopL(2.0, False)
         assert c.getAsyncOperationProgress() < 0  # finished
         y = r.getActualTCPPose()[1]
@@ -102,7 +101,7 @@ def test_control_interface_moves_stops_and_reports_async_progress(emulator, wait
         assert -0.1 < r.getActualTCPPose()[1] == pytest.approx(y, abs=1e-12)
         q = [float(v) + 0.1 for v in r.getActualQ()]
         assert c.moveJ(q, 1.0, 1.0, False)
-        wait_until(lambda: np.allclose(r.getActualQ(), q, atol=1e-12), 2, "joint target")
+        wait_until(lambda: np.allclose(r.getActualQ(), q, atol=1e-12), 20, "joint target")
         log = emulator.control.motion_log()
         assert [m["command"] for m in log] == ["moveL", "moveL", "moveJ"]
         assert [m["outcome"] for m in log] == ["done", "stopped", "done"]

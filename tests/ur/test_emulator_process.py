@@ -7,7 +7,6 @@ import dataclasses
 import json
 import subprocess
 import sys
-import time
 
 import numpy as np
 import pytest
@@ -54,17 +53,17 @@ def test_a_second_emulator_on_the_same_address_is_refused(emulator):
     assert r.returncode == 3 and f"cannot listen on {emulator.host}:" in r.stderr
 
 
-def test_walking_operator_mode(emulator_factory):
+def test_walking_operator_mode(emulator_factory, wait_until):
     emu = emulator_factory("--human", "walk", "--seed", "3")
     st = emu.control.status()
     assert st["human_mode"] == "walk"
     p0 = np.array(st["human_position_m"])
-    time.sleep(0.3)
-    p1 = np.array(emu.control.status()["human_position_m"])
-    assert not np.array_equal(p0, p1)  # at least the working jitter moves the centroid
+    # at least the working jitter moves the centroid, by itself
+    wait_until(lambda: not np.array_equal(p0, emu.control.status()["human_position_m"]), 20,
+               "the walking operator to move")
 
 
-def test_emulated_human_feeds_the_emulator(emulator):
+def test_emulated_human_feeds_the_emulator(emulator, wait_until):
     cfg = load_scenario("paper-real")
     # short operations and a fast walk, so that a press happens within the test
     areas = tuple(dataclasses.replace(a, dwell_s=(0.2, 0.4)) for a in cfg.human.areas)
@@ -75,33 +74,35 @@ def test_emulated_human_feeds_the_emulator(emulator):
     human.buttons.connect()
     try:
         presses = []
-        deadline = time.monotonic() + 5
-        while time.monotonic() < deadline and len(presses) < 2:
-            presses += human.buttons.poll()
-            time.sleep(0.02)
+
+        def two_presses() -> bool:
+            presses.extend(human.buttons.poll())
+            return len(presses) >= 2
+
+        wait_until(two_presses, 30, "two operation button presses", poll_s=0.02)
         valid = {a.button for a in cfg.human.areas}
-        assert len(presses) >= 2 and {p.button for p in presses} <= valid
+        assert {p.button for p in presses} <= valid
         est = human.tracker.read_latest()
         assert est.status is TrackStatus.OK and est.ok
-        emu_pos = np.array(emulator.control.status()["human_position_m"])
-        # the emulator's safety function sees the person the runtime tracks (one step behind)
-        assert np.linalg.norm(emu_pos - est.position_m) < 4.0 * 0.05
     finally:
         human.buttons.disconnect()
         human.tracker.disconnect()
+    # the walk has stopped (the last user disconnected): the emulator's safety function
+    # holds exactly the position the runtime's tracker last reported
+    assert human.feed_errors == 0
+    emu_pos = emulator.control.status()["human_position_m"]
+    assert emu_pos == [float(v) for v in human._pos]  # the last position it walked to
 
 
-def test_emulated_human_goes_stale_without_the_emulator(emulator_factory):
+def test_emulated_human_goes_stale_without_the_emulator(emulator_factory, wait_until):
     emu = emulator_factory()
     human = EmulatedHuman(load_scenario("paper-real"), emu.host, seed=0, stale_after_s=0.2)
     human.tracker.connect()
     try:
         assert human.tracker.read_latest().status is TrackStatus.OK
         emu.stop()
-        deadline = time.monotonic() + 5
-        while human.tracker.read_latest().status is not TrackStatus.STALE:
-            assert time.monotonic() < deadline
-            time.sleep(0.02)
+        wait_until(lambda: human.tracker.read_latest().status is TrackStatus.STALE, 20,
+                   "the tracker to go stale")
         assert human.feed_errors > 0
     finally:
         human.tracker.disconnect()

@@ -18,6 +18,7 @@ from __future__ import annotations
 import json
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -46,7 +47,7 @@ def _kinds(events):
 
 def _moving(robot, wait_until, target=A, speed=0.05):
     robot.move_l(target, speed, 1.2)
-    wait_until(lambda: robot.motion_status().progress > 0.05, 5, "motion under way")
+    wait_until(lambda: robot.motion_status().progress > 0.05, 20, "motion under way")
 
 
 def _works(robot, wait_motion, target=B):
@@ -57,7 +58,7 @@ def _works(robot, wait_motion, target=B):
 
 def _fails_with(robot, wait_until, text):
     st = wait_until(lambda: (s := robot.motion_status()).state is not MotionState.MOVING and s,
-                    5, "motion to end")
+                    20, "motion to end")
     assert st.state is MotionState.FAILED and text in st.message, st
     return st
 
@@ -78,9 +79,10 @@ def test_protective_stop(emulator, robot, wait_until, wait_motion, events_until)
         robot.recover()
     # unlocking through the dashboard is refused for pstop_unlock_delay_s (0.3 s here, 5 s on
     # an e-Series), then works; recover() then restarts the control script
+    t_stop = ctl.status()["timestamp"]  # the controller's clock, which the delay is counted on
     with pytest.raises(URProtectiveStopError, match="Cannot unlock"):
         robot.recover(unlock_protective_stop=True)
-    time.sleep(0.35)
+    wait_until(lambda: ctl.status()["timestamp"] > t_stop + 0.35, 20, "the unlock delay")
     robot.recover(unlock_protective_stop=True)
     seen = events_until(robot, "program_running")
     assert "protective_stop_cleared" in _kinds(seen)
@@ -114,7 +116,7 @@ def test_emergency_stop(emulator, robot, wait_until, wait_motion, events_until):
     with pytest.raises(URRobotNotReadyError, match="POWER_OFF"):
         robot.recover()
     ctl.power_on()  # on the pendant: power on, release the brakes
-    wait_until(lambda: robot.read_latest().robot_mode == 7, 5, "robot running")
+    wait_until(lambda: robot.read_latest().robot_mode == 7, 20, "robot running")
     robot.recover()
     _works(robot, wait_motion)
 
@@ -125,7 +127,7 @@ def test_connection_drop_reconnects_by_itself(emulator, robot, wait_until, wait_
     _moving(robot, wait_until)
     emulator.control.drop()
     _fails_with(robot, wait_until, "connection lost")
-    seen = events_until(robot, "reconnected", timeout_s=15)
+    seen = events_until(robot, "reconnected", timeout_s=30)
     assert _kinds(seen)[:2] == ["disconnected", "reconnecting"]
     assert robot.connection_state is ConnectionState.CONNECTED and robot.control_ready
     assert robot.read_latest().connected
@@ -139,31 +141,34 @@ def test_connection_down_for_a_while(emulator, robot, wait_until, wait_motion, e
     robot.poll_events()
     emulator.control.drop(refuse_s=1.5)
     seen = events_until(robot, "disconnected")
-    wait_until(lambda: not robot.read_latest().connected, 2, "reading marked disconnected")
+    wait_until(lambda: not robot.read_latest().connected, 20, "reading marked disconnected")
     with pytest.raises(URStaleDataError):
         robot.read_fresh()
     robot.move_l(B, 0.25, 1.2)
     assert robot.motion_status().state is MotionState.FAILED
-    seen = events_until(robot, "reconnected", timeout_s=15, seen=seen)
+    seen = events_until(robot, "reconnected", timeout_s=30, seen=seen)
     assert "reconnect_failed" in _kinds(seen)
     _works(robot, wait_motion)
 
 
-def test_frozen_stream(emulator, robot, wait_until, wait_motion, events_until):
+def test_frozen_stream(emulator, robot_factory, wait_until, wait_motion, events_until):
     ctl = emulator.control
+    # stale after 0.25 s, lost after 2 s: a watchdog that a loaded machine holds up for a
+    # few hundred ms still sees the stale state on its way to lost
+    robot = robot_factory(emulator, lost_after_s=2.0)
     robot.poll_events()
     _moving(robot, wait_until)
     ctl.freeze()  # sockets stay open, no data: ur_rtde's getters keep the last values
-    seen = events_until(robot, "stale", timeout_s=5)
+    seen = events_until(robot, "stale", timeout_s=20)
     assert robot.connection_state in (ConnectionState.STALE, ConnectionState.LOST)
     with pytest.raises(URStaleDataError, match="ms old"):
         robot.read_fresh()
-    seen = events_until(robot, "disconnected", timeout_s=5, seen=seen)
+    seen = events_until(robot, "disconnected", timeout_s=20, seen=seen)
     _fails_with(robot, wait_until, "connection lost")
-    seen = events_until(robot, "reconnect_failed", timeout_s=5, seen=seen)
+    seen = events_until(robot, "reconnect_failed", timeout_s=20, seen=seen)
     assert any("sent nothing" in e.message for e in seen if e.kind == "reconnect_failed")
     ctl.unfreeze()
-    events_until(robot, "reconnected", timeout_s=15, seen=seen)
+    events_until(robot, "reconnected", timeout_s=30, seen=seen)
     _works(robot, wait_motion)
     scripts = ctl.status()["scripts_received"]
     time.sleep(1.0)
@@ -217,21 +222,24 @@ def test_recover_waits_until_the_control_interface_sees_the_script(emulator, rob
 def test_variable_rejected_after_a_reconnect(emulator, robot, wait_motion, events_until):
     emulator.control.reject_variable("actual_TCP_pose")
     emulator.control.drop()
-    seen = events_until(robot, "reconnect_failed", timeout_s=10)
+    seen = events_until(robot, "reconnect_failed", timeout_s=30)
     failed = [e.message for e in seen if e.kind == "reconnect_failed"]
     assert any("actual_TCP_pose" in m for m in failed), failed
     assert robot.connection_state is ConnectionState.LOST
     emulator.control.accept_variable("actual_TCP_pose")
-    events_until(robot, "reconnected", timeout_s=10, seen=seen)
+    events_until(robot, "reconnected", timeout_s=30, seen=seen)
     _works(robot, wait_motion)
 
 
 def test_disconnect_during_a_frozen_stream_does_not_hang(emulator, robot, events_until):
     emulator.control.freeze()
-    events_until(robot, "disconnected", timeout_s=5)
-    t0 = time.monotonic()
-    robot.disconnect()
-    assert time.monotonic() - t0 < robot.cfg.reconnect_timeout_s + 3
+    events_until(robot, "disconnected", timeout_s=20)
+    # disconnect() returns (its calls into ur_rtde are bounded by reconnect_timeout_s, 3 s
+    # here): a bound on hanging, generous for a loaded machine, not a speed
+    th = threading.Thread(target=robot.disconnect, daemon=True)
+    th.start()
+    th.join(30)
+    assert not th.is_alive(), "disconnect() hangs on a frozen stream"
     assert robot.connection_state is ConnectionState.DISCONNECTED
 
 
