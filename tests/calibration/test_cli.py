@@ -5,6 +5,7 @@ client against the UR controller emulator process."""
 from __future__ import annotations
 
 import json
+import os
 import re
 import subprocess
 import sys
@@ -153,9 +154,11 @@ def test_calibrate_against_the_ur_emulator(tmp_path):
     the synthetic camera renders the board where the emulated flange is."""
     from drivers.base import MotionState
     from drivers.ur import URRobot
-    from sim_backends.ur_emulator.process import EmulatorProcess
+    from sim_backends.ur_emulator.process import EmulatorProcess, free_loopback_host
 
-    host = "127.0.5.21"
+    # an address of this test process's own (the emulator's RTDE port is fixed): several
+    # test sessions on one machine do not collide
+    host = free_loopback_host(100 + (os.getpid() + 90) % 120, range(62400, 62450))
     sc = eye_to_hand_scene()
     c = (np.asarray(sc.safe_box_min_m) + np.asarray(sc.safe_box_max_m)) / 2
     start = T_to_pose(make_T(look_rotation(np.asarray(sc.aim_at_m) - c, [0, 0, 1]), c))

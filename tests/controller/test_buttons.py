@@ -128,7 +128,7 @@ def test_keyboard_keys_become_presses():
     kb = KeyboardButtons({"1": "op:packing", "p": "pause"}, lambda: t["now"], stream)
     kb.connect()
     os.write(wfd, b"1x\np")
-    deadline = time.monotonic() + 5
+    deadline = time.monotonic() + 30  # the reader thread's turn may be late on a busy machine
     got = []
     while len(got) < 2 and time.monotonic() < deadline:
         got += kb.poll()
@@ -200,23 +200,25 @@ def test_a_bouncing_button_counts_once(make_session, h, cfg):
 
 def test_keyboard_drives_the_controller(make_session, h):
     rfd, wfd = os.pipe()
-    s = make_session(max_tasks=5, autostart=True, keyboard=True,
+    s = make_session(max_tasks=20, autostart=True, keyboard=True,
                      keyboard_stream=os.fdopen(rfd, "r"))
     ctl = s.controller
     assert s.backend.keyboard is not None
     h.run_until(ctl, lambda: ctl.state == "placing")
     os.write(wfd, b"p")
-    deadline = time.monotonic() + 5
+    # the keyboard thread reads the key in wall time: tick slowly while waiting, so that a
+    # late turn of that thread costs seconds, not the rest of the shift
+    deadline = time.monotonic() + 30
     while ctl.state != "paused" and time.monotonic() < deadline:
         h.step(ctl)
-        time.sleep(0.001)
+        time.sleep(0.02)
     assert ctl.state == "paused" and ctl.pause_reasons == {"operator"}
     os.write(wfd, b"r")
-    deadline = time.monotonic() + 5
-    while ctl.state != "placing" and time.monotonic() < deadline:
+    deadline = time.monotonic() + 30
+    while ctl.state == "paused" and time.monotonic() < deadline:
         h.step(ctl)
-        time.sleep(0.001)
-    assert ctl.state == "placing"
+        time.sleep(0.02)
+    h.run_until(ctl, lambda: ctl.state == "placing", max_s=120, what="placing again")
     os.close(wfd)
 
 

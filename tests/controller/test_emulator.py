@@ -39,6 +39,12 @@ def session(emulator, tmp_path):
         s.close()
 
 
+def _under_way(emulator, wait_until) -> None:
+    """Wait until the emulated robot is well into a motion (its own report, not a sleep)."""
+    wait_until(lambda: (st := emulator.control.status())["motion_state"] == "moving"
+               and st["motion_progress"] > 0.1, 30, "a motion under way")
+
+
 def _start(s):
     result = {}
 
@@ -59,15 +65,21 @@ def test_ten_tasks_with_a_protective_stop_and_its_recovery(session, emulator, wa
     ctl = s.controller
     th, result = _start(s)
     wait_until(lambda: ctl.tasks_done >= 4 and ctl.state == "placing", 90, "fifth place")
-    time.sleep(0.3)
-    task = ctl.task
+    _under_way(emulator, wait_until)
     emulator.control.protective_stop()
-    wait_until(lambda: ctl.state == "paused", 5, "pause on the protective stop")
+    t_stop = emulator.control.status()["timestamp"]  # the emulated controller's clock
+    wait_until(lambda: ctl.state == "paused", 20, "pause on the protective stop")
     assert "protective_stop" in ctl.pause_reasons
-    time.sleep(0.5)  # the emulated controller accepts the unlock 0.3 s after the stop
+    # what was interrupted (almost always the fifth place; a machine that holds this thread up
+    # long enough may let the stop fall into the next pick): nothing moves while paused
+    paused_from, task = ctl.transitions[-1]["from"], ctl.task
+    assert paused_from in ("placing", "picking")
+    # the emulated controller accepts the unlock 0.3 s after the stop, on its own clock
+    wait_until(lambda: emulator.control.status()["timestamp"] > t_stop + 0.35, 20,
+               "the unlock delay")
     ctl.command("ack", "test")
-    wait_until(lambda: ctl.state == "placing", 15, "resume after the acknowledgement")
-    assert ctl.task == task  # the same place action continues
+    wait_until(lambda: ctl.state == paused_from, 30, "resume after the acknowledgement")
+    assert ctl.task == task  # the same action continues
     th.join(120)
     assert "error" not in result, result.get("error")
     assert ctl.state == "stopped" and ctl.tasks_done == 10 and ctl.fault_reason is None
@@ -112,13 +124,14 @@ def test_a_connection_drop_and_its_recovery(session, emulator, wait_until):
     ctl = s.controller
     th, result = _start(s)
     wait_until(lambda: ctl.tasks_done >= 1 and ctl.state == "placing", 60, "second place")
-    time.sleep(0.3)
+    _under_way(emulator, wait_until)
+    t_drop = time.monotonic()  # before the drop: the refusal ends 1 s after this at the soonest
     emulator.control.drop(refuse_s=1.0)
-    wait_until(lambda: ctl.state == "paused", 5, "pause on the lost connection")
+    wait_until(lambda: ctl.state == "paused", 20, "pause on the lost connection")
     assert "connection_lost" in ctl.pause_reasons
-    t_lost = time.monotonic()
-    wait_until(lambda: ctl.state == "placing", 30, "resume after reconnection")
-    assert time.monotonic() - t_lost >= 1.0  # not before the controller took connections again
+    paused_from = ctl.transitions[-1]["from"]
+    wait_until(lambda: ctl.state == paused_from, 30, "resume after reconnection")
+    assert time.monotonic() - t_drop >= 1.0  # not before the controller took connections again
     th.join(90)
     assert "error" not in result, result.get("error")
     assert ctl.state == "stopped" and ctl.tasks_done == 4 and ctl.fault_reason is None

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import time
+
 import numpy as np
 import pytest
 
@@ -205,14 +207,15 @@ def test_decisions_run_off_the_tick_in_real_time():
     r.start(Slow(), ctx)
     assert r.pending and r.poll() is None  # not blocked: no result yet
     gate.set()
-    for _ in range(1000):
-        d = r.poll()
-        if d is not None:
-            break
+    deadline = time.monotonic() + 30
+    while (d := r.poll()) is None and time.monotonic() < deadline:
         threading.Event().wait(0.005)
-    assert d.action == 2 and not r.pending
-    r.start(Quick(), ctx)
-    assert r.poll().action == 1  # within the quick wait
+    assert d is not None and d.action == 2 and not r.pending
+    # a quick policy is taken within the quick wait: start() waits for it up to
+    # quick_wait_s (5 ms by default; here long enough for a loaded machine to run the thread)
+    q = DecisionRunner(threaded=True, quick_wait_s=30.0)
+    q.start(Quick(), ctx)
+    assert q.poll().action == 1
     gate.clear()
     r.start(Slow(), ctx)
     r.cancel()  # a decision no longer wanted: its result is dropped

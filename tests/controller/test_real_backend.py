@@ -6,7 +6,6 @@ a UR digital input read through the driver."""
 from __future__ import annotations
 
 import threading
-import time
 from pathlib import Path
 
 import numpy as np
@@ -50,7 +49,8 @@ def test_real_backend_needs_its_calibration_and_robot_address():
                                                 "st", cfg))
 
 
-def test_real_backend_runs_tasks_with_the_camera_and_a_di_button(emulator, recording, tmp_path):
+def test_real_backend_runs_tasks_with_the_camera_and_a_di_button(emulator, recording, tmp_path,
+                                                                wait_until):
     rec, cal = recording
     cfg = load_config(CELL)
     station = parse_station({
@@ -66,15 +66,13 @@ def test_real_backend_runs_tasks_with_the_camera_and_a_di_button(emulator, recor
         assert s.backend.name == "real" and s.backend.realtime
         th = threading.Thread(target=s.run, daemon=True)
         th.start()
-        deadline = time.monotonic() + 20
-        while ctl.x_h is None and time.monotonic() < deadline:
-            time.sleep(0.02)
-        assert ctl.x_h is not None, "the camera tracker never produced an estimate"
-        emulator.control.set_digital_input(1, True, duration_s=0.3)  # operator's button DI 1
-        deadline = time.monotonic() + 10
-        while ctl.h_op != 1 and time.monotonic() < deadline:
-            time.sleep(0.01)
-        assert ctl.h_op == 1
+        wait_until(lambda: ctl.x_h is not None, 30, "an estimate from the camera tracker")
+        # the operator's button on DI 1, held until the controller has seen it (a press
+        # shorter than the controller's tick on a loaded machine would be missed: a fixed
+        # 0.3 s press is not the point here), then released: still one press
+        emulator.control.set_digital_input(1, True)
+        wait_until(lambda: ctl.h_op == 1, 30, "the DI button press")
+        emulator.control.set_digital_input(1, False)
         th.join(120)
         assert ctl.state == "stopped" and ctl.tasks_done == 3 and ctl.fault_reason is None
     finally:

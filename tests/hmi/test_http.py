@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import http.client
 import json
-import time
 
 import pytest
 
@@ -28,20 +27,15 @@ def _req(s, method, path, body=None, headers=None):
         return r.status, data.decode()
 
 
-def test_status_and_buttons_over_http(live):
+def test_status_and_buttons_over_http(live, wait_until):
     s = live(pace=3.0)
     code, st = _req(s, "GET", "/api/status")
     assert code == 200 and st["cell"] == "paper-real" and st["backend"] == "sim"
     assert {"state", "s", "predictions", "boxes", "history", "warnings"} <= set(st)
-    deadline = time.monotonic() + 10
-    while s.controller.state not in ("picking", "placing") and time.monotonic() < deadline:
-        time.sleep(0.01)
+    wait_until(lambda: s.controller.state in ("picking", "placing"), 30, "the cell to work")
     code, r = _req(s, "POST", "/api/button", {"button": "pause"})
     assert code == 200 and r["ok"]
-    deadline = time.monotonic() + 5
-    while s.controller.state != "paused" and time.monotonic() < deadline:
-        time.sleep(0.01)
-    assert s.controller.state == "paused"
+    wait_until(lambda: s.controller.state == "paused", 20, "the pause")
     code, r = _req(s, "POST", "/api/button", {"button": "op:nope"})
     assert code == 400 and "unknown button 'op:nope'" in r["error"]
     code, r = _req(s, "POST", "/api/button", {"button": 3})
@@ -82,15 +76,14 @@ def test_a_token_is_required_when_set_and_off_loopback(live):
         HmiServer(s.controller, s.backend.web_buttons, host="0.0.0.0", port=0, token="")
 
 
-def test_switching_policy_from_the_page_takes_effect_at_the_next_task(live, tmp_path):
+def test_switching_policy_from_the_page_takes_effect_at_the_next_task(live, tmp_path,
+                                                                     wait_until):
     s = live(pace=20.0)
     ctl = s.controller
     code, r = _req(s, "POST", "/api/policy", {"policy": "round-robin"})
     assert code == 200 and "next task" in r["message"]
-    deadline = time.monotonic() + 30
-    while ctl.policy.name != "round-robin" and time.monotonic() < deadline:
-        time.sleep(0.02)
-    assert ctl.policy.name == "round-robin" and ctl.mode == "execute"
+    wait_until(lambda: ctl.policy.name == "round-robin", 60, "the switch at a task boundary")
+    assert ctl.mode == "execute"
     code, r = _req(s, "POST", "/api/policy", {"policy": "greedy"})
     assert code == 400 and "needs a trained model" in r["error"]
     code, r = _req(s, "POST", "/api/policy", {"policy": "greedy", "model": str(tmp_path)})

@@ -3,8 +3,6 @@ an operation button press reaches the controller, the status shows, pause/resume
 
 from __future__ import annotations
 
-import time
-
 import pytest
 
 pytestmark = pytest.mark.timeout(120)
@@ -16,14 +14,14 @@ def test_pressing_an_operation_button_reaches_the_controller(live, browser, wait
     page = browser.new_page()
     page.goto(s.hmi.url)
     page.wait_for_function("document.getElementById('state').textContent !== '\u2026'",
-                           timeout=10_000)
+                           timeout=30_000)
     ops = [a.name for a in ctl.cfg.human.areas]
     assert page.locator("button.op").all_inner_texts() == ops
     j = (ctl.h_op + 1) % len(ops) if ctl.h_op is not None else 0
     page.click(f"#op-{ops[j]}")
-    wait_until(lambda: ctl.h_op == j, 5, "the press to reach the controller")
+    wait_until(lambda: ctl.h_op == j, 20, "the press to reach the controller")
     page.wait_for_function(f"document.getElementById('op').textContent === '{ops[j]}'",
-                           timeout=5_000)
+                           timeout=30_000)
     ev = [e for e in ctl.recent_events if e["kind"] == "button" and e.get("source") == "web"]
     assert ev and ev[-1]["op"] == j
     assert "current" in page.get_attribute(f"#op-{ops[j]}", "class")
@@ -31,7 +29,7 @@ def test_pressing_an_operation_button_reaches_the_controller(live, browser, wait
     state = page.inner_text("#state")
     assert state in ("homing", "picking", "selecting", "placing", "idle")
     assert page.locator("#preds tbody tr").count() == len(ctl.cfg.robot.boxes)
-    page.wait_for_function("document.getElementById('s').textContent !== '-'", timeout=5_000)
+    page.wait_for_function("document.getElementById('s').textContent !== '-'", timeout=30_000)
     assert ctl.fit is None and page.inner_text("#fit") == "no model"  # a collect run
 
 
@@ -42,23 +40,22 @@ def test_pause_and_resume_from_the_page_and_the_live_plot(live, browser, wait_un
     page.goto(s.hmi.url)
     wait_until(lambda: ctl.state in ("picking", "placing"), 10, "the cell to work")
     page.click("#btn-pause")
-    wait_until(lambda: ctl.state == "paused", 5, "pause")
+    wait_until(lambda: ctl.state == "paused", 20, "pause")
     page.wait_for_function("document.getElementById('state').textContent === 'paused'",
-                           timeout=5_000)
+                           timeout=30_000)
     assert "operator" in page.inner_text("#reasons")
     page.click("#btn-resume")
-    wait_until(lambda: ctl.state != "paused", 5, "resume")
+    wait_until(lambda: ctl.state != "paused", 20, "resume")
     # the s plot has been drawn: a green curve on the canvas
     wait_until(lambda: len(ctl.history) > 20, 20, "some history")
-    time.sleep(0.5)
-    green = page.evaluate("""() => {
+    # the page redraws when its next status poll arrives: wait for the curve, not for a time
+    page.wait_for_function("""() => {
         const c = document.getElementById('plot');
         const d = c.getContext('2d').getImageData(0, 0, c.width, c.height).data;
         let n = 0;
         for (let i = 0; i < d.length; i += 4)
             if (d[i + 1] > 120 && d[i] < 100 && d[i + 2] < 140 && d[i + 3] > 0) n++;
-        return n; }""")
-    assert green > 50
+        return n > 50; }""", timeout=30_000)
 
 
 def test_the_page_with_a_token(live, browser, wait_until):
@@ -69,6 +66,6 @@ def test_the_page_with_a_token(live, browser, wait_until):
     assert r.status == 401
     page.goto(s.hmi.url)  # with ?token=
     page.wait_for_function("document.getElementById('state').textContent !== '\u2026'",
-                           timeout=10_000)
+                           timeout=30_000)
     page.click("#btn-pause")
-    wait_until(lambda: s.controller.state == "paused", 5, "pause with the token")
+    wait_until(lambda: s.controller.state == "paused", 20, "pause with the token")

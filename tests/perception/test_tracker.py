@@ -209,12 +209,21 @@ def test_corrupt_recording_is_an_error_not_a_short_run(tmp_path: Path, short_cli
         assert est.status is TrackStatus.STALE
 
 
+def _warm(estimator: MediaPipePoseEstimator) -> MediaPipePoseEstimator:
+    """The model's first image takes ~0.4 s (measured; seconds on a loaded machine), most of
+    a short clip played in real time: pay it before the playback starts, so that what the
+    real-time tests see does not depend on how long the machine takes to start a model."""
+    estimator.estimate(np.zeros((SMALL.height, SMALL.width, 3), np.uint8))
+    return estimator
+
+
 def test_threaded_real_time_tracker(short_clip: RecordingTruth) -> None:
     cfg = TrackerConfig(camera=PlaybackCameraConfig(path=short_clip.path, real_time=True))
     from drivers.realsense.camera import make_camera_from_config
 
     tracker = CameraHumanTracker(
-        make_camera_from_config(cfg.camera), MediaPipePoseEstimator(), short_clip.extrinsics, cfg
+        make_camera_from_config(cfg.camera), _warm(MediaPipePoseEstimator()),
+        short_clip.extrinsics, cfg,
     )
     assert tracker.threaded
     by_n = short_clip.by_frame_number()
@@ -329,7 +338,7 @@ def test_frames_skipped_by_a_slow_tracker_are_reported(tmp_path: Path) -> None:
     from drivers.realsense.camera import make_camera_from_config
 
     tracker = CameraHumanTracker(
-        make_camera_from_config(cfg.camera), _SlowPose(), truth.extrinsics, cfg
+        make_camera_from_config(cfg.camera), _warm(_SlowPose()), truth.extrinsics, cfg
     )
     got = {}
     with tracker:
@@ -341,6 +350,7 @@ def test_frames_skipped_by_a_slow_tracker_are_reported(tmp_path: Path) -> None:
             time.sleep(0.005)
     assert tracker.finished and tracker.error is None
     numbers = sorted(got)
+    assert len(numbers) >= 2  # (at ~10 fps over the 1 s clip: ~8 estimates)
     assert len(numbers) < 0.6 * (numbers[-1] - numbers[0] + 1)  # many frames were skipped
     # every frame between the first and the last estimate is either estimated or reported
     reported = sum(got[n].dropped_frames for n in numbers[1:])
