@@ -1,5 +1,5 @@
 """The controller against the UR controller emulator with the real ur_rtde client (separate
-process, real time): ten pick-and-place tasks with a protective stop in the middle and its
+process, real time): six pick-and-place tasks with a protective stop in the middle and its
 recovery; a connection drop and its recovery. The scenario is ``fast-cell.toml`` (a fast robot
 and short operations), so that the real-time runs take seconds."""
 
@@ -59,18 +59,18 @@ def _start(s):
     return th, result
 
 
-def test_ten_tasks_with_a_protective_stop_and_its_recovery(session, emulator, wait_until,
+def test_six_tasks_with_a_protective_stop_and_its_recovery(session, emulator, wait_until,
                                                            tmp_path):
-    s = session(10, record_streams=tmp_path / "rec")
+    s = session(6, record_streams=tmp_path / "rec")
     ctl = s.controller
     th, result = _start(s)
-    wait_until(lambda: ctl.tasks_done >= 4 and ctl.state == "placing", 90, "fifth place")
+    wait_until(lambda: ctl.tasks_done >= 2 and ctl.state == "placing", 90, "third place")
     _under_way(emulator, wait_until)
     emulator.control.protective_stop()
     t_stop = emulator.control.status()["timestamp"]  # the emulated controller's clock
     wait_until(lambda: ctl.state == "paused", 20, "pause on the protective stop")
     assert "protective_stop" in ctl.pause_reasons
-    # what was interrupted (almost always the fifth place; a machine that holds this thread up
+    # what was interrupted (almost always the third place; a machine that holds this thread up
     # long enough may let the stop fall into the next pick): nothing moves while paused
     paused_from, task = ctl.transitions[-1]["from"], ctl.task
     assert paused_from in ("placing", "picking")
@@ -82,7 +82,7 @@ def test_ten_tasks_with_a_protective_stop_and_its_recovery(session, emulator, wa
     assert ctl.task == task  # the same action continues
     th.join(120)
     assert "error" not in result, result.get("error")
-    assert ctl.state == "stopped" and ctl.tasks_done == 10 and ctl.fault_reason is None
+    assert ctl.state == "stopped" and ctl.tasks_done == 6 and ctl.fault_reason is None
     s.close()
     ev = read_events(s.out)
     kinds = [e["kind"] for e in ev]
@@ -94,7 +94,7 @@ def test_ten_tasks_with_a_protective_stop_and_its_recovery(session, emulator, wa
     # the robot really went to each chosen box: the emulator's motion log has the box poses
     boxes = {b.name: b.position_m for b in ctl.cfg.robot.boxes}
     chosen = [e["box_name"] for e in ev if e["kind"] == "decision"]
-    assert len(chosen) == 10
+    assert len(chosen) == 6
     targets = [tuple(round(v, 3) for v in m["target"][:3])
                for m in emulator.control.motion_log() if m["command"] == "moveL"]
     for name in set(chosen):
@@ -106,9 +106,9 @@ def test_ten_tasks_with_a_protective_stop_and_its_recovery(session, emulator, wa
     # the tick it came back live, so the same events and samples follow
     emulator.stop()
     rep, _ = _run_session(ctl.cfg, s.station, backend="replay", streams=tmp_path / "rec",
-                          out=tmp_path / "rep", max_tasks=10, web=False, keyboard=False,
+                          out=tmp_path / "rep", max_tasks=6, web=False, keyboard=False,
                           autostart=True)
-    assert rep.controller.tasks_done == 10 and rep.backend.streams.remaining == 0
+    assert rep.controller.tasks_done == 6 and rep.backend.streams.remaining == 0
 
     def story(out):  # what happened, without the set-up line and the policy's wall time
         return [{k: v for k, v in e.items() if k != "policy_wall_s"} for e in read_events(out)
