@@ -59,6 +59,7 @@ from statemachine.exceptions import TransitionNotAllowed
 
 from drivers.base import DeviceError, RobotState
 from drivers.streams import StreamDivergence, StreamEnd
+from runtime.controller.link import failed_for_the_link
 from runtime.controller.machine import (
     ACTIVE_STATES,
     MOTION_STATES,
@@ -793,6 +794,19 @@ class CellController:
         self._event("fault", reason=reason, state=self.state, task=self.task)
         self._send("fault", reason)
 
+    def _link_failure(self, e: BaseException) -> bool:
+        """A motion that failed for the link, which looks fine again by now: the lost link's
+        pause (runtime/controller/link.py), resumed after fresh_s of fresh readings."""
+        if not failed_for_the_link(e):
+            return False
+        if "connection_lost" not in self.pause_reasons:
+            self.pause_reasons.add("connection_lost")
+            self._event("connection_lost", connected=True, reading_age_s=None, motion=str(e))
+            self._warn("connection", "robot link interrupted: waiting for fresh readings")
+        self._fresh_since = None
+        self.link_ok = False
+        return True
+
     def _robot_problem(self) -> bool:
         """Re-read the robot after a refused or failed motion: a stop or a lost link explains
         it, and is a pause, not a fault."""
@@ -815,7 +829,7 @@ class CellController:
         try:
             done = self.seq.tick(now)
         except (MotionFailed, DeviceError) as e:
-            if self._robot_problem():
+            if self._robot_problem() or self._link_failure(e):
                 self._update_pause()
             else:
                 self._fault(f"motion failed: {e}")

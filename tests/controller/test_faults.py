@@ -201,3 +201,27 @@ def test_a_crash_in_a_tick_is_recorded_and_loses_no_sample(make_session, h):
     crash = [e for e in ev if e["kind"] == "crash"]
     assert len(crash) == 1 and "driver bug" in crash[0]["error"]
     assert ev[-1]["kind"] == "transition" and ev[-1]["to"] == "faulted"
+
+
+@pytest.mark.parametrize("why", ["readings are stale", "connection lost (no RTDE data for 1.2 s)"])
+def test_a_motion_failed_for_the_link_pauses_even_when_the_link_is_back(make_session, h, why):
+    """The UR driver refuses a motion while its readings are stale and fails one when the link
+    is lost; on a loaded machine the tick that sees it can come when the readings are fresh
+    again (measured under load: a 260 ms gap, then fresh). That is the lost link's pause, which
+    resumes the same motion after fresh_s, not a fault."""
+    from drivers.base import MotionState, MotionStatus
+
+    s = make_session(h.station(fresh_s=0.5), max_tasks=2, autostart=True)
+    ctl, cell = s.controller, s.backend.sim
+    _placing_midway(ctl, h)
+    task = ctl.task
+    real = cell.robot.motion_status
+    once = [MotionStatus(MotionState.FAILED, 0.4, None, why)]
+    cell.robot.motion_status = lambda: once.pop() if once else real()
+    h.step(ctl)
+    assert ctl.state == "paused" and ctl.pause_reasons == {"connection_lost"}
+    assert h.events(ctl, "connection_lost")[-1]["motion"].endswith(why)
+    h.run_until(ctl, lambda: ctl.state == "placing", max_s=5, what="the resume")
+    assert ctl.task == task and h.events(ctl, "transition")[-1]["cause"] == "connection restored"
+    h.run_until(ctl, lambda: ctl.finished)
+    assert ctl.tasks_done == 2 and ctl.fault_reason is None

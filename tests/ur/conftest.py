@@ -82,13 +82,38 @@ def robot(emulator, robot_factory) -> URRobot:
 
 
 @pytest.fixture
-def wait_motion(wait_until):
-    """Wait until the robot's motion is no longer MOVING; returns the final status."""
+def settled(wait_until):
+    """``settled(robot)``: wait until the robot's newest reading is from after the emulator's
+    last motion ended, and return it. The motion's end reaches the driver on the control
+    interface's connection, the pose on the receive interface's: on a loaded machine the
+    reading can come later than the "done"."""
+    from sim_backends.ur_emulator.process import EmulatorControl
+
+    def wait(robot: URRobot, timeout_s: float = 30.0):
+        ctl = EmulatorControl(robot.host)  # every test emulator's control port: 30100
+        try:
+            log = ctl.motion_log()
+        finally:
+            ctl.close()
+        end = log[-1]["end_timestamp"] if log else None
+        if end is None:  # nothing ended there (no motion, or one the controller aborted)
+            return robot.read_latest()
+        return wait_until(lambda: (r := robot.read_latest()).controller_time_s >= end and r,
+                          timeout_s, "a reading from after the motion")
+
+    return wait
+
+
+@pytest.fixture
+def wait_motion(wait_until, settled):
+    """Wait until the robot's motion is no longer MOVING and a reading from after its end has
+    arrived; returns the final status."""
     from drivers.base import MotionState
 
     def wait(robot: URRobot, timeout_s: float = 30.0):
         st = wait_until(lambda: (s := robot.motion_status()).state is not MotionState.MOVING
                         and s, timeout_s, "motion to end")
+        settled(robot, timeout_s)
         return st
 
     return wait

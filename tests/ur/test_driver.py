@@ -82,7 +82,7 @@ def test_every_reading_equals_what_the_emulator_sent(emulator, robot_factory, wa
     assert robot.frequency_hz == 500.0
 
 
-def test_move_l_reaches_the_pose_with_progress(robot, emulator, wait_until):
+def test_move_l_reaches_the_pose_with_progress(robot, emulator, wait_until, settled):
     target = [0.45, 0.1, 0.2] + DOWN
     robot.move_l(target, 0.1, 1.2)
     progress = []
@@ -96,7 +96,7 @@ def test_move_l_reaches_the_pose_with_progress(robot, emulator, wait_until):
     # values, never decreasing, is what the driver must give
     assert progress == sorted(progress)
     assert len({p for p in progress if 0.0 < p < 1.0}) >= 3, progress
-    r = robot.read_latest()
+    r = settled(robot)
     np.testing.assert_allclose(r.tcp_pose[:3], target[:3], atol=1e-9)
     assert emulator.control.motion_log()[-1]["outcome"] == "done"
     assert robot.stats["last_command_roundtrip_s"] is not None
@@ -143,14 +143,14 @@ def test_move_j_and_named_poses(emulator, wait_motion):
         robot.disconnect()
 
 
-def test_stop_ends_an_async_motion_short_of_the_target(robot, emulator, wait_until):
+def test_stop_ends_an_async_motion_short_of_the_target(robot, emulator, wait_until, settled):
     robot.move_l([0.45, -0.2, 0.2] + DOWN, 0.1, 1.2)
     wait_until(lambda: robot.motion_status().progress > 0.2, 5, "motion under way")
     robot.stop()
     st = wait_until(lambda: (s := robot.motion_status()).state is not MotionState.MOVING and s,
                     5, "stop")
     assert st.state is MotionState.STOPPED and 0.2 < st.progress < 1.0
-    r0 = robot.read_latest()
+    r0 = settled(robot)
     later = wait_until(lambda: (r := robot.read_latest()).controller_time_s
                        > r0.controller_time_s + 0.1 and r, 20, "0.1 s of controller time")
     assert later.tcp_pose[1] == r0.tcp_pose[1]  # standing still
