@@ -58,7 +58,7 @@ import numpy as np
 from statemachine.exceptions import TransitionNotAllowed
 
 from drivers.base import DeviceError, RobotState
-from drivers.streams import StreamDivergence, StreamEnd
+from drivers.streams.errors import StreamDivergence, StreamEnd
 from runtime.controller.link import failed_for_the_link
 from runtime.controller.machine import (
     ACTIVE_STATES,
@@ -262,6 +262,8 @@ class CellController:
         self.recent_tasks: deque[TaskSummary] = deque(maxlen=50)
         self.exec_time_sum_s = 0.0
         self.scaling_sum = 0.0
+        # called with every event record (the live views and the session file's channels)
+        self.event_listeners: list = []
         self.machine = CellMachine(listeners=[self])
 
     # ------------------------------------------------------------------ small helpers
@@ -283,6 +285,8 @@ class CellController:
     def _event(self, kind: str, **data: Any) -> None:
         rec = {"t_s": round(self.now_s, 3), "kind": kind, **data}
         self.recent_events.append(rec)
+        for listener in self.event_listeners:
+            listener(rec)
         log.info("%s %s", kind, data)
         if self.recorder is not None:
             self.recorder.event(self.now_s, kind, **data)
@@ -711,7 +715,7 @@ class CellController:
     # A reconnect or a recovery blocks on the robot: in real time it runs on its own thread
     # and the tick takes its result when it is there. A recorded session records the tick
     # that took it; a replay runs the job where its device call was recorded and gives the
-    # result at that tick (drivers/streams.py).
+    # result at that tick (drivers/streams/replay.py).
     def _start_job(self, name: str, fn) -> None:
         streams = getattr(self.backend, "streams", None)
         if streams is not None and streams.replaying:
@@ -929,6 +933,8 @@ class CellController:
         self._event("task_end", task=t.task, box=t.box, exec_time_s=round(t.exec_time_s, 3),
                     pick_s=round(t.pick_s, 3), scaling_mean=round(mean_s, 4), policy=t.policy,
                     fallback=t.fallback)
+        if self.fit is not None:
+            self._check_fit(place_end_s=now)
         self.decision = None
 
     # ------------------------------------------------------------------ recording
@@ -955,8 +961,10 @@ class CellController:
             return None
         return ModelFitMonitor(model, window=st.model_check_window, ratio=st.model_check_ratio)
 
-    def _check_fit(self, s: float) -> None:
-        for c in self.fit.sample(s):
+    def _check_fit(self, s: float | None = None, place_end_s: float | None = None) -> None:
+        checks = (self.fit.sample(s) if place_end_s is None
+                  else self.fit.place_done(place_end_s))
+        for c in checks:
             st = self.fit.status()
             self._event("model_check", decision_t_s=round(c.t_s, 3), box=c.box,
                         predicted=round(c.predicted, 4), realized=round(c.realized, 4),
@@ -1018,6 +1026,7 @@ class CellController:
                 "fault": self.fault_reason,
                 "warnings": dict(self.warnings),
                 "s": None if rs is None else round(float(rs.speed_scaling), 4),
+                "slider": None if rs is None else round(float(rs.speed_slider), 4),
                 "x_r_m": None if rs is None else [round(float(v), 4) for v in rs.x_r_m],
                 "x_h_m": None if self.x_h is None else [round(float(v), 4) for v in self.x_h],
                 "h_op": self.h_op,
