@@ -19,13 +19,22 @@ from runtime.dataset import load_dataset, read_events
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
 CELL = Path(__file__).with_name("fast-cell.toml")
+# the robot link as these tests want it: quick to reconnect, and tolerant of a loaded machine
+# (readings stale after 1 s, the link lost after 3 s without data, the controller's own check
+# at 1.5 s), so that only the faults a test injects are faults
+LINK = {"reconnect_interval_s": 0.2, "connect_timeout_s": 10.0, "stale_after_s": 1.0,
+        "lost_after_s": 3.0}
+
+
+def _station(host: str, cfg):
+    return parse_station({"robot": {"host": host, **LINK},
+                          "controller": {"robot_stale_s": 1.5}}, "test-station", cfg)
 
 
 @pytest.fixture
 def session(emulator, tmp_path):
     cfg = load_config(CELL)
-    station = parse_station({"robot": {"host": emulator.host, "reconnect_interval_s": 0.2,
-                                       "connect_timeout_s": 3.0}}, "test-station", cfg)
+    station = _station(emulator.host, cfg)
     made = []
 
     def make(max_tasks: int, **kw):
@@ -163,8 +172,7 @@ def test_a_real_time_session_on_the_real_client_replays_to_the_same_dataset(emul
     from drivers.streams import StreamReplay
 
     cfg = load_config(CELL)
-    station = parse_station({"robot": {"host": emulator.host, "connect_timeout_s": 3.0}},
-                            "test-station", cfg)
+    station = _station(emulator.host, cfg)
     live, res = _run_session(cfg, station, backend="emulator", out=tmp_path / "live",
                              max_tasks=3, web=False, keyboard=False, autostart=True,
                              record_streams=tmp_path / "rec")
@@ -199,8 +207,7 @@ def test_real_time_monte_carlo_decisions_replay_at_their_tick_with_their_rollout
     small = replace(cfg, learning=replace(cfg.learning, max_epochs=10, hidden_layers=2,
                                           patience=4))
     train_from_dataset(tmp_path / "data", small, tmp_path / "m", seed=0)
-    station = parse_station({"robot": {"host": emulator.host, "connect_timeout_s": 3.0}},
-                            "test-station", cfg)
+    station = _station(emulator.host, cfg)
     kw = dict(mode="execute", policy="monte-carlo", model_dir=tmp_path / "m",
               mc_budget_s=1.2, max_tasks=4, seed=2, web=False, keyboard=False, autostart=True)
     live, _ = _run_session(cfg, station, backend="emulator", out=tmp_path / "live",

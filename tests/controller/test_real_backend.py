@@ -54,7 +54,10 @@ def test_real_backend_runs_tasks_with_the_camera_and_a_di_button(emulator, recor
     rec, cal = recording
     cfg = load_config(CELL)
     station = parse_station({
-        "robot": {"host": emulator.host, "reconnect_interval_s": 0.2, "connect_timeout_s": 3.0},
+        # tolerant of a loaded machine: stale after 1 s, lost after 3 s without data
+        "robot": {"host": emulator.host, "reconnect_interval_s": 0.2, "connect_timeout_s": 10.0,
+                  "stale_after_s": 1.0, "lost_after_s": 3.0},
+        "controller": {"robot_stale_s": 1.5},
         "perception": {"calibration": str(cal), "recording": str(rec)},
         "buttons": {"keyboard": False},
         "hmi": {"web": False},

@@ -55,8 +55,14 @@ def emulator(emulator_factory) -> EmulatorProcess:
     return emulator_factory("--pstop-unlock-delay-s", "0.3")
 
 
-FAST = dict(reconnect_interval_s=0.2, probe_timeout_s=0.5, reconnect_timeout_s=3.0,
-            connect_timeout_s=3.0)
+# Quick to retry, tolerant of a loaded machine: a reading counts as stale after 1 s and the
+# link as lost after 3 s without data (a busy machine can hold the client's threads up for a
+# few hundred ms, which must not look like a fault), and a call into ur_rtde is abandoned only
+# after 10 s (an abandoned call can crash the process when it resumes: only a call that really
+# hangs should be, tests/ur/test_faults.py::test_reconnect_that_never_returns_is_abandoned).
+# Tests of those limits set their own.
+FAST = dict(reconnect_interval_s=0.2, probe_timeout_s=0.5, reconnect_timeout_s=10.0,
+            connect_timeout_s=10.0, stale_after_s=1.0, lost_after_s=3.0)
 
 
 @pytest.fixture

@@ -305,7 +305,8 @@ def test_connect_error_unknown_variable(emulator, robot_factory):
 
 def test_connect_error_frozen_stream(emulator, robot_factory):
     emulator.control.freeze()
-    dt = _connect_error(emulator, robot_factory, URConnectionError, "sent nothing")
+    dt = _connect_error(emulator, robot_factory, URConnectionError, "sent nothing",
+                        connect_timeout_s=3.0)
     assert dt < 30  # it gives up (connect_timeout_s 3 s and ur_rtde's 2.5 s): no hang
 
 

@@ -153,9 +153,9 @@ def test_connection_down_for_a_while(emulator, robot, wait_until, wait_motion, e
 
 def test_frozen_stream(emulator, robot_factory, wait_until, wait_motion, events_until):
     ctl = emulator.control
-    # stale after 0.25 s, lost after 2 s: a watchdog that a loaded machine holds up for a
-    # few hundred ms still sees the stale state on its way to lost
-    robot = robot_factory(emulator, lost_after_s=2.0)
+    # stale after 0.25 s (the default), lost after 2 s: a watchdog that a loaded machine holds
+    # up for a few hundred ms still sees the stale state on its way to lost
+    robot = robot_factory(emulator, stale_after_s=0.25, lost_after_s=2.0)
     robot.poll_events()
     _moving(robot, wait_until)
     ctl.freeze()  # sockets stay open, no data: ur_rtde's getters keep the last values
