@@ -59,7 +59,6 @@ from statemachine.exceptions import TransitionNotAllowed
 
 from drivers.base import DeviceError, RobotState
 from drivers.streams.errors import StreamDivergence, StreamEnd
-from runtime.controller.link import failed_for_the_link
 from runtime.controller.machine import (
     ACTIVE_STATES,
     MOTION_STATES,
@@ -68,6 +67,7 @@ from runtime.controller.machine import (
 )
 from runtime.controller.planner import DecisionRunner
 from runtime.controller.settings import COMMAND_BUTTONS, ControllerSettings
+from runtime.controller.timing import TickTiming
 from runtime.learning.features import HumanHistory
 from runtime.learning.monitor import ModelFitMonitor
 from runtime.scheduling.base import BoxState, Decision, DecisionContext, GoalTable, Policy
@@ -77,6 +77,9 @@ log = logging.getLogger("hrc_cell.controller")
 
 SAMPLE_PERIOD_S = 0.1  # the learning dataset is sampled at 10 Hz
 UR_ROBOT_MODE_RUNNING = 7
+#: why the UR driver refuses a motion when the link is the problem (drivers/ur/driver.py
+#: URRobot._motion_blocker): such a failed motion is a lost connection, not a fault
+LINK_REFUSALS = ("readings are stale", "connection lost", "not connected")
 #: pause reasons that need the operator's acknowledgement (the others clear by themselves)
 ACK_REASONS = frozenset({"operator", "protective_stop", "emergency_stop", "robot_not_running"})
 
@@ -254,6 +257,7 @@ class CellController:
         self.samples = 0
         self._rec_tick = 0
         self.ticks = 0
+        self.timing = TickTiming(bool(backend.realtime), cfg.scheduler.stale_human_s)
         # bounded views for the HMI
         self.history: deque[tuple[float, float]] = deque(maxlen=history_len)
         self.human_track = HumanHistory(0.1)  # the recorded 10 Hz x_h (velocity feature)
@@ -500,6 +504,7 @@ class CellController:
         """One control step; never blocks (blocking calls go to worker threads)."""
         with self._lock:
             self.now_s = now = self.clock.now_s()
+            self.timing.start(now)
             self.ticks += 1
             rs = self._read_robot()
             self._watch_link(rs, now)
@@ -511,6 +516,7 @@ class CellController:
             self._update_pause()
             self._run_state(now)
             self._record(now)
+            self.timing.end(self)
 
     def _read_robot(self) -> RobotState | None:
         try:
@@ -603,6 +609,7 @@ class CellController:
         except DeviceError as e:
             est = None
             self._warn("human", f"human tracker failed: {e}")
+        self.timing.human(est, now)
         fresh = (est is not None and est.ok
                  and now - est.t_s <= self.cfg.scheduler.stale_human_s)
         self.x_h = est.position_m if fresh else None
@@ -798,29 +805,27 @@ class CellController:
         self._event("fault", reason=reason, state=self.state, task=self.task)
         self._send("fault", reason)
 
-    def _link_failure(self, e: BaseException) -> bool:
-        """A motion that failed for the link, which looks fine again by now: the lost link's
-        pause (runtime/controller/link.py), resumed after fresh_s of fresh readings."""
-        if not failed_for_the_link(e):
-            return False
-        if "connection_lost" not in self.pause_reasons:
-            self.pause_reasons.add("connection_lost")
-            self._event("connection_lost", connected=True, reading_age_s=None, motion=str(e))
-            self._warn("connection", "robot link interrupted: waiting for fresh readings")
-        self._fresh_since = None
-        self.link_ok = False
-        return True
-
-    def _robot_problem(self) -> bool:
+    def _robot_problem(self, err: Exception | None = None) -> bool:
         """Re-read the robot after a refused or failed motion: a stop or a lost link explains
         it, and is a pause, not a fault."""
         try:
             rs = self.robot.read_latest()
         except DeviceError:
             rs = None
-        if rs is None or not rs.connected:
+        # a frozen stream: the driver refuses motions on stale readings before its watchdog
+        # calls the connection lost (and, on a loaded PC, until its watchdog has seen the
+        # readings fresh again), so an old reading, or a motion refused for the link's sake,
+        # is a link problem here too: a pause that clears after fresh readings, not a fault
+        stale = self.now_s - rs.t_s > min(self.settings.robot_stale_s, 2 * self.tick_s) \
+            if rs is not None else True
+        stale = stale or any(w in str(err or "") for w in LINK_REFUSALS)
+        if rs is None or not rs.connected or stale:
+            if "connection_lost" not in self.pause_reasons:
+                self._event("connection_lost", connected=None if rs is None else rs.connected,
+                            reading_age_s=None if rs is None else round(self.now_s - rs.t_s, 3))
             self.pause_reasons.add("connection_lost")
             self.link_ok = False
+            self._fresh_since = None
             return True
         if rs.protective_stop or rs.emergency_stop or not rs.program_running:
             self._watch_safety(rs)
@@ -833,7 +838,7 @@ class CellController:
         try:
             done = self.seq.tick(now)
         except (MotionFailed, DeviceError) as e:
-            if self._robot_problem() or self._link_failure(e):
+            if self._robot_problem(e):
                 self._update_pause()
             else:
                 self._fault(f"motion failed: {e}")
@@ -1052,6 +1057,7 @@ class CellController:
                 "transitions": list(self.transitions)[-10:],
                 "mean_exec_time_s": (round(self.exec_time_sum_s / self.tasks_done, 3)
                                      if self.tasks_done else None),
+                "timing": self.timing.status(self),
             }
             if history:
                 out["history"] = {"t_s": [round(t, 2) for t, _ in self.history],

@@ -30,7 +30,7 @@ def _req(s, method, path, body=None, headers=None):
 def test_status_and_buttons_over_http(live, wait_until):
     s = live(pace=3.0)
     code, st = _req(s, "GET", "/api/status")
-    assert code == 200 and st["cell"] == "paper-real" and st["backend"] == "sim"
+    assert code == 200 and st["cell"] == "paper-real-calm" and st["backend"] == "sim"
     assert {"state", "s", "predictions", "boxes", "history", "warnings"} <= set(st)
     wait_until(lambda: s.controller.state in ("picking", "placing"), 30, "the cell to work")
     code, r = _req(s, "POST", "/api/button", {"button": "pause"})
