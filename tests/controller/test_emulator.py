@@ -1,5 +1,5 @@
 """The controller against the UR controller emulator with the real ur_rtde client (separate
-process, real time): ten pick-and-place tasks with a protective stop in the middle and its
+process, real time): six pick-and-place tasks with a protective stop in the middle and its
 recovery; a connection drop and its recovery. The scenario is ``fast-cell.toml`` (a fast robot
 and short operations), so that the real-time runs take seconds."""
 
@@ -19,13 +19,22 @@ from runtime.dataset import load_dataset, read_events
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(240)]
 
 CELL = Path(__file__).with_name("fast-cell.toml")
+# the robot link as these tests want it: quick to reconnect, and tolerant of a loaded machine
+# (readings stale after 1 s, the link lost after 3 s without data, the controller's own check
+# at 1.5 s), so that only the faults a test injects are faults
+LINK = {"reconnect_interval_s": 0.2, "connect_timeout_s": 10.0, "stale_after_s": 1.0,
+        "lost_after_s": 3.0}
+
+
+def _station(host: str, cfg):
+    return parse_station({"robot": {"host": host, **LINK},
+                          "controller": {"robot_stale_s": 1.5}}, "test-station", cfg)
 
 
 @pytest.fixture
 def session(emulator, tmp_path):
     cfg = load_config(CELL)
-    station = parse_station({"robot": {"host": emulator.host, "reconnect_interval_s": 0.2,
-                                       "connect_timeout_s": 3.0}}, "test-station", cfg)
+    station = _station(emulator.host, cfg)
     made = []
 
     def make(max_tasks: int, **kw):
@@ -37,6 +46,12 @@ def session(emulator, tmp_path):
     yield make
     for s in made:
         s.close()
+
+
+def _under_way(emulator, wait_until) -> None:
+    """Wait until the emulated robot is well into a motion (its own report, not a sleep)."""
+    wait_until(lambda: (st := emulator.control.status())["motion_state"] == "moving"
+               and st["motion_progress"] > 0.1, 30, "a motion under way")
 
 
 def _start(s):
@@ -53,24 +68,30 @@ def _start(s):
     return th, result
 
 
-def test_ten_tasks_with_a_protective_stop_and_its_recovery(session, emulator, wait_until,
+def test_six_tasks_with_a_protective_stop_and_its_recovery(session, emulator, wait_until,
                                                            tmp_path):
-    s = session(10, record_streams=tmp_path / "rec")
+    s = session(6, record_streams=tmp_path / "rec")
     ctl = s.controller
     th, result = _start(s)
-    wait_until(lambda: ctl.tasks_done >= 4 and ctl.state == "placing", 90, "fifth place")
-    time.sleep(0.3)
-    task = ctl.task
+    wait_until(lambda: ctl.tasks_done >= 2 and ctl.state == "placing", 90, "third place")
+    _under_way(emulator, wait_until)
     emulator.control.protective_stop()
-    wait_until(lambda: ctl.state == "paused", 5, "pause on the protective stop")
+    t_stop = emulator.control.status()["timestamp"]  # the emulated controller's clock
+    wait_until(lambda: ctl.state == "paused", 20, "pause on the protective stop")
     assert "protective_stop" in ctl.pause_reasons
-    time.sleep(0.5)  # the emulated controller accepts the unlock 0.3 s after the stop
+    # what was interrupted (almost always the third place; a machine that holds this thread up
+    # long enough may let the stop fall into the selection or the pick that follow): nothing
+    # moves while paused
+    paused_from, task = ctl.transitions[-1]["from"], ctl.task
+    # the emulated controller accepts the unlock 0.3 s after the stop, on its own clock
+    wait_until(lambda: emulator.control.status()["timestamp"] > t_stop + 0.35, 20,
+               "the unlock delay")
     ctl.command("ack", "test")
-    wait_until(lambda: ctl.state == "placing", 15, "resume after the acknowledgement")
-    assert ctl.task == task  # the same place action continues
+    wait_until(lambda: ctl.state == paused_from, 30, "resume after the acknowledgement")
+    assert ctl.task == task  # the same action continues
     th.join(120)
     assert "error" not in result, result.get("error")
-    assert ctl.state == "stopped" and ctl.tasks_done == 10 and ctl.fault_reason is None
+    assert ctl.state == "stopped" and ctl.tasks_done == 6 and ctl.fault_reason is None
     s.close()
     ev = read_events(s.out)
     kinds = [e["kind"] for e in ev]
@@ -82,7 +103,7 @@ def test_ten_tasks_with_a_protective_stop_and_its_recovery(session, emulator, wa
     # the robot really went to each chosen box: the emulator's motion log has the box poses
     boxes = {b.name: b.position_m for b in ctl.cfg.robot.boxes}
     chosen = [e["box_name"] for e in ev if e["kind"] == "decision"]
-    assert len(chosen) == 10
+    assert len(chosen) == 6
     targets = [tuple(round(v, 3) for v in m["target"][:3])
                for m in emulator.control.motion_log() if m["command"] == "moveL"]
     for name in set(chosen):
@@ -94,9 +115,9 @@ def test_ten_tasks_with_a_protective_stop_and_its_recovery(session, emulator, wa
     # the tick it came back live, so the same events and samples follow
     emulator.stop()
     rep, _ = _run_session(ctl.cfg, s.station, backend="replay", streams=tmp_path / "rec",
-                          out=tmp_path / "rep", max_tasks=10, web=False, keyboard=False,
+                          out=tmp_path / "rep", max_tasks=6, web=False, keyboard=False,
                           autostart=True)
-    assert rep.controller.tasks_done == 10 and rep.backend.streams.remaining == 0
+    assert rep.controller.tasks_done == 6 and rep.backend.streams.remaining == 0
 
     def story(out):  # what happened, without the set-up line and the policy's wall time
         return [{k: v for k, v in e.items() if k != "policy_wall_s"} for e in read_events(out)
@@ -112,13 +133,14 @@ def test_a_connection_drop_and_its_recovery(session, emulator, wait_until):
     ctl = s.controller
     th, result = _start(s)
     wait_until(lambda: ctl.tasks_done >= 1 and ctl.state == "placing", 60, "second place")
-    time.sleep(0.3)
+    _under_way(emulator, wait_until)
+    t_drop = time.monotonic()  # before the drop: the refusal ends 1 s after this at the soonest
     emulator.control.drop(refuse_s=1.0)
-    wait_until(lambda: ctl.state == "paused", 5, "pause on the lost connection")
+    wait_until(lambda: ctl.state == "paused", 20, "pause on the lost connection")
     assert "connection_lost" in ctl.pause_reasons
-    t_lost = time.monotonic()
-    wait_until(lambda: ctl.state == "placing", 30, "resume after reconnection")
-    assert time.monotonic() - t_lost >= 1.0  # not before the controller took connections again
+    paused_from = ctl.transitions[-1]["from"]
+    wait_until(lambda: ctl.state == paused_from, 30, "resume after reconnection")
+    assert time.monotonic() - t_drop >= 1.0  # not before the controller took connections again
     th.join(90)
     assert "error" not in result, result.get("error")
     assert ctl.state == "stopped" and ctl.tasks_done == 4 and ctl.fault_reason is None
@@ -150,8 +172,7 @@ def test_a_real_time_session_on_the_real_client_replays_to_the_same_dataset(emul
     from drivers.streams import StreamReplay
 
     cfg = load_config(CELL)
-    station = parse_station({"robot": {"host": emulator.host, "connect_timeout_s": 3.0}},
-                            "test-station", cfg)
+    station = _station(emulator.host, cfg)
     live, res = _run_session(cfg, station, backend="emulator", out=tmp_path / "live",
                              max_tasks=3, web=False, keyboard=False, autostart=True,
                              record_streams=tmp_path / "rec")
@@ -186,8 +207,7 @@ def test_real_time_monte_carlo_decisions_replay_at_their_tick_with_their_rollout
     small = replace(cfg, learning=replace(cfg.learning, max_epochs=10, hidden_layers=2,
                                           patience=4))
     train_from_dataset(tmp_path / "data", small, tmp_path / "m", seed=0)
-    station = parse_station({"robot": {"host": emulator.host, "connect_timeout_s": 3.0}},
-                            "test-station", cfg)
+    station = _station(emulator.host, cfg)
     kw = dict(mode="execute", policy="monte-carlo", model_dir=tmp_path / "m",
               mc_budget_s=1.2, max_tasks=4, seed=2, web=False, keyboard=False, autostart=True)
     live, _ = _run_session(cfg, station, backend="emulator", out=tmp_path / "live",

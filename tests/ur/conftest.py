@@ -56,8 +56,14 @@ def emulator(emulator_factory) -> EmulatorProcess:
     return emulator_factory("--pstop-unlock-delay-s", "0.3")
 
 
-FAST = dict(reconnect_interval_s=0.2, probe_timeout_s=0.5, reconnect_timeout_s=3.0,
-            connect_timeout_s=3.0)
+# Quick to retry, tolerant of a loaded machine: a reading counts as stale after 1 s and the
+# link as lost after 3 s without data (a busy machine can hold the client's threads up for a
+# few hundred ms, which must not look like a fault), and a call into ur_rtde is abandoned only
+# after 10 s (an abandoned call can crash the process when it resumes: only a call that really
+# hangs should be, tests/ur/test_faults.py::test_reconnect_that_never_returns_is_abandoned).
+# Tests of those limits set their own.
+FAST = dict(reconnect_interval_s=0.2, probe_timeout_s=0.5, reconnect_timeout_s=10.0,
+            connect_timeout_s=10.0, stale_after_s=1.0, lost_after_s=3.0)
 
 
 @pytest.fixture
@@ -83,13 +89,38 @@ def robot(emulator, robot_factory) -> URRobot:
 
 
 @pytest.fixture
-def wait_motion(wait_until):
-    """Wait until the robot's motion is no longer MOVING; returns the final status."""
+def settled(wait_until):
+    """``settled(robot)``: wait until the robot's newest reading is from after the emulator's
+    last motion ended, and return it. The motion's end reaches the driver on the control
+    interface's connection, the pose on the receive interface's: on a loaded machine the
+    reading can come later than the "done"."""
+    from sim_backends.ur_emulator.process import EmulatorControl
+
+    def wait(robot: URRobot, timeout_s: float = 30.0):
+        ctl = EmulatorControl(robot.host)  # every test emulator's control port: 30100
+        try:
+            log = ctl.motion_log()
+        finally:
+            ctl.close()
+        end = log[-1]["end_timestamp"] if log else None
+        if end is None:  # nothing ended there (no motion, or one the controller aborted)
+            return robot.read_latest()
+        return wait_until(lambda: (r := robot.read_latest()).controller_time_s >= end and r,
+                          timeout_s, "a reading from after the motion")
+
+    return wait
+
+
+@pytest.fixture
+def wait_motion(wait_until, settled):
+    """Wait until the robot's motion is no longer MOVING and a reading from after its end has
+    arrived; returns the final status."""
     from drivers.base import MotionState
 
-    def wait(robot: URRobot, timeout_s: float = 10.0):
+    def wait(robot: URRobot, timeout_s: float = 30.0):
         st = wait_until(lambda: (s := robot.motion_status()).state is not MotionState.MOVING
                         and s, timeout_s, "motion to end")
+        settled(robot, timeout_s)
         return st
 
     return wait
@@ -99,7 +130,7 @@ def wait_motion(wait_until):
 def events_until(wait_until):
     """Collect a robot's events until one of ``kind`` arrives; returns all collected."""
 
-    def collect(robot: URRobot, kind: str, timeout_s: float = 10.0, seen: list | None = None):
+    def collect(robot: URRobot, kind: str, timeout_s: float = 30.0, seen: list | None = None):
         seen = [] if seen is None else seen
 
         deadline = time.monotonic() + timeout_s
