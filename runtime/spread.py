@@ -56,7 +56,7 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
     (default: cfg's); returns the JSON document, also written to ``out/spread-v{variant}.json``.
     Evaluating the other variant with the same ``out`` reuses the data sets and models, as
     `hrc-cell paper` evaluates both variants with one model."""
-    from runtime.dataset import load_dataset
+    from runtime.dataset import DatasetError, load_dataset, read_meta
     from runtime.evaluation import evaluate
     from runtime.learning.model import META, ModelError, SlowdownModel
     from runtime.learning.train import SPLITS, train_from_dataset
@@ -110,6 +110,12 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
         if not (d / "samples.csv").exists():
             collect(cfg, minutes, d, seed=ds_seed, progress=False)
         ds = load_dataset(d)  # read once: its length here, its fingerprint for reused models
+        recorded_on = read_meta(d).get("scenario")
+        if recorded_on != cfg.name:
+            raise DatasetError(d / "meta.json", "scenario",
+                               f"collected on the cell {recorded_on!r}, where this spread runs "
+                               f"{cfg.name!r}; pass --scenario {recorded_on} or delete {d} to "
+                               "collect again")
         data_min = len(ds) * cfg.dt_s / 60.0
         if abs(data_min - minutes) > 0.05 * minutes + 1.0:
             log(f"spread: {d} holds {data_min:.0f} min of data, not the {minutes:g} asked for "

@@ -74,7 +74,8 @@ def test_a_second_call_reuses_data_and_models_and_gives_the_same_figures(two_tra
 def test_the_cli_prints_the_table_from_the_same_directory(two_trainings, tmp_path):
     _, out, doc = two_trainings
     js = tmp_path / "s.json"
-    r = subprocess.run([sys.executable, "-m", "runtime.cli", "spread", "--out", str(out),
+    r = subprocess.run([sys.executable, "-m", "runtime.cli", "spread", "--scenario",
+                        "paper-real-calm", "--out", str(out),
                         "--data-seeds", "1,2", "--minutes", "8", "--runs", "2", "--tasks", "5",
                         "--workers", "1", "--json", str(js)],
                        capture_output=True, text=True, timeout=300)
@@ -84,6 +85,16 @@ def test_the_cli_prints_the_table_from_the_same_directory(two_trainings, tmp_pat
     bad = subprocess.run([sys.executable, "-m", "runtime.cli", "spread", "--out", str(out),
                           "--data-seeds", "1,x"], capture_output=True, text=True, timeout=60)
     assert bad.returncode != 0 and "--data-seeds" in bad.stderr
+
+
+def test_data_collected_on_another_cell_is_refused_with_the_option(two_trainings):
+    from runtime.dataset import DatasetError
+
+    _, out, _ = two_trainings
+    with pytest.raises(DatasetError, match="collected on the cell 'paper-real-calm'.*--scenario "
+                                           "paper-real-calm"):
+        spread(load_scenario("paper-real"), out, [1], policies=["greedy"], log=lambda m: None,
+               **KW)
 
 
 def test_reused_data_of_another_length_is_said(two_trainings):
