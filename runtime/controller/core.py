@@ -173,7 +173,8 @@ class CellController:
     def __init__(self, cfg, backend, policy: Policy, *, mode: str = "collect", model: Any = None,
                  recorder=None, settings: ControllerSettings | None = None,
                  max_tasks: int | None = None, initial_op: int | None = None,
-                 box_replacement: str | None = None, history_len: int = 600) -> None:
+                 box_replacement: str | None = None, history_len: int = 600,
+                 explore: Any = None) -> None:
         if mode not in ("collect", "execute"):
             raise ControllerError(f"mode must be 'collect' or 'execute', got {mode!r}")
         self.cfg = cfg
@@ -206,6 +207,12 @@ class CellController:
         self.goal_table = self._goal_table_of(model)
         self._wrapped = FallbackPolicy(policy, self.goal_table.mu)
         self.fit = self._fit_monitor(model)  # is the model still right about this cell?
+        # continuous learning (runtime/learning/learner.py): the exploration share applied to
+        # each decision taken, the listeners every event is given to (on the tick: they only
+        # take note), and the learner whose status the HMI shows
+        self.explore = explore  # runtime.scheduling.explore.Exploration or None
+        self.listeners: list = []
+        self.learning: Any = None
         # builds (policy, model) from a switch as data (see _spec): set by the session, used
         # when a replay meets a policy switch in its recording
         self.policy_loader: Any = None
@@ -283,6 +290,8 @@ class CellController:
         log.info("%s %s", kind, data)
         if self.recorder is not None:
             self.recorder.event(self.now_s, kind, **data)
+        for fn in self.listeners:
+            fn(rec)
 
     def _send(self, event: str, cause: str) -> bool:
         try:
@@ -874,6 +883,8 @@ class CellController:
                 self._fault(f"policy {self._wrapped.name} chose box {d.action}, which cannot "
                             "take an item")
                 return False
+            if self.explore is not None:  # the bounded exploration share
+                d = self.explore.apply(d, self.boxes.available())
             self.decision = self.last_decision = d
             scores = None if d.scores is None else [
                 None if not np.isfinite(v) else round(float(v), 4) for v in d.scores]
@@ -1018,6 +1029,8 @@ class CellController:
                               strict=True)],
                 "samples": self.samples,
                 "model_fit": None if self.fit is None else self.fit.status(),
+                "learning": None if self.learning is None else self.learning.status(),
+                "exploration": None if self.explore is None else self.explore.status(),
                 "staged_policy": None if self._staged is None else self._staged.label,
                 "operations": [{"name": a.name, "button": a.button}
                                for a in self.cfg.human.areas],

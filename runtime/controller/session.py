@@ -61,6 +61,7 @@ class Session:
     hmi: Any = None  # runtime.hmi.web.HmiServer
     seed: int = 0
     mc_budget_s: float | None = None
+    learner: Any = None  # runtime.learning.learner.ContinuousLearner, with a registry
     closed: bool = field(default=False)
 
     def run(self, *, pace: float = 0.0, max_time_s: float | None = None, should_stop=None,
@@ -97,8 +98,13 @@ class Session:
         h = self.station.hmi
         if self.backend.web_buttons is None:
             raise SessionError("the backend was built without web buttons")
+        actions = {}
+        if self.learner is not None:  # the page's Retrain and Roll back buttons
+            actions = {"retrain": lambda: self.learner.request("operator (web page)"),
+                       "rollback": lambda: self.learner.rollback("operator (web page)")}
         self.hmi = HmiServer(self.controller, self.backend.web_buttons, host=h.host,
-                             port=h.port, token=h.token, policy_loader=self.switch_policy)
+                             port=h.port, token=h.token, policy_loader=self.switch_policy,
+                             actions=actions)
         return self.hmi.start()
 
     def close(self) -> None:
@@ -106,6 +112,8 @@ class Session:
             return
         self.closed = True
         try:
+            if self.learner is not None:
+                self.learner.close()
             if self.hmi is not None:
                 self.hmi.close()
         finally:
@@ -130,11 +138,39 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
                  keyboard: bool | None = None, autostart: bool | None = None,
                  mc_budget_s: float | None = None, tracker_noise_m: float = 0.0,
                  keyboard_stream=None, record_streams: str | Path | None = None,
-                 streams: str | Path | None = None) -> Session:
+                 streams: str | Path | None = None, registry: str | Path | None = None,
+                 scenario: str | None = None) -> Session:
     """Set up a run; the backend is connected, the web page not yet started.
     ``record_streams``: also write every device call into that directory's stream recording
-    (:mod:`drivers.streams`); ``streams``: the recording the ``replay`` backend plays."""
+    (:mod:`drivers.streams`); ``streams``: the recording the ``replay`` backend plays.
+    ``registry`` (or the station's ``[learning] registry``): run the registry's current model
+    and keep learning into it (runtime/learning/learner.py; not in a replay, which switches
+    models where the recording did); ``scenario``: what the retraining process loads
+    (default: the cell file the config came from)."""
     station = station or StationConfig()
+    lset = station.learning
+    registry = registry or lset.registry or None
+    reg = None
+    if registry is not None and backend != "replay" and streams is None:
+        from runtime.learning.registry import Registry
+
+        if model_dir is not None:
+            raise SessionError("--model and --registry: the registry says which model runs "
+                               "(`hrc-cell models promote ID`); give one of them")
+        if not record:
+            raise SessionError("continuous learning needs the session recorded (its data)")
+        reg = Registry(registry)
+        reg.check_cell({"cell": cfg.name, "ops": [a.button for a in cfg.human.areas],
+                        "actions": [b.name for b in cfg.robot.boxes]}, f"scenario {cfg.source}")
+        if reg.current() is None:
+            raise SessionError(f"{reg.root}: no current model: add one (`hrc-cell models add "
+                               "--registry DIR MODEL_DIR`)")
+        model_dir = reg.model_dir(reg.current())
+    explore = (lset.explore_epsilon, lset.explore_max_fraction)
+    if streams is not None:  # a replay explores as the recorded session did
+        from drivers.streams import read_meta
+
+        explore = tuple(read_meta(streams).get("session", {}).get("explore") or (0.0, 0.0))
     if mode == "collect":
         if policy not in (None, "random"):
             raise SessionError(f"collect mode records with the random policy (got --policy "
@@ -152,7 +188,8 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
     if record_streams is not None:
         record_streams_into(be, record_streams, cfg.name, session={
             "mode": mode, "policy": policy, "model": None if model_dir is None
-            else str(model_dir), "seed": seed, "max_tasks": max_tasks, "variant": cfg.variant})
+            else str(model_dir), "seed": seed, "max_tasks": max_tasks, "variant": cfg.variant,
+            "explore": list(explore)})
     recorder = None
     out_path = None
     if record:
@@ -167,9 +204,15 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
             from dataclasses import replace
 
             settings = replace(settings, autostart=autostart)
+        exploration = None
+        if explore[0] > 0:
+            from runtime.scheduling.explore import Exploration
+
+            exploration = Exploration(explore[0], explore[1], seed)
         ctl = CellController(cfg, be, pol, mode=mode, model=model, recorder=recorder,
                              settings=settings, max_tasks=max_tasks, initial_op=be.initial_op,
-                             box_replacement=settings.box_replacement or be.box_replacement)
+                             box_replacement=settings.box_replacement or be.box_replacement,
+                             explore=exploration)
         if recorder is not None:
             recorder.event(ctl.now_s, "session_start", scenario=cfg.name, backend=be.name,
                            mode=mode, policy=policy, model=None if model_dir is None
@@ -184,6 +227,16 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
     session = Session(cfg, station, be, ctl, recorder, out_path, seed=seed,
                       mc_budget_s=mc_budget_s)
     ctl.policy_loader = session.load_staged
+    if reg is not None:
+        from runtime.learning.learner import ContinuousLearner
+
+        try:
+            session.learner = ContinuousLearner(
+                reg, lset, live=out_path, scenario=scenario or cfg.source,
+                loader=session.load_staged, seed=seed).attach(ctl).start()
+        except BaseException:
+            session.close()
+            raise
     return session
 
 

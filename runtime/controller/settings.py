@@ -46,6 +46,9 @@ default, so a station file lists only what differs::
     [emulator]
     control_port = 30100         # the emulator's control channel (the simulated operator)
 
+    [learning]                   # continuous learning: runtime/learning/settings.py
+    registry = "models"          #   (model registry, retraining, exploration share)
+
     [perception]                 # real backend
     calibration = "camera-to-robot.json"
     serial = ""                  # RealSense serial; "" = the only one connected
@@ -62,6 +65,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from runtime.config import CellConfig, _Reader, read_toml
+from runtime.learning.settings import LearningSettings, parse_learning
 
 COMMAND_BUTTONS = ("start", "pause", "resume", "ack", "stop", "finish", "reset", "boxes_replaced")
 DEFAULT_COMMAND_KEYS = {"s": "start", "p": "pause", "r": "resume", "a": "ack", "f": "finish",
@@ -130,6 +134,8 @@ class StationConfig:
     robot: RobotLinkSettings = field(default_factory=RobotLinkSettings)
     perception: PerceptionSettings = field(default_factory=PerceptionSettings)
     emulator_control_port: int = 30100
+    # continuous learning: registry, retraining, exploration (runtime/learning/settings.py)
+    learning: LearningSettings = field(default_factory=LearningSettings)
 
 
 def is_loopback(host: str) -> bool:
@@ -168,7 +174,8 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
     """Validate a parsed station TOML document. With ``cfg``, button names are checked against
     the cell's operations and commands."""
     root = _Reader(source, data)
-    root.unknown_keys({"controller", "hmi", "buttons", "robot", "perception", "emulator"})
+    root.unknown_keys({"controller", "hmi", "buttons", "robot", "perception", "emulator",
+                       "learning"})
     c = root.sub("controller", required=False)
     c.unknown_keys({"tick_s", "robot_stale_s", "fresh_s", "reconnect_interval_s",
                     "motion_timeout_factor", "motion_timeout_margin_s", "motion_timeout_max_s",
@@ -266,7 +273,9 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
         serial=p.str("serial", default=""),
         recording=p.str("recording", default=""),
     )
-    return StationConfig(source, controller, hmi, buttons, robot, perception, control_port)
+    learning = parse_learning(root.sub("learning", required=False))
+    return StationConfig(source, controller, hmi, buttons, robot, perception, control_port,
+                         learning)
 
 
 def load_station(path: str | Path | None, cfg: CellConfig | None = None) -> StationConfig:

@@ -5,8 +5,11 @@ fault or warning; the current operation; the chosen box and the predicted s of e
 box fill levels; a live plot of s over the last minute. Its buttons send
 ``POST /api/button {"button": name}``: one per operator operation (from the status), and
 start, pause, resume/ack, finish, stop, boxes replaced. A policy/model form sends
-``POST /api/policy``. A token given in the page address (``/?token=...``) is sent with every
-request as the ``X-HRC-Token`` header.
+``POST /api/policy``. With a model registry (runtime/learning/learner.py) a card shows the
+running model, the candidate in training with its progress, and the last decision (promoted,
+rejected, failed) and why; its buttons send ``POST /api/retrain`` and ``POST /api/rollback``.
+A token given in the page address (``/?token=...``) is sent with every request as the
+``X-HRC-Token`` header.
 """
 
 PAGE = """<!doctype html>
@@ -68,6 +71,15 @@ PAGE = """<!doctype html>
    </tr></thead>
    <tbody></tbody></table>
  </div>
+ <div class="card" id="learning-card">
+  <div>Model: <b id="model-running">-</b> <span id="model-staged"></span></div>
+  <div>Training: <span id="model-job">none</span></div>
+  <progress id="model-progress" max="1" value="0" style="display:none"></progress>
+  <div>Last decision: <span id="model-last">-</span></div>
+  <div id="model-explore"></div>
+  <button id="btn-retrain">Retrain now</button>
+  <button id="btn-rollback">Roll back</button>
+ </div>
  <div class="card">
   <div>Switch policy at the next task:</div>
   <select id="policy-name">
@@ -94,6 +106,31 @@ async function post(path, body) {
 function press(name) { post("/api/button", {button: name}); }
 document.querySelectorAll("button[data-button]").forEach(
   b => b.addEventListener("click", () => press(b.dataset.button)));
+document.getElementById("btn-retrain").addEventListener("click", () => post("/api/retrain", {}));
+document.getElementById("btn-rollback").addEventListener("click",
+  () => post("/api/rollback", {}));
+function renderLearning(l, x) {
+  const run = document.getElementById("model-running");
+  if (!l) {
+    run.textContent = "no registry";
+    document.getElementById("btn-retrain").disabled = true;
+    document.getElementById("btn-rollback").disabled = true;
+  } else {
+    run.textContent = l.running + (l.running_parent ? " (from " + l.running_parent + ")" : "");
+    document.getElementById("model-staged").textContent = l.staged ? "next: " + l.staged : "";
+    const j = l.job, bar = document.getElementById("model-progress");
+    document.getElementById("model-job").textContent = j
+      ? j.id + " (" + j.reason + ", " + j.by + "): " + j.stage
+        + (j.total ? " " + j.done + "/" + j.total + " " + j.unit : "") + ", " + j.wall_s + " s"
+      : (l.pending ? "asked for (" + l.pending + ")" : "none");
+    bar.style.display = j ? "" : "none"; bar.value = j ? j.fraction : 0;
+    document.getElementById("model-last").textContent = l.last
+      ? l.last.model + " " + l.last.verdict + ": " + l.last.why : "-";
+  }
+  document.getElementById("model-explore").textContent = x && x.epsilon > 0
+    ? "exploring " + x.explored + " of " + x.decisions + " decisions (at most "
+      + Math.round(x.max_fraction * 100) + "%)" : "";
+}
 document.getElementById("btn-policy").addEventListener("click", () => post("/api/policy", {
   policy: document.getElementById("policy-name").value,
   model: document.getElementById("model-dir").value || null}));
@@ -170,6 +207,7 @@ function render(st) {
     tb.appendChild(tr);
   }
   plot(st.history);
+  renderLearning(st.learning, st.exploration);
 }
 async function poll() {
   try {

@@ -1,10 +1,12 @@
 """The live status line in the terminal that runs `hrc-cell run`.
 
 One line: time, state, s, the current operation, the chosen box and the predicted s for each
-box, tasks done, the model's recent error over its test MSE (``fit=``, see
-runtime/learning/monitor.py), and any pause reason, fault or warning. On a terminal it is
-rewritten in place (at most ``period_s`` apart); on a pipe or a log file a new line is written
-whenever the state, the task or a warning changes, so a log stays readable.
+box, tasks done, with a model registry the running model, a retraining under way or the last
+decision (``model=``, ``retrain=``, ``last=``, runtime/learning/learner.py), the model's recent
+error over its test MSE (``fit=``, see runtime/learning/monitor.py), and any pause reason,
+fault or warning. On a terminal it is rewritten in place (at most ``period_s`` apart); on a
+pipe or a log file a new line is written whenever the state, the task or a warning changes, so
+a log stays readable.
 """
 
 from __future__ import annotations
@@ -34,6 +36,15 @@ def format_status(snap: dict, width: int = 160) -> str:
         done += f"/{snap['max_tasks']}"
     parts.append(done)
     parts.append(f"policy={snap['policy']}")
+    lrn = snap.get("learning")  # the model registry's running model, a retraining under way
+    if lrn:
+        parts.append(f"model={lrn['running']}" + (f"->{lrn['staged']}" if lrn.get("staged")
+                                                  else ""))
+        job = lrn.get("job")
+        if job:
+            parts.append(f"retrain={job['id']}:{job['stage']}:{job['fraction'] * 100:.0f}%")
+        elif lrn.get("last"):
+            parts.append(f"last={lrn['last']['model']}:{lrn['last']['verdict']}")
     fit = snap.get("model_fit")
     if fit and fit.get("ratio") is not None:  # the model's recent error / its test MSE
         parts.append(f"fit={fit['ratio']:.1f}x")

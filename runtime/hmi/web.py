@@ -7,7 +7,10 @@
 - ``POST /api/button`` ``{"button": name}``: an operator button press (operations and
   commands), handed to the controller through :class:`drivers.buttons.WebButtons`;
 - ``POST /api/policy`` ``{"policy": name, "model": dir or null, "mode": optional}``: switch
-  policy/model at the next task boundary (the model is loaded in the request's thread).
+  policy/model at the next task boundary (the model is loaded in the request's thread);
+- ``POST /api/retrain``, ``POST /api/rollback`` ``{}``: with a model registry, ask for a
+  retraining in the background, or go back to the previous model at the next task boundary
+  (runtime/learning/learner.py).
 
 Off the network by default: it binds 127.0.0.1. Bound to any other address it refuses to start
 without a token (>= 16 characters); with a token every request must carry it (``X-HRC-Token``
@@ -44,7 +47,8 @@ class HmiError(RuntimeError):
 class HmiServer:
     def __init__(self, controller, web_buttons: WebButtons, *, host: str = "127.0.0.1",
                  port: int = 8765, token: str = "",
-                 policy_loader: PolicyLoader | None = None) -> None:
+                 policy_loader: PolicyLoader | None = None,
+                 actions: dict[str, Callable[[], str]] | None = None) -> None:
         if not is_loopback(host) and len(token) < 16:
             raise HmiError(f"the web page would be reachable from the network on {host!r}: "
                            "a token of at least 16 characters is required ([hmi] token)")
@@ -52,6 +56,7 @@ class HmiServer:
         self.web_buttons = web_buttons
         self.host, self.token = host, token
         self.policy_loader = policy_loader
+        self.actions = dict(actions or {})  # "retrain", "rollback": -> a message
         server = ThreadingHTTPServer((host, port), _make_handler(self))
         server.daemon_threads = True
         self._server = server
@@ -200,6 +205,18 @@ def _make_handler(hmi: HmiServer):
                     self._json(400, {"error": f"{type(e).__name__}: {e}"})
                     return
                 self._json(200, {"ok": True, "message": f"{label}: from the next task"})
+            elif path in ("/api/retrain", "/api/rollback"):
+                fn = hmi.actions.get(path.rsplit("/", 1)[1])
+                if fn is None:
+                    self._json(501, {"error": "no model registry: run the cell with "
+                                     "--registry DIR"})
+                    return
+                try:
+                    message = fn()
+                except Exception as e:  # nothing to roll back to...
+                    self._json(400, {"error": f"{type(e).__name__}: {e}"})
+                    return
+                self._json(200, {"ok": True, "message": message})
             else:
                 self._json(404, {"error": f"no such endpoint {path!r}"})
 

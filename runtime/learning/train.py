@@ -245,7 +245,7 @@ def heatmap_png(actual: np.ndarray, predicted: np.ndarray, path: Path, title: st
     plt.close(fig)
 
 
-def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
+def train_from_dataset(data_dir: str | Path | Dataset, cfg, out_dir: str | Path,
                        horizon_s: float | None = None, seed: int = 0, progress: bool = False,
                        k: int | None = None, hidden_layers: int | None = None,
                        goal_sigma_m: float = 0.1, ensemble: int | None = None,
@@ -255,8 +255,10 @@ def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
     """Load a dataset, train, write the model directory (weights, metadata, heatmap).
     ``ensemble`` (default: the scenario's learning.ensemble) networks are trained from
     different seeds and the model predicts their mean. ``hidden_layers`` given and no
-    ``layer_grid``: that count, no search; else the scenario's learning.layer_grid, if any."""
-    ds = load_dataset(data_dir)
+    ``layer_grid``: that count, no search; else the scenario's learning.layer_grid, if any.
+    ``data_dir`` may also be a loaded :class:`Dataset` (a retraining's selection of recent and
+    older data, runtime/learning/retrain.py)."""
+    ds = data_dir if isinstance(data_dir, Dataset) else load_dataset(data_dir)
     lc = cfg.learning
     if layer_grid is None:
         layer_grid = () if hidden_layers else lc.layer_grid

@@ -1,0 +1,365 @@
+"""The cell that keeps learning: the controller's side of retraining, validation and swap.
+
+A :class:`ContinuousLearner` is attached to a running :class:`CellController` (the session does
+it when a registry is given, `hrc-cell run --registry DIR`). It runs on its own thread and
+never in the controller's tick: the tick only hands it the events it records (a listener that
+appends to a queue), and everything else happens here or in the retraining process:
+
+- **when**: a ``model_drift`` event (runtime/learning/monitor.py: the model no longer fits;
+  ``retrain_on_drift``), every ``schedule_min`` cell minutes (off by default), or the operator
+  (the HMI's *Retrain* button, :meth:`request`; `hrc-cell models retrain`, which records a
+  request in the registry's log that this learner takes). After a drift swap it retrains again
+  ``followups`` times, ``followup_min`` apart, on the data since the change as they grow.
+  One retraining at a time; a trigger while one runs waits for it (several are one).
+- **what**: a job (runtime/learning/retrain.py) in a separate process, on the live dataset
+  (the one the session records) and the older datasets the running model was trained on; the
+  candidate is validated there on held-out recent data against the running model.
+- **then**: a *better* candidate is promoted in the registry and staged with the controller's
+  :meth:`~runtime.controller.core.CellController.stage_policy`, so it is swapped in at the next
+  task boundary, through the same path as a switch from the web page (a stream recording
+  holds the switch and a replay loads the model again from its registry directory). A
+  *worse* one stays in the registry as rejected, with its figures. A process that crashes, is
+  killed or refuses (another cell's data, too little data) changes nothing but is reported
+  (``retrain_failed`` in the registry's log, the HMI's last decision).
+- **rollback**: a model promoted or rolled back in the registry by someone else (`hrc-cell
+  models promote|rollback`, the HMI's *Roll back* button) is staged the same way: the
+  registry says which model the cell runs, the cell follows at its next task boundary.
+
+:meth:`status` is what the HMI shows: the running model, the candidate in training and its
+progress, the last decision and why.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import threading
+import time
+from collections import deque
+from collections.abc import Callable
+from pathlib import Path
+from typing import Any
+
+from runtime.learning.registry import Registry, RegistryError
+from runtime.learning.retrain import JobSpec, RetrainProcess, describe_exit
+from runtime.learning.settings import LearningSettings
+
+
+class ContinuousLearner:
+    """See the module. ``loader(spec)`` builds (policy, model) from ``{"policy": name,
+    "model": dir}`` (the session's ``load_staged``); ``scenario`` is what the retraining process
+    loads (a packaged name or a TOML path)."""
+
+    def __init__(self, registry: Registry, settings: LearningSettings, *, live: str | Path,
+                 scenario: str, loader: Callable[[dict], tuple], seed: int = 0,
+                 poll_s: float = 0.2) -> None:
+        self.registry = registry
+        self.settings = settings
+        self.live = Path(live)
+        self.scenario = scenario
+        self.loader = loader
+        self.seed = seed
+        self.poll_s = poll_s
+        cur = registry.current()
+        if cur is None:
+            raise RegistryError(f"{registry.root}: no current model: promote one first "
+                                "(`hrc-cell models promote ID`)")
+        self.running_id: str = cur
+        self.staged_id: str | None = None
+        self.ctl: Any = None
+        self.job: RetrainProcess | None = None
+        self.job_info: dict | None = None
+        self._triggers: deque[dict] = deque()
+        self._switches: deque[dict] = deque()
+        self._followups: list[tuple[float, float, int]] = []  # (due t_s, onset t_s, k)
+        self._next_schedule_s: float | None = None
+        self._log_size = registry.log_size()
+        self._log_seen = len(registry.log())
+        self._labels: dict[str, str] = {}
+        self.history: list[dict] = []  # every job: trigger, result, figures (for reports)
+        self.last: dict | None = None
+        self.counts = {"retrains": 0, "promoted": 0, "rejected": 0, "failed": 0, "swaps": 0}
+        self._thread: threading.Thread | None = None
+        self._stop = threading.Event()
+        self._lock = threading.Lock()
+        self._status: dict = {}
+        self._parent_of: tuple[str | None, str | None] = (None, None)
+        self._update_status()
+
+    # ------------------------------------------------------------------ wiring
+    def attach(self, ctl) -> ContinuousLearner:
+        self.ctl = ctl
+        ctl.listeners.append(self._on_event)
+        ctl.learning = self
+        if self.settings.schedule_min > 0:
+            self._next_schedule_s = ctl.now_s + 60.0 * self.settings.schedule_min
+        return self
+
+    def start(self) -> ContinuousLearner:
+        self._thread = threading.Thread(target=self._run, name="learner", daemon=True)
+        self._thread.start()
+        return self
+
+    def _run(self) -> None:
+        while not self._stop.wait(self.poll_s):
+            try:
+                self.poll()
+            except Exception as e:  # never take the cell down: report and go on
+                self._decided("failed", self.job_info.get("id") if self.job_info else None,
+                              f"learner error: {type(e).__name__}: {e}")
+                self.job, self.job_info = None, None
+
+    def close(self) -> None:
+        """Stop the thread; a retraining still running is killed (and reported)."""
+        self._stop.set()
+        if self._thread is not None:
+            self._thread.join(timeout=10)
+        if self.job is not None:
+            self.job.kill()
+            self.poll()
+
+    # ------------------------------------------------------------------ on the tick
+    def _on_event(self, rec: dict) -> None:
+        """Given every event the controller records, on the tick: only takes note."""
+        kind = rec["kind"]
+        if kind == "model_drift" and self.settings.retrain_on_drift:
+            fit = self.ctl.fit
+            onset = fit.recent[0].t_s if fit is not None and fit.recent else rec["t_s"]
+            self._trigger("drift", rec["t_s"], onset=onset, by="model_drift")
+        elif kind == "policy_switched":
+            self._switches.append(rec)
+
+    def _trigger(self, reason: str, t_s: float, onset: float | None = None,
+                 by: str = "cell", followup: int = 0) -> None:
+        with self._lock:
+            if reason == "drift" and not followup:
+                self._followups = []  # a new change: its own follow-ups after its swap
+            self._triggers.clear()  # several triggers are one retraining (the newest data)
+            self._triggers.append({"reason": reason, "t_s": t_s, "onset_t_s": onset, "by": by,
+                                   "followup": followup})
+
+    def request(self, by: str = "operator") -> str:
+        """The operator asks for a retraining (the HMI's button)."""
+        self._trigger("operator", self._now(), by=by)
+        return "retraining requested" + (" (after the one running)" if self.job else "")
+
+    def rollback(self, by: str = "operator") -> str:
+        """Back to the model before the current one, at the next task boundary."""
+        rec = self.registry.rollback(by=by, why="operator")
+        return f"rolling back to {rec['model']} at the next task boundary"
+
+    @property
+    def busy(self) -> bool:
+        """A retraining is asked for, running, or its result not yet handled."""
+        return bool(self._triggers) or self.job is not None
+
+    def _now(self) -> float:
+        return float(self.ctl.now_s) if self.ctl is not None else 0.0
+
+    # ------------------------------------------------------------------ the learner's work
+    def poll(self) -> None:
+        """One round (the learner thread calls it every ``poll_s``; tests may call it)."""
+        now = self._now()
+        while self._switches:
+            self._deployed(self._switches.popleft())
+        self._watch_registry()
+        if self.job is not None:
+            self._watch_job()
+        if self.job is None:
+            with self._lock:
+                due = self._followups and now >= self._followups[0][0]
+                if due:
+                    _, onset, k = self._followups.pop(0)
+            if due:
+                self._trigger("drift", now, onset=onset, by=f"follow-up {k}", followup=k)
+            elif self._next_schedule_s is not None and now >= self._next_schedule_s:
+                self._next_schedule_s = now + 60.0 * self.settings.schedule_min
+                self._trigger("schedule", now, by="schedule")
+            with self._lock:
+                trig = self._triggers[0] if self._triggers else None
+            if trig is not None:
+                try:
+                    self._start(trig)
+                finally:  # taken off only once the job is there: busy stays true meanwhile
+                    with self._lock:
+                        if self._triggers and self._triggers[0] is trig:
+                            self._triggers.popleft()
+        self._update_status()
+
+    def _older(self) -> list[str]:
+        if self.settings.older_data:
+            return [str(p) for p in self.settings.older_data]
+        meta = self.registry.model_meta(self.running_id)
+        paths = [s.get("path") for s in meta.get("lineage", {}).get("data", {}).get(
+            "sources", [])] + [meta.get("data", {}).get("path")]
+        out: list[str] = []
+        for p in paths:
+            if p and Path(p).resolve() != self.live.resolve() and p not in out \
+                    and (Path(p) / "samples.csv").exists():
+                out.append(p)
+        return out
+
+    def _start(self, trig: dict) -> None:
+        st = self.settings
+        mid = self.registry.allocate_id()
+        fields = st.job_fields()
+        if trig["reason"] == "drift" and trig["onset_t_s"] is not None:
+            # the recent data: since the first decision the alarm's window checked
+            since_min = (trig["t_s"] - trig["onset_t_s"]) / 60.0
+            fields["recent_min"] = max(st.min_recent_min, since_min - st.holdout_min)
+        spec = JobSpec(id=mid, registry=str(self.registry.root), scenario=self.scenario,
+                       parent=self.running_id, reason=trig["reason"], live=str(self.live),
+                       older=self._older(), seed=self.seed + len(self.history),
+                       trigger_t_s=round(trig["t_s"], 3), by=trig["by"], **fields)
+        job_dir = self.registry.job_dir(mid)
+        spec.write(job_dir)
+        self.registry.record("retrain_started", job=mid, parent=self.running_id,
+                             reason=trig["reason"], by=trig["by"], t_s=round(trig["t_s"], 3),
+                             recent_min=round(spec.recent_min, 2))
+        self.job = RetrainProcess(job_dir)
+        self.job_info = {"id": mid, "reason": trig["reason"], "by": trig["by"],
+                         "trigger_t_s": trig["t_s"], "started_t_s": self._now(),
+                         "onset_t_s": trig["onset_t_s"], "followup": trig["followup"],
+                         "parent": self.running_id, "recent_min": spec.recent_min}
+        self.counts["retrains"] += 1
+
+    def _watch_job(self) -> None:
+        job, info = self.job, self.job_info
+        rc = job.poll()
+        if rc is None:
+            return
+        mid = info["id"]
+        done = {**info, "done_t_s": self._now(), "wall_s": round(job.wall_s or 0.0, 2),
+                "exit": rc}
+        dst = self.registry.root / "models" / mid
+        meta_ok = (dst / "model.json").exists()
+        if not meta_ok:  # crashed, killed or refused: nothing of it enters the registry
+            self.registry.discard_incoming(mid)
+            why = f"{describe_exit(rc)}: {job.log_tail() or 'no output'}"
+            self.registry.record("retrain_failed", job=mid, error=why, exit=rc,
+                                 t_s=round(self._now(), 3))
+            self.counts["failed"] += 1
+            self._decided("failed", mid, why, done)
+        else:
+            meta = self.registry_meta_of(dst)
+            val = meta["lineage"]["validation"]
+            verdict = val["verdict"]
+            figures = (f"held-out MSE {val['candidate_mse']:.4g} vs {val['parent_mse']:.4g} of "
+                       f"{info['parent']} ({val['ratio']:.2f}x; swap needs <= "
+                       f"{1 - val['margin']:g}x) on {val['minutes']:g} min held out")
+            try:
+                self.registry.commit(mid, verdict=verdict, by="cell", wall_s=done["wall_s"],
+                                     t_s=round(self._now(), 3))
+            except RegistryError as e:  # e.g. a candidate for another cell: refused
+                self.counts["failed"] += 1
+                self.registry.record("retrain_failed", job=mid, error=f"refused: {e}", exit=rc)
+                self._decided("failed", mid, f"refused: {e}", done)
+                self.job, self.job_info = None, None
+                return
+            done["validation"] = val
+            if verdict == "better":
+                self.registry.promote(mid, by="cell", why=f"{info['reason']}: {figures}")
+                self.counts["promoted"] += 1
+                self._stage(mid, f"{mid} ({info['reason']})")
+                self._decided("promoted", mid, figures, done)
+                if info["reason"] == "drift" and info["followup"] == 0:
+                    st = self.settings
+                    now = self._now()
+                    with self._lock:
+                        self._followups = [(now + 60.0 * st.followup_min * k,
+                                            info["onset_t_s"], k)
+                                           for k in range(1, st.followups + 1)]
+            else:
+                self.registry.reject(mid, why=figures)
+                self.counts["rejected"] += 1
+                self._decided("rejected", mid, figures, done)
+        self.job, self.job_info = None, None
+
+    @staticmethod
+    def registry_meta_of(d: Path) -> dict:
+        import json
+
+        return json.loads((d / "model.json").read_text())
+
+    def _stage(self, mid: str, label: str) -> None:
+        """Build the policy with the model (here, off the tick) and stage it for the next task
+        boundary."""
+        ctl = self.ctl
+        name = getattr(ctl.policy, "name", "greedy")
+        policy, model = self.loader({"policy": name,
+                                     "model": str(self.registry.model_dir(mid))})
+        self._labels[label] = mid
+        self.staged_id = mid
+        ctl.stage_policy(policy, model, "execute", label)
+
+    def _deployed(self, rec: dict) -> None:
+        mid = self._labels.get(rec.get("label", ""))
+        if mid is None:
+            return
+        self.running_id = mid
+        if self.staged_id == mid:
+            self.staged_id = None
+        self.counts["swaps"] += 1
+        self.registry.record("deployed", model=mid, t_s=rec["t_s"])
+        for h in reversed(self.history):
+            if h.get("model") == mid and "deployed_t_s" not in h:
+                h["deployed_t_s"] = rec["t_s"]
+                break
+        else:
+            self.history.append({"model": mid, "verdict": "deployed", "deployed_t_s": rec["t_s"],
+                                 "t_s": rec["t_s"]})
+
+    def _watch_registry(self) -> None:
+        """Promotions and rollbacks made by someone else, and the operator's requests."""
+        size = self.registry.log_size()
+        if size == self._log_size:
+            return
+        self._log_size = size
+        log = self.registry.log()
+        new, self._log_seen = log[self._log_seen:], len(log)
+        for e in new:
+            if e["event"] == "retrain_requested":
+                self._trigger("operator", self._now(), by=e.get("by", "operator"))
+        cur = self.registry.current()
+        if cur is not None and cur not in (self.running_id, self.staged_id):
+            why = next((f"{e['event']} by {e.get('by', '?')}" for e in reversed(new)
+                        if e["event"] in ("promoted", "rollback")), "registry")
+            self._stage(cur, f"{cur} ({why})")
+            self._decided("staged", cur, f"{why}: swapped in at the next task boundary")
+        elif cur is not None and cur == self.running_id and self.staged_id is not None:
+            # rolled back before the staged one was swapped in: stay on the running one
+            self._stage(cur, f"{cur} (rollback)")
+
+    def _decided(self, verdict: str, mid: str | None, why: str, done: dict | None = None) -> None:
+        rec = {**(done or {}), "model": mid, "verdict": verdict, "why": why,
+               "t_s": round(self._now(), 3)}
+        self.history.append(rec)
+        self.last = {"model": mid, "verdict": verdict, "why": why, "t_s": rec["t_s"]}
+        self._update_status()
+
+    # ------------------------------------------------------------------ status
+    def _update_status(self) -> None:
+        job = None
+        if self.job is not None and self.job_info is not None:
+            p = self.job.progress()
+            job = {"id": self.job_info["id"], "reason": self.job_info["reason"],
+                   "by": self.job_info["by"], "stage": p.get("stage", "starting"),
+                   "fraction": p.get("fraction", 0.0), "done": p.get("done", 0),
+                   "total": p.get("total", 0), "unit": p.get("unit", ""),
+                   "started_t_s": round(self.job_info["started_t_s"], 1),
+                   "wall_s": round(time.monotonic() - self.job.started_wall, 1)}
+        if self._parent_of[0] != self.running_id:
+            parent = None
+            with contextlib.suppress(RegistryError, OSError):
+                parent = self.registry.model_meta(self.running_id).get("lineage", {}).get(
+                    "parent")
+            self._parent_of = (self.running_id, parent)
+        self._status = {
+            "registry": str(self.registry.root), "running": self.running_id,
+            "running_parent": self._parent_of[1], "staged": self.staged_id, "job": job,
+            "pending": self._triggers[0]["reason"] if self._triggers else None,
+            "last": self.last, **self.counts,
+        }
+
+    def status(self) -> dict:
+        """The HMI's view (a copy; never waits on the learner)."""
+        return dict(self._status)

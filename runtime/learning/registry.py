@@ -1,0 +1,358 @@
+"""The model registry: a directory of immutable model directories, with their lineage and
+which one the cell runs.
+
+Layout::
+
+    REGISTRY/
+      registry.json    {"format": "hrc-cell/model-registry", "version": 1, "cell": NAME,
+                        "ops": [button names], "actions": [box names], "created": ISO-8601}
+      log.jsonl        append-only, one JSON object per line, flushed: what happened to the
+                       models (added, promoted, rejected, rollback, retrain started/failed,
+                       deployed at a task boundary); the registry's state is this log
+      models/ID/       one model each (``m0001``, ``m0002``...): model.json, model.safetensors,
+                       heatmap.png, written once (files read-only) and never changed
+      jobs/ID/         a retraining's job.json, progress.json and log (runtime/learning/retrain.py)
+      .incoming/ID/    where a retraining writes its candidate; renamed into models/ when whole
+
+A model's ``model.json`` carries, besides what ``hrc-cell train`` writes, a ``lineage`` object:
+``id``, ``parent`` (the model that ran when it was trained; null for an imported one),
+``reason`` (``drift``, ``schedule``, ``operator``, or ``import``), ``created``, the data it was
+trained on (``data.sources``: per dataset its path, fingerprint and the run / time ranges used,
+with the weighting; ``data.fingerprint`` is the training set's), and, for a retrained
+candidate, ``validation``: the held-out recent data it was scored on (run and time range,
+samples, never seen in training), its MSE there beside the parent's, the margin and the
+verdict. The current model is the last promoted one; ``rollback`` returns to the one that was
+current before it (a stack: promote pushes, rollback pops). A running cell follows the
+registry (runtime/learning/learner.py): a model promoted or rolled back here, by the cell or
+by ``hrc-cell models``, is swapped in at the cell's next task boundary.
+
+Every model in a registry is for its cell (the scenario's name, operations and boxes); adding
+or promoting a model for another cell is refused, naming the file and the field.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import datetime as _dt
+import fcntl
+import json
+import os
+import re
+import shutil
+from dataclasses import dataclass
+from pathlib import Path
+
+FORMAT = "hrc-cell/model-registry"
+VERSION = 1
+META = "registry.json"
+LOG = "log.jsonl"
+MODELS = "models"
+JOBS = "jobs"
+INCOMING = ".incoming"
+_ID = re.compile(r"^m(\d{4,})$")
+
+
+class RegistryError(ValueError):
+    """A registry operation that cannot be done (the message names the file or the id)."""
+
+
+def now_iso() -> str:
+    return _dt.datetime.now(_dt.UTC).isoformat(timespec="seconds")
+
+
+def cell_of(cfg) -> dict:
+    """The identity of a cell a registry is for: the scenario's name, operations, boxes."""
+    return {"cell": cfg.name, "ops": [a.button for a in cfg.human.areas],
+            "actions": [b.name for b in cfg.robot.boxes]}
+
+
+@dataclass
+class ModelEntry:
+    id: str
+    status: str  # current, previous, retired, rejected, rolled back, candidate
+    parent: str | None
+    reason: str
+    created: str
+    test_mse: float | None
+    validation: dict | None
+
+    def to_json(self) -> dict:
+        return dict(self.__dict__)
+
+
+class Registry:
+    """A model registry on disk (module doc). ``Registry(root)`` opens one;
+    :meth:`create` makes one for a cell."""
+
+    def __init__(self, root: str | Path) -> None:
+        self.root = Path(root)
+        p = self.root / META
+        if not p.exists():
+            raise RegistryError(f"{p}: (file): missing: not a model registry (create one with "
+                                "`hrc-cell models add --registry DIR MODEL`)")
+        try:
+            meta = json.loads(p.read_text())
+        except json.JSONDecodeError as e:
+            raise RegistryError(f"{p}: line {e.lineno}: invalid JSON: {e.msg}") from None
+        for k, typ in (("format", str), ("version", int), ("cell", str), ("ops", list),
+                       ("actions", list)):
+            if not isinstance(meta.get(k), typ):
+                raise RegistryError(f"{p}: {k}: missing or wrong type")
+        if meta["format"] != FORMAT:
+            raise RegistryError(f"{p}: format: expected {FORMAT!r}, got {meta['format']!r}")
+        if meta["version"] != VERSION:
+            raise RegistryError(f"{p}: version: unsupported version {meta['version']}")
+        self.meta = meta
+
+    # ------------------------------------------------------------------ creation
+    @classmethod
+    def create(cls, root: str | Path, cfg) -> Registry:
+        """A new, empty registry for ``cfg``'s cell (an existing one for it is opened)."""
+        root = Path(root)
+        if (root / META).exists():
+            reg = cls(root)
+            reg.check_cell(cell_of(cfg), str(root / META))
+            return reg
+        if root.exists() and any(root.iterdir()):
+            raise RegistryError(f"{root}: not empty and not a model registry")
+        for sub in (MODELS, JOBS, INCOMING):
+            (root / sub).mkdir(parents=True, exist_ok=True)
+        meta = {"format": FORMAT, "version": VERSION, **cell_of(cfg), "created": now_iso()}
+        tmp = root / (META + ".tmp")
+        tmp.write_text(json.dumps(meta, indent=2) + "\n")
+        tmp.replace(root / META)
+        return cls(root)
+
+    @classmethod
+    def open_or_create(cls, root: str | Path, cfg) -> Registry:
+        return cls.create(root, cfg)
+
+    # ------------------------------------------------------------------ checks
+    @property
+    def cell(self) -> str:
+        return self.meta["cell"]
+
+    def check_cell(self, other: dict, where: str) -> None:
+        """``other`` (a model's or a dataset's meta: scenario/cell, ops, actions) must be this
+        registry's cell; else a RegistryError naming ``where`` and the field."""
+        name = other.get("cell", other.get("scenario"))
+        if name != self.meta["cell"]:
+            raise RegistryError(f"{where}: scenario: for cell {name!r}; the registry "
+                                f"{self.root} is for cell {self.meta['cell']!r}")
+        for k in ("ops", "actions"):
+            if list(other.get(k, [])) != list(self.meta[k]):
+                raise RegistryError(f"{where}: {k}: {other.get(k)} differ from the registry's "
+                                    f"cell {self.meta['cell']!r} ({self.meta[k]})")
+
+    # ------------------------------------------------------------------ the log
+    @contextlib.contextmanager
+    def _locked(self):
+        with open(self.root / ".lock", "a") as f:
+            fcntl.flock(f, fcntl.LOCK_EX)
+            try:
+                yield
+            finally:
+                fcntl.flock(f, fcntl.LOCK_UN)
+
+    def record(self, event: str, **data) -> dict:
+        """Append one event to the log (flushed, under the registry's lock)."""
+        rec = {"time": now_iso(), "event": event, **data}
+        with self._locked():
+            self._append(rec)
+        return rec
+
+    def _append(self, rec: dict) -> None:
+        with open(self.root / LOG, "a", encoding="utf-8") as f:
+            f.write(json.dumps(rec) + "\n")
+            f.flush()
+            os.fsync(f.fileno())
+
+    def log(self) -> list[dict]:
+        p = self.root / LOG
+        if not p.exists():
+            return []
+        out = []
+        lines = p.read_text(encoding="utf-8").split("\n")
+        for i, line in enumerate(lines):
+            if not line.strip():
+                continue
+            try:
+                out.append(json.loads(line))
+            except json.JSONDecodeError:
+                if i >= len(lines) - 2:  # a cut last line (a crash while writing it)
+                    break
+                raise RegistryError(f"{p}: line {i + 1}: invalid JSON") from None
+        return out
+
+    def log_size(self) -> int:
+        p = self.root / LOG
+        return p.stat().st_size if p.exists() else 0
+
+    # ------------------------------------------------------------------ state
+    def ids(self) -> list[str]:
+        """The models of the registry (added to the log), oldest first."""
+        return [e["model"] for e in self.log() if e["event"] == "added"]
+
+    def stack(self, log: list[dict] | None = None) -> list[str]:
+        """The current model and those it replaced, bottom first (promote pushes, rollback
+        pops)."""
+        st: list[str] = []
+        for e in self.log() if log is None else log:
+            if e["event"] == "promoted":
+                st.append(e["model"])
+            elif e["event"] == "rollback" and len(st) > 1:
+                st.pop()
+        return st
+
+    def current(self) -> str | None:
+        st = self.stack()
+        return st[-1] if st else None
+
+    def previous(self) -> str | None:
+        st = self.stack()
+        return st[-2] if len(st) > 1 else None
+
+    def model_dir(self, model_id: str) -> Path:
+        if model_id not in self.ids():
+            known = ", ".join(self.ids()) or "none"
+            raise RegistryError(f"{self.root}: unknown model {model_id!r} (known: {known})")
+        return self.root / MODELS / model_id
+
+    def model_meta(self, model_id: str) -> dict:
+        p = self.model_dir(model_id) / "model.json"
+        try:
+            return json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise RegistryError(f"{p}: (file): unreadable: {e}") from None
+
+    def entries(self) -> list[ModelEntry]:
+        log = self.log()
+        st = self.stack(log)
+        ever = {e["model"] for e in log if e["event"] == "promoted"}
+        rejected = {e["model"] for e in log if e["event"] == "rejected"}
+        rolled = {e["from"] for e in log if e["event"] == "rollback" and "from" in e}
+        out = []
+        for mid in [e["model"] for e in log if e["event"] == "added"]:
+            meta = self.model_meta(mid)
+            lin = meta.get("lineage", {})
+            if st and mid == st[-1]:
+                status = "current"
+            elif mid in st:
+                status = "previous" if mid == st[-2] else "retired"
+            elif mid in rolled:
+                status = "rolled back"
+            elif mid in rejected:
+                status = "rejected"
+            elif mid in ever:
+                status = "retired"
+            else:
+                status = "candidate"
+            out.append(ModelEntry(mid, status, lin.get("parent"), lin.get("reason", "?"),
+                                  lin.get("created", "?"), meta.get("test_mse"),
+                                  lin.get("validation")))
+        return out
+
+    def history(self, model_id: str) -> list[dict]:
+        return [e for e in self.log() if model_id in (e.get("model"), e.get("from"),
+                                                       e.get("job"))]
+
+    # ------------------------------------------------------------------ changes
+    def allocate_id(self) -> str:
+        """A new model id, reserved (a job directory is made for it)."""
+        with self._locked():
+            n = 0
+            for sub in (MODELS, JOBS, INCOMING):
+                d = self.root / sub
+                if d.exists():
+                    for p in d.iterdir():
+                        m = _ID.match(p.name)
+                        if m:
+                            n = max(n, int(m.group(1)))
+            mid = f"m{n + 1:04d}"
+            (self.root / JOBS / mid).mkdir(parents=True)
+            return mid
+
+    def job_dir(self, model_id: str) -> Path:
+        return self.root / JOBS / model_id
+
+    def incoming_dir(self, model_id: str) -> Path:
+        return self.root / INCOMING / model_id
+
+    def add(self, src: str | Path, *, reason: str = "import", by: str = "operator",
+            cfg=None) -> str:
+        """Copy a model directory into the registry as a new model (checked against the
+        registry's cell and, with ``cfg``, loaded against the scenario)."""
+        src = Path(src)
+        mp = src / "model.json"
+        try:
+            meta = json.loads(mp.read_text())
+        except FileNotFoundError:
+            raise RegistryError(f"{mp}: (file): missing: not a model directory") from None
+        except json.JSONDecodeError as e:
+            raise RegistryError(f"{mp}: line {e.lineno}: invalid JSON: {e.msg}") from None
+        self.check_cell(meta, str(mp))
+        if cfg is not None:
+            from runtime.learning.model import SlowdownModel
+
+            SlowdownModel.load(src, cfg)  # a model that does not load is not added
+        mid = self.allocate_id()
+        inc = self.incoming_dir(mid)
+        shutil.copytree(src, inc)
+        meta["lineage"] = {"id": mid, "parent": None, "reason": reason, "created": now_iso(),
+                           "imported_from": str(src.resolve()),
+                           "data": {"sources": [{"path": meta.get("data", {}).get("path"),
+                                                 "fingerprint": meta.get("data", {}).get(
+                                                     "fingerprint"),
+                                                 "ranges": "all", "weight": 1.0}],
+                                    "fingerprint": meta.get("data", {}).get("fingerprint")}}
+        (inc / "model.json").write_text(json.dumps(meta, indent=2) + "\n")
+        self.commit(mid, verdict="initial", by=by)
+        return mid
+
+    def commit(self, model_id: str, *, verdict: str, by: str, **data) -> None:
+        """Move a whole candidate from .incoming/ (or one a retraining already renamed into
+        models/) into the registry: files read-only, ``added`` in the log."""
+        dst = self.root / MODELS / model_id
+        inc = self.incoming_dir(model_id)
+        if not dst.exists():
+            if not (inc / "model.json").exists():
+                raise RegistryError(f"{inc}: no candidate model to add")
+            inc.replace(dst)
+        meta = json.loads((dst / "model.json").read_text())
+        self.check_cell(meta, str(dst / "model.json"))
+        for p in dst.iterdir():
+            if p.is_file():
+                p.chmod(0o444)
+        lin = meta.get("lineage", {})
+        self.record("added", model=model_id, parent=lin.get("parent"),
+                    reason=lin.get("reason"), verdict=verdict, by=by, **data)
+
+    def discard_incoming(self, model_id: str) -> None:
+        """Remove what a failed retraining left in .incoming/ (never anything in models/)."""
+        inc = self.incoming_dir(model_id)
+        if inc.exists():
+            shutil.rmtree(inc, ignore_errors=True)
+
+    def promote(self, model_id: str, *, by: str = "operator", why: str = "") -> dict:
+        """Make ``model_id`` the current model (the cell swaps it in at its next task
+        boundary)."""
+        d = self.model_dir(model_id)
+        meta = self.model_meta(model_id)
+        self.check_cell(meta, str(d / "model.json"))
+        if self.current() == model_id:
+            raise RegistryError(f"{self.root}: {model_id} is already the current model")
+        return self.record("promoted", model=model_id, by=by, why=why,
+                           replaces=self.current())
+
+    def reject(self, model_id: str, *, why: str, by: str = "validation") -> dict:
+        self.model_dir(model_id)
+        return self.record("rejected", model=model_id, why=why, by=by)
+
+    def rollback(self, *, by: str = "operator", why: str = "") -> dict:
+        """Return to the model that was current before the current one."""
+        st = self.stack()
+        if len(st) < 2:
+            raise RegistryError(f"{self.root}: nothing to roll back to: "
+                                + ("no current model" if not st else
+                                   f"{st[-1]} is the first model promoted"))
+        return self.record("rollback", model=st[-2], **{"from": st[-1]}, by=by, why=why)

@@ -1,0 +1,450 @@
+"""Retraining in the background: one job = one separate process that trains a candidate model
+on the cell's recent data and validates it against the running model.
+
+    python -m runtime.learning.retrain JOB_DIR        (started by runtime/learning/learner.py
+                                                       or `hrc-cell models retrain`)
+
+``JOB_DIR/job.json`` says what to train (:class:`JobSpec`). The process, never the cell's
+controller, does all the work: it reads the datasets (a snapshot of what is on disk; the
+recorder goes on appending, and a cut last row is dropped as the reader always does), selects
+the data, trains through the same pipeline as `hrc-cell train` (:func:`train_from_dataset`
+with the scenario's learning settings), scores the candidate and the running model on the
+held-out data, and writes the candidate, whole, into ``REGISTRY/.incoming/ID`` before renaming
+it into ``REGISTRY/models/ID`` (one rename: a model is there entirely or not at all). It
+reports its progress in ``JOB_DIR/progress.json`` (stage, epoch) and its result in
+``JOB_DIR/result.json``; it never writes a dataset, the registry's log or the running model,
+so a process that crashes or is killed leaves all three as they were. The process runs at a
+lower CPU priority (nice 10) with one torch thread.
+
+Data (:func:`select_data`), from the cell's live dataset (the one the running session
+records into) and older datasets (by default those the running model was trained on):
+
+- **held out**: the last ``holdout_min`` minutes of the live dataset, blocked in time: the
+  candidate never sees them (nor the ``horizon`` before them, so no training window reaches
+  into them). Both the candidate and the running model are scored there (MSE of the predicted
+  mean s over the model's horizon against what the cell did);
+- **recent**: the ``recent_min`` minutes before that (after a drift alarm: from the first
+  decision the alarm's window checked, so the recent data are those the model failed on),
+  every sample at weight 1;
+- **older**: everything else (the live dataset before the recent window, then the older
+  datasets), in whole blocks of ``block_min`` minutes drawn at random (seeded) until they
+  amount to ``older_share`` x the recent samples. Each older sample thus weighs
+  ``older_share x recent / older`` (at most 1) against a recent one: the candidate learns
+  what the cell does now, and keeps seeing the states the recent data do not cover.
+
+Verdict: the candidate is **better** when its held-out MSE is at most ``(1 - margin)`` x the
+running model's (default margin 0.1: 10 % lower), else **worse**. The cell swaps a better one
+in at its next task boundary and keeps a worse one in the registry as rejected, with the
+figures (runtime/learning/learner.py).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import subprocess
+import sys
+import time
+import traceback
+from dataclasses import asdict, dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from runtime.dataset import Dataset, load_dataset
+from runtime.learning.features import build_features, segments
+from runtime.learning.registry import Registry, RegistryError, now_iso
+
+JOB = "job.json"
+PROGRESS = "progress.json"
+RESULT = "result.json"
+LOGFILE = "retrain.log"
+REASONS = ("drift", "schedule", "operator")
+
+
+class RetrainError(ValueError):
+    """A retraining that cannot be done as asked (not enough data, data of another cell)."""
+
+
+@dataclass
+class JobSpec:
+    id: str  # the candidate's model id in the registry
+    registry: str
+    scenario: str  # a packaged scenario's name or a TOML path
+    parent: str  # the running model's id
+    reason: str  # drift, schedule or operator
+    live: str  # the live dataset directory
+    older: list[str] = field(default_factory=list)
+    recent_min: float = 30.0
+    holdout_min: float = 3.0
+    older_share: float = 0.5
+    block_min: float = 5.0
+    margin: float = 0.1
+    min_recent_min: float = 2.0
+    seed: int = 0
+    trigger_t_s: float | None = None  # cell time of the trigger (documentation)
+    by: str = "cell"
+
+    def write(self, job_dir: Path) -> Path:
+        job_dir.mkdir(parents=True, exist_ok=True)
+        p = job_dir / JOB
+        _write_json(p, asdict(self))
+        return p
+
+    @classmethod
+    def read(cls, job_dir: Path) -> JobSpec:
+        p = Path(job_dir) / JOB
+        try:
+            d = json.loads(p.read_text())
+        except (OSError, json.JSONDecodeError) as e:
+            raise RetrainError(f"{p}: (file): unreadable job: {e}") from None
+        try:
+            spec = cls(**d)
+        except TypeError as e:
+            raise RetrainError(f"{p}: {e}") from None
+        if spec.reason not in REASONS:
+            raise RetrainError(f"{p}: reason: expected one of {', '.join(REASONS)}, got "
+                               f"{spec.reason!r}")
+        return spec
+
+
+def _write_json(path: Path, obj: dict) -> None:
+    tmp = path.with_name(path.name + ".tmp")
+    tmp.write_text(json.dumps(obj, indent=2) + "\n")
+    tmp.replace(path)
+
+
+# --------------------------------------------------------------------------- data
+
+
+@dataclass
+class Selection:
+    train: Dataset
+    holdout: Dataset
+    lineage: dict  # sources, weighting, held-out range
+
+
+def _rows_per_min(ds: Dataset) -> int:
+    return int(round(60.0 / ds.dt_s))
+
+
+def _subset(parts: list[tuple[Dataset, np.ndarray]], path: Path, meta: dict) -> Dataset:
+    """One dataset of the given rows of several, each contiguous stretch its own run (so no
+    learning window bridges two stretches)."""
+    cols = {k: [] for k in ("run", "t_s", "x_r", "x_h", "g_r", "h_op", "s")}
+    run = 0
+    for ds, rows in parts:
+        if len(rows) == 0:
+            continue
+        for a, b in _chunks(ds, rows):
+            idx = rows[a:b]
+            cols["run"].append(np.full(len(idx), run, dtype=int))
+            run += 1
+            for k in ("t_s", "x_r", "x_h", "g_r", "h_op", "s"):
+                cols[k].append(getattr(ds, k)[idx])
+    if not cols["run"]:
+        raise RetrainError(f"{path}: no samples selected")
+    return Dataset(path, dict(meta), *(np.concatenate(cols[k]) for k in
+                                       ("run", "t_s", "x_r", "x_h", "g_r", "h_op", "s")))
+
+
+def _chunks(ds: Dataset, rows: np.ndarray) -> list[tuple[int, int]]:
+    """[a, b) positions in ``rows`` of runs of consecutive rows of one recording segment."""
+    if len(rows) == 0:
+        return []
+    seg_id = np.zeros(len(ds), dtype=int)
+    for k, (a, b) in enumerate(segments(ds)):
+        seg_id[a:b] = k
+    brk = np.flatnonzero((np.diff(rows) != 1) | (np.diff(seg_id[rows]) != 0)) + 1
+    edges = np.concatenate([[0], brk, [len(rows)]])
+    return [(int(a), int(b)) for a, b in zip(edges[:-1], edges[1:], strict=True)]
+
+
+def _ranges(ds: Dataset, rows: np.ndarray) -> list[list]:
+    """[run, t_from_s, t_to_s] of each contiguous stretch of ``rows``."""
+    return [[int(ds.run[rows[a]]), round(float(ds.t_s[rows[a]]), 3),
+             round(float(ds.t_s[rows[b - 1]]), 3)] for a, b in _chunks(ds, rows)]
+
+
+def select_data(live: Dataset, older: list[Dataset], *, recent_min: float, holdout_min: float,
+                older_share: float, block_min: float, horizon_s: float, seed: int,
+                min_recent_min: float = 2.0) -> Selection:
+    """The held-out, recent and older data of a retraining (module doc)."""
+    rpm = _rows_per_min(live)
+    n = len(live)
+    h = int(round(holdout_min * rpm))
+    gap = int(round(horizon_s / live.dt_s))
+    r = int(round(recent_min * rpm))
+    if h < rpm:
+        raise RetrainError(f"holdout_min must be at least 1 minute, not {holdout_min}")
+    if n - h - gap < min_recent_min * rpm:
+        raise RetrainError(f"{live.path}: {n / rpm:.1f} min of data; a retraining needs "
+                           f"{holdout_min:g} min held out and at least {min_recent_min:g} min "
+                           "before them")
+    hold_rows = np.arange(n - h, n)
+    rec_end = n - h - gap
+    rec_rows = np.arange(max(0, rec_end - r), rec_end)
+    if len(rec_rows) < min_recent_min * rpm:
+        raise RetrainError(f"{live.path}: only {len(rec_rows) / rpm:.1f} min of recent data "
+                           f"(need {min_recent_min:g})")
+    # older data in whole blocks, drawn until they amount to older_share x the recent ones
+    blocks: list[tuple[int, np.ndarray]] = []
+    pools = [(live, np.arange(0, int(rec_rows[0])))] + [(d, np.arange(len(d))) for d in older]
+    bl = max(1, int(round(block_min * rpm)))
+    for k, (ds, rows) in enumerate(pools):
+        for a, b in _chunks(ds, rows):
+            for s0 in range(a, b, bl):
+                blocks.append((k, rows[s0:min(b, s0 + bl)]))
+    total_old = sum(len(b) for _, b in blocks)
+    want = int(older_share * len(rec_rows))
+    rng = np.random.default_rng(seed)
+    chosen: dict[int, list[np.ndarray]] = {}
+    got = 0
+    for i in rng.permutation(len(blocks)):
+        if got >= want:
+            break
+        k, b = blocks[i]
+        chosen.setdefault(k, []).append(b)
+        got += len(b)
+    parts = [(live, rec_rows)]
+    sources = [{"path": str(live.path), "fingerprint": live.fingerprint(), "role": "recent",
+                "samples": int(len(rec_rows)), "weight": 1.0,
+                "ranges": _ranges(live, rec_rows)}]
+    for k, (ds, _) in enumerate(pools):
+        if k not in chosen:
+            continue
+        rows = np.sort(np.concatenate(chosen[k]))
+        parts.append((ds, rows))
+        sources.append({"path": str(ds.path), "fingerprint": ds.fingerprint(),
+                        "role": "older", "samples": int(len(rows)),
+                        "ranges": _ranges(ds, rows)})
+    w_old = min(1.0, got / total_old) if total_old else 0.0
+    for s in sources[1:]:
+        s["weight"] = round(w_old, 4)
+    train = _subset(parts, live.path, live.meta)
+    holdout = _subset([(live, hold_rows)], live.path, live.meta)
+    lineage = {
+        "sources": sources,
+        "weighting": (f"recent {len(rec_rows) / rpm:.1f} min at weight 1; older data in "
+                      f"{block_min:g} min blocks, {got / rpm:.1f} of {total_old / rpm:.1f} min "
+                      f"drawn (older_share {older_share:g}: weight {w_old:.3f} each)"),
+        "fingerprint": train.fingerprint(), "samples": len(train),
+        "holdout": {"path": str(live.path), "ranges": _ranges(live, hold_rows),
+                    "samples": int(len(hold_rows)), "minutes": holdout_min,
+                    "gap_s": horizon_s, "fingerprint": holdout.fingerprint()},
+    }
+    return Selection(train, holdout, lineage)
+
+
+def holdout_mse(model, ds: Dataset) -> tuple[float, int]:
+    """The model's MSE on ``ds`` (its own goal table and horizon), and the samples scored."""
+    w = build_features(ds, model.goal_table, model.horizon_s)
+    pred = model.predict(w.X)
+    return float(np.mean((pred - w.y) ** 2)), int(len(w.y))
+
+
+# --------------------------------------------------------------------------- the process
+
+
+class _FileProgress:
+    """A progress bar (tqdm's interface) that writes ``progress.json`` at most twice a
+    second."""
+
+    def __init__(self, path: Path, total: int, desc: str, unit: str, stage: str) -> None:
+        self.path, self.total, self.desc, self.unit, self.stage = path, total, desc, unit, stage
+        self.n = 0
+        self.postfix: dict = {}
+        self._last = 0.0
+        self._write(force=True)
+
+    def _write(self, force: bool = False) -> None:
+        now = time.monotonic()
+        if not force and now - self._last < 0.5:
+            return
+        self._last = now
+        _write_json(self.path, {"stage": self.stage, "desc": self.desc, "unit": self.unit,
+                                "done": self.n, "total": self.total,
+                                "fraction": round(self.n / self.total, 4) if self.total else 0.0,
+                                **self.postfix, "updated": now_iso()})
+
+    def update(self, k: int = 1) -> None:
+        self.n += k
+        self._write()
+
+    def set_postfix(self, **kw) -> None:
+        self.postfix = {k: str(v) for k, v in kw.items()}
+
+    def close(self) -> None:
+        self._write(force=True)
+
+
+def _stage(job_dir: Path, stage: str, **extra) -> None:
+    _write_json(job_dir / PROGRESS, {"stage": stage, "done": 0, "total": 0, "fraction": 0.0,
+                                     **extra, "updated": now_iso()})
+
+
+def run_job(job_dir: str | Path) -> dict:
+    """Do the job of ``job_dir`` (in this process: the child's main); returns the result."""
+    from runtime.config import load_scenario
+    from runtime.learning.model import SlowdownModel
+    from runtime.learning.train import train_from_dataset
+    from runtime.progress import set_progress_factory
+
+    t0 = time.perf_counter()
+    job_dir = Path(job_dir)
+    spec = JobSpec.read(job_dir)
+    _stage(job_dir, "loading")
+    reg = Registry(spec.registry)
+    cfg = load_scenario(spec.scenario)
+    reg.check_cell({"cell": cfg.name, "ops": [a.button for a in cfg.human.areas],
+                    "actions": [b.name for b in cfg.robot.boxes]}, f"scenario {spec.scenario}")
+    parent_dir = reg.model_dir(spec.parent)
+    parent = SlowdownModel.load(parent_dir, cfg)
+    live = load_dataset(spec.live)
+    older = [load_dataset(p) for p in spec.older]
+    for ds in (live, *older):  # data of another cell is refused
+        reg.check_cell(ds.meta, str(Path(ds.path) / "meta.json"))
+    sel = select_data(live, older, recent_min=spec.recent_min, holdout_min=spec.holdout_min,
+                      older_share=spec.older_share, block_min=spec.block_min,
+                      horizon_s=parent.horizon_s, seed=spec.seed,
+                      min_recent_min=spec.min_recent_min)
+    _stage(job_dir, "training", samples=len(sel.train))
+    set_progress_factory(lambda total, desc, unit: _FileProgress(
+        job_dir / PROGRESS, total, desc, unit, "training"))
+    inc = reg.incoming_dir(spec.id)
+    t_train = time.perf_counter()
+    res = train_from_dataset(sel.train, cfg, inc, horizon_s=parent.horizon_s, seed=spec.seed,
+                             progress=True)
+    train_wall_s = time.perf_counter() - t_train
+    set_progress_factory(None)
+    _stage(job_dir, "validating")
+    cand_mse, n_scored = holdout_mse(res.model, sel.holdout)
+    parent_mse, _ = holdout_mse(parent, sel.holdout)
+    ratio = cand_mse / parent_mse if parent_mse > 0 else float("inf")
+    better = cand_mse <= (1.0 - spec.margin) * parent_mse
+    validation = {**sel.lineage["holdout"], "scored": n_scored,
+                  "candidate_mse": round(cand_mse, 6), "parent_mse": round(parent_mse, 6),
+                  "ratio": round(ratio, 4), "margin": spec.margin,
+                  "rule": f"better when candidate_mse <= {1 - spec.margin:g} x parent_mse",
+                  "verdict": "better" if better else "worse"}
+    meta = dict(res.model.meta)
+    meta["goal_table"] = res.model.goal_table.to_json()
+    meta["lineage"] = {
+        "id": spec.id, "parent": spec.parent, "reason": spec.reason, "by": spec.by,
+        "created": now_iso(), "trigger_t_s": spec.trigger_t_s,
+        "data": {k: v for k, v in sel.lineage.items() if k != "holdout"},
+        "validation": validation, "train_wall_s": round(train_wall_s, 2),
+    }
+    _write_json(inc / "model.json", meta)
+    dst = reg.root / "models" / spec.id
+    inc.replace(dst)  # the commit point: the candidate is there whole, or not at all
+    result = {"ok": True, "id": spec.id, "verdict": validation["verdict"],
+              "validation": validation, "train_wall_s": round(train_wall_s, 2),
+              "wall_s": round(time.perf_counter() - t0, 2), "test_mse": res.test_mse,
+              "samples": len(sel.train)}
+    _write_json(job_dir / RESULT, result)
+    _stage(job_dir, "done", verdict=validation["verdict"])
+    return result
+
+
+def main(argv: list[str] | None = None) -> int:
+    argv = sys.argv[1:] if argv is None else argv
+    if len(argv) != 1:
+        print("usage: python -m runtime.learning.retrain JOB_DIR", file=sys.stderr)
+        return 2
+    try:
+        os.nice(10)  # the cell's controller comes first
+    except OSError:
+        pass
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+    try:
+        run_job(argv[0])
+    except (RetrainError, RegistryError, ValueError, OSError) as e:
+        print(f"retrain refused: {e}", file=sys.stderr)
+        return 2
+    except Exception:
+        traceback.print_exc()
+        return 1
+    return 0
+
+
+# --------------------------------------------------------------------------- the parent side
+
+
+class RetrainProcess:
+    """A running job, seen from the process that started it: never waits on it."""
+
+    def __init__(self, job_dir: Path) -> None:
+        self.job_dir = Path(job_dir)
+        self.started_wall = time.monotonic()
+        self._log = open(self.job_dir / LOGFILE, "ab")  # noqa: SIM115 (closed in finished)
+        self.proc = subprocess.Popen(
+            [sys.executable, "-m", "runtime.learning.retrain", str(self.job_dir)],
+            stdout=self._log, stderr=subprocess.STDOUT, stdin=subprocess.DEVNULL,
+            start_new_session=True)
+        self.returncode: int | None = None
+        self.wall_s: float | None = None
+
+    @property
+    def pid(self) -> int:
+        return self.proc.pid
+
+    def poll(self) -> int | None:
+        """The exit status once the process has ended, else None (non-blocking)."""
+        if self.returncode is None:
+            rc = self.proc.poll()
+            if rc is not None:
+                self.returncode = rc
+                self.wall_s = time.monotonic() - self.started_wall
+                self._log.close()
+        return self.returncode
+
+    def progress(self) -> dict:
+        try:
+            return json.loads((self.job_dir / PROGRESS).read_text())
+        except (OSError, json.JSONDecodeError):
+            return {"stage": "starting"}
+
+    def result(self) -> dict | None:
+        try:
+            return json.loads((self.job_dir / RESULT).read_text())
+        except (OSError, json.JSONDecodeError):
+            return None
+
+    def log_tail(self, n: int = 400) -> str:
+        try:
+            text = (self.job_dir / LOGFILE).read_text(errors="replace")
+        except OSError:
+            return ""
+        lines = [v for v in text.replace("\r", "\n").splitlines() if v.strip()]
+        return "\n".join(lines[-5:])[-n:]
+
+    def kill(self) -> None:
+        if self.proc.poll() is None:
+            self.proc.kill()
+        self.proc.wait(timeout=10)
+        self.poll()
+
+    def wait(self, timeout_s: float | None = None) -> int:
+        self.proc.wait(timeout=timeout_s)
+        return int(self.poll())
+
+
+def describe_exit(rc: int) -> str:
+    if rc < 0:
+        import signal
+
+        try:
+            return f"killed by {signal.Signals(-rc).name}"
+        except ValueError:
+            return f"killed by signal {-rc}"
+    return {1: "crashed", 2: "refused"}.get(rc, f"exit status {rc}")
+
+
+if __name__ == "__main__":
+    sys.exit(main())

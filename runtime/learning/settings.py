@@ -1,0 +1,85 @@
+"""The station's ``[learning]`` table: continuous learning in operation (all off unless a
+registry is given, exploration off unless asked for)::
+
+    [learning]
+    registry = ""                 # model registry directory (or `hrc-cell run --registry`);
+                                  #   the cell runs its current model and retrains into it
+    retrain_on_drift = true       # a model_drift event starts a retraining
+    schedule_min = 0.0            # also retrain every this many cell minutes (0: never)
+    followups = 3                 # after a swap for drift, retrain again this many times,
+    followup_min = 10.0           #   this many cell minutes apart (more data since the change)
+    recent_min = 30.0             # the recent window (schedule, operator)
+    holdout_min = 3.0             # the last minutes held out to validate on
+    older_share = 0.5             # older data: at most this share of the recent samples
+    block_min = 5.0               #   drawn in blocks of this many minutes
+    margin = 0.1                  # swap only when the candidate's held-out MSE is at most
+                                  #   (1 - margin) x the running model's
+    older_data = []               # older datasets (default: those the running model was
+                                  #   trained on)
+    explore_epsilon = 0.0         # exploration share (runtime/scheduling/explore.py): off
+    explore_max_fraction = 0.1    #   at most this share of the decisions
+
+See runtime/learning/retrain.py for the data selection and the validation, and
+runtime/learning/learner.py for how the cell uses them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+
+@dataclass(frozen=True)
+class LearningSettings:
+    registry: str = ""
+    retrain_on_drift: bool = True
+    schedule_min: float = 0.0
+    followups: int = 3
+    followup_min: float = 10.0
+    recent_min: float = 30.0
+    holdout_min: float = 3.0
+    older_share: float = 0.5
+    block_min: float = 5.0
+    margin: float = 0.1
+    min_recent_min: float = 2.0
+    older_data: tuple[str, ...] = field(default_factory=tuple)
+    explore_epsilon: float = 0.0
+    explore_max_fraction: float = 0.1
+
+    def job_fields(self) -> dict:
+        """The fields a retraining job takes from here (runtime.learning.retrain.JobSpec)."""
+        return {"recent_min": self.recent_min, "holdout_min": self.holdout_min,
+                "older_share": self.older_share, "block_min": self.block_min,
+                "margin": self.margin, "min_recent_min": self.min_recent_min}
+
+
+KEYS = {"registry", "retrain_on_drift", "schedule_min", "followups", "followup_min",
+        "recent_min", "holdout_min", "older_share", "block_min", "margin", "min_recent_min",
+        "older_data", "explore_epsilon", "explore_max_fraction"}
+
+
+def parse_learning(r) -> LearningSettings:
+    """From the station's ``[learning]`` table (``r``: a runtime.config._Reader)."""
+    r.unknown_keys(KEYS)
+    d = LearningSettings()
+    older = r.table.get("older_data", [])
+    if not isinstance(older, list) or not all(isinstance(v, str) for v in older):
+        raise r.fail("older_data", f"expected an array of directory names, got {older!r}")
+    s = LearningSettings(
+        registry=r.str("registry", default=""),
+        retrain_on_drift=r.bool("retrain_on_drift", default=d.retrain_on_drift),
+        schedule_min=r.float("schedule_min", default=d.schedule_min, min=0.0),
+        followups=r.int("followups", default=d.followups, min=0),
+        followup_min=r.float("followup_min", default=d.followup_min, min=0.0, strict_min=True),
+        recent_min=r.float("recent_min", default=d.recent_min, min=0.0, strict_min=True),
+        holdout_min=r.float("holdout_min", default=d.holdout_min, min=1.0),
+        older_share=r.float("older_share", default=d.older_share, min=0.0),
+        block_min=r.float("block_min", default=d.block_min, min=0.0, strict_min=True),
+        margin=r.float("margin", default=d.margin, min=0.0, max=1.0, strict_max=True),
+        min_recent_min=r.float("min_recent_min", default=d.min_recent_min, min=0.0,
+                               strict_min=True),
+        older_data=tuple(older),
+        explore_epsilon=r.float("explore_epsilon", default=d.explore_epsilon, min=0.0, max=1.0),
+        explore_max_fraction=r.float("explore_max_fraction", default=d.explore_max_fraction,
+                                     min=0.0, max=1.0),
+    )
+    return s
