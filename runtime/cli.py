@@ -13,6 +13,7 @@ import sys
 
 COMMAND_MODULES: tuple[str, ...] = (
     "runtime.commands",
+    "runtime.models_cmd",
     "runtime.run_cmd",
     "calibration.cli",
     "sim_backends.ur_emulator.cli",

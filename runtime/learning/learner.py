@@ -32,6 +32,7 @@ progress, the last decision and why.
 from __future__ import annotations
 
 import contextlib
+import json
 import threading
 import time
 from collections import deque
@@ -71,6 +72,8 @@ class ContinuousLearner:
         self._triggers: deque[dict] = deque()
         self._switches: deque[dict] = deque()
         self._followups: list[tuple[float, float, int]] = []  # (due t_s, onset t_s, k)
+        self._onset: float | None = None  # where the data of the change being learned begin
+        self._adapting_until = -1.0  # cell time until which a drift alarm is that change
         self._next_schedule_s: float | None = None
         self._log_size = registry.log_size()
         self._log_seen = len(registry.log())
@@ -119,14 +122,32 @@ class ContinuousLearner:
 
     # ------------------------------------------------------------------ on the tick
     def _on_event(self, rec: dict) -> None:
-        """Given every event the controller records, on the tick: only takes note."""
+        """Given every event the controller records, on the tick: only takes note (and sees
+        the cell's clock, so that time-based triggers come on time in virtual time too)."""
         kind = rec["kind"]
+        t = rec["t_s"]
         if kind == "model_drift" and self.settings.retrain_on_drift:
             fit = self.ctl.fit
-            onset = fit.recent[0].t_s if fit is not None and fit.recent else rec["t_s"]
-            self._trigger("drift", rec["t_s"], onset=onset, by="model_drift")
+            onset = fit.recent[0].t_s if fit is not None and fit.recent else t
+            with self._lock:
+                if self._onset is not None and t <= self._adapting_until:
+                    onset = self._onset  # the same change, still being learned
+                self._onset = onset
+            self._trigger("drift", t, onset=onset, by="model_drift")
         elif kind == "policy_switched":
             self._switches.append(rec)
+        elif kind == "task_end" and not self._triggers and self.job is None:
+            with self._lock:
+                due = self._followups[0] if self._followups and t >= self._followups[0][0] \
+                    else None
+                if due is not None:
+                    self._followups.pop(0)
+            if due is not None:
+                self._trigger("drift", t, onset=due[1], by=f"follow-up {due[2]}",
+                              followup=due[2])
+            elif self._next_schedule_s is not None and t >= self._next_schedule_s:
+                self._next_schedule_s = t + 60.0 * self.settings.schedule_min
+                self._trigger("schedule", t, by="schedule")
 
     def _trigger(self, reason: str, t_s: float, onset: float | None = None,
                  by: str = "cell", followup: int = 0) -> None:
@@ -158,22 +179,12 @@ class ContinuousLearner:
     # ------------------------------------------------------------------ the learner's work
     def poll(self) -> None:
         """One round (the learner thread calls it every ``poll_s``; tests may call it)."""
-        now = self._now()
         while self._switches:
             self._deployed(self._switches.popleft())
         self._watch_registry()
         if self.job is not None:
             self._watch_job()
         if self.job is None:
-            with self._lock:
-                due = self._followups and now >= self._followups[0][0]
-                if due:
-                    _, onset, k = self._followups.pop(0)
-            if due:
-                self._trigger("drift", now, onset=onset, by=f"follow-up {k}", followup=k)
-            elif self._next_schedule_s is not None and now >= self._next_schedule_s:
-                self._next_schedule_s = now + 60.0 * self.settings.schedule_min
-                self._trigger("schedule", now, by="schedule")
             with self._lock:
                 trig = self._triggers[0] if self._triggers else None
             if trig is not None:
@@ -185,38 +196,23 @@ class ContinuousLearner:
                             self._triggers.popleft()
         self._update_status()
 
-    def _older(self) -> list[str]:
-        if self.settings.older_data:
-            return [str(p) for p in self.settings.older_data]
-        meta = self.registry.model_meta(self.running_id)
-        paths = [s.get("path") for s in meta.get("lineage", {}).get("data", {}).get(
-            "sources", [])] + [meta.get("data", {}).get("path")]
-        out: list[str] = []
-        for p in paths:
-            if p and Path(p).resolve() != self.live.resolve() and p not in out \
-                    and (Path(p) / "samples.csv").exists():
-                out.append(p)
-        return out
-
     def _start(self, trig: dict) -> None:
         st = self.settings
-        mid = self.registry.allocate_id()
         fields = st.job_fields()
         if trig["reason"] == "drift" and trig["onset_t_s"] is not None:
-            # the recent data: since the first decision the alarm's window checked
+            # the recent data: since the first decision the alarm's window checked; the
+            # older data are of the cell before the change
             since_min = (trig["t_s"] - trig["onset_t_s"]) / 60.0
             fields["recent_min"] = max(st.min_recent_min, since_min - st.holdout_min)
-        spec = JobSpec(id=mid, registry=str(self.registry.root), scenario=self.scenario,
-                       parent=self.running_id, reason=trig["reason"], live=str(self.live),
-                       older=self._older(), seed=self.seed + len(self.history),
-                       trigger_t_s=round(trig["t_s"], 3), by=trig["by"], **fields)
-        job_dir = self.registry.job_dir(mid)
-        spec.write(job_dir)
-        self.registry.record("retrain_started", job=mid, parent=self.running_id,
-                             reason=trig["reason"], by=trig["by"], t_s=round(trig["t_s"], 3),
-                             recent_min=round(spec.recent_min, 2))
-        self.job = RetrainProcess(job_dir)
-        self.job_info = {"id": mid, "reason": trig["reason"], "by": trig["by"],
+            fields["older_share"] = st.drift_older_share
+        older = ([str(p) for p in st.older_data] if st.older_data
+                 else older_sources(self.registry, self.running_id, self.live))
+        self.job, spec = start_job(self.registry, scenario=self.scenario,
+                                   parent=self.running_id, reason=trig["reason"],
+                                   live=self.live, older=older,
+                                   seed=self.seed + len(self.history), t_s=trig["t_s"],
+                                   by=trig["by"], **fields)
+        self.job_info = {"id": spec.id, "reason": trig["reason"], "by": trig["by"],
                          "trigger_t_s": trig["t_s"], "started_t_s": self._now(),
                          "onset_t_s": trig["onset_t_s"], "followup": trig["followup"],
                          "parent": self.running_id, "recent_min": spec.recent_min}
@@ -224,61 +220,28 @@ class ContinuousLearner:
 
     def _watch_job(self) -> None:
         job, info = self.job, self.job_info
-        rc = job.poll()
-        if rc is None:
+        if job.poll() is None:
             return
-        mid = info["id"]
-        done = {**info, "done_t_s": self._now(), "wall_s": round(job.wall_s or 0.0, 2),
-                "exit": rc}
-        dst = self.registry.root / "models" / mid
-        meta_ok = (dst / "model.json").exists()
-        if not meta_ok:  # crashed, killed or refused: nothing of it enters the registry
-            self.registry.discard_incoming(mid)
-            why = f"{describe_exit(rc)}: {job.log_tail() or 'no output'}"
-            self.registry.record("retrain_failed", job=mid, error=why, exit=rc,
-                                 t_s=round(self._now(), 3))
-            self.counts["failed"] += 1
-            self._decided("failed", mid, why, done)
-        else:
-            meta = self.registry_meta_of(dst)
-            val = meta["lineage"]["validation"]
-            verdict = val["verdict"]
-            figures = (f"held-out MSE {val['candidate_mse']:.4g} vs {val['parent_mse']:.4g} of "
-                       f"{info['parent']} ({val['ratio']:.2f}x; swap needs <= "
-                       f"{1 - val['margin']:g}x) on {val['minutes']:g} min held out")
-            try:
-                self.registry.commit(mid, verdict=verdict, by="cell", wall_s=done["wall_s"],
-                                     t_s=round(self._now(), 3))
-            except RegistryError as e:  # e.g. a candidate for another cell: refused
-                self.counts["failed"] += 1
-                self.registry.record("retrain_failed", job=mid, error=f"refused: {e}", exit=rc)
-                self._decided("failed", mid, f"refused: {e}", done)
-                self.job, self.job_info = None, None
-                return
-            done["validation"] = val
-            if verdict == "better":
-                self.registry.promote(mid, by="cell", why=f"{info['reason']}: {figures}")
-                self.counts["promoted"] += 1
-                self._stage(mid, f"{mid} ({info['reason']})")
-                self._decided("promoted", mid, figures, done)
-                if info["reason"] == "drift" and info["followup"] == 0:
-                    st = self.settings
-                    now = self._now()
-                    with self._lock:
-                        self._followups = [(now + 60.0 * st.followup_min * k,
-                                            info["onset_t_s"], k)
-                                           for k in range(1, st.followups + 1)]
-            else:
-                self.registry.reject(mid, why=figures)
-                self.counts["rejected"] += 1
-                self._decided("rejected", mid, figures, done)
+        out = settle_job(self.registry, job, info, t_s=self._now())
+        self.counts[out["verdict"]] += 1
+        if out["verdict"] == "promoted":
+            self._stage(info["id"], f"{info['id']} ({info['reason']})")
+        self._decided(out["verdict"], info["id"], out["why"],
+                      {**info, **out["done"], "done_t_s": self._now()})
+        self._after_drift_job(info)
         self.job, self.job_info = None, None
 
-    @staticmethod
-    def registry_meta_of(d: Path) -> dict:
-        import json
-
-        return json.loads((d / "model.json").read_text())
+    def _after_drift_job(self, info: dict) -> None:
+        """After the first retraining for a drift alarm (whatever its verdict): the
+        follow-ups, on the data since the change as they grow."""
+        if info["reason"] != "drift" or info["followup"] != 0:
+            return
+        st = self.settings
+        now = self._now()
+        with self._lock:
+            self._followups = [(now + 60.0 * st.followup_min * k, info["onset_t_s"], k)
+                               for k in range(1, st.followups + 1)]
+            self._adapting_until = now + 60.0 * st.followup_min * (st.followups + 1)
 
     def _stage(self, mid: str, label: str) -> None:
         """Build the policy with the model (here, off the tick) and stage it for the next task
@@ -363,3 +326,69 @@ class ContinuousLearner:
     def status(self) -> dict:
         """The HMI's view (a copy; never waits on the learner)."""
         return dict(self._status)
+
+
+# --------------------------------------------------------------------------- jobs
+
+
+def older_sources(registry: Registry, model_id: str, live: Path) -> list[str]:
+    """The datasets ``model_id`` was trained on (its lineage's sources, or the directory
+    ``hrc-cell train`` read), other than ``live`` and still on disk."""
+    meta = registry.model_meta(model_id)
+    paths = [s.get("path") for s in meta.get("lineage", {}).get("data", {}).get(
+        "sources", [])] + [meta.get("data", {}).get("path")]
+    out: list[str] = []
+    for p in paths:
+        if p and Path(p).resolve() != Path(live).resolve() and p not in out \
+                and (Path(p) / "samples.csv").exists():
+            out.append(p)
+    return out
+
+
+def start_job(registry: Registry, *, scenario: str, parent: str, reason: str,
+              live: str | Path, older: list[str], seed: int, t_s: float | None, by: str,
+              **fields) -> tuple[RetrainProcess, JobSpec]:
+    """Reserve a model id, write the job and start its process (returns at once)."""
+    mid = registry.allocate_id()
+    spec = JobSpec(id=mid, registry=str(registry.root), scenario=scenario, parent=parent,
+                   reason=reason, live=str(live), older=list(older), seed=seed,
+                   trigger_t_s=None if t_s is None else round(t_s, 3), by=by, **fields)
+    job_dir = registry.job_dir(mid)
+    spec.write(job_dir)
+    registry.record("retrain_started", job=mid, parent=parent, reason=reason, by=by,
+                    t_s=spec.trigger_t_s, recent_min=round(spec.recent_min, 2))
+    return RetrainProcess(job_dir), spec
+
+
+def settle_job(registry: Registry, job: RetrainProcess, info: dict,
+               t_s: float | None = None) -> dict:
+    """After the process ended: a whole candidate enters the registry, promoted when better
+    (``verdict`` "promoted") or kept as rejected with its figures ("rejected"); a process that
+    crashed, was killed or refused leaves nothing but a ``retrain_failed`` record
+    ("failed"). Returns {"verdict", "why", "done": {...figures}}."""
+    rc = job.poll()
+    mid = info["id"]
+    done: dict = {"wall_s": round(job.wall_s or 0.0, 2), "exit": rc}
+    t = None if t_s is None else round(t_s, 3)
+    dst = registry.root / "models" / mid
+    if not (dst / "model.json").exists():  # nothing of it enters the registry
+        registry.discard_incoming(mid)
+        why = f"{describe_exit(rc)}: {job.log_tail() or 'no output'}"
+        registry.record("retrain_failed", job=mid, error=why, exit=rc, t_s=t)
+        return {"verdict": "failed", "why": why, "done": done}
+    val = json.loads((dst / "model.json").read_text())["lineage"]["validation"]
+    figures = (f"held-out MSE {val['candidate_mse']:.4g} vs {val['parent_mse']:.4g} of "
+               f"{info['parent']} ({val['ratio']:.2f}x; swap needs <= {1 - val['margin']:g}x) "
+               f"on {val['minutes']:g} min held out")
+    done["validation"] = val
+    try:
+        registry.commit(mid, verdict=val["verdict"], by=info.get("by", "cell"),
+                        wall_s=done["wall_s"], t_s=t)
+    except RegistryError as e:  # a candidate for another cell: refused
+        registry.record("retrain_failed", job=mid, error=f"refused: {e}", exit=rc, t_s=t)
+        return {"verdict": "failed", "why": f"refused: {e}", "done": done}
+    if val["verdict"] == "better":
+        registry.promote(mid, by="cell", why=f"{info['reason']}: {figures}")
+        return {"verdict": "promoted", "why": figures, "done": done}
+    registry.reject(mid, why=figures)
+    return {"verdict": "rejected", "why": figures, "done": done}

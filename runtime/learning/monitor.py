@@ -17,8 +17,9 @@ x1.5 or moved out to 1.0-2.2 m, 4.0-6.9x (windows of 20: up to 2.4x against from
 30 tasks and 3x. `bench/model_check.py` repeats it on both scenarios.
 
 This is the signal a cell that keeps learning needs (the safety configuration, the layout or
-the way the operator works changed, so the model no longer predicts what happens); here it is
-reported (events, a warning on the HMI, the status), not acted on. A window that a run
+the way the operator works changed, so the model no longer predicts what happens): it is
+reported (events, a warning on the HMI, the status) and, with a model registry, starts a
+retraining (runtime/learning/learner.py). A window that a run
 boundary interrupts (a pause, a stop) is dropped, as the learning targets never bridge one.
 """
 
@@ -54,6 +55,17 @@ class _Pending:
     s: list[float] = field(default_factory=list)
 
 
+def baseline_mse(meta: dict) -> float:
+    """The error a model is expected to make: its test MSE, or, for a model a retraining
+    validated on held-out recent data (runtime/learning/retrain.py), the larger of that and
+    its MSE on those data (blocked in time, as the checks here are; a model trained on a few
+    minutes of data has an optimistic test MSE by sample)."""
+    test = float(meta["test_mse"])
+    val = (meta.get("lineage") or {}).get("validation") or {}
+    held = val.get("candidate_mse")
+    return max(test, float(held)) if isinstance(held, int | float) else test
+
+
 class ModelFitMonitor:
     """Online check of a :class:`runtime.learning.model.SlowdownModel` (see the module)."""
 
@@ -66,7 +78,7 @@ class ModelFitMonitor:
         meta = model.meta
         n_ahead = meta.get("n_ahead") or round(meta["horizon_s"] / meta.get("dt_s", 0.1))
         self.n_samples = int(n_ahead) + 1
-        self.baseline_mse = float(model.meta["test_mse"])
+        self.baseline_mse = baseline_mse(model.meta)
         self.window, self.ratio, self.min_checks = window, ratio, min_checks
         self.recent: deque[FitCheck] = deque(maxlen=window)
         self.checks = 0

@@ -6,11 +6,13 @@ registry is given, exploration off unless asked for)::
                                   #   the cell runs its current model and retrains into it
     retrain_on_drift = true       # a model_drift event starts a retraining
     schedule_min = 0.0            # also retrain every this many cell minutes (0: never)
-    followups = 3                 # after a swap for drift, retrain again this many times,
-    followup_min = 10.0           #   this many cell minutes apart (more data since the change)
+    followups = 6                 # after a retraining for drift, retrain again this many
+    followup_min = 5.0            #   times, this many cell minutes apart, on the data since
+                                  #   the change as they grow
     recent_min = 30.0             # the recent window (schedule, operator)
     holdout_min = 3.0             # the last minutes held out to validate on
     older_share = 0.5             # older data: at most this share of the recent samples
+    drift_older_share = 0.0       #   after a drift alarm (they are of the cell before it)
     block_min = 5.0               #   drawn in blocks of this many minutes
     margin = 0.1                  # swap only when the candidate's held-out MSE is at most
                                   #   (1 - margin) x the running model's
@@ -33,11 +35,12 @@ class LearningSettings:
     registry: str = ""
     retrain_on_drift: bool = True
     schedule_min: float = 0.0
-    followups: int = 3
-    followup_min: float = 10.0
+    followups: int = 6
+    followup_min: float = 5.0
     recent_min: float = 30.0
     holdout_min: float = 3.0
     older_share: float = 0.5
+    drift_older_share: float = 0.0
     block_min: float = 5.0
     margin: float = 0.1
     min_recent_min: float = 2.0
@@ -53,8 +56,8 @@ class LearningSettings:
 
 
 KEYS = {"registry", "retrain_on_drift", "schedule_min", "followups", "followup_min",
-        "recent_min", "holdout_min", "older_share", "block_min", "margin", "min_recent_min",
-        "older_data", "explore_epsilon", "explore_max_fraction"}
+        "recent_min", "holdout_min", "older_share", "drift_older_share", "block_min", "margin",
+        "min_recent_min", "older_data", "explore_epsilon", "explore_max_fraction"}
 
 
 def parse_learning(r) -> LearningSettings:
@@ -73,6 +76,7 @@ def parse_learning(r) -> LearningSettings:
         recent_min=r.float("recent_min", default=d.recent_min, min=0.0, strict_min=True),
         holdout_min=r.float("holdout_min", default=d.holdout_min, min=1.0),
         older_share=r.float("older_share", default=d.older_share, min=0.0),
+        drift_older_share=r.float("drift_older_share", default=d.drift_older_share, min=0.0),
         block_min=r.float("block_min", default=d.block_min, min=0.0, strict_min=True),
         margin=r.float("margin", default=d.margin, min=0.0, max=1.0, strict_max=True),
         min_recent_min=r.float("min_recent_min", default=d.min_recent_min, min=0.0,

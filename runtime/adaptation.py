@@ -1,0 +1,410 @@
+"""`hrc-cell adapt`: the cell changes mid-shift; does the cell that keeps learning recover?
+
+    hrc-cell adapt --scenario NAME --change KIND --change-at-min M --minutes T [--seed S]
+                   [--model DIR | --data-minutes 240] --out DIR
+
+A seeded shift of ``T`` cell minutes on the simulated cell (virtual time) in which the cell
+changes at minute ``M`` (:data:`CHANGES`, derived from the scenario, so any scenario works):
+
+- ``thresholds``: the safety function's distances inflated x1.5 (the staircase's thresholds,
+  or an SSM function's stop and full-speed distances);
+- ``areas``: the operator's work areas moved: mirrored across the robot's x-z plane
+  (y -> -y), so every operation happens elsewhere than the model learned;
+- ``box``: one box moved: the first box 0.25 m (horizontally) towards the operator's area
+  nearest to it; the robot places there from then on (the integrator re-taught it);
+- ``habits``: the operator works differently: operations half as long, always in the same
+  order (each area followed by the next), and walking paths twice as spread.
+
+The shift runs three times on the same operator (the same seed: the simulated operator's
+motion does not depend on the robot), each through the cell controller as `hrc-cell run`
+runs it:
+
+- **frozen**: greedy with the model it started with;
+- **adapting**: the same, with a model registry and continuous learning
+  (runtime/learning/learner.py): the model check's drift alarm starts a retraining in a
+  separate process, a better candidate is swapped in at a task boundary. The simulated cell
+  runs in virtual time, far faster than training: while a retraining is asked for or runs,
+  the cell is paced to real time, so each retraining's measured wall time passes as cell time
+  and the cell goes on with the old model until the candidate would have arrived, as a real
+  cell would;
+- **oracle**: the one-step oracle (each box tried on a fork of the world, the change
+  included: it adapts at once); the reference the other two are measured against.
+
+Report (``OUT/adapt-KIND.json`` and ``.png``): the execution time per task, rolling over
+``rolling_min`` cell minutes, of each run over time, with the change, the drift alarms and
+each swap marked; ``recovery_min``: cell minutes after the change until the adapting cell's
+rolling ratio to the oracle is back within 5 % of its own pre-change ratio and stays there
+(until an hour after the change); ``frozen_penalty_pct`` / ``adapted_penalty_pct``: the
+execution time per task over the hour after the change against the oracle's, in percent.
+``KIND = none`` runs the adapting cell only, on the unchanged cell: its drift alarms and swaps
+are false ones.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+import shutil
+import time
+from dataclasses import dataclass, field, replace
+from pathlib import Path
+
+import numpy as np
+
+from runtime.config import CellConfig
+from runtime.learning.settings import LearningSettings
+
+CHANGES = ("thresholds", "areas", "box", "habits")
+ARMS = ("frozen", "adapting", "oracle")
+RECOVERY_BAND = 0.05  # back within 5 % of the pre-change ratio to the oracle
+PENALTY_MIN = 60.0  # the penalty is measured over the hour after the change
+THRESHOLD_FACTOR = 1.5
+BOX_MOVE_M = 0.25
+
+
+# --------------------------------------------------------------------------- the changes
+
+
+def changed_config(cfg: CellConfig, kind: str) -> CellConfig:
+    """The cell after the change ``kind`` (module doc)."""
+    if kind == "thresholds":
+        return cfg.with_safety(inflation=cfg.safety.inflation * THRESHOLD_FACTOR)
+    h = cfg.human
+    if kind == "areas":
+        areas = tuple(replace(a, position_m=(a.position_m[0], -a.position_m[1],
+                                             a.position_m[2])) for a in h.areas)
+        return replace(cfg, human=replace(h, areas=areas))
+    if kind == "box":
+        boxes = list(cfg.robot.boxes)
+        b = boxes[0]
+        p = np.array(b.position_m, dtype=float)
+        mu = np.array([a.position_m for a in h.areas], dtype=float)
+        d = mu[:, :2] - p[:2]
+        near = d[int(np.argmin(np.linalg.norm(d, axis=1)))]
+        p[:2] += BOX_MOVE_M * near / np.linalg.norm(near)
+        boxes[0] = replace(b, position_m=tuple(float(v) for v in p))
+        return replace(cfg, robot=replace(cfg.robot, boxes=tuple(boxes)))
+    if kind == "habits":
+        n = len(h.areas)
+        cycle = np.roll(np.eye(n), 1, axis=1)  # each area followed by the next one
+        areas = tuple(replace(a, dwell_s=(0.5 * a.dwell_s[0], 0.5 * a.dwell_s[1]))
+                      for a in h.areas)
+        return replace(cfg, human=replace(h, areas=areas, transitions=cycle,
+                                          path_midpoint_sigma_m=2.0 * h.path_midpoint_sigma_m))
+    raise ValueError(f"unknown change {kind!r}; choose from {', '.join(CHANGES)}")
+
+
+def apply_change(session, new: CellConfig) -> None:
+    """Change the running simulated cell (and, for a moved box, the controller's layout, as
+    the integrator re-teaching the box would) to ``new``."""
+    from runtime.tasks import CellGeometry
+    from sim_backends.safety import make_safety
+
+    sim, ctl = session.backend.sim, session.controller
+    sim.safety = make_safety(new.safety)
+    sim.human.cfg = new.human
+    sim.human.mu = np.array([a.position_m for a in new.human.areas], dtype=float)
+    with ctl._lock:
+        ctl.cfg = new
+        ctl.geo = CellGeometry(new.robot)
+
+
+# --------------------------------------------------------------------------- one run
+
+
+@dataclass
+class ArmResult:
+    name: str
+    tasks: list[tuple[float, float]]  # (end t_s, exec_time_s)
+    drift_t_s: list[float] = field(default_factory=list)
+    swaps_t_s: list[float] = field(default_factory=list)
+    retrains: list[dict] = field(default_factory=list)
+    wall_s: float = 0.0
+    explored: int = 0
+
+    def to_json(self) -> dict:
+        ex = [e for _, e in self.tasks]
+        return {"tasks": len(self.tasks),
+                "exec_time_s_mean": round(float(np.mean(ex)), 3) if ex else None,
+                "drift_alarms_min": [round(t / 60, 2) for t in self.drift_t_s],
+                "swaps_min": [round(t / 60, 2) for t in self.swaps_t_s],
+                "retrains": self.retrains, "explored_decisions": self.explored,
+                "wall_s": round(self.wall_s, 1)}
+
+
+def _oracle(session):
+    """The one-step oracle on the session's simulated cell: each box's place action tried on
+    a fork of the world, with the controller's current layout."""
+    from runtime.scheduling.baselines import OraclePolicy
+    from runtime.tasks import Sequencer
+
+    sim, ctl = session.backend.sim, session.controller
+    rc = session.cfg.robot
+
+    def simulate(box: int) -> float:
+        world = sim.fork()
+        seq = Sequencer(world.robot, rc.speed_mps, rc.accel_mps2)
+        t0 = world.t_s
+        seq.start(ctl.geo.place_steps(box), t0)
+        while not seq.tick(world.t_s):
+            world.step()
+        return world.t_s - t0
+
+    p = OraclePolicy(simulate)
+    p.decide_at = "end_of_pick"
+    return p
+
+
+def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: float,
+            seed: int, change: str | None, change_at_min: float,
+            learning: LearningSettings | None = None, log=print) -> ArmResult:
+    """One shift of ``minutes`` cell minutes (module doc); files under ``out``."""
+    from dataclasses import replace as dc_replace
+
+    from runtime.backends import make_backend
+    from runtime.controller.session import open_session
+    from runtime.controller.settings import StationConfig
+    from runtime.dataset import read_events
+    from runtime.learning.registry import Registry
+
+    if out.exists():
+        shutil.rmtree(out)
+    out.mkdir(parents=True)
+    station = StationConfig()
+    kw: dict = {"model_dir": model_dir}
+    if arm == "adapting":
+        reg = Registry.create(out / "registry", cfg)
+        reg.promote(reg.add(model_dir, cfg=cfg, by="adapt"), by="adapt", why="start")
+        station = dc_replace(station, learning=dc_replace(learning or LearningSettings(),
+                                                          registry=str(out / "registry")))
+        kw = {}
+    be = make_backend("sim", cfg, station, seed=seed, web=False, keyboard=False)
+    s = open_session(cfg, station, backend=be, mode="execute",
+                     policy="reactive" if arm == "oracle" else "greedy", out=out / "data",
+                     seed=seed, web=False, keyboard=False, autostart=True, **kw)
+    ctl, learner = s.controller, s.learner
+    if arm == "oracle":
+        ctl.stage_policy(_oracle(s), None, "execute", "oracle")
+    new = changed_config(cfg, change) if change else None
+    change_s = change_at_min * 60.0
+    state = {"changed": False, "anchor": None, "next_log": 0.0}
+    t_wall = time.perf_counter()
+
+    def on_tick() -> None:
+        if new is not None and not state["changed"] and ctl.now_s >= change_s:
+            apply_change(s, new)
+            state["changed"] = True
+        if learner is not None:  # a retraining's wall time passes as cell time
+            if learner.busy:
+                if state["anchor"] is None:
+                    state["anchor"] = (time.monotonic(), ctl.now_s)
+                w0, c0 = state["anchor"]
+                ahead = (ctl.now_s - c0) - (time.monotonic() - w0)
+                if ahead > 0:
+                    time.sleep(ahead)
+            else:
+                state["anchor"] = None
+        if ctl.now_s >= state["next_log"]:
+            state["next_log"] += 600.0
+            job = learner.status()["job"] if learner is not None else None
+            log(f"adapt: {arm} {ctl.now_s / 60:5.0f}/{minutes:g} min, {ctl.tasks_done} tasks"
+                + (f", retraining {job['id']} ({job['stage']} {job['fraction'] * 100:.0f}%)"
+                   if job else ""))
+
+    try:
+        s.run(max_time_s=minutes * 60.0, on_tick=on_tick)
+        if learner is not None:  # a retraining still running at the end is cut off
+            learner.close()
+    finally:
+        s.close()
+    ev = read_events(out / "data")
+    res = ArmResult(arm, [(e["t_s"], e["exec_time_s"]) for e in ev if e["kind"] == "task_end"])
+    res.drift_t_s = [e["t_s"] for e in ev if e["kind"] == "model_drift"]
+    res.swaps_t_s = [e["t_s"] for e in ev if e["kind"] == "policy_switched"
+                     and e["label"] != "oracle"]
+    res.explored = sum(1 for e in ev if e["kind"] == "decision" and e.get("explore"))
+    res.wall_s = time.perf_counter() - t_wall
+    if learner is not None:
+        for h in learner.history:
+            v = h.get("validation") or {}
+            res.retrains.append({
+                "model": h.get("model"), "reason": h.get("reason"), "by": h.get("by"),
+                "verdict": h.get("verdict"),
+                "trigger_min": _min(h.get("trigger_t_s")), "done_min": _min(h.get("done_t_s")),
+                "deployed_min": _min(h.get("deployed_t_s")), "wall_s": h.get("wall_s"),
+                "recent_min": (None if h.get("recent_min") is None
+                               else round(h["recent_min"], 2)),
+                "candidate_mse": v.get("candidate_mse"), "parent_mse": v.get("parent_mse"),
+                "ratio": v.get("ratio"), "why": h.get("why")})
+    return res
+
+
+def _min(t_s: float | None) -> float | None:
+    return None if t_s is None else round(t_s / 60.0, 2)
+
+
+# --------------------------------------------------------------------------- figures
+
+
+def rolling(tasks: list[tuple[float, float]], grid_s: np.ndarray, window_s: float) -> np.ndarray:
+    """Mean exec time of the tasks that ended in (t - window, t], at each grid time."""
+    end = np.array([t for t, _ in tasks])
+    ex = np.array([e for _, e in tasks])
+    out = np.full(len(grid_s), np.nan)
+    for i, t in enumerate(grid_s):
+        m = (end > t - window_s) & (end <= t)
+        if m.sum() >= 3:
+            out[i] = ex[m].mean()
+    return out
+
+
+def _mean_between(tasks, t0: float, t1: float) -> float:
+    v = [e for t, e in tasks if t0 < t <= t1]
+    return float(np.mean(v)) if v else math.nan
+
+
+def summarize(res: dict[str, ArmResult], change_at_min: float, minutes: float,
+              rolling_min: float) -> dict:
+    """Recovery and penalties (module doc) from the three runs."""
+    c = change_at_min * 60.0
+    end = minutes * 60.0
+    post_end = min(end, c + PENALTY_MIN * 60.0)
+    o = res["oracle"]
+    out: dict = {"rolling_min": rolling_min, "penalty_window_min": [change_at_min,
+                                                                   post_end / 60.0]}
+    grid = np.arange(rolling_min * 60.0, end + 1e-6, 60.0)
+    series = {"t_min": (grid / 60.0).round(2).tolist()}
+    roll = {}
+    for name, r in res.items():
+        roll[name] = rolling(r.tasks, grid, rolling_min * 60.0)
+        series[name] = [None if not np.isfinite(v) else round(float(v), 3) for v in roll[name]]
+    out["series"] = series
+    for name in ("frozen", "adapting"):
+        r = res[name]
+        pre = _mean_between(r.tasks, 0.0, c) / _mean_between(o.tasks, 0.0, c)
+        post = _mean_between(r.tasks, c, post_end) / _mean_between(o.tasks, c, post_end)
+        out[name] = {"pre_ratio_to_oracle": round(pre, 4),
+                     "post_hour_ratio_to_oracle": round(post, 4),
+                     "exec_time_s_pre": round(_mean_between(r.tasks, 0.0, c), 3),
+                     "exec_time_s_post_hour": round(_mean_between(r.tasks, c, post_end), 3)}
+    out["oracle"] = {"exec_time_s_pre": round(_mean_between(o.tasks, 0.0, c), 3),
+                     "exec_time_s_post_hour": round(_mean_between(o.tasks, c, post_end), 3)}
+    out["frozen_penalty_pct"] = round(100 * (out["frozen"]["post_hour_ratio_to_oracle"] - 1), 2)
+    out["adapted_penalty_pct"] = round(
+        100 * (out["adapting"]["post_hour_ratio_to_oracle"] - 1), 2)
+    # recovery: from when on the adapting cell's rolling ratio stays within the band
+    ratio = roll["adapting"] / roll["oracle"]
+    bound = out["adapting"]["pre_ratio_to_oracle"] * (1 + RECOVERY_BAND)
+    idx = [i for i, t in enumerate(grid) if c <= t <= post_end]
+    out_of_band = [i for i in idx if not (np.isfinite(ratio[i]) and ratio[i] <= bound)]
+    if not out_of_band:
+        rec = 0.0
+    elif out_of_band[-1] == idx[-1]:
+        rec = None  # not back by the end of the hour
+    else:
+        rec = (grid[out_of_band[-1] + 1] - c) / 60.0
+    out["recovery_min"] = None if rec is None else round(float(rec), 1)
+    out["recovery_bound_ratio"] = round(float(bound), 4)
+    return out
+
+
+def plot_png(doc: dict, res: dict[str, ArmResult], path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    s = doc["summary"]["series"]
+    t = np.array(s["t_min"])
+    fig, ax = plt.subplots(figsize=(9, 4), dpi=120)
+    colors = {"frozen": "tab:red", "adapting": "tab:blue", "oracle": "tab:gray"}
+    for name in res:
+        y = np.array([np.nan if v is None else v for v in s[name]], dtype=float)
+        ax.plot(t, y, label=name, color=colors.get(name), lw=1.6)
+    if doc["change"] != "none":
+        ax.axvline(doc["change_at_min"], color="k", ls="--", lw=1.2,
+                   label=f"change: {doc['change']}")
+    a = res.get("adapting")
+    if a is not None:
+        for i, td in enumerate(a.drift_t_s):
+            ax.axvline(td / 60, color="tab:orange", ls=":", lw=1.2,
+                       label="drift alarm" if i == 0 else None)
+        for i, ts in enumerate(a.swaps_t_s):
+            ax.axvline(ts / 60, color="tab:green", lw=1.2, label="swap" if i == 0 else None)
+        for i, r in enumerate(a.retrains):
+            if r["trigger_min"] is not None and r["done_min"] is not None:
+                ax.axvspan(r["trigger_min"], r["done_min"], color="tab:blue", alpha=0.12,
+                           label="retraining" if i == 0 else None)
+    ax.set_xlabel("cell time [min]")
+    ax.set_ylabel(f"exec time per task [s], rolling {doc['summary']['rolling_min']:g} min")
+    ax.set_title(f"{doc['scenario']}: change '{doc['change']}' at {doc['change_at_min']:g} min "
+                 f"(seed {doc['seed']})", fontsize=9)
+    ax.legend(fontsize=7, loc="upper left", ncol=3)
+    ax.grid(alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+# --------------------------------------------------------------------------- the experiment
+
+
+def initial_model(cfg: CellConfig, out: Path, data_minutes: float, data_seed: int = 7,
+                  log=print) -> Path:
+    """A model trained on ``data_minutes`` of random-policy data of the unchanged cell (as
+    `hrc-cell collect` and `hrc-cell train` make it), reused when already under ``out``."""
+    from runtime.commands import collect
+    from runtime.learning.train import train_from_dataset
+
+    data, model = out / "data", out / "model"
+    if not (data / "samples.csv").exists():
+        log(f"adapt: collecting {data_minutes:g} min of data (seed {data_seed})")
+        collect(cfg, data_minutes, data, seed=data_seed, progress=False)
+    if not (model / "model.json").exists():
+        log("adapt: training the initial model")
+        train_from_dataset(data, cfg, model)
+    return model
+
+
+def adapt(cfg: CellConfig, change: str, change_at_min: float, minutes: float, out: Path, *,
+          model_dir: Path, seed: int = 1, rolling_min: float = 10.0,
+          learning: LearningSettings | None = None, arms: tuple[str, ...] = ARMS,
+          log=print) -> dict:
+    """The experiment (module doc); writes ``out/adapt-CHANGE.json`` and ``.png``."""
+    if change != "none" and change not in CHANGES:
+        raise ValueError(f"unknown change {change!r}; choose from {', '.join(CHANGES)} or none")
+    if change != "none" and not 0 < change_at_min < minutes:
+        raise ValueError(f"--change-at-min {change_at_min:g} must be inside the "
+                         f"{minutes:g} min shift")
+    if change == "none":
+        arms = ("adapting",)
+    out.mkdir(parents=True, exist_ok=True)
+    res = {}
+    for arm in arms:
+        res[arm] = run_arm(cfg, arm, model_dir=model_dir, out=out / f"{change}-{arm}",
+                           minutes=minutes, seed=seed,
+                           change=None if change == "none" else change,
+                           change_at_min=change_at_min, learning=learning, log=log)
+        log(f"adapt: {arm}: {res[arm].to_json()['exec_time_s_mean']} s per task, "
+            f"{len(res[arm].drift_t_s)} drift alarms, {len(res[arm].swaps_t_s)} swaps, "
+            f"{res[arm].wall_s:.0f} s")
+    doc = {"scenario": cfg.name, "change": change, "change_at_min": change_at_min,
+           "minutes": minutes, "seed": seed, "model": str(model_dir),
+           "learning": (learning or LearningSettings()).__dict__ | {"older_data": list(
+               (learning or LearningSettings()).older_data)},
+           "arms": {k: v.to_json() for k, v in res.items()}}
+    if change == "none":
+        a = res["adapting"]
+        doc["false_alarms"] = len(a.drift_t_s)
+        doc["false_swaps"] = len(a.swaps_t_s)
+        doc["summary"] = {"rolling_min": rolling_min, "series": {
+            "t_min": [], "adapting": []}}
+        grid = np.arange(rolling_min * 60.0, minutes * 60.0 + 1e-6, 60.0)
+        r = rolling(a.tasks, grid, rolling_min * 60.0)
+        doc["summary"]["series"] = {"t_min": (grid / 60).round(2).tolist(), "adapting": [
+            None if not np.isfinite(v) else round(float(v), 3) for v in r]}
+    else:
+        doc["summary"] = summarize(res, change_at_min, minutes, rolling_min)
+    (out / f"adapt-{change}.json").write_text(json.dumps(doc, indent=2) + "\n")
+    plot_png(doc, res, out / f"adapt-{change}.png")
+    return doc

@@ -1,0 +1,242 @@
+"""Sub-commands of continuous learning: `hrc-cell models ...` (the model registry) and
+`hrc-cell adapt` (the adaptation experiment).
+
+    hrc-cell models add --registry DIR MODEL_DIR [--scenario NAME] [--no-promote]
+    hrc-cell models list --registry DIR [--json]
+    hrc-cell models show --registry DIR ID
+    hrc-cell models promote --registry DIR ID
+    hrc-cell models rollback --registry DIR
+    hrc-cell models retrain --registry DIR [--data DIR --scenario NAME]
+
+``promote`` and ``rollback`` change which model the registry says is current; a cell running
+with that registry swaps it in at its next task boundary. ``retrain`` without ``--data`` asks
+the cell running with the registry for a retraining (as its web page's button does); with
+``--data`` it runs one here, on that dataset as the recent data, validated against the
+current model, and promotes the candidate when it is better (runtime/learning/retrain.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import sys
+import time
+from pathlib import Path
+
+from runtime.commands import POS_FLOAT, _user_errors
+
+
+def register(sub: argparse._SubParsersAction) -> None:
+    p = sub.add_parser("models", help="the model registry: list, show, promote, rollback, "
+                       "add, retrain", description=__doc__,
+                       formatter_class=argparse.RawDescriptionHelpFormatter)
+    msub = p.add_subparsers(dest="models_command", metavar="ACTION")
+    msub.required = True
+
+    def reg_arg(q):
+        q.add_argument("--registry", required=True, help="the model registry's directory")
+
+    q = msub.add_parser("list", help="every model: status, parent, reason, held-out figures")
+    reg_arg(q)
+    q.add_argument("--json", action="store_true")
+    q.set_defaults(func=cmd_list)
+    q = msub.add_parser("show", help="one model's lineage, validation and history")
+    reg_arg(q)
+    q.add_argument("id")
+    q.set_defaults(func=cmd_show)
+    q = msub.add_parser("promote", help="make a model the current one (a running cell swaps "
+                        "it in at its next task boundary)")
+    reg_arg(q)
+    q.add_argument("id")
+    q.add_argument("--why", default="", help="recorded in the registry's log")
+    q.set_defaults(func=cmd_promote)
+    q = msub.add_parser("rollback", help="back to the model current before the current one")
+    reg_arg(q)
+    q.add_argument("--why", default="")
+    q.set_defaults(func=cmd_rollback)
+    q = msub.add_parser("add", help="copy a trained model into the registry (made current "
+                        "when there is none); creates the registry if needed")
+    reg_arg(q)
+    q.add_argument("model", help="a model directory (hrc-cell train --out)")
+    q.add_argument("--scenario", help="the cell (default: the model's scenario)")
+    q.add_argument("--no-promote", action="store_true")
+    q.set_defaults(func=cmd_add)
+    q = msub.add_parser("retrain", help="ask the running cell for a retraining, or run one "
+                        "here with --data")
+    reg_arg(q)
+    q.add_argument("--data", help="run it here: the dataset to take the recent data from")
+    q.add_argument("--scenario", help="with --data: the cell file (default: the registry's "
+                   "cell as packaged)")
+    q.add_argument("--recent-min", type=POS_FLOAT, default=30.0)
+    q.add_argument("--holdout-min", type=POS_FLOAT, default=3.0)
+    q.add_argument("--older-share", type=float, default=0.5)
+    q.add_argument("--margin", type=float, default=0.1)
+    q.add_argument("--seed", type=int, default=0)
+    q.set_defaults(func=cmd_retrain)
+
+    p = sub.add_parser("adapt", help="the adaptation experiment: the cell changes mid-shift; "
+                       "frozen model, adapting cell and oracle on the same operator")
+    p.add_argument("--scenario", default="paper-real")
+    p.add_argument("--change", required=True, help="thresholds, areas, box, habits, or none "
+                   "(no change: false alarms and swaps)")
+    p.add_argument("--change-at-min", type=POS_FLOAT, default=60.0)
+    p.add_argument("--minutes", type=POS_FLOAT, default=150.0, help="cell minutes of the shift")
+    p.add_argument("--seed", type=int, default=1, help="seed of the simulated cell (operator)")
+    p.add_argument("--model", help="the model the cell starts with (default: collect "
+                   "--data-minutes and train one into OUT/initial)")
+    p.add_argument("--data-minutes", type=POS_FLOAT, default=240.0)
+    p.add_argument("--rolling-min", type=POS_FLOAT, default=10.0)
+    p.add_argument("--explore", type=float, default=0.0, help="the adapting cell's exploration "
+                   "share epsilon (default 0: off)")
+    p.add_argument("--out", default="out/adapt")
+    p.set_defaults(func=cmd_adapt)
+
+
+def _registry(path: str):
+    from runtime.learning.registry import Registry
+
+    return Registry(path)
+
+
+def _fmt(v, spec: str = ".4g") -> str:
+    return "-" if v is None else format(v, spec)
+
+
+@_user_errors("models list")
+def cmd_list(args) -> int:
+    reg = _registry(args.registry)
+    rows = reg.entries()
+    if args.json:
+        print(json.dumps([r.to_json() for r in rows], indent=2))
+        return 0
+    print(f"registry {reg.root} (cell {reg.cell}): {len(rows)} models, current "
+          f"{reg.current() or '-'}")
+    print(f"{'id':<7} {'status':<12} {'parent':<7} {'reason':<9} {'created':<26} "
+          f"{'test MSE':>9} {'held-out':>9} {'parent':>9} {'ratio':>6}")
+    for r in rows:
+        v = r.validation or {}
+        print(f"{r.id:<7} {r.status:<12} {r.parent or '-':<7} {r.reason:<9} {r.created:<26} "
+              f"{_fmt(r.test_mse):>9} {_fmt(v.get('candidate_mse')):>9} "
+              f"{_fmt(v.get('parent_mse')):>9} {_fmt(v.get('ratio'), '.2f'):>6}")
+    return 0
+
+
+@_user_errors("models show")
+def cmd_show(args) -> int:
+    reg = _registry(args.registry)
+    meta = reg.model_meta(args.id)
+    status = next(e.status for e in reg.entries() if e.id == args.id)
+    keep = ("scenario", "k", "hidden_layers", "horizon_s", "test_mse", "data", "train_s")
+    print(json.dumps({"id": args.id, "status": status, "dir": str(reg.model_dir(args.id)),
+                      **{k: meta.get(k) for k in keep}, "lineage": meta.get("lineage"),
+                      "history": reg.history(args.id)}, indent=2))
+    return 0
+
+
+@_user_errors("models promote")
+def cmd_promote(args) -> int:
+    reg = _registry(args.registry)
+    reg.promote(args.id, by="operator (hrc-cell models promote)", why=args.why)
+    print(f"{args.id} is the current model of {reg.root} (a running cell swaps it in at its "
+          "next task boundary)")
+    return 0
+
+
+@_user_errors("models rollback")
+def cmd_rollback(args) -> int:
+    reg = _registry(args.registry)
+    rec = reg.rollback(by="operator (hrc-cell models rollback)", why=args.why)
+    print(f"rolled back from {rec['from']} to {rec['model']} (a running cell swaps it in at "
+          "its next task boundary)")
+    return 0
+
+
+@_user_errors("models add")
+def cmd_add(args) -> int:
+    from runtime.config import load_scenario
+    from runtime.learning.registry import Registry, RegistryError
+
+    mp = Path(args.model) / "model.json"
+    try:
+        meta = json.loads(mp.read_text())
+    except FileNotFoundError:
+        raise RegistryError(f"{mp}: (file): missing: not a model directory") from None
+    except json.JSONDecodeError as e:
+        raise RegistryError(f"{mp}: line {e.lineno}: invalid JSON: {e.msg}") from None
+    cfg = load_scenario(args.scenario or meta.get("scenario", "?"))
+    reg = Registry.create(args.registry, cfg)
+    mid = reg.add(args.model, cfg=cfg, by="operator (hrc-cell models add)")
+    msg = f"added {args.model} as {mid}"
+    if not args.no_promote and reg.current() is None:
+        reg.promote(mid, by="operator (hrc-cell models add)", why="the first model")
+        msg += " (current)"
+    print(msg)
+    return 0
+
+
+@_user_errors("models retrain")
+def cmd_retrain(args) -> int:
+    from runtime.config import load_scenario
+    from runtime.learning.learner import older_sources, settle_job, start_job
+
+    reg = _registry(args.registry)
+    if args.data is None:
+        reg.record("retrain_requested", by="operator (hrc-cell models retrain)")
+        print(f"retraining requested in {reg.root}: a cell running with this registry starts "
+              "it (see its web page or `hrc-cell models list`)")
+        return 0
+    cur = reg.current()
+    if cur is None:
+        print(f"hrc-cell models retrain: {reg.root}: no current model to validate against",
+              file=sys.stderr)
+        return 2
+    scenario = args.scenario or reg.cell
+    load_scenario(scenario)  # a bad name fails here, not in the process
+    job, spec = start_job(reg, scenario=scenario, parent=cur, reason="operator",
+                          live=args.data, older=older_sources(reg, cur, Path(args.data)),
+                          seed=args.seed, t_s=None, by="operator (hrc-cell models retrain)",
+                          recent_min=args.recent_min, holdout_min=args.holdout_min,
+                          older_share=args.older_share, margin=args.margin)
+    print(f"retraining {spec.id} (process {job.pid}) ...", file=sys.stderr)
+    last = None
+    while job.poll() is None:
+        p = job.progress()
+        line = f"  {p.get('stage')}: {p.get('done', 0)}/{p.get('total', 0)} {p.get('unit', '')}"
+        if line != last and sys.stderr.isatty():
+            print(line, file=sys.stderr)
+            last = line
+        time.sleep(0.5)
+    out = settle_job(reg, job, {"id": spec.id, "parent": cur, "reason": "operator",
+                                "by": spec.by})
+    print(json.dumps({"model": spec.id, "verdict": out["verdict"], "why": out["why"],
+                      **{k: v for k, v in out["done"].items() if k != "validation"}}))
+    return 0 if out["verdict"] != "failed" else 1
+
+
+@_user_errors("adapt")
+def cmd_adapt(args) -> int:
+    from dataclasses import replace
+
+    from runtime.adaptation import adapt, initial_model
+    from runtime.config import load_scenario
+    from runtime.learning.settings import LearningSettings
+
+    def log(m: str) -> None:
+        print(m, file=sys.stderr, flush=True)
+
+    cfg = load_scenario(args.scenario)
+    out = Path(args.out)
+    model = Path(args.model) if args.model else initial_model(cfg, out / "initial",
+                                                              args.data_minutes, log=log)
+    learning = replace(LearningSettings(), explore_epsilon=args.explore)
+    doc = adapt(cfg, args.change, args.change_at_min, args.minutes, out, model_dir=model,
+                seed=args.seed, rolling_min=args.rolling_min, learning=learning, log=log)
+    s = doc["summary"]
+    brief = {k: v for k, v in s.items() if k != "series"}
+    if args.change == "none":
+        brief = {"false_alarms": doc["false_alarms"], "false_swaps": doc["false_swaps"]}
+    print(json.dumps({"change": args.change, **brief,
+                      "json": str(out / f"adapt-{args.change}.json"),
+                      "png": str(out / f"adapt-{args.change}.png")}))
+    return 0
+

@@ -1,0 +1,92 @@
+"""The cell that keeps learning, on the simulated cell: a change is detected, retrained for in
+a separate process, the candidate validated and swapped in at a task boundary; rollback
+restores the parent; the session replays exactly, swaps included."""
+
+from __future__ import annotations
+
+import json
+
+from runtime.adaptation import apply_change, changed_config
+from runtime.controller.session import open_session
+from runtime.dataset import read_events
+
+
+def test_a_change_is_retrained_for_and_swapped_at_a_task_boundary_and_rolled_back(
+        tmp_path, registry, learning_session, cell_model, lh):
+    _, _, cfg = cell_model
+    reg = registry
+    st = lh.learning_station(reg, followups=0, holdout_min=2.0)
+    s = learning_session(reg, station=st, max_tasks=150, record_streams=tmp_path / "rec")
+    ctl, ln = s.controller, s.learner
+    new = changed_config(cfg, "areas")
+    mark: dict = {}
+    models_seen: list[str] = []
+
+    def on_tick() -> None:
+        if "changed" not in mark and ctl.tasks_done >= 30:
+            apply_change(s, new)  # the operator's areas move
+            mark["changed"] = ctl.now_s
+        if ln.busy:  # freeze the simulated world while the learner works
+            lh.wait_learner(ln, "the retraining")
+        path = str(ctl.model.path)
+        if not models_seen or models_seen[-1] != path:
+            models_seen.append(path)
+        if "swapped" not in mark and ln.running_id == "m0002":
+            mark["swapped"] = ctl.tasks_done
+        if "swapped" in mark and "rollback" not in mark and ctl.tasks_done >= mark["swapped"] + 5:
+            mark["rollback"] = reg.rollback(by="test")  # as `hrc-cell models rollback` does
+            # the learner (its own thread) sees it in the registry and stages the parent
+            lh.wait_for(lambda: ctl.snapshot(history=False)["staged_policy"], "the rollback staged")
+        if "rollback" in mark and "stop" not in mark and ln.running_id == "m0001":
+            mark["stop"] = ctl.tasks_done
+        if "stop" in mark and ctl.tasks_done >= mark["stop"] + 3:
+            ctl.command("stop", "test")
+
+    s.run(on_tick=on_tick)
+    s.close()
+    ev = read_events(s.out)
+    drift = [e for e in ev if e["kind"] == "model_drift"]
+    assert drift and drift[0]["t_s"] > mark["changed"]  # found after the change, not before
+    assert not [e for e in drift if e["t_s"] <= mark["changed"]]
+    # the candidate: trained for the drift, on m0001, validated better, promoted
+    meta = reg.model_meta("m0002")
+    lin = meta["lineage"]
+    assert lin["reason"] == "drift" and lin["parent"] == "m0001"
+    val = lin["validation"]
+    assert val["verdict"] == "better" and val["candidate_mse"] <= 0.9 * val["parent_mse"]
+    # held out: blocked in time after everything it was trained on, never seen in training
+    (run_h, t0_h, _), = val["ranges"]
+    recent = [src for src in lin["data"]["sources"] if src["role"] == "recent"][0]
+    assert max(t for r, _, t in recent["ranges"] if r == run_h) + val["gap_s"] <= t0_h
+    assert [e["event"] for e in reg.log() if e.get("model") == "m0002"][:2] == [
+        "added", "promoted"]
+    # swapped at task boundaries only: each switch comes between a task's end and the next
+    # task's start, at the same instant as that start
+    switches = [i for i, e in enumerate(ev) if e["kind"] == "policy_switched"]
+    labels = [ev[i]["label"] for i in switches]
+    assert labels[0] == "m0002 (drift)" and labels[-1].startswith("m0001 (rollback")
+    for i in switches:
+        nxt = next(e for e in ev[i + 1:] if e["kind"] in ("task_start", "task_end"))
+        prev = next(e for e in reversed(ev[:i]) if e["kind"] in ("task_start", "task_end"))
+        assert nxt["kind"] == "task_start" and nxt["t_s"] == ev[i]["t_s"]
+        assert prev["kind"] == "task_end"
+    # the model the controller ran: m0001, then the candidate, then the parent again
+    d1, d2 = str(reg.model_dir("m0001")), str(reg.model_dir("m0002"))
+    assert models_seen == [d1, d2, d1]
+    assert ln.running_id == "m0001" and reg.current() == "m0001"
+    assert ln.status()["swaps"] == 2
+    # the recording replays to the same samples, the swaps loading the registry's models
+    rep = open_session(cfg, backend="replay", streams=tmp_path / "rec", mode="execute",
+                       policy="greedy", model_dir=d1, out=tmp_path / "rep", max_tasks=150,
+                       seed=2, web=False, keyboard=False, autostart=True)
+    try:
+        rep.run()
+    finally:
+        rep.close()
+    assert rep.learner is None
+    assert (tmp_path / "rep" / "samples.csv").read_text() == (s.out / "samples.csv").read_text()
+    rep_sw = [e["label"] for e in read_events(tmp_path / "rep")
+              if e["kind"] == "policy_switched"]
+    assert rep_sw == labels
+    assert json.loads((reg.root / "log.jsonl").read_text().splitlines()[-1])["event"] == \
+        "deployed"
