@@ -1,0 +1,190 @@
+"""Retraining in a separate process: the data it selects, a worse candidate kept as rejected,
+and a process that is killed, crashes or is given another cell's data leaving the running
+model, the registry and the recorded data as they were, and reported."""
+
+from __future__ import annotations
+
+import json
+import os
+import signal
+import time
+
+import numpy as np
+import pytest
+
+from runtime.dataset import load_dataset
+from runtime.learning.learner import settle_job, start_job
+from runtime.learning.registry import Registry, RegistryError
+from runtime.learning.retrain import RetrainError, select_data
+
+
+def test_the_held_out_minutes_are_the_latest_and_older_data_are_drawn_in_blocks(cell_model):
+    _, data, _ = cell_model
+    ds = load_dataset(data)  # 60 min of one cell
+    sel = select_data(ds, [], recent_min=10.0, holdout_min=3.0, older_share=0.5, block_min=5.0,
+                      horizon_s=10.0, seed=0)
+    n = len(ds)
+    # held out: the last 3 minutes, as recorded
+    assert len(sel.holdout) == 1800
+    assert np.array_equal(sel.holdout.t_s, ds.t_s[n - 1800:])
+    # trained on: the 10 minutes before them (not the horizon just before), and older blocks
+    src = sel.lineage["sources"]
+    recent, older = src[0], src[1]
+    assert recent["role"] == "recent" and recent["samples"] == 6000 and recent["weight"] == 1.0
+    assert older["role"] == "older" and 3000 <= older["samples"] < 3000 + 3000
+    assert 0 < older["weight"] < 1 and len(sel.train) == recent["samples"] + older["samples"]
+    hold_t0 = sel.lineage["holdout"]["ranges"][0][1]
+    for r, _, t1 in recent["ranges"] + older["ranges"]:
+        if r == sel.lineage["holdout"]["ranges"][0][0]:
+            assert t1 + 10.0 <= hold_t0 + 1e-9  # never reaches into the held-out minutes
+    # each stretch is its own run in the training set: no learning window bridges two
+    assert len(np.unique(sel.train.run)) == len(recent["ranges"]) + len(older["ranges"])
+    assert sel.lineage["fingerprint"] == sel.train.fingerprint()
+    with pytest.raises(RetrainError, match="at least 2 min"):
+        select_data(ds, [], recent_min=1.0, holdout_min=58.0, older_share=0.5, block_min=5.0,
+                    horizon_s=10.0, seed=0)
+
+
+def _run_tasks(ctl, n: int) -> None:
+    target = ctl.tasks_done + n
+    while ctl.tasks_done < target:
+        ctl.clock.sleep_until(ctl.now_s + ctl.tick_s)
+        ctl.tick()
+
+
+def _tick_until(ctl, pred, what: str, timeout_s: float = 600.0) -> int:
+    """Tick the controller (virtual time) until ``pred()``; the ticks it took."""
+    deadline = time.monotonic() + timeout_s
+    n = 0
+    while not pred():
+        if time.monotonic() > deadline:
+            raise AssertionError(f"{what}: not within {timeout_s:.0f} s")
+        ctl.clock.sleep_until(ctl.now_s + ctl.tick_s)
+        ctl.tick()
+        n += 1
+        time.sleep(0.005)
+    return n
+
+
+def test_a_worse_candidate_is_not_swapped_and_is_kept_as_rejected(registry, learning_session,
+                                                                  lh, cell_model):
+    from runtime.adaptation import apply_change, changed_config
+
+    _, _, cfg = cell_model
+    s = learning_session(registry, station=lh.learning_station(registry, holdout_min=2.0,
+                                                               recent_min=6.0))
+    ctl, ln = s.controller, s.learner
+    # a passing disturbance: the safety distances inflated for 20 tasks, then as before; the
+    # operator asks for a retraining once the cell is back to normal for a few minutes
+    apply_change(s, changed_config(cfg, "thresholds"))
+    _run_tasks(ctl, 20)
+    apply_change(s, cfg)
+    _run_tasks(ctl, 10)
+    assert ln.request("test") == "retraining requested"  # the HMI's button
+    lh.wait_learner(ln)
+    st = ln.status()
+    assert st["last"]["model"] == "m0002" and st["last"]["verdict"] == "rejected"
+    assert "held-out MSE" in st["last"]["why"] and st["rejected"] == 1
+    (e,) = [x for x in registry.entries() if x.id == "m0002"]
+    assert e.status == "rejected" and e.parent == "m0001" and e.reason == "operator"
+    assert e.validation["candidate_mse"] > 0.9 * e.validation["parent_mse"]
+    assert e.validation["verdict"] == "worse"
+    rej = [x for x in registry.log() if x["event"] == "rejected"]
+    assert rej and "held-out MSE" in rej[0]["why"]
+    from runtime.learning.model import SlowdownModel
+
+    SlowdownModel.load(registry.model_dir("m0002"), cfg)  # kept whole, with its figures
+    _run_tasks(ctl, 3)
+    assert registry.current() == "m0001" and ln.running_id == "m0001"
+    assert str(ctl.model.path) == str(registry.model_dir("m0001"))
+    assert ctl.snapshot(history=False)["staged_policy"] is None
+
+
+def _state(reg: Registry, live, lh) -> tuple:
+    return (reg.ids(), reg.current(), lh.tree_digest(reg.root / "models"))
+
+
+def test_a_killed_retraining_changes_nothing_and_is_reported(registry, learning_session, lh):
+    s = learning_session(registry, station=lh.learning_station(registry, holdout_min=2.0))
+    ctl, ln = s.controller, s.learner
+    _run_tasks(ctl, 18)
+    before = _state(registry, s.out, lh)
+    data_before = (s.out / "samples.csv").read_bytes()
+    ln.request("test")
+    _tick_until(ctl, lambda: ln.job is not None, "the job started")
+    job = ln.job
+    ticks = _tick_until(ctl, lambda: job.progress().get("stage") == "training",
+                        "the job training")
+    assert ticks > 0  # the cell went on while the process worked
+    os.kill(job.pid, signal.SIGKILL)
+    _tick_until(ctl, lambda: not ln.busy, "the learner settled")
+    st = ln.status()
+    assert st["last"]["verdict"] == "failed" and "killed by SIGKILL" in st["last"]["why"]
+    assert st["failed"] == 1 and st["running"] == "m0001"
+    assert _state(registry, s.out, lh) == before  # no model, the same current one, bytes
+    assert not registry.incoming_dir("m0002").exists()
+    failed = [e for e in registry.log() if e["event"] == "retrain_failed"]
+    assert failed and failed[0]["job"] == "m0002" and failed[0]["exit"] == -signal.SIGKILL
+    # the recorded data: as they were, and still being recorded
+    n = len(data_before)
+    _run_tasks(ctl, 1)
+    assert (s.out / "samples.csv").read_bytes()[:n] == data_before
+    assert str(ctl.model.path) == str(registry.model_dir("m0001"))
+
+
+def test_a_crashed_retraining_changes_nothing_and_is_reported(registry, learning_session, lh,
+                                                              tmp_path, monkeypatch):
+    # the process crashes while writing the candidate (an exception it does not handle)
+    fake = tmp_path / "inject"
+    fake.mkdir()
+    (fake / "sitecustomize.py").write_text(
+        "import safetensors.torch as _st\n"
+        "def _boom(*a, **k):\n"
+        "    raise RuntimeError('injected crash while writing the candidate')\n"
+        "_st.save_file = _boom\n")
+    s = learning_session(registry, station=lh.learning_station(registry, holdout_min=2.0))
+    ctl, ln = s.controller, s.learner
+    _run_tasks(ctl, 18)
+    before = _state(registry, s.out, lh)
+    monkeypatch.setenv("PYTHONPATH", str(fake))
+    ln.request("test")
+    _tick_until(ctl, lambda: ln.job is not None, "the job started")
+    monkeypatch.delenv("PYTHONPATH")
+    _tick_until(ctl, lambda: not ln.busy, "the learner settled")
+    st = ln.status()
+    assert st["last"]["verdict"] == "failed" and st["last"]["why"].startswith("crashed")
+    assert "injected crash" in st["last"]["why"]
+    assert _state(registry, s.out, lh) == before
+    assert not registry.incoming_dir("m0002").exists()
+
+
+def test_a_candidate_on_another_cells_data_is_refused(registry, tmp_path, cell_model, lh):
+    from runtime.commands import collect
+    from runtime.config import load_scenario
+
+    model, _, cfg = cell_model
+    other = load_scenario("paper-sim")
+    collect(other, 8.0, tmp_path / "sim-data", seed=1, progress=False)
+    before = _state(registry, None, lh)
+    job, spec = start_job(registry, scenario="paper-real", parent="m0001", reason="operator",
+                          live=tmp_path / "sim-data", older=[], seed=0, t_s=None, by="test",
+                          holdout_min=2.0)
+    job.wait(600)
+    out = settle_job(registry, job, {"id": spec.id, "parent": "m0001", "reason": "operator"})
+    assert out["verdict"] == "failed" and out["why"].startswith("refused")
+    assert "scenario: for cell 'paper-sim'" in out["why"] and "paper-real" in out["why"]
+    assert _state(registry, None, lh) == before
+    # a model of another cell cannot be added or promoted either
+    foreign = tmp_path / "foreign"
+    import shutil
+
+    shutil.copytree(model, foreign)
+    meta = json.loads((foreign / "model.json").read_text())
+    (foreign / "model.json").write_text(json.dumps({**meta, "scenario": "paper-sim"}))
+    with pytest.raises(RegistryError, match=r"foreign/model.json: scenario: for cell "
+                                            r"'paper-sim'; the registry .* is for cell"):
+        registry.add(foreign)
+    (foreign / "model.json").write_text(json.dumps({**meta, "actions": ["a", "b"]}))
+    with pytest.raises(RegistryError, match=r"model.json: actions: \['a', 'b'\] differ"):
+        registry.add(foreign)
+    assert _state(registry, None, lh) == before
