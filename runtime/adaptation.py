@@ -10,8 +10,9 @@ changes at minute ``M`` (:data:`CHANGES`, derived from the scenario, so any scen
   or an SSM function's stop and full-speed distances);
 - ``areas``: the operator's work areas moved: mirrored across the robot's x-z plane
   (y -> -y), so every operation happens elsewhere than the model learned;
-- ``box``: one box moved: the first box 0.25 m (horizontally) towards the operator's area
-  nearest to it; the robot places there from then on (the integrator re-taught it);
+- ``box``: one box moved: the first box turned about the pick point (so its place action
+  keeps its length) by 0.25 m towards the operator's area nearest to it; the robot places
+  there from then on (the integrator re-taught it);
 - ``habits``: the operator works differently: operations half as long, always in the same
   order (each area followed by the next), and walking paths twice as spread.
 
@@ -75,14 +76,27 @@ def changed_config(cfg: CellConfig, kind: str) -> CellConfig:
                                              a.position_m[2])) for a in h.areas)
         return replace(cfg, human=replace(h, areas=areas))
     if kind == "box":
+        # turned about the pick point, so that its place action keeps its nominal length
+        # (the method ranks boxes by the predicted mean s over a window, which assumes
+        # actions of about the same duration), by the angle that moves it BOX_MOVE_M,
+        # towards the operator's area nearest to it
         boxes = list(cfg.robot.boxes)
         b = boxes[0]
         p = np.array(b.position_m, dtype=float)
+        pick = np.array(cfg.robot.pick_position_m, dtype=float)
         mu = np.array([a.position_m for a in h.areas], dtype=float)
-        d = mu[:, :2] - p[:2]
-        near = d[int(np.argmin(np.linalg.norm(d, axis=1)))]
-        p[:2] += BOX_MOVE_M * near / np.linalg.norm(near)
-        boxes[0] = replace(b, position_m=tuple(float(v) for v in p))
+        near = mu[int(np.argmin(np.linalg.norm(mu[:, :2] - p[:2], axis=1)))]
+        v = p[:2] - pick[:2]
+        ang = BOX_MOVE_M / max(float(np.linalg.norm(v)), 1e-6)
+        best = None
+        for sgn in (1.0, -1.0):
+            c, s_ = np.cos(sgn * ang), np.sin(sgn * ang)
+            q = pick[:2] + np.array([c * v[0] - s_ * v[1], s_ * v[0] + c * v[1]])
+            d = float(np.linalg.norm(q - near[:2]))
+            if best is None or d < best[0]:
+                best = (d, q)
+        p[:2] = best[1]
+        boxes[0] = replace(b, position_m=tuple(round(float(x), 4) for x in p))
         return replace(cfg, robot=replace(cfg.robot, boxes=tuple(boxes)))
     if kind == "habits":
         n = len(h.areas)
@@ -121,6 +135,22 @@ class ArmResult:
     retrains: list[dict] = field(default_factory=list)
     wall_s: float = 0.0
     explored: int = 0
+
+    def save(self, path: Path, key: dict) -> None:
+        path.write_text(json.dumps({"key": key, "result": self.__dict__}) + "\n")
+
+    @classmethod
+    def load(cls, path: Path, key: dict) -> ArmResult | None:
+        """A run saved with the same ``key`` (scenario, change, seed, shift, model), or None."""
+        try:
+            doc = json.loads(path.read_text())
+        except (OSError, json.JSONDecodeError):
+            return None
+        if doc.get("key") != key:
+            return None
+        r = doc["result"]
+        r["tasks"] = [tuple(t) for t in r["tasks"]]
+        return cls(**r)
 
     def to_json(self) -> dict:
         ex = [e for _, e in self.tasks]
@@ -237,6 +267,12 @@ def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: f
                 "candidate_mse": v.get("candidate_mse"), "parent_mse": v.get("parent_mse"),
                 "ratio": v.get("ratio"), "why": h.get("why")})
     return res
+
+
+def _digest(cfg: CellConfig) -> str:
+    import hashlib
+
+    return hashlib.sha256(repr(cfg).encode()).hexdigest()[:16]
 
 
 def _min(t_s: float | None) -> float | None:
@@ -381,10 +417,25 @@ def adapt(cfg: CellConfig, change: str, change_at_min: float, minutes: float, ou
     out.mkdir(parents=True, exist_ok=True)
     res = {}
     for arm in arms:
+        # the frozen and oracle runs do not depend on the learning settings: reused when the
+        # same shift was run before in this directory
+        key = {"scenario": cfg.name, "source": cfg.source, "change": change, "seed": seed,
+               "changed_cell": _digest(changed_config(cfg, change) if change != "none" else cfg),
+               "minutes": minutes, "change_at_min": change_at_min, "arm": arm,
+               "model": str(Path(model_dir).resolve()),
+               "model_fingerprint": json.loads((Path(model_dir) / "model.json").read_text())
+               .get("data", {}).get("fingerprint")}
+        cache = out / f"{change}-{arm}.json"
+        cached = ArmResult.load(cache, key) if arm != "adapting" else None
+        if cached is not None:
+            res[arm] = cached
+            log(f"adapt: {arm}: reusing the run in {cache}")
+            continue
         res[arm] = run_arm(cfg, arm, model_dir=model_dir, out=out / f"{change}-{arm}",
                            minutes=minutes, seed=seed,
                            change=None if change == "none" else change,
                            change_at_min=change_at_min, learning=learning, log=log)
+        res[arm].save(cache, key)
         log(f"adapt: {arm}: {res[arm].to_json()['exec_time_s_mean']} s per task, "
             f"{len(res[arm].drift_t_s)} drift alarms, {len(res[arm].swaps_t_s)} swaps, "
             f"{res[arm].wall_s:.0f} s")

@@ -88,6 +88,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--rolling-min", type=POS_FLOAT, default=10.0)
     p.add_argument("--explore", type=float, default=0.0, help="the adapting cell's exploration "
                    "share epsilon (default 0: off)")
+    p.add_argument("--explore-drift", type=float, default=0.0, help="the adapting cell's "
+                   "exploration share after a drift alarm (default 0: off)")
+    p.add_argument("--explore-max", type=float, default=0.1, help="at most this share of any "
+                   "50 consecutive decisions explored")
     p.add_argument("--out", default="out/adapt")
     p.set_defaults(func=cmd_adapt)
 
@@ -228,7 +232,9 @@ def cmd_adapt(args) -> int:
     out = Path(args.out)
     model = Path(args.model) if args.model else initial_model(cfg, out / "initial",
                                                               args.data_minutes, log=log)
-    learning = replace(LearningSettings(), explore_epsilon=args.explore)
+    learning = replace(LearningSettings(), explore_epsilon=args.explore,
+                       explore_drift_epsilon=args.explore_drift,
+                       explore_max_fraction=args.explore_max)
     doc = adapt(cfg, args.change, args.change_at_min, args.minutes, out, model_dir=model,
                 seed=args.seed, rolling_min=args.rolling_min, learning=learning, log=log)
     s = doc["summary"]

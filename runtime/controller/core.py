@@ -884,7 +884,7 @@ class CellController:
                             "take an item")
                 return False
             if self.explore is not None:  # the bounded exploration share
-                d = self.explore.apply(d, self.boxes.available())
+                d = self.explore.apply(d, self.boxes.available(), self.now_s)
             self.decision = self.last_decision = d
             scores = None if d.scores is None else [
                 None if not np.isfinite(v) else round(float(v), 4) for v in d.scores]

@@ -166,11 +166,11 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
             raise SessionError(f"{reg.root}: no current model: add one (`hrc-cell models add "
                                "--registry DIR MODEL_DIR`)")
         model_dir = reg.model_dir(reg.current())
-    explore = (lset.explore_epsilon, lset.explore_max_fraction)
+    explore = lset.exploration()
     if streams is not None:  # a replay explores as the recorded session did
         from drivers.streams import read_meta
 
-        explore = tuple(read_meta(streams).get("session", {}).get("explore") or (0.0, 0.0))
+        explore = list(read_meta(streams).get("session", {}).get("explore") or [0.0, 0.0])
     if mode == "collect":
         if policy not in (None, "random"):
             raise SessionError(f"collect mode records with the random policy (got --policy "
@@ -205,14 +205,16 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
 
             settings = replace(settings, autostart=autostart)
         exploration = None
-        if explore[0] > 0:
+        if max(explore[0], explore[2] if len(explore) > 2 else 0.0) > 0:
             from runtime.scheduling.explore import Exploration
 
-            exploration = Exploration(explore[0], explore[1], seed)
+            exploration = Exploration(explore[0], explore[1], seed, *explore[2:4])
         ctl = CellController(cfg, be, pol, mode=mode, model=model, recorder=recorder,
                              settings=settings, max_tasks=max_tasks, initial_op=be.initial_op,
                              box_replacement=settings.box_replacement or be.box_replacement,
                              explore=exploration)
+        if exploration is not None:  # a drift alarm boosts it (at the recorded tick)
+            ctl.listeners.append(exploration.on_event)
         if recorder is not None:
             recorder.event(ctl.now_s, "session_start", scenario=cfg.name, backend=be.name,
                            mode=mode, policy=policy, model=None if model_dir is None

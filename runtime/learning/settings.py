@@ -19,7 +19,9 @@ registry is given, exploration off unless asked for)::
     older_data = []               # older datasets (default: those the running model was
                                   #   trained on)
     explore_epsilon = 0.0         # exploration share (runtime/scheduling/explore.py): off
-    explore_max_fraction = 0.1    #   at most this share of the decisions
+    explore_drift_epsilon = 0.0   #   after a drift alarm, for explore_drift_min cell minutes
+    explore_drift_min = 30.0
+    explore_max_fraction = 0.1    #   at most this share of any 50 consecutive decisions
 
 See runtime/learning/retrain.py for the data selection and the validation, and
 runtime/learning/learner.py for how the cell uses them.
@@ -46,7 +48,14 @@ class LearningSettings:
     min_recent_min: float = 2.0
     older_data: tuple[str, ...] = field(default_factory=tuple)
     explore_epsilon: float = 0.0
+    explore_drift_epsilon: float = 0.0
+    explore_drift_min: float = 30.0
     explore_max_fraction: float = 0.1
+
+    def exploration(self) -> list[float]:
+        """[epsilon, max_fraction, drift_epsilon, drift_min] (as a session records them)."""
+        return [self.explore_epsilon, self.explore_max_fraction, self.explore_drift_epsilon,
+                self.explore_drift_min]
 
     def job_fields(self) -> dict:
         """The fields a retraining job takes from here (runtime.learning.retrain.JobSpec)."""
@@ -57,7 +66,8 @@ class LearningSettings:
 
 KEYS = {"registry", "retrain_on_drift", "schedule_min", "followups", "followup_min",
         "recent_min", "holdout_min", "older_share", "drift_older_share", "block_min", "margin",
-        "min_recent_min", "older_data", "explore_epsilon", "explore_max_fraction"}
+        "min_recent_min", "older_data", "explore_epsilon", "explore_drift_epsilon",
+        "explore_drift_min", "explore_max_fraction"}
 
 
 def parse_learning(r) -> LearningSettings:
@@ -83,6 +93,9 @@ def parse_learning(r) -> LearningSettings:
                                strict_min=True),
         older_data=tuple(older),
         explore_epsilon=r.float("explore_epsilon", default=d.explore_epsilon, min=0.0, max=1.0),
+        explore_drift_epsilon=r.float("explore_drift_epsilon", default=d.explore_drift_epsilon,
+                                      min=0.0, max=1.0),
+        explore_drift_min=r.float("explore_drift_min", default=d.explore_drift_min, min=0.0),
         explore_max_fraction=r.float("explore_max_fraction", default=d.explore_max_fraction,
                                      min=0.0, max=1.0),
     )
