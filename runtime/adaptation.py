@@ -35,8 +35,11 @@ Report (``OUT/adapt-KIND.json`` and ``.png``): the execution time per task, roll
 ``rolling_min`` cell minutes, of each run over time, with the change, the drift alarms and
 each swap marked; ``recovery_min``: cell minutes after the change until the adapting cell's
 rolling ratio to the oracle is back within 5 % of its own pre-change ratio and stays there
-(until an hour after the change); ``frozen_penalty_pct`` / ``adapted_penalty_pct``: the
-execution time per task over the hour after the change against the oracle's, in percent.
+(until an hour after the change; None: not back by then); ``frozen_penalty_pct`` /
+``adapted_penalty_pct``: the execution time per task over the hour after the change against
+the oracle's, in percent; ``frozen_excess_pct`` / ``adapted_excess_pct``: that penalty less
+the run's own before the change (greedy is ~10 % slower than the one-step oracle on the
+unchanged cell already): what the change costs.
 ``KIND = none`` runs the adapting cell only, on the unchanged cell: its drift alarms and swaps
 are false ones.
 """
@@ -328,6 +331,10 @@ def summarize(res: dict[str, ArmResult], change_at_min: float, minutes: float,
     out["frozen_penalty_pct"] = round(100 * (out["frozen"]["post_hour_ratio_to_oracle"] - 1), 2)
     out["adapted_penalty_pct"] = round(
         100 * (out["adapting"]["post_hour_ratio_to_oracle"] - 1), 2)
+    # what the change costs each: the penalty over its own pre-change one
+    for name, key in (("frozen", "frozen_excess_pct"), ("adapting", "adapted_excess_pct")):
+        r = out[name]
+        out[key] = round(100 * (r["post_hour_ratio_to_oracle"] - r["pre_ratio_to_oracle"]), 2)
     # recovery: from when on the adapting cell's rolling ratio stays within the band
     ratio = roll["adapting"] / roll["oracle"]
     bound = out["adapting"]["pre_ratio_to_oracle"] * (1 + RECOVERY_BAND)

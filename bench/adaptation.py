@@ -1,0 +1,114 @@
+"""The cell that keeps learning, measured (runtime/adaptation.py, `hrc-cell adapt`): per change
+of the cell, how long the adapting cell takes to recover and what the change costs it against
+a frozen model; and, on a shift without change, its false drift alarms and swaps.
+
+    .venv/bin/python bench/adaptation.py [--scenario paper-real] [--quick]
+        [--kinds thresholds,areas,box,habits] [--seed 1] [--model DIR] [--out DIR]
+
+Without ``--model`` it collects 240 min of the scenario's data (seed 7) and trains the model the
+cell starts with (cached under ``--out``). Each change: a shift of 150 cell minutes changed at
+minute 60, run frozen, adapting and oracle on the same operator (the frozen and oracle runs are
+reused from ``--out`` when the same shift was run there before); then a 240 min shift without
+change, adapting. ``--quick``: change at 30 of 90 min, 120 min of data, 60 min without change
+(a smoke run, not the targets' figures). The adapting cell explores after a drift alarm
+(``explore_drift_epsilon`` 0.3, at most 0.3 of any 50 decisions, for 30 min; off otherwise).
+Progress on stderr; the last line of stdout:
+
+{"changes": {KIND: {"recovery_min", "frozen_penalty_pct", "adapted_penalty_pct",
+ "frozen_excess_pct", "adapted_excess_pct", ...}}, "false_swaps": N, "false_alarms": N, ...}
+
+``*_penalty_pct``: execution time per task over the hour after the change against the
+oracle's, in percent; ``*_excess_pct``: the same minus the run's own pre-change penalty (what
+the change costs). Targets (issue 17): recovery under 30 cell minutes for every kind, adapted
+penalty at most half the frozen one, 0 swaps and 0 alarms on the shift without change.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from runtime.adaptation import CHANGES, adapt, initial_model  # noqa: E402
+from runtime.config import load_scenario  # noqa: E402
+from runtime.learning.settings import LearningSettings  # noqa: E402
+
+BENCH_LEARNING = replace(LearningSettings(), explore_drift_epsilon=0.3, explore_max_fraction=0.3,
+                         explore_drift_min=30.0)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--scenario", default="paper-real")
+    ap.add_argument("--quick", action="store_true")
+    ap.add_argument("--kinds", default=",".join(CHANGES))
+    ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--model", help="the model the cell starts with (default: trained here)")
+    ap.add_argument("--out", default="out/bench-adaptation")
+    ap.add_argument("--no-change-min", type=float, help="minutes of the shift without change "
+                    "(default 240, quick 60)")
+    args = ap.parse_args()
+    cfg = load_scenario(args.scenario)
+    out = Path(args.out) / cfg.name
+    t0 = time.perf_counter()
+
+    def log(m: str) -> None:
+        print(f"[{time.perf_counter() - t0:7.0f} s] {m}", file=sys.stderr, flush=True)
+
+    at, minutes, data_min = (30.0, 90.0, 120.0) if args.quick else (60.0, 150.0, 240.0)
+    quiet_min = args.no_change_min or (60.0 if args.quick else 240.0)
+    model = Path(args.model) if args.model else initial_model(
+        cfg, out / f"initial-{data_min:g}", data_min, log=log)
+    kinds = [k for k in args.kinds.split(",") if k]
+    changes = {}
+    for kind in kinds:
+        log(f"change {kind}: {minutes:g} min, changed at {at:g}")
+        doc = adapt(cfg, kind, at, minutes, out, model_dir=model, seed=args.seed,
+                    learning=BENCH_LEARNING, log=log)
+        s = doc["summary"]
+        a = doc["arms"]["adapting"]
+        changes[kind] = {
+            "recovery_min": s["recovery_min"],
+            "frozen_penalty_pct": s["frozen_penalty_pct"],
+            "adapted_penalty_pct": s["adapted_penalty_pct"],
+            "frozen_excess_pct": s["frozen_excess_pct"],
+            "adapted_excess_pct": s["adapted_excess_pct"],
+            "pre_change_penalty_pct": round(100 * (s["adapting"]["pre_ratio_to_oracle"] - 1), 2),
+            "drift_alarms_min": a["drift_alarms_min"], "swaps_min": a["swaps_min"],
+            "retrains": len(a["retrains"]),
+            "retrain_wall_s": [r["wall_s"] for r in a["retrains"]],
+            "explored_decisions": a["explored_decisions"],
+        }
+        log(f"change {kind}: {json.dumps(changes[kind])}")
+    log(f"no change: {quiet_min:g} min")
+    quiet = adapt(cfg, "none", 0.0, quiet_min, out, model_dir=model, seed=args.seed,
+                  learning=BENCH_LEARNING, log=log)
+    rec = [v["recovery_min"] for v in changes.values()]
+    print(json.dumps({
+        "scenario": cfg.name, "quick": args.quick, "seed": args.seed,
+        "change_at_min": at, "shift_min": minutes, "no_change_min": quiet_min,
+        "changes": changes,
+        "false_swaps": quiet["false_swaps"], "false_alarms": quiet["false_alarms"],
+        "targets": {
+            "recovery_under_30_min": all(r is not None and r < 30 for r in rec),
+            "adapted_at_most_half_frozen": all(
+                v["adapted_penalty_pct"] <= 0.5 * v["frozen_penalty_pct"]
+                for v in changes.values()),
+            "adapted_excess_at_most_half_frozen": all(
+                v["adapted_excess_pct"] <= 0.5 * v["frozen_excess_pct"]
+                for v in changes.values()),
+            "no_false_swaps_or_alarms": quiet["false_swaps"] == 0 and quiet["false_alarms"] == 0,
+        },
+        "cpus": os.cpu_count(), "load_avg_1min": round(os.getloadavg()[0], 2),
+        "total_s": round(time.perf_counter() - t0, 1),
+    }))
+
+
+if __name__ == "__main__":
+    main()
