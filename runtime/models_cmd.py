@@ -67,8 +67,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--data", help="run it here: the dataset to take the recent data from")
     q.add_argument("--scenario", help="with --data: the cell file (default: the registry's "
                    "cell as packaged)")
-    q.add_argument("--recent-min", type=POS_FLOAT, default=30.0)
-    q.add_argument("--holdout-min", type=POS_FLOAT, default=3.0)
+    q.add_argument("--recent-min", type=POS_FLOAT, default=30.0, help="the recent window, "
+                   "held-out part included (runtime/learning/settings.py)")
     q.add_argument("--older-share", type=float, default=0.5)
     q.add_argument("--margin", type=float, default=0.1)
     q.add_argument("--seed", type=int, default=0)
@@ -180,8 +180,11 @@ def cmd_add(args) -> int:
 
 @_user_errors("models retrain")
 def cmd_retrain(args) -> int:
+    from dataclasses import replace
+
     from runtime.config import load_scenario
     from runtime.learning.learner import older_sources, settle_job, start_job
+    from runtime.learning.settings import LearningSettings
 
     reg = _registry(args.registry)
     if args.data is None:
@@ -199,8 +202,9 @@ def cmd_retrain(args) -> int:
     job, spec = start_job(reg, scenario=scenario, parent=cur, reason="operator",
                           live=args.data, older=older_sources(reg, cur, Path(args.data)),
                           seed=args.seed, t_s=None, by="operator (hrc-cell models retrain)",
-                          recent_min=args.recent_min, holdout_min=args.holdout_min,
-                          older_share=args.older_share, margin=args.margin)
+                          **replace(LearningSettings(), recent_min=args.recent_min,
+                                    older_share=args.older_share,
+                                    margin=args.margin).job_fields())
     print(f"retraining {spec.id} (process {job.pid}) ...", file=sys.stderr)
     last = None
     while job.poll() is None:

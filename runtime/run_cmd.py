@@ -54,6 +54,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "[scheduler] policy)")
     p.add_argument("--model", help="model directory (needed by greedy and the monte-carlo "
                    "policies)")
+    p.add_argument("--registry", help="a model registry (`hrc-cell models`): run its current "
+                   "model and keep learning (retrain on drift, validated swap at a task "
+                   "boundary; station [learning], runtime/learning/learner.py)")
     p.add_argument("--out", help="dataset directory to record into "
                    "(default: runs/<cell>-<UTC time>)")
     p.add_argument("--tasks", type=int, help="stop after this many tasks "
@@ -131,7 +134,9 @@ def cmd_run(args) -> int:
                                policy=args.policy, model_dir=args.model, out=args.out,
                                max_tasks=max_tasks, seed=args.seed, autostart=autostart,
                                mc_budget_s=args.mc_budget_s, keyboard=False if replay else None,
-                               record_streams=args.record_streams, streams=args.streams)
+                               record_streams=args.record_streams, streams=args.streams,
+                               registry=None if replay else args.registry,
+                               scenario=args.config)
     except (ConfigError, SessionError, ValueError, OSError, DeviceError, BackendError,
             StreamError) as e:
         print(f"hrc-cell run: {e}", file=sys.stderr)
@@ -159,6 +164,9 @@ def cmd_run(args) -> int:
     try:
         print(f"recording into {session.out} ({args.backend}, {args.mode}, "
               f"policy {ctl.policy.name})", file=sys.stderr)
+        if session.learner is not None:
+            print(f"model {session.learner.running_id} of {session.learner.registry.root}: "
+                  "retraining on drift", file=sys.stderr)
         if not sim and not station.controller.autostart and not args.autostart:
             print("press start (web page or 's') to begin", file=sys.stderr)
         on_tick = None
@@ -192,6 +200,7 @@ def cmd_run(args) -> int:
                          if ctl.tasks_done else None),
         "fault": ctl.fault_reason, "dataset": str(session.out),
         **({"streams": str(streams.path)} if streams is not None else {}),
+        **({"learning": session.learner.status()} if session.learner is not None else {}),
     }
     if args.summary_json:
         with open(args.summary_json, "w") as f:

@@ -202,8 +202,7 @@ class ContinuousLearner:
         if trig["reason"] == "drift" and trig["onset_t_s"] is not None:
             # the recent data: since the first decision the alarm's window checked; the
             # older data are of the cell before the change
-            since_min = (trig["t_s"] - trig["onset_t_s"]) / 60.0
-            fields["recent_min"] = max(st.min_recent_min, since_min - st.holdout_min)
+            fields = st.job_fields((trig["t_s"] - trig["onset_t_s"]) / 60.0)
             fields["older_share"] = st.drift_older_share
         older = ([str(p) for p in st.older_data] if st.older_data
                  else older_sources(self.registry, self.running_id, self.live))

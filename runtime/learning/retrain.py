@@ -21,8 +21,9 @@ records into) and older datasets (by default those the running model was trained
 
 - **held out**: the last ``holdout_min`` minutes of the live dataset, blocked in time: the
   candidate never sees them (nor the ``horizon`` before them, so no training window reaches
-  into them). Both the candidate and the running model are scored there (MSE of the predicted
-  mean s over the model's horizon against what the cell did);
+  into them). Both the candidate and the running model are scored there: the MSE of the
+  predicted mean s over the model's horizon against what the cell did, on the samples of
+  place motions (g_r at a box: the states a scheduling decision is about);
 - **recent**: the ``recent_min`` minutes before that (after a drift alarm: from the first
   decision the alarm's window checked, so the recent data are those the model failed on),
   every sample at weight 1;
@@ -236,11 +237,19 @@ def select_data(live: Dataset, older: list[Dataset], *, recent_min: float, holdo
     return Selection(train, holdout, lineage)
 
 
-def holdout_mse(model, ds: Dataset) -> tuple[float, int]:
-    """The model's MSE on ``ds`` (its own goal table and horizon), and the samples scored."""
+def holdout_mse(model, ds: Dataset, pick_m=None) -> tuple[float, int]:
+    """The model's MSE on ``ds`` (its own goal table and horizon), and the samples scored.
+    With ``pick_m`` (the pick point), only the samples of place motions (g_r at a box) are
+    scored: the states a scheduling decision is about (during a pick g_r is the pick point,
+    whatever the policy does)."""
     w = build_features(ds, model.goal_table, model.horizon_s)
-    pred = model.predict(w.X)
-    return float(np.mean((pred - w.y) ** 2)), int(len(w.y))
+    keep = np.ones(len(w.y), dtype=bool)
+    if pick_m is not None:
+        keep = np.linalg.norm(ds.g_r[w.index] - np.asarray(pick_m, dtype=float), axis=1) > 1e-3
+        if not keep.any():
+            raise RetrainError(f"{ds.path}: no place motion in the held-out data")
+    pred = model.predict(w.X[keep])
+    return float(np.mean((pred - w.y[keep]) ** 2)), int(keep.sum())
 
 
 # --------------------------------------------------------------------------- the process
@@ -318,11 +327,13 @@ def run_job(job_dir: str | Path) -> dict:
     train_wall_s = time.perf_counter() - t_train
     set_progress_factory(None)
     _stage(job_dir, "validating")
-    cand_mse, n_scored = holdout_mse(res.model, sel.holdout)
-    parent_mse, _ = holdout_mse(parent, sel.holdout)
+    pick = cfg.robot.pick_position_m
+    cand_mse, n_scored = holdout_mse(res.model, sel.holdout, pick)
+    parent_mse, _ = holdout_mse(parent, sel.holdout, pick)
     ratio = cand_mse / parent_mse if parent_mse > 0 else float("inf")
     better = cand_mse <= (1.0 - spec.margin) * parent_mse
     validation = {**sel.lineage["holdout"], "scored": n_scored,
+                  "scored_what": "place motions (g_r at a box)",
                   "candidate_mse": round(cand_mse, 6), "parent_mse": round(parent_mse, 6),
                   "ratio": round(ratio, 4), "margin": spec.margin,
                   "rule": f"better when candidate_mse <= {1 - spec.margin:g} x parent_mse",
@@ -365,7 +376,7 @@ def main(argv: list[str] | None = None) -> int:
     try:
         run_job(argv[0])
     except (RetrainError, RegistryError, ValueError, OSError) as e:
-        print(f"retrain refused: {e}", file=sys.stderr)
+        print(str(e), file=sys.stderr)
         return 2
     except Exception:
         traceback.print_exc()

@@ -9,8 +9,11 @@ registry is given, exploration off unless asked for)::
     followups = 6                 # after a retraining for drift, retrain again this many
     followup_min = 5.0            #   times, this many cell minutes apart, on the data since
                                   #   the change as they grow
-    recent_min = 30.0             # the recent window (schedule, operator)
-    holdout_min = 3.0             # the last minutes held out to validate on
+    recent_min = 30.0             # the recent window (schedule, operator; after a drift alarm:
+                                  #   since the first decision the alarm's window checked)
+    holdout_share = 0.3           # of which the last 30 % are held out to validate on,
+    holdout_min = 2.0             #   at least 2
+    holdout_max_min = 10.0        #   and at most 10 minutes
     older_share = 0.5             # older data: at most this share of the recent samples
     drift_older_share = 0.0       #   after a drift alarm (they are of the cell before it)
     block_min = 5.0               #   drawn in blocks of this many minutes
@@ -40,7 +43,9 @@ class LearningSettings:
     followups: int = 6
     followup_min: float = 5.0
     recent_min: float = 30.0
-    holdout_min: float = 3.0
+    holdout_share: float = 0.3
+    holdout_min: float = 2.0
+    holdout_max_min: float = 10.0
     older_share: float = 0.5
     drift_older_share: float = 0.0
     block_min: float = 5.0
@@ -57,17 +62,21 @@ class LearningSettings:
         return [self.explore_epsilon, self.explore_max_fraction, self.explore_drift_epsilon,
                 self.explore_drift_min]
 
-    def job_fields(self) -> dict:
-        """The fields a retraining job takes from here (runtime.learning.retrain.JobSpec)."""
-        return {"recent_min": self.recent_min, "holdout_min": self.holdout_min,
+    def job_fields(self, window_min: float | None = None) -> dict:
+        """The fields a retraining job takes from here (runtime.learning.retrain.JobSpec), for
+        a recent window of ``window_min`` minutes (default ``recent_min``), held-out part
+        included."""
+        w = self.recent_min if window_min is None else window_min
+        hold = min(self.holdout_max_min, max(self.holdout_min, self.holdout_share * w))
+        return {"recent_min": max(self.min_recent_min, w - hold), "holdout_min": hold,
                 "older_share": self.older_share, "block_min": self.block_min,
                 "margin": self.margin, "min_recent_min": self.min_recent_min}
 
 
 KEYS = {"registry", "retrain_on_drift", "schedule_min", "followups", "followup_min",
-        "recent_min", "holdout_min", "older_share", "drift_older_share", "block_min", "margin",
-        "min_recent_min", "older_data", "explore_epsilon", "explore_drift_epsilon",
-        "explore_drift_min", "explore_max_fraction"}
+        "recent_min", "holdout_share", "holdout_min", "holdout_max_min", "older_share",
+        "drift_older_share", "block_min", "margin", "min_recent_min", "older_data",
+        "explore_epsilon", "explore_drift_epsilon", "explore_drift_min", "explore_max_fraction"}
 
 
 def parse_learning(r) -> LearningSettings:
@@ -84,7 +93,9 @@ def parse_learning(r) -> LearningSettings:
         followups=r.int("followups", default=d.followups, min=0),
         followup_min=r.float("followup_min", default=d.followup_min, min=0.0, strict_min=True),
         recent_min=r.float("recent_min", default=d.recent_min, min=0.0, strict_min=True),
+        holdout_share=r.float("holdout_share", default=d.holdout_share, min=0.0, max=0.9),
         holdout_min=r.float("holdout_min", default=d.holdout_min, min=1.0),
+        holdout_max_min=r.float("holdout_max_min", default=d.holdout_max_min, min=1.0),
         older_share=r.float("older_share", default=d.older_share, min=0.0),
         drift_older_share=r.float("drift_older_share", default=d.drift_older_share, min=0.0),
         block_min=r.float("block_min", default=d.block_min, min=0.0, strict_min=True),

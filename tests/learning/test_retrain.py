@@ -71,8 +71,7 @@ def test_a_worse_candidate_is_not_swapped_and_is_kept_as_rejected(registry, lear
     from runtime.adaptation import apply_change, changed_config
 
     _, _, cfg = cell_model
-    s = learning_session(registry, station=lh.learning_station(registry, holdout_min=2.0,
-                                                               recent_min=6.0))
+    s = learning_session(registry, station=lh.learning_station(registry, recent_min=6.0))
     ctl, ln = s.controller, s.learner
     # a passing disturbance: the safety distances inflated for 20 tasks, then as before; the
     # operator asks for a retraining once the cell is back to normal for a few minutes
@@ -105,7 +104,7 @@ def _state(reg: Registry, live, lh) -> tuple:
 
 
 def test_a_killed_retraining_changes_nothing_and_is_reported(registry, learning_session, lh):
-    s = learning_session(registry, station=lh.learning_station(registry, holdout_min=2.0))
+    s = learning_session(registry, station=lh.learning_station(registry, recent_min=5.0))
     ctl, ln = s.controller, s.learner
     _run_tasks(ctl, 18)
     before = _state(registry, s.out, lh)
@@ -142,7 +141,7 @@ def test_a_crashed_retraining_changes_nothing_and_is_reported(registry, learning
         "def _boom(*a, **k):\n"
         "    raise RuntimeError('injected crash while writing the candidate')\n"
         "_st.save_file = _boom\n")
-    s = learning_session(registry, station=lh.learning_station(registry, holdout_min=2.0))
+    s = learning_session(registry, station=lh.learning_station(registry, recent_min=5.0))
     ctl, ln = s.controller, s.learner
     _run_tasks(ctl, 18)
     before = _state(registry, s.out, lh)
