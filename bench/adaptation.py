@@ -70,7 +70,7 @@ def main() -> None:
     for kind in kinds:
         log(f"change {kind}: {minutes:g} min, changed at {at:g}")
         doc = adapt(cfg, kind, at, minutes, out, model_dir=model, seed=args.seed,
-                    learning=BENCH_LEARNING, log=log)
+                    learning=BENCH_LEARNING, reference_minutes=data_min / 2, log=log)
         s = doc["summary"]
         a = doc["arms"]["adapting"]
         changes[kind] = {
@@ -80,6 +80,9 @@ def main() -> None:
             "frozen_excess_pct": s["frozen_excess_pct"],
             "adapted_excess_pct": s["adapted_excess_pct"],
             "pre_change_penalty_pct": round(100 * (s["adapting"]["pre_ratio_to_oracle"] - 1), 2),
+            # greedy with a model trained offline on data of the changed cell: the floor
+            "retrained_offline_penalty_pct": s.get("reference_penalty_pct"),
+            "retrained_offline_excess_pct": s.get("reference_excess_pct"),
             "drift_alarms_min": a["drift_alarms_min"], "swaps_min": a["swaps_min"],
             "retrains": len(a["retrains"]),
             "retrain_wall_s": [r["wall_s"] for r in a["retrains"]],

@@ -190,7 +190,8 @@ def _oracle(session):
 
 def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: float,
             seed: int, change: str | None, change_at_min: float,
-            learning: LearningSettings | None = None, log=print) -> ArmResult:
+            learning: LearningSettings | None = None, reference_model: Path | None = None,
+            log=print) -> ArmResult:
     """One shift of ``minutes`` cell minutes (module doc); files under ``out``."""
     from dataclasses import replace as dc_replace
 
@@ -220,6 +221,11 @@ def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: f
         ctl.stage_policy(_oracle(s), None, "execute", "oracle")
     new = changed_config(cfg, change) if change else None
     change_s = change_at_min * 60.0
+    if arm == "reference":
+        from runtime.controller.session import build_policy, load_model
+
+        ref = load_model(reference_model, cfg)
+        ref_policy = build_policy("greedy", cfg, ref, seed)
     state = {"changed": False, "anchor": None, "next_log": 0.0}
     t_wall = time.perf_counter()
 
@@ -227,6 +233,8 @@ def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: f
         if new is not None and not state["changed"] and ctl.now_s >= change_s:
             apply_change(s, new)
             state["changed"] = True
+            if arm == "reference":  # the model of the changed cell, from the next task on
+                ctl.stage_policy(ref_policy, ref, "execute", "reference")
         if learner is not None:  # a retraining's wall time passes as cell time
             if learner.busy:
                 if state["anchor"] is None:
@@ -254,7 +262,7 @@ def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: f
     res = ArmResult(arm, [(e["t_s"], e["exec_time_s"]) for e in ev if e["kind"] == "task_end"])
     res.drift_t_s = [e["t_s"] for e in ev if e["kind"] == "model_drift"]
     res.swaps_t_s = [e["t_s"] for e in ev if e["kind"] == "policy_switched"
-                     and e["label"] != "oracle"]
+                     and e["label"] not in ("oracle", "reference")]
     res.explored = sum(1 for e in ev if e["kind"] == "decision" and e.get("explore"))
     res.wall_s = time.perf_counter() - t_wall
     if learner is not None:
@@ -318,7 +326,7 @@ def summarize(res: dict[str, ArmResult], change_at_min: float, minutes: float,
         roll[name] = rolling(r.tasks, grid, rolling_min * 60.0)
         series[name] = [None if not np.isfinite(v) else round(float(v), 3) for v in roll[name]]
     out["series"] = series
-    for name in ("frozen", "adapting"):
+    for name in [n for n in ("frozen", "adapting", "reference") if n in res]:
         r = res[name]
         pre = _mean_between(r.tasks, 0.0, c) / _mean_between(o.tasks, 0.0, c)
         post = _mean_between(r.tasks, c, post_end) / _mean_between(o.tasks, c, post_end)
@@ -331,8 +339,14 @@ def summarize(res: dict[str, ArmResult], change_at_min: float, minutes: float,
     out["frozen_penalty_pct"] = round(100 * (out["frozen"]["post_hour_ratio_to_oracle"] - 1), 2)
     out["adapted_penalty_pct"] = round(
         100 * (out["adapting"]["post_hour_ratio_to_oracle"] - 1), 2)
+    if "reference" in res:
+        out["reference_penalty_pct"] = round(
+            100 * (out["reference"]["post_hour_ratio_to_oracle"] - 1), 2)
     # what the change costs each: the penalty over its own pre-change one
-    for name, key in (("frozen", "frozen_excess_pct"), ("adapting", "adapted_excess_pct")):
+    for name, key in (("frozen", "frozen_excess_pct"), ("adapting", "adapted_excess_pct"),
+                      ("reference", "reference_excess_pct")):
+        if name not in out:
+            continue
         r = out[name]
         out[key] = round(100 * (r["post_hour_ratio_to_oracle"] - r["pre_ratio_to_oracle"]), 2)
     # recovery: from when on the adapting cell's rolling ratio stays within the band
@@ -360,10 +374,12 @@ def plot_png(doc: dict, res: dict[str, ArmResult], path: Path) -> None:
     s = doc["summary"]["series"]
     t = np.array(s["t_min"])
     fig, ax = plt.subplots(figsize=(9, 4), dpi=120)
-    colors = {"frozen": "tab:red", "adapting": "tab:blue", "oracle": "tab:gray"}
+    colors = {"frozen": "tab:red", "adapting": "tab:blue", "oracle": "tab:gray",
+              "reference": "tab:purple"}
     for name in res:
         y = np.array([np.nan if v is None else v for v in s[name]], dtype=float)
-        ax.plot(t, y, label=name, color=colors.get(name), lw=1.6)
+        ax.plot(t, y, label="retrained offline" if name == "reference" else name,
+                color=colors.get(name), lw=1.6, ls="--" if name == "reference" else "-")
     if doc["change"] != "none":
         ax.axvline(doc["change_at_min"], color="k", ls="--", lw=1.2,
                    label=f"change: {doc['change']}")
@@ -392,6 +408,13 @@ def plot_png(doc: dict, res: dict[str, ArmResult], path: Path) -> None:
 # --------------------------------------------------------------------------- the experiment
 
 
+def reference_model(cfg: CellConfig, change: str, out: Path, data_minutes: float,
+                    data_seed: int = 7, log=print) -> Path:
+    """The model an integrator would train after the change, given time: ``data_minutes`` of
+    random-policy data of the changed cell (the reference arm: what a full retraining gets)."""
+    return initial_model(changed_config(cfg, change), out, data_minutes, data_seed, log=log)
+
+
 def initial_model(cfg: CellConfig, out: Path, data_minutes: float, data_seed: int = 7,
                   log=print) -> Path:
     """A model trained on ``data_minutes`` of random-policy data of the unchanged cell (as
@@ -412,8 +435,11 @@ def initial_model(cfg: CellConfig, out: Path, data_minutes: float, data_seed: in
 def adapt(cfg: CellConfig, change: str, change_at_min: float, minutes: float, out: Path, *,
           model_dir: Path, seed: int = 1, rolling_min: float = 10.0,
           learning: LearningSettings | None = None, arms: tuple[str, ...] = ARMS,
-          log=print) -> dict:
-    """The experiment (module doc); writes ``out/adapt-CHANGE.json`` and ``.png``."""
+          reference_minutes: float | None = None, log=print) -> dict:
+    """The experiment (module doc); writes ``out/adapt-CHANGE.json`` and ``.png``. With
+    ``reference_minutes``, a fourth run, **reference**: greedy swapped at the change to a model
+    trained on that many minutes of random-policy data of the changed cell (collected and
+    trained beforehand: what a full retraining gets, the floor the adapting cell can reach)."""
     if change != "none" and change not in CHANGES:
         raise ValueError(f"unknown change {change!r}; choose from {', '.join(CHANGES)} or none")
     if change != "none" and not 0 < change_at_min < minutes:
@@ -422,6 +448,11 @@ def adapt(cfg: CellConfig, change: str, change_at_min: float, minutes: float, ou
     if change == "none":
         arms = ("adapting",)
     out.mkdir(parents=True, exist_ok=True)
+    ref_model = None
+    if reference_minutes and change != "none":
+        ref_model = reference_model(cfg, change, out / f"reference-{change}-{reference_minutes:g}",
+                                    reference_minutes, log=log)
+        arms = (*arms, "reference")
     res = {}
     for arm in arms:
         # the frozen and oracle runs do not depend on the learning settings: reused when the
@@ -431,7 +462,9 @@ def adapt(cfg: CellConfig, change: str, change_at_min: float, minutes: float, ou
                "minutes": minutes, "change_at_min": change_at_min, "arm": arm,
                "model": str(Path(model_dir).resolve()),
                "model_fingerprint": json.loads((Path(model_dir) / "model.json").read_text())
-               .get("data", {}).get("fingerprint")}
+               .get("data", {}).get("fingerprint"),
+               "reference": None if arm != "reference" else json.loads(
+                   (ref_model / "model.json").read_text())["data"]["fingerprint"]}
         cache = out / f"{change}-{arm}.json"
         cached = ArmResult.load(cache, key) if arm != "adapting" else None
         if cached is not None:
@@ -441,7 +474,8 @@ def adapt(cfg: CellConfig, change: str, change_at_min: float, minutes: float, ou
         res[arm] = run_arm(cfg, arm, model_dir=model_dir, out=out / f"{change}-{arm}",
                            minutes=minutes, seed=seed,
                            change=None if change == "none" else change,
-                           change_at_min=change_at_min, learning=learning, log=log)
+                           change_at_min=change_at_min, learning=learning,
+                           reference_model=ref_model, log=log)
         res[arm].save(cache, key)
         log(f"adapt: {arm}: {res[arm].to_json()['exec_time_s_mean']} s per task, "
             f"{len(res[arm].drift_t_s)} drift alarms, {len(res[arm].swaps_t_s)} swaps, "

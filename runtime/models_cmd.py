@@ -92,6 +92,9 @@ def register(sub: argparse._SubParsersAction) -> None:
                    "exploration share after a drift alarm (default 0: off)")
     p.add_argument("--explore-max", type=float, default=0.1, help="at most this share of any "
                    "50 consecutive decisions explored")
+    p.add_argument("--reference-min", type=POS_FLOAT, help="also run greedy swapped at the "
+                   "change to a model trained on this many minutes of data of the changed cell "
+                   "(what a full retraining gets)")
     p.add_argument("--out", default="out/adapt")
     p.set_defaults(func=cmd_adapt)
 
@@ -240,7 +243,8 @@ def cmd_adapt(args) -> int:
                        explore_drift_epsilon=args.explore_drift,
                        explore_max_fraction=args.explore_max)
     doc = adapt(cfg, args.change, args.change_at_min, args.minutes, out, model_dir=model,
-                seed=args.seed, rolling_min=args.rolling_min, learning=learning, log=log)
+                seed=args.seed, rolling_min=args.rolling_min, learning=learning,
+                reference_minutes=args.reference_min, log=log)
     s = doc["summary"]
     brief = {k: v for k, v in s.items() if k != "series"}
     if args.change == "none":
