@@ -34,8 +34,9 @@ runs it:
 Report (``OUT/adapt-KIND.json`` and ``.png``): the execution time per task, rolling over
 ``rolling_min`` cell minutes, of each run over time, with the change, the drift alarms and
 each swap marked; ``recovery_min``: cell minutes after the change until the adapting cell's
-rolling ratio to the oracle is back within 5 % of its own pre-change ratio and stays there
-(until an hour after the change; None: not back by then); ``frozen_penalty_pct`` /
+rolling ratio to the oracle, once it has left it, is back within 5 % of its own pre-change
+ratio and stays there for a rolling window (0: it never left it; None: not back within the
+hour after the change); ``frozen_penalty_pct`` /
 ``adapted_penalty_pct``: the execution time per task over the hour after the change against
 the oracle's, in percent; ``frozen_excess_pct`` / ``adapted_excess_pct``: that penalty less
 the run's own before the change (greedy is ~10 % slower than the one-step oracle on the
@@ -349,20 +350,36 @@ def summarize(res: dict[str, ArmResult], change_at_min: float, minutes: float,
             continue
         r = out[name]
         out[key] = round(100 * (r["post_hour_ratio_to_oracle"] - r["pre_ratio_to_oracle"]), 2)
-    # recovery: from when on the adapting cell's rolling ratio stays within the band
+    # recovery: the first time after the change that the adapting cell's rolling ratio to the
+    # oracle, having left the band, is back in it and stays there for a rolling window
     ratio = roll["adapting"] / roll["oracle"]
     bound = out["adapting"]["pre_ratio_to_oracle"] * (1 + RECOVERY_BAND)
-    idx = [i for i, t in enumerate(grid) if c <= t <= post_end]
-    out_of_band = [i for i in idx if not (np.isfinite(ratio[i]) and ratio[i] <= bound)]
-    if not out_of_band:
-        rec = 0.0
-    elif out_of_band[-1] == idx[-1]:
-        rec = None  # not back by the end of the hour
-    else:
-        rec = (grid[out_of_band[-1] + 1] - c) / 60.0
-    out["recovery_min"] = None if rec is None else round(float(rec), 1)
+    out["recovery_min"] = _recovery(grid, ratio, bound, c, post_end, rolling_min)
+    if "reference" in roll:  # the same against what a full retraining gets
+        ref_bound = out["reference"]["post_hour_ratio_to_oracle"] * (1 + RECOVERY_BAND)
+        out["recovery_vs_reference_min"] = _recovery(grid, ratio, max(bound, ref_bound), c,
+                                                     post_end, rolling_min)
     out["recovery_bound_ratio"] = round(float(bound), 4)
     return out
+
+
+def _recovery(grid: np.ndarray, ratio: np.ndarray, bound: float, c: float, end: float,
+              rolling_min: float) -> float | None:
+    """Minutes after ``c`` until ``ratio`` (on ``grid``, 1 min apart), having left ``bound``,
+    is back within it for ``rolling_min`` minutes running; 0 if it never left it before
+    ``end``; None if it is not back by then."""
+    idx = [i for i, t in enumerate(grid) if c <= t <= end]
+    ok = [bool(np.isfinite(ratio[i]) and ratio[i] <= bound) for i in idx]
+    if all(ok):
+        return 0.0
+    first_out = ok.index(False)
+    need = max(1, int(round(rolling_min)))
+    run = 0
+    for k in range(first_out, len(idx)):
+        run = run + 1 if ok[k] else 0
+        if run >= need:
+            return round(float((grid[idx[k - need + 1]] - c) / 60.0), 1)
+    return None
 
 
 def plot_png(doc: dict, res: dict[str, ArmResult], path: Path) -> None:

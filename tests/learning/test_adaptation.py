@@ -59,6 +59,9 @@ def test_recovery_is_when_the_ratio_to_the_oracle_is_back_and_stays():
     never = summarize({"frozen": frozen, "adapting": frozen, "oracle": oracle}, 60.0, 150.0,
                       10.0)
     assert never["recovery_min"] is None
+    steady = ArmResult("adapting", [(x, 11.0) for x in t])  # the change costs it nothing
+    same = summarize({"frozen": frozen, "adapting": steady, "oracle": oracle}, 60.0, 150.0, 10.0)
+    assert same["recovery_min"] == 0.0 and same["adapted_excess_pct"] == pytest.approx(0.0)
 
 
 def test_the_adapt_command_on_a_short_shift(tmp_path, cell_model, capsys):
