@@ -170,7 +170,8 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
     if streams is not None:  # a replay explores as the recorded session did
         from drivers.streams import read_meta
 
-        explore = list(read_meta(streams).get("session", {}).get("explore") or [0.0, 0.0])
+        explore = list(read_meta(streams).get("session", {}).get("explore")
+                       or [0.0, 0.0, 0.0, 30.0])
     if mode == "collect":
         if policy not in (None, "random"):
             raise SessionError(f"collect mode records with the random policy (got --policy "
@@ -189,7 +190,7 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
         record_streams_into(be, record_streams, cfg.name, session={
             "mode": mode, "policy": policy, "model": None if model_dir is None
             else str(model_dir), "seed": seed, "max_tasks": max_tasks, "variant": cfg.variant,
-            "explore": list(explore)})
+            **({"explore": list(explore)} if max(explore[0], explore[2]) > 0 else {})})
     recorder = None
     out_path = None
     if record:
@@ -205,7 +206,7 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
 
             settings = replace(settings, autostart=autostart)
         exploration = None
-        if max(explore[0], explore[2] if len(explore) > 2 else 0.0) > 0:
+        if max(explore[0], explore[2]) > 0:
             from runtime.scheduling.explore import Exploration
 
             exploration = Exploration(explore[0], explore[1], seed, *explore[2:4])

@@ -31,7 +31,12 @@ records into) and older datasets (by default those the running model was trained
   datasets), in whole blocks of ``block_min`` minutes drawn at random (seeded) until they
   amount to ``older_share`` x the recent samples. Each older sample thus weighs
   ``older_share x recent / older`` (at most 1) against a recent one: the candidate learns
-  what the cell does now, and keeps seeing the states the recent data do not cover.
+  what the cell does now, and keeps seeing the states the recent data do not cover (the boxes
+  greedy did not choose).
+
+The human goals (the goal table, g_h = mu[h_op]) are those of the recent data (an operation
+they do not have keeps the parent's), for every training sample: after the operator's areas
+moved, a mean over old and new positions would be neither.
 
 Verdict: the candidate is **better** when its held-out MSE is at most ``(1 - margin)`` x the
 running model's (default margin 0.1: 10 % lower), else **worse**. The cell swaps a better one
@@ -123,6 +128,7 @@ class Selection:
     train: Dataset
     holdout: Dataset
     lineage: dict  # sources, weighting, held-out range
+    recent: Dataset | None = None  # the recent part of ``train``
 
 
 def _rows_per_min(ds: Dataset) -> int:
@@ -224,6 +230,7 @@ def select_data(live: Dataset, older: list[Dataset], *, recent_min: float, holdo
         s["weight"] = round(w_old, 4)
     train = _subset(parts, live.path, live.meta)
     holdout = _subset([(live, hold_rows)], live.path, live.meta)
+    recent = _subset([(live, rec_rows)], live.path, live.meta)
     lineage = {
         "sources": sources,
         "weighting": (f"recent {len(rec_rows) / rpm:.1f} min at weight 1; older data in "
@@ -234,7 +241,24 @@ def select_data(live: Dataset, older: list[Dataset], *, recent_min: float, holdo
                     "samples": int(len(hold_rows)), "minutes": holdout_min,
                     "gap_s": horizon_s, "fingerprint": holdout.fingerprint()},
     }
-    return Selection(train, holdout, lineage)
+    return Selection(train, holdout, lineage, recent)
+
+
+def recent_goal_table(recent: Dataset, parent, sigma_m: float = 0.1):
+    """The human goals of the cell as it is now: each operation's mean human position in the
+    recent data, or the parent model's where the recent data do not have the operation."""
+    from runtime.scheduling.base import GoalTable
+
+    ops = list(recent.meta["ops"])
+    mu = np.array(parent.goal_table.mu, dtype=float).copy()
+    ok = ~np.isnan(recent.x_h).any(axis=1)
+    seen = []
+    for j in range(len(ops)):
+        m = ok & (recent.h_op == j)
+        if m.any():
+            mu[j] = recent.x_h[m].mean(axis=0)
+            seen.append(ops[j])
+    return GoalTable(tuple(ops), mu, np.full(len(ops), float(sigma_m))), seen
 
 
 def holdout_mse(model, ds: Dataset, pick_m=None) -> tuple[float, int]:
@@ -322,8 +346,9 @@ def run_job(job_dir: str | Path) -> dict:
         job_dir / PROGRESS, total, desc, unit, "training"))
     inc = reg.incoming_dir(spec.id)
     t_train = time.perf_counter()
+    goals, seen = recent_goal_table(sel.recent, parent)
     res = train_from_dataset(sel.train, cfg, inc, horizon_s=parent.horizon_s, seed=spec.seed,
-                             progress=True)
+                             progress=True, goal_table=goals)
     train_wall_s = time.perf_counter() - t_train
     set_progress_factory(None)
     _stage(job_dir, "validating")
@@ -344,6 +369,8 @@ def run_job(job_dir: str | Path) -> dict:
         "id": spec.id, "parent": spec.parent, "reason": spec.reason, "by": spec.by,
         "created": now_iso(), "trigger_t_s": spec.trigger_t_s,
         "data": {k: v for k, v in sel.lineage.items() if k != "holdout"},
+        "goal_table": {"from": "the recent data", "ops_seen": seen,
+                       "ops_from_parent": [o for o in goals.names if o not in seen]},
         "validation": validation, "train_wall_s": round(train_wall_s, 2),
     }
     _write_json(inc / "model.json", meta)

@@ -15,7 +15,8 @@ registry is given, exploration off unless asked for)::
     holdout_min = 2.0             #   at least 2
     holdout_max_min = 10.0        #   and at most 10 minutes
     older_share = 0.5             # older data: at most this share of the recent samples
-    drift_older_share = 0.0       #   after a drift alarm (they are of the cell before it)
+    drift_older_share = 0.0       #   after a drift alarm: none (they are of the cell
+                                  #   before the change; README, "Continuous learning")
     block_min = 5.0               #   drawn in blocks of this many minutes
     margin = 0.1                  # swap only when the candidate's held-out MSE is at most
                                   #   (1 - margin) x the running model's

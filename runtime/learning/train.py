@@ -22,6 +22,7 @@ from runtime.learning.clusters import estimate_k
 from runtime.learning.features import FEATURES, build_features, goal_table_from_dataset
 from runtime.learning.model import FORMAT, VERSION, SlowdownModel
 from runtime.learning.opmodel import OperationModel
+from runtime.scheduling.base import GoalTable
 
 
 @dataclass
@@ -42,20 +43,23 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
                 lr: float = 3e-3, patience: int = 15, seed: int = 0, goal_sigma_m: float = 0.1,
                 progress: bool = False, max_train_s: float | None = None,
                 ensemble: int = 1, split: str = "random",
-                layer_grid: Sequence[int] = (), ema_decay: float = 0.0) -> TrainResult:
+                layer_grid: Sequence[int] = (), ema_decay: float = 0.0,
+                goal_table: GoalTable | None = None) -> TrainResult:
     """Train the slowdown predictor on ``ds``. With a ``layer_grid`` (the paper's suggestion
     for its one hyper-parameter, the number of hidden layers: a grid search), a network is
     trained for every layer count on the same split and the one with the lowest validation MSE
     is kept; the test set is scored only for that one. ``hidden_layers`` is then unused.
     ``ema_decay`` > 0: the network scored and kept is the exponential moving average of the
-    weights (and BatchNorm statistics) over the optimizer's steps, not the last step's."""
+    weights (and BatchNorm statistics) over the optimizer's steps, not the last step's.
+    ``goal_table``: the human goals to use instead of learning them from ``ds`` (a retraining
+    on recent and older data takes them from the recent data: runtime/learning/retrain.py)."""
     import torch
 
     from runtime.learning.network import fold
 
     t_start = time.perf_counter()
     torch.set_num_threads(1)  # a small MLP: one thread is fastest and never oversubscribes
-    goals = goal_table_from_dataset(ds, goal_sigma_m)
+    goals = goal_table if goal_table is not None else goal_table_from_dataset(ds, goal_sigma_m)
     w = build_features(ds, goals, horizon_s)
     if k is None:
         k = estimate_k(ds.s, seed=seed)
@@ -251,7 +255,8 @@ def train_from_dataset(data_dir: str | Path | Dataset, cfg, out_dir: str | Path,
                        goal_sigma_m: float = 0.1, ensemble: int | None = None,
                        split: str | None = None,
                        layer_grid: Sequence[int] | None = None,
-                       ema_decay: float | None = None) -> TrainResult:
+                       ema_decay: float | None = None,
+                       goal_table: GoalTable | None = None) -> TrainResult:
     """Load a dataset, train, write the model directory (weights, metadata, heatmap).
     ``ensemble`` (default: the scenario's learning.ensemble) networks are trained from
     different seeds and the model predicts their mean. ``hidden_layers`` given and no
@@ -269,7 +274,8 @@ def train_from_dataset(data_dir: str | Path | Dataset, cfg, out_dir: str | Path,
                       goal_sigma_m=goal_sigma_m, progress=progress,
                       ensemble=ensemble or lc.ensemble, split=split or lc.split,
                       layer_grid=layer_grid,
-                      ema_decay=lc.ema_decay if ema_decay is None else ema_decay)
+                      ema_decay=lc.ema_decay if ema_decay is None else ema_decay,
+                      goal_table=goal_table)
     out = Path(out_dir)
     res.model.save(out)
     heatmap_png(res.test_actual, res.test_pred, out / "heatmap.png",
