@@ -12,6 +12,10 @@ from runtime.adaptation import ArmResult, changed_config, summarize
 from runtime.cli import main
 from runtime.config import load_scenario
 
+# a bound on hanging (the retraining processes and the trained model of the fixture take
+# minutes on a loaded machine), not a speed check
+pytestmark = pytest.mark.timeout(1200)
+
 
 @pytest.mark.parametrize("scenario", ["paper-real", "paper-sim"])
 def test_each_change_changes_what_it_says(scenario):

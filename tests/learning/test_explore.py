@@ -16,6 +16,10 @@ from runtime.learning.settings import LearningSettings
 from runtime.scheduling.base import Decision
 from runtime.scheduling.explore import Exploration
 
+# a bound on hanging (the retraining processes and the trained model of the fixture take
+# minutes on a loaded machine), not a speed check
+pytestmark = pytest.mark.timeout(1200)
+
 
 def _windows_ok(flags: list[bool], window: int, max_fraction: float) -> bool:
     a = np.asarray(flags, dtype=int)

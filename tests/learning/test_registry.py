@@ -12,6 +12,10 @@ import pytest
 from runtime.cli import main
 from runtime.learning.registry import Registry, RegistryError
 
+# a bound on hanging (the retraining processes and the trained model of the fixture take
+# minutes on a loaded machine), not a speed check
+pytestmark = pytest.mark.timeout(1200)
+
 
 def test_promote_and_rollback_follow_a_stack_and_the_log_says_why(registry, cell_model):
     model, _, cfg = cell_model

@@ -17,6 +17,10 @@ from runtime.learning.learner import settle_job, start_job
 from runtime.learning.registry import Registry, RegistryError
 from runtime.learning.retrain import RetrainError, select_data
 
+# a bound on hanging (the retraining processes and the trained model of the fixture take
+# minutes on a loaded machine), not a speed check
+pytestmark = pytest.mark.timeout(1200)
+
 
 def test_the_held_out_minutes_are_the_latest_and_older_data_are_drawn_in_blocks(cell_model):
     _, data, _ = cell_model

@@ -6,9 +6,15 @@ from __future__ import annotations
 
 import json
 
+import pytest
+
 from runtime.adaptation import apply_change, changed_config
 from runtime.controller.session import open_session
 from runtime.dataset import read_events
+
+# a bound on hanging (the retraining processes and the trained model of the fixture take
+# minutes on a loaded machine), not a speed check
+pytestmark = pytest.mark.timeout(1200)
 
 
 def test_a_change_is_retrained_for_and_swapped_at_a_task_boundary_and_rolled_back(
