@@ -107,9 +107,16 @@ class ContinuousLearner:
             try:
                 self.poll()
             except Exception as e:  # never take the cell down: report and go on
-                self._decided("failed", self.job_info.get("id") if self.job_info else None,
-                              f"learner error: {type(e).__name__}: {e}")
+                why = f"learner error: {type(e).__name__}: {e}"
+                if self.job is not None:  # no process is left behind
+                    with contextlib.suppress(Exception):
+                        self.job.kill()
+                if self.last is None or self.last["why"] != why:  # once, not every round
+                    self._decided("failed", self.job_info.get("id") if self.job_info else None,
+                                  why)
                 self.job, self.job_info = None, None
+                with self._lock:
+                    self._triggers.clear()
 
     def close(self) -> None:
         """Stop the thread; a retraining still running is killed (and reported)."""
