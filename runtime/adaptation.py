@@ -1,7 +1,7 @@
 """`hrc-cell adapt`: the cell changes mid-shift; does the cell that keeps learning recover?
 
     hrc-cell adapt --scenario NAME --change KIND --change-at-min M --minutes T [--seed S]
-                   [--model DIR | --data-minutes 240] --out DIR
+                   [--model DIR | --data-minutes 240] [--reference-min 240] --out DIR
 
 A seeded shift of ``T`` cell minutes on the simulated cell (virtual time) in which the cell
 changes at minute ``M`` (:data:`CHANGES`, derived from the scenario, so any scenario works):
@@ -29,18 +29,24 @@ runs it:
   and the cell goes on with the old model until the candidate would have arrived, as a real
   cell would;
 - **oracle**: the one-step oracle (each box tried on a fork of the world, the change
-  included: it adapts at once); the reference the other two are measured against.
+  included: it adapts at once); the reference the other two are measured against;
+- with ``--reference-min``, **reference** ("retrained offline"): greedy swapped at the change
+  to a model trained on that many minutes of random-policy data of the changed cell, what a
+  full retraining gets: the floor of what the adapting cell can reach. The frozen, oracle and
+  reference runs do not depend on the learning settings and are reused from ``OUT`` when the
+  same shift (scenario, change, seed, times, model) was run there before.
 
 Report (``OUT/adapt-KIND.json`` and ``.png``): the execution time per task, rolling over
 ``rolling_min`` cell minutes, of each run over time, with the change, the drift alarms and
 each swap marked; ``recovery_min``: cell minutes after the change until the adapting cell's
 rolling ratio to the oracle, once it has left it, is back within 5 % of its own pre-change
 ratio and stays there for a rolling window (0: it never left it; None: not back within the
-hour after the change); ``frozen_penalty_pct`` /
-``adapted_penalty_pct``: the execution time per task over the hour after the change against
-the oracle's, in percent; ``frozen_excess_pct`` / ``adapted_excess_pct``: that penalty less
-the run's own before the change (greedy is ~10 % slower than the one-step oracle on the
-unchanged cell already): what the change costs.
+hour after the change; ``recovery_vs_reference_min`` the same against the reference's ratio
+where that is higher); ``frozen_penalty_pct`` / ``adapted_penalty_pct``: the execution time per
+task over the hour after the change against the oracle's, in percent;
+``frozen_excess_pct`` / ``adapted_excess_pct``: that penalty less the run's own before the
+change (greedy is ~10 % slower than the one-step oracle on the unchanged cell already): what
+the change costs.
 ``KIND = none`` runs the adapting cell only, on the unchanged cell: its drift alarms and swaps
 are false ones.
 """

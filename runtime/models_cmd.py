@@ -143,7 +143,11 @@ def cmd_show(args) -> int:
 @_user_errors("models promote")
 def cmd_promote(args) -> int:
     reg = _registry(args.registry)
+    status = {e.id: e for e in reg.entries()}.get(args.id)
     reg.promote(args.id, by="operator (hrc-cell models promote)", why=args.why)
+    if status is not None and status.status == "rejected":
+        print(f"note: {args.id} was rejected by its validation ({status.validation})",
+              file=sys.stderr)
     print(f"{args.id} is the current model of {reg.root} (a running cell swaps it in at its "
           "next task boundary)")
     return 0

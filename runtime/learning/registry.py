@@ -123,10 +123,6 @@ class Registry:
         tmp.replace(root / META)
         return cls(root)
 
-    @classmethod
-    def open_or_create(cls, root: str | Path, cfg) -> Registry:
-        return cls.create(root, cfg)
-
     # ------------------------------------------------------------------ checks
     @property
     def cell(self) -> str:
