@@ -15,6 +15,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "runtime.commands",
     "runtime.models_cmd",
     "runtime.run_cmd",
+    "runtime.replay_cmd",
     "calibration.cli",
     "sim_backends.ur_emulator.cli",
     "drivers.realsense.cli",

@@ -10,6 +10,7 @@ reads it: the scheduler and the learner never see it (the method is agnostic to 
 
 from __future__ import annotations
 
+import hashlib
 import tomllib
 from collections.abc import Callable
 from dataclasses import dataclass, field, replace
@@ -20,6 +21,8 @@ from typing import Any
 import numpy as np
 
 SCENARIO_PACKAGE = "runtime.scenarios"
+FEATURE_SET_NAMES = ("paper", "motion")  # runtime.learning.features.FEATURE_SETS
+TARGET_NAMES = ("mean_s", "place_s")  # runtime.learning.features.TARGETS
 
 
 class ConfigError(ValueError):
@@ -73,6 +76,11 @@ class HumanConfig:
     path_midpoint_sigma_m: float  # std of the path midpoint (horizontal plane)
     jitter_m: float  # std of the small motion while working at a goal
     start_area: int = 0
+    # The robot's table is in the way: a walk whose straight line would pass closer than
+    # keep_out_m to the robot base (horizontal plane) goes through detour_m instead of the
+    # straight line's midpoint (None: no table, straight walks)
+    keep_out_m: float = 0.0
+    detour_m: tuple[float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -115,6 +123,12 @@ class LearningConfig:
     # optimizer's steps with this decay (also what early stopping scores); 0: the last weights.
     # Lowers the test MSE; did not schedule better on paper-real (README): off by default
     ema_decay: float = 0.0
+    # the network's inputs: "paper" (x_r, x_h, g_r, g_h.mu) or "motion" (those, the operator's
+    # velocity and the time already spent in the current operation; runtime.learning.features)
+    features: str = "paper"
+    # what it predicts: "mean_s" (the paper's mean s over horizon_s) or "place_s" (the time to
+    # the end of the running place action; runtime.learning.features)
+    target: str = "mean_s"
 
 
 @dataclass(frozen=True)
@@ -324,7 +338,8 @@ def _parse_robot(r: _Reader) -> RobotConfig:
 
 def _parse_human(r: _Reader) -> HumanConfig:
     r.unknown_keys({"areas", "transitions", "walk_speed_mps", "goal_sigma_m",
-                    "path_midpoint_sigma_m", "jitter_m", "start_area"})
+                    "path_midpoint_sigma_m", "jitter_m", "start_area", "keep_out_m",
+                    "detour_m"})
     areas = []
     for a in r.subs("areas"):
         a.unknown_keys({"name", "position_m", "dwell_s", "shared", "button"})
@@ -363,6 +378,8 @@ def _parse_human(r: _Reader) -> HumanConfig:
         path_midpoint_sigma_m=r.float("path_midpoint_sigma_m", min=0.0),
         jitter_m=r.float("jitter_m", default=0.0, min=0.0),
         start_area=_check_index(r, "start_area", r.int("start_area", default=0, min=0), n),
+        keep_out_m=r.float("keep_out_m", default=0.0, min=0.0),
+        detour_m=tuple(r.floats("detour_m", length=2)) if "detour_m" in r.table else None,
     )
 
 
@@ -404,7 +421,7 @@ def _parse_safety(r: _Reader) -> SafetyConfig:
 def _parse_learning(r: _Reader) -> LearningConfig:
     r.unknown_keys({"horizon_s", "mc_horizon_s", "hidden_layers", "hidden_width", "max_epochs",
                     "batch_size", "learning_rate", "patience", "seed", "ensemble", "split",
-                    "layer_grid", "ema_decay"})
+                    "layer_grid", "ema_decay", "features", "target"})
     d = LearningConfig()
     return LearningConfig(
         horizon_s=r.float("horizon_s", default=d.horizon_s, min=0.0, strict_min=True),
@@ -420,6 +437,8 @@ def _parse_learning(r: _Reader) -> LearningConfig:
         split=r.str("split", default=d.split, choices=TRAIN_SPLITS),
         layer_grid=r.ints("layer_grid", default=list(d.layer_grid), min=1, distinct=True),
         ema_decay=r.float("ema_decay", default=d.ema_decay, min=0.0, max=1.0, strict_max=True),
+        features=r.str("features", default=d.features, choices=FEATURE_SET_NAMES),
+        target=r.str("target", default=d.target, choices=TARGET_NAMES),
     )
 
 
@@ -491,12 +510,41 @@ def scenario_names() -> list[str]:
     return sorted(p.name[:-5] for p in files.iterdir() if p.name.endswith(".toml"))
 
 
+class UnknownScenario(ConfigError):
+    """A scenario name that is neither packaged nor a file; the message is one sentence."""
+
+    def __init__(self, name: str) -> None:
+        self.source, self.key = name, "(scenario)"
+        ValueError.__init__(
+            self, f"{name!r} is not a packaged scenario (packaged: "
+            f"{', '.join(scenario_names())}); give the path of the cell's TOML file instead")
+
+
 def scenario_path(name: str) -> Path:
     p = resources.files(SCENARIO_PACKAGE) / f"{name}.toml"
     if not p.is_file():
-        raise ConfigError(name, "(scenario)",
-                          f"unknown scenario; packaged ones: {', '.join(scenario_names())}")
+        raise UnknownScenario(name)
     return Path(str(p))
+
+
+def cell_origin(cfg: CellConfig) -> dict[str, Any] | None:
+    """Where ``cfg`` was loaded from, for a dataset's meta: ``{"name", "packaged", "path",
+    "sha256"}`` (``path`` absolute; ``sha256`` of the file's bytes, so that a file changed
+    after the recording is noticed), or None for a configuration not read from a file.
+    ``packaged`` is True for a scenario of this package. Changes made in memory (another
+    variant, the simulated world's safety function) are not part of the file."""
+    path = Path(cfg.source).resolve()
+    try:
+        data = path.read_bytes()
+    except OSError:
+        return None
+    packaged = cfg.name in scenario_names() and scenario_path(cfg.name).resolve() == path
+    return {"name": cfg.name, "packaged": packaged, "path": str(path),
+            "sha256": hashlib.sha256(data).hexdigest()}
+
+
+def file_sha256(path: str | Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def load_scenario(name_or_path: str | Path) -> CellConfig:

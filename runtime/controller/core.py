@@ -58,7 +58,7 @@ import numpy as np
 from statemachine.exceptions import TransitionNotAllowed
 
 from drivers.base import DeviceError, RobotState
-from drivers.streams import StreamDivergence, StreamEnd
+from drivers.streams.errors import StreamDivergence, StreamEnd
 from runtime.controller.machine import (
     ACTIVE_STATES,
     MOTION_STATES,
@@ -67,6 +67,7 @@ from runtime.controller.machine import (
 )
 from runtime.controller.planner import DecisionRunner
 from runtime.controller.settings import COMMAND_BUTTONS, ControllerSettings
+from runtime.learning.features import HumanHistory
 from runtime.learning.monitor import ModelFitMonitor
 from runtime.scheduling.base import BoxState, Decision, DecisionContext, GoalTable, Policy
 from runtime.tasks import CellGeometry, MotionFailed, Sequencer, Step, StepKind
@@ -207,11 +208,10 @@ class CellController:
         self.goal_table = self._goal_table_of(model)
         self._wrapped = FallbackPolicy(policy, self.goal_table.mu)
         self.fit = self._fit_monitor(model)  # is the model still right about this cell?
-        # continuous learning (runtime/learning/learner.py): the exploration share applied to
-        # each decision taken, the listeners every event is given to (on the tick: they only
-        # take note), and the learner whose status the HMI shows
+        # continuous learning (runtime/learning/learner.py, which takes the events through
+        # event_listeners): the exploration share applied to each decision taken, and the
+        # learner whose status the HMI shows
         self.explore = explore  # runtime.scheduling.explore.Exploration or None
-        self.listeners: list = []
         self.learning: Any = None
         # builds (policy, model) from a switch as data (see _spec): set by the session, used
         # when a replay meets a policy switch in its recording
@@ -261,11 +261,14 @@ class CellController:
         self.ticks = 0
         # bounded views for the HMI
         self.history: deque[tuple[float, float]] = deque(maxlen=history_len)
+        self.human_track = HumanHistory(0.1)  # the recorded 10 Hz x_h (velocity feature)
         self.transitions: deque[dict] = deque(maxlen=50)
         self.recent_events: deque[dict] = deque(maxlen=100)
         self.recent_tasks: deque[TaskSummary] = deque(maxlen=50)
         self.exec_time_sum_s = 0.0
         self.scaling_sum = 0.0
+        # called with every event record (the live views and the session file's channels)
+        self.event_listeners: list = []
         self.machine = CellMachine(listeners=[self])
 
     # ------------------------------------------------------------------ small helpers
@@ -287,11 +290,11 @@ class CellController:
     def _event(self, kind: str, **data: Any) -> None:
         rec = {"t_s": round(self.now_s, 3), "kind": kind, **data}
         self.recent_events.append(rec)
+        for listener in self.event_listeners:
+            listener(rec)
         log.info("%s %s", kind, data)
         if self.recorder is not None:
             self.recorder.event(self.now_s, kind, **data)
-        for fn in self.listeners:
-            fn(rec)
 
     def _send(self, event: str, cause: str) -> bool:
         try:
@@ -401,8 +404,9 @@ class CellController:
         self.g_r = self.geo.boxes[d.action].copy()
         self._start_steps(self.geo.place_steps(d.action))
         if self.fit is not None and self.rs is not None:
+            ctx = self.context()
             self.fit.decision(self.now_s, int(d.action), self.rs.x_r_m, self.x_h, self.g_r,
-                              self.h_op)
+                              self.h_op, v_h=ctx.v_h, t_op_s=ctx.h_op_elapsed_s)
 
     def begin_box_wait(self) -> None:
         self.g_r = self.geo.pick.copy()
@@ -483,7 +487,8 @@ class CellController:
             t_s=self.now_s, x_r=x_r, x_h=None if self.x_h is None else self.x_h.copy(),
             h_op=self.h_op, boxes=self.boxes.copy(), action_goals=self.geo.boxes,
             pick_m=self.geo.pick,
-            h_op_elapsed_s=None if self.h_op_since_s is None else self.now_s - self.h_op_since_s)
+            h_op_elapsed_s=None if self.h_op_since_s is None else self.now_s - self.h_op_since_s,
+            v_h=self.human_track.velocity())
 
     def _start_decision(self) -> None:
         ctx = self.context()
@@ -715,7 +720,7 @@ class CellController:
     # A reconnect or a recovery blocks on the robot: in real time it runs on its own thread
     # and the tick takes its result when it is there. A recorded session records the tick
     # that took it; a replay runs the job where its device call was recorded and gives the
-    # result at that tick (drivers/streams.py).
+    # result at that tick (drivers/streams/replay.py).
     def _start_job(self, name: str, fn) -> None:
         streams = getattr(self.backend, "streams", None)
         if streams is not None and streams.replaying:
@@ -922,6 +927,8 @@ class CellController:
         self._event("task_end", task=t.task, box=t.box, exec_time_s=round(t.exec_time_s, 3),
                     pick_s=round(t.pick_s, 3), scaling_mean=round(mean_s, 4), policy=t.policy,
                     fallback=t.fallback)
+        if self.fit is not None:
+            self._check_fit(place_end_s=now)
         self.decision = None
 
     # ------------------------------------------------------------------ recording
@@ -935,6 +942,7 @@ class CellController:
             if self.recorder is not None:
                 self.recorder.sample(now, self.rs.x_r_m, self.x_h, self.g_r,
                                      -1 if self.h_op is None else self.h_op, s)
+            self.human_track.push(now, self.x_h)
             self.samples += 1
             self.history.append((now, s))
             if self.fit is not None:
@@ -947,8 +955,10 @@ class CellController:
             return None
         return ModelFitMonitor(model, window=st.model_check_window, ratio=st.model_check_ratio)
 
-    def _check_fit(self, s: float) -> None:
-        for c in self.fit.sample(s):
+    def _check_fit(self, s: float | None = None, place_end_s: float | None = None) -> None:
+        checks = (self.fit.sample(s) if place_end_s is None
+                  else self.fit.place_done(place_end_s))
+        for c in checks:
             st = self.fit.status()
             self._event("model_check", decision_t_s=round(c.t_s, 3), box=c.box,
                         predicted=round(c.predicted, 4), realized=round(c.realized, 4),
@@ -1010,6 +1020,7 @@ class CellController:
                 "fault": self.fault_reason,
                 "warnings": dict(self.warnings),
                 "s": None if rs is None else round(float(rs.speed_scaling), 4),
+                "slider": None if rs is None else round(float(rs.speed_slider), 4),
                 "x_r_m": None if rs is None else [round(float(v), 4) for v in rs.x_r_m],
                 "x_h_m": None if self.x_h is None else [round(float(v), 4) for v in self.x_h],
                 "h_op": self.h_op,

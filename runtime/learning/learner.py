@@ -91,7 +91,7 @@ class ContinuousLearner:
     # ------------------------------------------------------------------ wiring
     def attach(self, ctl) -> ContinuousLearner:
         self.ctl = ctl
-        ctl.listeners.append(self._on_event)
+        ctl.event_listeners.append(self._on_event)
         ctl.learning = self
         if self.settings.schedule_min > 0:
             self._next_schedule_s = ctl.now_s + 60.0 * self.settings.schedule_min

@@ -23,7 +23,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.learning.features import FEATURES
+from runtime.learning.features import FEATURE_SETS, MOTION_EXTRA, PAPER_FEATURES, TARGETS
 from runtime.learning.opmodel import OperationModel
 from runtime.scheduling.base import GoalTable
 
@@ -56,9 +56,33 @@ class SlowdownModel:
     def k(self) -> int:
         return int(self.meta["k"])
 
+    @property
+    def feature_set(self) -> str:
+        """"paper" (the 12 inputs of the paper) or "motion" (runtime.learning.features)."""
+        return self.meta.get("feature_set", "paper")
+
+    @property
+    def target(self) -> str:
+        """"mean_s" (the paper's: higher is better) or "place_s" (seconds: lower is better)."""
+        return self.meta.get("target", "mean_s")
+
+    def score(self, pred: np.ndarray) -> np.ndarray:
+        """Predictions as scores a scheduler maximizes: the mean s, or minus the time."""
+        return pred if self.target == "mean_s" else -pred
+
+    @property
+    def t_op_default_s(self) -> float:
+        """t_op_s to use when it is not known: its training mean (motion feature set)."""
+        return float(self.meta["x_mean"][len(PAPER_FEATURES) + MOTION_EXTRA.index("t_op_s")])
+
     def predict(self, X: np.ndarray) -> np.ndarray:
-        """Predicted mean s over the horizon for each row of X (n, 12), numpy."""
-        return self.folded(X)
+        """The prediction for each row of X (n, features), numpy: the mean s over the horizon,
+        or (target place_s) the time to the end of the place action in seconds."""
+        return self.folded(X) * self._y_scale
+
+    @property
+    def _y_scale(self) -> float:
+        return float(self.meta.get("y_scale", 1.0))
 
     def predict_torch(self, X: np.ndarray) -> np.ndarray:
         """The same prediction through torch (one call per batch; the paper's way)."""
@@ -68,7 +92,7 @@ class SlowdownModel:
         x_std = np.asarray(self.meta["x_std"], dtype=np.float32)
         with torch.no_grad():
             t = torch.from_numpy((np.asarray(X, dtype=np.float32) - x_mean) / x_std)
-            return self.net(t).numpy()
+            return self.net(t).numpy() * self._y_scale
 
     # ------------------------------------------------------------------ files
     def save(self, directory: str | Path) -> Path:
@@ -163,12 +187,24 @@ def _check_meta(path: Path, meta: dict) -> None:
         raise ModelError(path, "format", f"expected {FORMAT!r}, got {meta['format']!r}")
     if meta["version"] != VERSION:
         raise ModelError(path, "version", f"unsupported version {meta['version']}")
-    if tuple(meta["features"]) != FEATURES:
+    fs = meta.get("feature_set", "paper")
+    if fs not in FEATURE_SETS:
+        raise ModelError(path, "feature_set", f"unknown feature set {fs!r}; this runtime "
+                         f"knows {', '.join(FEATURE_SETS)}")
+    features = FEATURE_SETS[fs]
+    tg = meta.get("target", "mean_s")
+    if tg not in TARGETS:
+        raise ModelError(path, "target", f"unknown target {tg!r}; this runtime knows "
+                         f"{', '.join(TARGETS)}")
+    ys = meta.get("y_scale", 1.0)
+    if not isinstance(ys, int | float) or isinstance(ys, bool) or not ys > 0:
+        raise ModelError(path, "y_scale", f"must be a positive number, not {ys!r}")
+    if tuple(meta["features"]) != features:
         raise ModelError(path, "features", f"model was trained on {meta['features']}; this "
-                         f"runtime feeds {list(FEATURES)}")
+                         f"runtime feeds {list(features)} for feature set {fs!r}")
     for k in ("x_mean", "x_std"):
-        if len(meta[k]) != len(FEATURES):
-            raise ModelError(path, k, f"expected {len(FEATURES)} values, got {len(meta[k])}")
+        if len(meta[k]) != len(features):
+            raise ModelError(path, k, f"expected {len(features)} values, got {len(meta[k])}")
     if any(v <= 0 for v in meta["x_std"]):
         raise ModelError(path, "x_std", "standard deviations must be positive")
     g = meta["goal_table"]

@@ -19,8 +19,12 @@ x1.5 or moved out to 1.0-2.2 m, 4.0-6.9x (windows of 20: up to 2.4x against from
 This is the signal a cell that keeps learning needs (the safety configuration, the layout or
 the way the operator works changed, so the model no longer predicts what happens): it is
 reported (events, a warning on the HMI, the status) and, with a model registry, starts a
-retraining (runtime/learning/learner.py). A window that a run
-boundary interrupts (a pause, a stop) is dropped, as the learning targets never bridge one.
+retraining (runtime/learning/learner.py). A window that a run boundary interrupts (a pause, a
+stop) is dropped, as the learning targets never bridge one.
+
+A model of the ``place_s`` target predicts the place action's duration instead: its check is
+completed by :meth:`ModelFitMonitor.place_done` when the action ends (the realized duration),
+and the baseline is its test MSE in s^2.
 """
 
 from __future__ import annotations
@@ -30,7 +34,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from runtime.learning.features import decision_features
+from runtime.learning.features import model_inputs
 
 
 @dataclass(frozen=True)
@@ -39,8 +43,8 @@ class FitCheck:
 
     t_s: float  # when the decision was taken
     box: int
-    predicted: float  # the model's mean s over the horizon
-    realized: float  # the mean s the cell ran at over the same N+1 samples
+    predicted: float  # the model's mean s over the horizon (place_s: the place's duration)
+    realized: float  # the mean s the cell ran at over the same N+1 samples (or the duration)
 
     @property
     def error_sq(self) -> float:
@@ -79,6 +83,7 @@ class ModelFitMonitor:
         n_ahead = meta.get("n_ahead") or round(meta["horizon_s"] / meta.get("dt_s", 0.1))
         self.n_samples = int(n_ahead) + 1
         self.baseline_mse = baseline_mse(model.meta)
+        self.target = getattr(model, "target", "mean_s")
         self.window, self.ratio, self.min_checks = window, ratio, min_checks
         self.recent: deque[FitCheck] = deque(maxlen=window)
         self.checks = 0
@@ -86,21 +91,36 @@ class ModelFitMonitor:
         self._pending: list[_Pending] = []
 
     def decision(self, t_s: float, box: int, x_r: np.ndarray, x_h: np.ndarray | None,
-                 g_r: np.ndarray, h_op: int | None) -> float | None:
+                 g_r: np.ndarray, h_op: int | None, v_h: np.ndarray | None = None,
+                 t_op_s: float | None = None) -> float | None:
         """A box was chosen; returns the model's prediction, or None when there is no fresh
         human estimate or no known operation (then there is nothing to check)."""
         mu = self.model.goal_table.mu
         if x_h is None or h_op is None or not (0 <= h_op < len(mu)):
             return None
-        x = decision_features(np.asarray(x_r, dtype=np.float32),
-                              np.asarray(x_h, dtype=np.float32),
-                              np.asarray(g_r, dtype=np.float32)[None, :], mu[h_op])
+        x, _ = model_inputs(self.model, np.asarray(x_r, dtype=np.float32),
+                            np.asarray(x_h, dtype=np.float32),
+                            np.asarray(g_r, dtype=np.float32)[None, :], mu[h_op], v_h, t_op_s)
         pred = float(self.model.predict(x)[0])
         self._pending.append(_Pending(t_s, box, pred))
         return pred
 
+    def place_done(self, t_s: float) -> list[FitCheck]:
+        """The place action of the oldest pending decision ended at ``t_s`` (target place_s;
+        nothing for a mean_s model, whose checks complete by samples)."""
+        if self.target != "place_s" or not self._pending:
+            return []
+        p = self._pending.pop(0)
+        c = FitCheck(p.t_s, p.box, p.predicted, float(t_s - p.t_s))
+        self.recent.append(c)
+        self.checks += 1
+        self._update()
+        return [c]
+
     def sample(self, s: float) -> list[FitCheck]:
         """One recorded 10 Hz sample of s; returns the checks whose horizon it completes."""
+        if self.target == "place_s":
+            return []
         done = []
         for p in self._pending:
             p.s.append(float(s))

@@ -8,7 +8,8 @@ on the cell's recent data and validates it against the running model.
 controller, does all the work: it reads the datasets (a snapshot of what is on disk; the
 recorder goes on appending, and a cut last row is dropped as the reader always does), selects
 the data, trains through the same pipeline as `hrc-cell train` (:func:`train_from_dataset`
-with the scenario's learning settings), scores the candidate and the running model on the
+with the scenario's learning settings, and the running model's inputs, target and horizon),
+scores the candidate and the running model on the
 held-out data, and writes the candidate, whole, into ``REGISTRY/.incoming/ID`` before renaming
 it into ``REGISTRY/models/ID`` (one rename: a model is there entirely or not at all). It
 reports its progress in ``JOB_DIR/progress.json`` (stage, epoch) and its result in
@@ -21,9 +22,10 @@ records into) and older datasets (by default those the running model was trained
 
 - **held out**: the last ``holdout_min`` minutes of the live dataset, blocked in time: the
   candidate never sees them (nor the ``horizon`` before them, so no training window reaches
-  into them). Both the candidate and the running model are scored there: the MSE of the
-  predicted mean s over the model's horizon against what the cell did, on the samples of
-  place motions (g_r at a box: the states a scheduling decision is about);
+  into them; each part is its own dataset, so no target looks across). Both the candidate and
+  the running model are scored there: the MSE of the model's prediction (the mean s over its
+  horizon, or the place action's remaining time, as the model was trained) against what the
+  cell did, on the samples of place motions (g_r at a box: the states a decision is about);
 - **recent**: the ``recent_min`` minutes before that (after a drift alarm: from the first
   decision the alarm's window checked, so the recent data are those the model failed on),
   every sample at weight 1;
@@ -262,11 +264,13 @@ def recent_goal_table(recent: Dataset, parent, sigma_m: float = 0.1):
 
 
 def holdout_mse(model, ds: Dataset, pick_m=None) -> tuple[float, int]:
-    """The model's MSE on ``ds`` (its own goal table and horizon), and the samples scored.
-    With ``pick_m`` (the pick point), only the samples of place motions (g_r at a box) are
-    scored: the states a scheduling decision is about (during a pick g_r is the pick point,
-    whatever the policy does)."""
-    w = build_features(ds, model.goal_table, model.horizon_s)
+    """The model's MSE on ``ds`` (its own goal table, horizon, inputs and target), and the
+    samples scored. With ``pick_m`` (the pick point), only the samples of place motions (g_r at
+    a box) are scored: the states a scheduling decision is about (during a pick g_r is the
+    pick point, whatever the policy does)."""
+    w = build_features(ds, model.goal_table, model.horizon_s,
+                       getattr(model, "feature_set", "paper"), getattr(model, "target", "mean_s"),
+                       pick_m)
     keep = np.ones(len(w.y), dtype=bool)
     if pick_m is not None:
         keep = np.linalg.norm(ds.g_r[w.index] - np.asarray(pick_m, dtype=float), axis=1) > 1e-3
@@ -347,8 +351,12 @@ def run_job(job_dir: str | Path) -> dict:
     inc = reg.incoming_dir(spec.id)
     t_train = time.perf_counter()
     goals, seen = recent_goal_table(sel.recent, parent)
+    # trained as the running model was (its inputs, target and horizon; the scenario's other
+    # learning settings), so that the two are scored in the same units on the same samples
     res = train_from_dataset(sel.train, cfg, inc, horizon_s=parent.horizon_s, seed=spec.seed,
-                             progress=True, goal_table=goals)
+                             progress=True, goal_table=goals,
+                             feature_set=getattr(parent, "feature_set", "paper"),
+                             target=getattr(parent, "target", "mean_s"))
     train_wall_s = time.perf_counter() - t_train
     set_progress_factory(None)
     _stage(job_dir, "validating")

@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from runtime.learning.features import decision_features
+from runtime.learning.features import decision_features, model_inputs
 from runtime.scheduling.base import Decision, DecisionContext, require_available
 from runtime.scheduling.baselines import RoundRobinPolicy
 
@@ -31,6 +31,12 @@ def _observed_human(ctx: DecisionContext, mu: np.ndarray) -> tuple[np.ndarray, n
     return np.asarray(ctx.x_h, dtype=np.float32), g_h, None
 
 
+def _score(model, pred: np.ndarray) -> np.ndarray:
+    """Predictions as scores to maximize (a mean s as it is, a time negated)."""
+    f = getattr(model, "score", None)
+    return pred if f is None else f(pred)
+
+
 def _round_robin_fallback(rr: RoundRobinPolicy, ctx: DecisionContext, why: str) -> Decision:
     d = rr.select(ctx)
     d.info["fallback"] = f"round-robin ({why})"
@@ -38,7 +44,9 @@ def _round_robin_fallback(rr: RoundRobinPolicy, ctx: DecisionContext, why: str) 
 
 
 class GreedyPolicy:
-    """Alg. 1: predict the mean s of every available action in one batched call, take argmax."""
+    """Alg. 1: predict the mean s of every available action in one batched call, take argmax
+    (a model of the place_s target: the shortest predicted place; scores are then minus the
+    predicted seconds)."""
 
     name = "greedy"
     decide_at = "end_of_pick"
@@ -52,13 +60,14 @@ class GreedyPolicy:
         x_h, g_h, fallback = _observed_human(ctx, self.model.goal_table.mu)
         if x_h is None:
             return _round_robin_fallback(self._rr, ctx, fallback)
-        X = decision_features(ctx.x_r, x_h, ctx.action_goals[avail], g_h)
-        pred = self.model.predict(X)
+        X, notes = model_inputs(self.model, ctx.x_r, x_h, ctx.action_goals[avail], g_h,
+                                ctx.v_h, ctx.h_op_elapsed_s)
+        pred = _score(self.model, self.model.predict(X))
         scores = np.full(len(ctx.action_goals), np.nan)
         scores[avail] = pred
         d = Decision(avail[int(np.argmax(pred))], scores)
-        if fallback:
-            d.info["fallback"] = fallback
+        if fallback or notes:
+            d.info["fallback"] = "; ".join([fallback] * bool(fallback) + notes)
         return d
 
 
@@ -140,7 +149,11 @@ class MonteCarloPolicy:
             return _round_robin_fallback(self._rr, ctx, fallback)
         goals = np.asarray(ctx.action_goals, dtype=np.float32)
         A = len(avail)
-        root = self.model.predict(decision_features(ctx.x_r, x_h, goals[avail], g_h))
+        X, notes = model_inputs(self.model, ctx.x_r, x_h, goals[avail], g_h, ctx.v_h,
+                                ctx.h_op_elapsed_s)
+        root = _score(self.model, self.model.predict(X))
+        if notes:
+            fallback = "; ".join([fallback] * bool(fallback) + notes)
         if A == 1:
             s = np.full(len(goals), np.nan)
             s[avail] = root
@@ -179,12 +192,19 @@ class MonteCarloPolicy:
         xh = np.repeat(mu[:, None, :], P, axis=1)
         xh[..., :2] += (rng.normal(0.0, 1.0, (J, P, 2))
                         * gt.sigma[:, None, None]).astype(np.float32)
-        X = np.empty((J, P, n, 12), dtype=np.float32)
+        # a future task's operator is working at the goal: standing, and (motion features) the
+        # time in the operation its training mean
+        extra = [] if getattr(self.model, "feature_set", "paper") == "paper" else [
+            0.0, 0.0, self.model.t_op_default_s]
+        F = 12 + len(extra)
+        X = np.empty((J, P, n, F), dtype=np.float32)
         X[..., 0:3] = x_start
         X[..., 3:6] = xh[:, :, None, :]
         X[..., 6:9] = goals[None, None, :, :]
         X[..., 9:12] = mu[:, None, None, :]
-        return self.model.predict(X.reshape(-1, 12)).reshape(J, P, n)
+        if extra:
+            X[..., 12:] = np.asarray(extra, dtype=np.float32)
+        return _score(self.model, self.model.predict(X.reshape(-1, F))).reshape(J, P, n)
 
     def _rollouts(self, rng: np.random.Generator, avail: list[int], ctx: DecisionContext,
                   table: np.ndarray) -> np.ndarray:
