@@ -131,7 +131,11 @@ class Registry:
     def check_cell(self, other: dict, where: str) -> None:
         """``other`` (a model's or a dataset's meta: scenario/cell, ops, actions) must be this
         registry's cell; else a RegistryError naming ``where`` and the field."""
-        name = other.get("cell", other.get("scenario"))
+        name = other.get("scenario")  # a model's or a dataset's; the registry's own: "cell"
+        if not isinstance(name, str):
+            name = other.get("cell")
+        if isinstance(name, dict):  # a dataset's cell origin (runtime.config.cell_origin)
+            name = name.get("name")
         if name != self.meta["cell"]:
             raise RegistryError(f"{where}: scenario: for cell {name!r}; the registry "
                                 f"{self.root} is for cell {self.meta['cell']!r}")

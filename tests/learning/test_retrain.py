@@ -44,8 +44,11 @@ def test_the_held_out_minutes_are_the_latest_and_older_data_are_drawn_in_blocks(
     # each stretch is its own run in the training set: no learning window bridges two
     assert len(np.unique(sel.train.run)) == len(recent["ranges"]) + len(older["ranges"])
     assert sel.lineage["fingerprint"] == sel.train.fingerprint()
-    with pytest.raises(RetrainError, match="at least 2 min"):
-        select_data(ds, [], recent_min=1.0, holdout_min=58.0, older_share=0.5, block_min=5.0,
+    with pytest.raises(RetrainError, match="needs 59.5 min held out and at least 2 min"):
+        select_data(ds, [], recent_min=10.0, holdout_min=59.5, older_share=0.5, block_min=5.0,
+                    horizon_s=10.0, seed=0)
+    with pytest.raises(RetrainError, match=r"only 1.0 min of recent data \(need 2\)"):
+        select_data(ds, [], recent_min=1.0, holdout_min=3.0, older_share=0.5, block_min=5.0,
                     horizon_s=10.0, seed=0)
 
 
