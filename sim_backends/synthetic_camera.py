@@ -411,9 +411,11 @@ class SyntheticRecordingWriter:
 
     Use as a context manager; the ``.db3`` file is complete when the writer is closed."""
 
-    def __init__(self, path: str | os.PathLike[str], spec: SyntheticCameraSpec) -> None:
+    def __init__(self, path: str | os.PathLike[str], spec: SyntheticCameraSpec,
+                 compress: bool = True) -> None:
         self.path = Path(path)
         self.spec = spec
+        self.compress = compress  # False: raw images, as fast to play as a live camera
         self._objs: dict[str, Any] = {}
         self.frames_written = 0
 
@@ -464,7 +466,7 @@ class SyntheticRecordingWriter:
         ext.translation = [s.baseline_m, 0.0, 0.0]
         dprof.register_extrinsics_to(cprof, ext)
         dev.create_matcher(rs.matchers.default)
-        rec = rs.recorder(str(self.path), dev)
+        rec = rs.recorder(str(self.path), dev, bool(self.compress))
         sync = rs.syncer()
         ds.open(dprof)
         cs.open(cprof)
@@ -524,13 +526,21 @@ def write_recording(
     write_truth: bool = True,
     lead_in_frames: int = LEAD_IN_FRAMES,
     pace: bool = False,
+    compress: bool = True,
+    retime: bool = False,
+    lead_in: FrameSpec | None = None,
 ) -> RecordingTruth:
     """Render ``frames`` and record them to ``path`` (.db3). Returns the ground truth.
 
     The recorder stamps messages with the wall-clock time they are written, and real-time
     playback follows those stamps; ``pace=True`` writes one frame per 1/fps of wall time, so
     real-time playback runs at the frame rate (otherwise it runs as fast as frames were
-    rendered). Frame-by-frame playback is the same either way."""
+    rendered). Frame-by-frame playback is the same either way. ``retime=True`` gets the
+    same result without the wait: the messages' stamps are rewritten afterwards to the
+    frames' own times (:func:`retime_recording`). ``compress=False`` stores raw images (3x
+    the size), so that playback costs no decoding, like a live camera. ``lead_in``: what the
+    throw-away first frames show (default: the empty scene; a looping recording shows its
+    first frame there, so that the restart is seamless)."""
     spec = spec or SyntheticCameraSpec()
     T = DEFAULT_T_BASE_CAMERA if T_base_camera is None else np.asarray(T_base_camera, float)
     renderer = SceneRenderer(spec, T, options, seed)
@@ -548,8 +558,8 @@ def write_recording(
             if delay > 0:
                 time.sleep(delay)
 
-    with SyntheticRecordingWriter(path, spec) as w:
-        color0, depth0, _ = renderer.render(FrameSpec())
+    with SyntheticRecordingWriter(path, spec, compress=compress) as w:
+        color0, depth0, _ = renderer.render(lead_in or FrameSpec())
         for n in range(lead_in_frames):  # throw-away frames (playback may lose the first ones)
             wait(n)
             w.write(color0, depth0, n, n * dt)
@@ -560,10 +570,45 @@ def write_recording(
             wait(n)
             if not fs.drop:
                 w.write(color, depth, n, n * dt)
+    if retime:
+        retime_recording(path, spec.fps)
     if write_truth:
         truth_path = Path(str(path) + ".truth.json")
         truth_path.write_text(json.dumps(truth.to_dict(), indent=1))
     return truth
+
+
+def retime_recording(path: str | os.PathLike[str], fps: float) -> None:
+    """Stamp every message of a ``.db3`` written by :class:`SyntheticRecordingWriter` with its
+    frame's time (frame k at k / fps), so that real-time playback runs at ``fps`` however
+    fast the frames were written. rosbag2 keeps one row per message in ``messages`` with the
+    nanosecond ``timestamp`` real-time playback follows; the frame messages of each stream
+    (image, metadata, camera info) come once per frame, in order, so the k-th message of such
+    a topic belongs to frame k."""
+    import sqlite3
+
+    dt_ns = int(round(1e9 / fps))
+    con = sqlite3.connect(str(path))
+    try:
+        topics = {tid: name for tid, name in con.execute("SELECT id, name FROM topics")}
+        frame_topics = {tid for tid, name in topics.items() if "/image/" in name}
+        rows = con.execute("SELECT id, topic_id, timestamp FROM messages ORDER BY id").fetchall()
+        if not rows:
+            return
+        first = min(ts for _, tid, ts in rows if tid in frame_topics)
+        seen: dict[int, int] = {}
+        updates = []
+        for mid, tid, _ in rows:
+            if tid not in frame_topics:
+                continue
+            k = seen.get(tid, 0)
+            seen[tid] = k + 1
+            colour = "Color" in topics[tid]
+            updates.append((first + k * dt_ns + (1000 if colour else 0), mid))
+        con.executemany("UPDATE messages SET timestamp = ? WHERE id = ?", updates)
+        con.commit()
+    finally:
+        con.close()
 
 
 def straight_walk(
@@ -594,6 +639,52 @@ def eased_walk(
         f = (1.0 - np.cos(np.pi * i / max(1, n_frames - 1))) / 2.0
         out.append(FrameSpec(people=(Person(tuple(a + f * (b - a))),), **frame_kw))
     return out
+
+
+@dataclass
+class OperatorRound:
+    """An operator going round a list of stops (work areas): the frames, and per frame the
+    true torso centre (also while out of the camera's view) and the stop being worked at
+    (None while walking)."""
+
+    frames: list[FrameSpec]
+    positions_m: np.ndarray  # (n, 3) robot base frame
+    stop: list[int | None]
+
+
+def operator_round(
+    stops_m: list[Any],
+    dwell_s: float = 3.0,
+    walk_speed_mps: float = 0.8,
+    fps: int = 30,
+    out_of_view: tuple[int, ...] = (),
+) -> OperatorRound:
+    """Stand ``dwell_s`` at each stop in turn, walking between them (cosine easing, mean speed
+    ``walk_speed_mps``), and back to the first: the last frame leads into the first, so the
+    recording can loop. At the stops listed in ``out_of_view`` (and on the way to and from
+    them, for the second nearer the stop) the operator is not in the picture."""
+    frames: list[FrameSpec] = []
+    pos: list[np.ndarray] = []
+    stop: list[int | None] = []
+    n_dwell = max(1, int(round(dwell_s * fps)))
+    pts = [np.asarray(p, float) for p in stops_m]
+    for i, a in enumerate(pts):
+        b = pts[(i + 1) % len(pts)]
+        hidden = i in out_of_view
+        for _ in range(n_dwell):
+            frames.append(FrameSpec() if hidden else FrameSpec(people=(Person(tuple(a)),)))
+            pos.append(a)
+            stop.append(i)
+        n_walk = max(2, int(round(float(np.linalg.norm(b - a)) / walk_speed_mps * fps)))
+        for k in range(n_walk):
+            f = (1.0 - np.cos(np.pi * (k + 1) / n_walk)) / 2.0
+            p = a + f * (b - a)
+            near_hidden = ((hidden and k < fps) or
+                           ((i + 1) % len(pts) in out_of_view and k >= n_walk - fps))
+            frames.append(FrameSpec() if near_hidden else FrameSpec(people=(Person(tuple(p)),)))
+            pos.append(p)
+            stop.append(None)
+    return OperatorRound(frames, np.array(pos), stop)
 
 
 # --------------------------------------------------------------------------- command line
