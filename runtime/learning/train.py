@@ -22,6 +22,7 @@ from runtime.learning.clusters import estimate_k
 from runtime.learning.features import FEATURE_SETS, build_features, goal_table_from_dataset
 from runtime.learning.model import FORMAT, VERSION, SlowdownModel
 from runtime.learning.opmodel import OperationModel
+from runtime.scheduling.base import GoalTable
 
 
 @dataclass
@@ -44,7 +45,7 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
                 ensemble: int = 1, split: str = "random",
                 layer_grid: Sequence[int] = (), ema_decay: float = 0.0,
                 feature_set: str = "paper", target: str = "mean_s",
-                pick_m=None) -> TrainResult:
+                pick_m=None, goal_table: GoalTable | None = None) -> TrainResult:
     """Train the slowdown predictor on ``ds``. With a ``layer_grid`` (the paper's suggestion
     for its one hyper-parameter, the number of hidden layers: a grid search), a network is
     trained for every layer count on the same split and the one with the lowest validation MSE
@@ -55,14 +56,16 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
     ``target``: what it predicts (:data:`runtime.learning.features.TARGETS`; ``place_s``
     needs ``pick_m``, the cell's pick point). A time target is learned divided by
     ``Y_SCALE[target]`` (so that one learning rate fits both); the model predicts seconds and
-    its test MSE is in s^2."""
+    its test MSE is in s^2. ``goal_table``: the human goals to use instead of learning them
+    from ``ds`` (a retraining on recent and older data takes them from the recent data:
+    runtime/learning/retrain.py)."""
     import torch
 
     from runtime.learning.network import fold
 
     t_start = time.perf_counter()
     torch.set_num_threads(1)  # a small MLP: one thread is fastest and never oversubscribes
-    goals = goal_table_from_dataset(ds, goal_sigma_m)
+    goals = goal_table if goal_table is not None else goal_table_from_dataset(ds, goal_sigma_m)
     w = build_features(ds, goals, horizon_s, feature_set, target, pick_m)
     y_scale = Y_SCALE[target]
     if k is None:
@@ -265,7 +268,7 @@ def heatmap_png(actual: np.ndarray, predicted: np.ndarray, path: Path, title: st
     plt.close(fig)
 
 
-def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
+def train_from_dataset(data_dir: str | Path | Dataset, cfg, out_dir: str | Path,
                        horizon_s: float | None = None, seed: int = 0, progress: bool = False,
                        k: int | None = None, hidden_layers: int | None = None,
                        goal_sigma_m: float = 0.1, ensemble: int | None = None,
@@ -273,12 +276,15 @@ def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
                        layer_grid: Sequence[int] | None = None,
                        ema_decay: float | None = None,
                        feature_set: str | None = None,
-                       target: str | None = None) -> TrainResult:
+                       target: str | None = None,
+                       goal_table: GoalTable | None = None) -> TrainResult:
     """Load a dataset, train, write the model directory (weights, metadata, heatmap).
     ``ensemble`` (default: the scenario's learning.ensemble) networks are trained from
     different seeds and the model predicts their mean. ``hidden_layers`` given and no
-    ``layer_grid``: that count, no search; else the scenario's learning.layer_grid, if any."""
-    ds = load_dataset(data_dir)
+    ``layer_grid``: that count, no search; else the scenario's learning.layer_grid, if any.
+    ``data_dir`` may also be a loaded :class:`Dataset` (a retraining's selection of recent and
+    older data, runtime/learning/retrain.py)."""
+    ds = data_dir if isinstance(data_dir, Dataset) else load_dataset(data_dir)
     lc = cfg.learning
     if layer_grid is None:
         layer_grid = () if hidden_layers else lc.layer_grid
@@ -291,7 +297,7 @@ def train_from_dataset(data_dir: str | Path, cfg, out_dir: str | Path,
                       layer_grid=layer_grid,
                       ema_decay=lc.ema_decay if ema_decay is None else ema_decay,
                       feature_set=feature_set or lc.features, target=target or lc.target,
-                      pick_m=cfg.robot.pick_position_m)
+                      pick_m=cfg.robot.pick_position_m, goal_table=goal_table)
     out = Path(out_dir)
     res.model.save(out)
     heatmap_png(res.test_actual, res.test_pred, out / "heatmap.png",
