@@ -24,7 +24,12 @@ stop) is dropped, as the learning targets never bridge one.
 
 A model of the ``place_s`` target predicts the place action's duration instead: its check is
 completed by :meth:`ModelFitMonitor.place_done` when the action ends (the realized duration),
-and the baseline is its test MSE in s^2.
+and the baseline is its test MSE in s^2. Place durations have a long tail: an operator who
+stays in the stop zone holds one place for a minute, and that one check alone put the windowed
+MSE of a well-fitting model at 36x its baseline (paper-real-calm's model on 60 min of data,
+greedy, 100 tasks of the unchanged cell). So each check's squared error enters the window winsorized at ``clip_sigma`` (4)
+standard deviations of the baseline, ``(4 sigma)^2 = 16 x baseline``: one check can add at most
+16/window of the baseline (0.5x for 30), a change of the cell moves many checks.
 """
 
 from __future__ import annotations
@@ -60,10 +65,9 @@ class _Pending:
 
 
 def baseline_mse(meta: dict) -> float:
-    """The error a model is expected to make: its test MSE, or, for a model a retraining
-    validated on held-out recent data (runtime/learning/retrain.py), the larger of that and
-    its MSE on those data (blocked in time, as the checks here are; a model trained on a few
-    minutes of data has an optimistic test MSE by sample)."""
+    """The error a model is expected to make: its test MSE, or, for a model a retraining validated on held-out recent data (runtime/learning/retrain.py),
+    the larger of that and its MSE on those data (blocked in time, as the checks here are; a
+    model trained on a few minutes of data has an optimistic test MSE by sample)."""
     test = float(meta["test_mse"])
     val = (meta.get("lineage") or {}).get("validation") or {}
     held = val.get("candidate_mse")
@@ -74,7 +78,7 @@ class ModelFitMonitor:
     """Online check of a :class:`runtime.learning.model.SlowdownModel` (see the module)."""
 
     def __init__(self, model, *, window: int = 30, ratio: float = 3.0,
-                 min_checks: int | None = None) -> None:
+                 min_checks: int | None = None, clip_sigma: float = 4.0) -> None:
         min_checks = window if min_checks is None else min_checks
         if window < 1 or min_checks < 1 or min_checks > window or ratio <= 1.0:
             raise ValueError("need window >= min_checks >= 1 and ratio > 1")
@@ -83,6 +87,7 @@ class ModelFitMonitor:
         n_ahead = meta.get("n_ahead") or round(meta["horizon_s"] / meta.get("dt_s", 0.1))
         self.n_samples = int(n_ahead) + 1
         self.baseline_mse = baseline_mse(model.meta)
+        self.clip_sq = clip_sigma ** 2 * self.baseline_mse  # one check's most in the window
         self.target = getattr(model, "target", "mean_s")
         self.window, self.ratio, self.min_checks = window, ratio, min_checks
         self.recent: deque[FitCheck] = deque(maxlen=window)
@@ -142,7 +147,7 @@ class ModelFitMonitor:
     def recent_mse(self) -> float | None:
         if not self.recent:
             return None
-        return float(np.mean([c.error_sq for c in self.recent]))
+        return float(np.mean([min(c.error_sq, self.clip_sq) for c in self.recent]))
 
     def _update(self) -> None:
         m = self.recent_mse

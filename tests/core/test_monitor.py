@@ -54,7 +54,7 @@ def test_checks_compare_the_prediction_with_the_mean_s_that_followed():
 
 
 def test_drift_needs_a_full_window_above_the_ratio_and_clears_with_hysteresis():
-    mon = ModelFitMonitor(ConstantModel(0.5), window=4, ratio=3.0)
+    mon = ModelFitMonitor(ConstantModel(0.5), window=4, ratio=3.0, clip_sigma=10.0)
     for _ in range(3):
         _task(mon, 0.0)  # error 0.25 = 25x the test MSE, but the window is not full yet
     assert not mon.drifted and mon.status()["window"] == 3
@@ -96,6 +96,20 @@ def _commissioned_ratio(model_dir, cfg, out, seed: int = 12, tasks: int = 60) ->
                                    .splitlines()) if e["kind"] == "model_check"]
     assert len(ratios) > window + 10
     return max(3.0, 1.5 * max(ratios[window - 1:]))  # full windows only
+
+
+def test_one_long_check_cannot_raise_the_alarm_alone():
+    # squared errors enter the window winsorized at clip_sigma baseline deviations: 16x here
+    mon = ModelFitMonitor(ConstantModel(0.5), window=4, ratio=3.0)
+    for _ in range(3):
+        _task(mon, 0.5)
+    _task(mon, 0.0)  # 25x the test MSE, counted as 16x: the window's mean is 4x
+    assert mon.drifted and mon.status()["ratio"] == pytest.approx(4.0)
+    mon = ModelFitMonitor(ConstantModel(0.5), window=8, ratio=3.0)
+    for _ in range(7):
+        _task(mon, 0.5)
+    _task(mon, 0.0)  # one in eight: 2x, no alarm
+    assert not mon.drifted and mon.status()["ratio"] == pytest.approx(2.0)
 
 
 def test_the_controller_warns_when_the_cell_changes_under_the_model(trained_model, tmp_path):
