@@ -18,8 +18,9 @@ from runtime.controller.settings import HmiSettings, StationConfig
 def live(tmp_path):
     sessions = []
 
-    def start(pace: float = 3.0, token: str = "", max_tasks: int = 200, **kw):
-        cfg = load_scenario("paper-real-calm")
+    def start(pace: float = 3.0, token: str = "", max_tasks: int = 200,
+              scenario: str = "paper-real-calm", **kw):
+        cfg = load_scenario(scenario)
         station = replace(StationConfig(), hmi=HmiSettings(port=0, token=token))
         s = open_session(cfg, station, out=tmp_path / f"data{len(sessions)}", web=True,
                          keyboard=False, autostart=True, max_tasks=max_tasks, **kw)

@@ -57,7 +57,7 @@ def test_retrain_and_rollback_buttons(live, browser, small_registry, wait_until)
     plain = live(pace=5.0)
     code, r = _post(plain, "/api/retrain", {})
     assert code == 501 and "--registry" in r["error"]
-    s = live(pace=5.0, registry=small_registry.root)
+    s = live(pace=5.0, registry=small_registry.root, scenario="paper-real")  # the registry's cell
     ln = s.learner
     page = browser.new_page()
     page.goto(s.hmi.url)
