@@ -945,8 +945,10 @@ class URRobot(Robot):
         self._fail_motion("driver disconnected")
         r, self._r = self._r, None
         closer = None
+        if r is not None and not self._stop_reader():
+            _retire(r)  # its reader still runs: never disconnected under it (_restore_receive)
+            r = None
         if r is not None:
-            self._stop_reader()
             closer = threading.Thread(target=_retire_after_disconnect,
                                       args=(r, self.cfg.reconnect_timeout_s), daemon=True)
             closer.start()
@@ -1099,7 +1101,13 @@ class URRobot(Robot):
             time.monotonic() - self._last_new_t <= cfg.stale_after_s
         if r is not None and rd is not None and rd.connected and fresh:
             return  # the stream came back by itself
-        self._stop_reader()
+        if not self._stop_reader() and r is not None:
+            # the reader thread did not stop (descheduled on a loaded machine): it may still
+            # be inside one of r's getters, and a disconnect or reconnect of r under it is a
+            # race in the C++ client (a segfault seen in CI). r stays with that thread; the
+            # receiver is a new interface.
+            self._abandon_receive("reader stop")
+            r = None
         if r is not None:
             try:
                 connected = bool(r.isConnected())
