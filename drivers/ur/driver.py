@@ -571,7 +571,8 @@ class URRobot(Robot):
         # control interfaces disposed of: ur_rtde's own receive thread reconnects a control
         # interface that lost its connection, and one that gets through after our disconnect()
         # holds the RTDE input registers ("already in use" for the next one); swept before a
-        # new control interface is opened
+        # new control interface is opened; (interface, the worker thread still inside one of its
+        # calls or None)
         self._old_controls: collections.deque = collections.deque(maxlen=8)
         self._reader: _Reader | None = None
         self._worker: _Worker | None = None
@@ -968,8 +969,17 @@ class URRobot(Robot):
             if w.is_alive():
                 self.stats["abandoned_calls"] += 1
         objs = [o for o in (self._c, self._io) if o is not None]
-        self._old_controls.extend(objs)
+        busy = w is not None and w.is_alive()
+        self._old_controls.extend((o, w if busy else None) for o in objs)
         self._c = self._io = None
+        if busy:
+            # the worker is still inside one of their calls (descheduled on a loaded machine,
+            # or a call that does not return): disconnecting under it is a race in the C++
+            # client (a segfault seen in the tests). They stay alive; the sweep disconnects
+            # them once that thread has ended.
+            for o in objs:
+                _retire(o)
+            objs = []
         results: list[bool] = []
         threads = [threading.Thread(
             target=lambda o=o: results.append(
@@ -1078,7 +1088,9 @@ class URRobot(Robot):
     def _sweep_old_controls(self) -> None:
         """Disconnect (bounded) every disposed control/IO interface that has reconnected by
         itself since; the object itself stays retired."""
-        for o in list(self._old_controls):
+        for o, user in list(self._old_controls):
+            if user is not None and user.is_alive():
+                continue  # its worker is still inside a call (see _dispose_control)
             try:
                 connected = bool(o.isConnected())
             except Exception:  # noqa: BLE001

@@ -20,7 +20,7 @@ default, so a station file lists only what differs::
                                  #   sim and emulator backends, button on the real one
     model_check = true           # with a model: check its predictions against what follows
     model_check_window = 30      #   (runtime/learning/monitor.py) and warn when the last 30
-    model_check_ratio = 3.0      #   checks average 3x its test MSE
+    model_check_ratio = 4.5      #   checks average 4.5x its test MSE
 
     [hmi]
     web = true
@@ -98,7 +98,7 @@ class ControllerSettings:
     # test MSE
     model_check: bool = True
     model_check_window: int = 30
-    model_check_ratio: float = 3.0
+    model_check_ratio: float = 4.5
 
 
 @dataclass(frozen=True)

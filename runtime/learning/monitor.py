@@ -14,7 +14,10 @@ Measured while choosing the defaults, on paper-real (the 240 min model of `make 
 greedy): over 200 tasks of the cell it was trained for (3 seeds, and the random policy), the
 windowed MSE of 30 checks stayed at 0.2-1.9x the test MSE; with the staircase's thresholds
 x1.5 or moved out to 1.0-2.2 m, 4.0-6.9x (windows of 20: up to 2.4x against from 3.4x). Hence
-30 tasks and 3x. `bench/model_check.py` repeats it on both scenarios.
+30 tasks and 3x, then. The packaged cells' own models predict the place's duration (below),
+and on the busy paper-real's (180 min of data) the unchanged cell reached 3.96x (3 false
+alarms in 600 tasks at 3x), the calm cell's 2.57x, where the same two changes gave 12-14x and
+5.9-6.4x after a full window: hence 4.5x. `bench/model_check.py` repeats it per scenario.
 
 This is the signal a cell that keeps learning needs (the safety configuration, the layout or
 the way the operator works changed, so the model no longer predicts what happens): it is
@@ -27,9 +30,10 @@ completed by :meth:`ModelFitMonitor.place_done` when the action ends (the realiz
 and the baseline is its test MSE in s^2. Place durations have a long tail: an operator who
 stays in the stop zone holds one place for a minute, and that one check alone put the windowed
 MSE of a well-fitting model at 36x its baseline (paper-real-calm's model on 60 min of data,
-greedy, 100 tasks of the unchanged cell). So each check's squared error enters the window winsorized at ``clip_sigma`` (4)
-standard deviations of the baseline, ``(4 sigma)^2 = 16 x baseline``: one check can add at most
-16/window of the baseline (0.5x for 30), a change of the cell moves many checks.
+greedy, 100 tasks of the unchanged cell). So each check's squared error enters the window
+winsorized at ``clip_sigma`` (4) standard deviations of the baseline, ``(4 sigma)^2 = 16 x
+baseline``: one check can add at most 16/window of the baseline (0.5x for 30), a change of the
+cell moves many checks.
 """
 
 from __future__ import annotations
@@ -65,9 +69,10 @@ class _Pending:
 
 
 def baseline_mse(meta: dict) -> float:
-    """The error a model is expected to make: its test MSE, or, for a model a retraining validated on held-out recent data (runtime/learning/retrain.py),
-    the larger of that and its MSE on those data (blocked in time, as the checks here are; a
-    model trained on a few minutes of data has an optimistic test MSE by sample)."""
+    """The error a model is expected to make: its test MSE, or, for a model a retraining validated
+    on held-out recent data (runtime/learning/retrain.py), the larger of that and its MSE
+    on those data (blocked in time, as the checks here are; a model trained on a few
+    minutes of data has an optimistic test MSE by sample)."""
     test = float(meta["test_mse"])
     val = (meta.get("lineage") or {}).get("validation") or {}
     held = val.get("candidate_mse")
@@ -77,7 +82,7 @@ def baseline_mse(meta: dict) -> float:
 class ModelFitMonitor:
     """Online check of a :class:`runtime.learning.model.SlowdownModel` (see the module)."""
 
-    def __init__(self, model, *, window: int = 30, ratio: float = 3.0,
+    def __init__(self, model, *, window: int = 30, ratio: float = 4.5,
                  min_checks: int | None = None, clip_sigma: float = 4.0) -> None:
         min_checks = window if min_checks is None else min_checks
         if window < 1 or min_checks < 1 or min_checks > window or ratio <= 1.0:

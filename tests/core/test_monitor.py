@@ -74,9 +74,9 @@ def test_drift_needs_a_full_window_above_the_ratio_and_clears_with_hysteresis():
 def _commissioned_ratio(model_dir, cfg, out, seed: int = 12, tasks: int = 60) -> float:
     """The alarm ratio an integrator would set for this model: 1.5x the highest windowed
     error ratio it reaches over ``tasks`` tasks of another run of the unchanged cell (at least
-    the default 3x).
+    3x).
 
-    Why not the default 3x: the test's model is trained on 60 min of data, and how far its
+    Why not a fixed ratio: the test's model is trained on 60 min of data, and how far its
     error in operation lies above its test MSE is a lottery on the training: measured on the
     same data, 1.0-2.4x for training seeds 1 and 2 and 5-6x for seed 0 on one machine (which
     passed at 3x on another, where floating point gave another network). With 3x the test
