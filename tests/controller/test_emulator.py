@@ -99,7 +99,13 @@ def test_six_tasks_with_a_protective_stop_and_its_recovery(session, emulator, wa
     rec = [e for e in ev if e["kind"] == "recovery"]
     assert rec[-1]["result"] == "ok"
     pauses = [e for e in ev if e["kind"] == "transition" and e["to"] == "paused"]
-    assert [p["cause"] for p in pauses] == ["protective_stop"]
+    causes = [p["cause"] for p in pauses]
+    assert causes.count("protective_stop") == 1
+    # a machine loaded enough to hold the readings up for robot_stale_s adds the lost link's
+    # pause (seen at load average 13); each one is restored, and it is the only other cause
+    links = causes.count("connection_lost")
+    assert len(causes) == 1 + links
+    assert len([e for e in ev if e["kind"] == "connection_restored"]) == links
     # the robot really went to each chosen box: the emulator's motion log has the box poses
     boxes = {b.name: b.position_m for b in ctl.cfg.robot.boxes}
     chosen = [e["box_name"] for e in ev if e["kind"] == "decision"]
@@ -110,7 +116,7 @@ def test_six_tasks_with_a_protective_stop_and_its_recovery(session, emulator, wa
         assert tuple(round(v, 3) for v in boxes[name]) in targets
     ds = load_dataset(s.out)
     assert len(ds) == ctl.samples > 0
-    assert len(set(ds.run)) == 2  # the pause split the recording
+    assert len(set(ds.run)) == 2 + links  # each pause split the recording
     # replayed without the emulator: the recovery (its own thread in real time) comes back at
     # the tick it came back live, so the same events and samples follow
     emulator.stop()
