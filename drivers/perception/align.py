@@ -27,6 +27,8 @@ the camera falls back to ``rs.align`` on the whole frame (``drivers.realsense.pi
 
 from __future__ import annotations
 
+from collections.abc import Sequence
+
 import numpy as np
 
 from drivers.perception.extrinsics import CameraIntrinsics
@@ -59,6 +61,7 @@ class PatchAlignedDepth:
         self.min_z, self.max_z = float(min_depth_m), float(max_depth_m)
         self.shape = (int(color_intr.height), int(color_intr.width))
         self.pixels_aligned = 0  # depth pixels mapped so far (for the benchmark)
+        self._cache: dict[tuple[int, int, int, int], np.ndarray] = {}  # prefetch()ed blocks
 
     # the pieces of an ndarray's interface that the depth sampling uses
     @property
@@ -72,52 +75,92 @@ class PatchAlignedDepth:
         H, W = self.shape
         v0, v1, _ = key[0].indices(H)
         u0, u1, _ = key[1].indices(W)
+        got = self._cache.get((u0, u1, v0, v1))
+        if got is not None:
+            return got
         return self.block(u0, u1, v0, v1)
 
     def full(self) -> np.ndarray:
         """The whole aligned image (what ``rs.align`` makes; for tests and tools)."""
         return self.block(0, self.shape[1], 0, self.shape[0])
 
-    def _roi(self, u0: int, u1: int, v0: int, v1: int) -> tuple[int, int, int, int]:
-        """Depth-image rows/columns whose pixels can land in colour block [v0:v1, u0:u1]:
-        the block's corners projected at the nearest and the farthest depth (plain floats:
-        numpy's per-call cost would dominate for 8 points)."""
-        ci, di = self.ci, self.di
-        R, t = self.Rinv, self.t
-        xs, ys = [], []
-        for u in (u0 - 0.5, u1 - 0.5):
-            for v in (v0 - 0.5, v1 - 0.5):
-                x, y = (u - ci.ppx) / ci.fx, (v - ci.ppy) / ci.fy
-                for z in (self.min_z, self.max_z):
-                    px, py, pz = x * z - t[0], y * z - t[1], z - t[2]
-                    qx = R[0, 0] * px + R[0, 1] * py + R[0, 2] * pz
-                    qy = R[1, 0] * px + R[1, 1] * py + R[1, 2] * pz
-                    qz = R[2, 0] * px + R[2, 1] * py + R[2, 2] * pz
-                    xs.append(qx / qz * di.fx + di.ppx)
-                    ys.append(qy / qz * di.fy + di.ppy)
-        Hd, Wd = self.raw.shape
-        return (max(0, int(np.floor(min(xs))) - 1), min(Wd, int(np.ceil(max(xs))) + 2),
-                max(0, int(np.floor(min(ys))) - 1), min(Hd, int(np.ceil(max(ys))) + 2))
+    def prefetch(self, boxes: Sequence[tuple[int, int, int, int]]) -> None:
+        """Align the colour blocks ``(u0, u1, v0, v1)`` (already clipped to the image) in one
+        pass and keep them: a later slice ``[v0:v1, u0:u1]`` of one of them costs nothing.
+        The tracker reads about a dozen patches per frame; numpy's cost per call, not the
+        pixels, is what one pass per patch spends."""
+        todo = [b for b in dict.fromkeys(tuple(int(x) for x in b) for b in boxes)
+                if b not in self._cache]
+        if todo:
+            self._cache.update(zip(todo, self.blocks(todo), strict=True))
 
     def block(self, u0: int, u1: int, v0: int, v1: int) -> np.ndarray:
         """Aligned depth (float32 metres, 0 = none) of colour pixels [v0:v1, u0:u1]."""
-        out = np.zeros((max(0, v1 - v0), max(0, u1 - u0)), np.float32)
-        if out.size == 0:
-            return out
-        # 1. the depth pixels that can land in the block
-        x0, x1, y0, y1 = self._roi(u0, u1, v0, v1)
-        if x0 >= x1 or y0 >= y1:
-            return out
-        roi = self.raw[y0:y1, x0:x1]
-        yy, xx = np.nonzero(roi)
-        if yy.size == 0:
-            return out
-        z = roi[yy, xx] * self.scale  # float64
+        return self.blocks([(u0, u1, v0, v1)])[0]
+
+    def _rois(self, b: np.ndarray) -> np.ndarray:
+        """Per block (rows of ``b``: u0, u1, v0, v1), the depth-image columns/rows x0, x1,
+        y0, y1 whose pixels can land in it: the block's corners projected at the nearest and
+        the farthest depth (the epipolar band)."""
+        ci, di = self.ci, self.di
+        us = np.stack([b[:, 0], b[:, 1]], 1) - 0.5  # (B, 2)
+        vs = np.stack([b[:, 2], b[:, 3]], 1) - 0.5
+        x = ((us - ci.ppx) / ci.fx)[:, :, None, None]  # (B, 2, 1, 1)
+        y = ((vs - ci.ppy) / ci.fy)[:, None, :, None]  # (B, 1, 2, 1)
+        z = np.array([self.min_z, self.max_z])[None, None, None, :]
+        t = self.t
+        px, py, pz = x * z - t[0], y * z - t[1], np.broadcast_to(z - t[2], (1, 1, 1, 2))
+        R = self.Rinv
+        q = [R[i, 0] * px + R[i, 1] * py + R[i, 2] * pz for i in range(3)]
+        xs = (q[0] / q[2] * di.fx + di.ppx).reshape(len(b), -1)
+        ys = (q[1] / q[2] * di.fy + di.ppy).reshape(len(b), -1)
+        Hd, Wd = self.raw.shape
+        return np.stack([np.maximum(0, np.floor(xs.min(1)).astype(np.int64) - 1),
+                         np.minimum(Wd, np.ceil(xs.max(1)).astype(np.int64) + 2),
+                         np.maximum(0, np.floor(ys.min(1)).astype(np.int64) - 1),
+                         np.minimum(Hd, np.ceil(ys.max(1)).astype(np.int64) + 2)], 1)
+
+    def blocks(self, boxes: Sequence[tuple[int, int, int, int]]) -> list[np.ndarray]:
+        """Aligned depth (float32 metres, 0 = none) of each colour block ``(u0, u1, v0,
+        v1)``, all in one vectorized pass (blocks may overlap: each is aligned on its own)."""
+        b = np.asarray(boxes, dtype=np.int64).reshape(-1, 4)
+        w = np.maximum(0, b[:, 1] - b[:, 0])
+        h = np.maximum(0, b[:, 3] - b[:, 2])
+        off = np.concatenate([[0], np.cumsum(w * h)])
+        flat = np.full(int(off[-1]), np.inf, np.float32)
+        outs = [flat[off[i]:off[i + 1]].reshape(h[i], w[i]) for i in range(len(b))]
+        # 1. the depth pixels that can land in each block
+        xs, ys, zs, ids = [], [], [], []
+        live = np.flatnonzero(w * h > 0)
+        if live.size:
+            rois = self._rois(b[live]).tolist()
+            for i, (x0, x1, y0, y1) in zip(live.tolist(), rois, strict=True):
+                if x0 >= x1 or y0 >= y1:
+                    continue
+                roi = self.raw[y0:y1, x0:x1]
+                yy, xx = np.nonzero(roi)
+                if yy.size:
+                    xs.append(xx + x0)
+                    ys.append(yy + y0)
+                    zs.append(roi[yy, xx])
+                    ids.append(np.full(yy.size, i, np.int64))
+        if zs:
+            self._splat(flat, np.concatenate(xs), np.concatenate(ys),
+                        np.concatenate(zs) * self.scale, np.concatenate(ids), b, w, h, off)
+        for out in outs:
+            out[np.isinf(out)] = 0.0
+        return outs
+
+    def _splat(self, flat: np.ndarray, x: np.ndarray, y: np.ndarray, z: np.ndarray,
+               ids: np.ndarray, b: np.ndarray, w: np.ndarray, h: np.ndarray,
+               off: np.ndarray) -> None:
+        """2.-3. of the module docstring for depth pixels (x, y) of depth z (float64
+        metres), each into its block ``ids``: the nearest wins."""
         self.pixels_aligned += int(z.size)
         # 2. both corners of each depth pixel into the colour image
         di, ci, R, t = self.di, self.ci, self.R, self.t
-        xn = (xx + (x0 - di.ppx)) / di.fx
-        yn = (yy + (y0 - di.ppy)) / di.fy
+        xn = (x - di.ppx) / di.fx
+        yn = (y - di.ppy) / di.fy
         hx, hy = 0.5 / di.fx, 0.5 / di.fy
         corners = []
         for ox, oy in ((-hx, -hy), (hx, hy)):
@@ -128,25 +171,21 @@ class PatchAlignedDepth:
             corners.append((np.rint(X / Z * ci.fx + ci.ppx).astype(np.int64),
                             np.rint(Y / Z * ci.fy + ci.ppy).astype(np.int64)))
         (a0, b0), (a1, b1) = corners
-        ulo, uhi = np.minimum(a0, a1), np.maximum(a0, a1)
-        vlo, vhi = np.minimum(b0, b1), np.maximum(b0, b1)
-        keep = (uhi >= u0) & (ulo < u1) & (vhi >= v0) & (vlo < v1)
+        u0, v0, wb, hb = b[ids, 0], b[ids, 2], w[ids], h[ids]
+        ulo, uhi = np.minimum(a0, a1) - u0, np.maximum(a0, a1) - u0
+        vlo, vhi = np.minimum(b0, b1) - v0, np.maximum(b0, b1) - v0
+        keep = (uhi >= 0) & (ulo < wb) & (vhi >= 0) & (vlo < hb)
         if not keep.any():
-            return out
-        ulo, uhi, vlo, vhi = ulo[keep] - u0, uhi[keep] - u0, vlo[keep] - v0, vhi[keep] - v0
+            return
+        ulo, uhi, vlo, vhi = ulo[keep], uhi[keep], vlo[keep], vhi[keep]
+        wb, hb, base = wb[keep], hb[keep], off[:-1][ids[keep]]
         zf = z[keep].astype(np.float32)
         # 3. splat each pixel's footprint (a pixel covers 1-3 colour pixels a side); the
         # nearest wins
-        h, w = out.shape
-        flat = np.full(out.size, np.inf, np.float32)
         for dv_ in range(int((vhi - vlo).max()) + 1):
             vv = vlo + dv_
-            okv = (vv <= vhi) & (vv >= 0) & (vv < h)
+            okv = (vv <= vhi) & (vv >= 0) & (vv < hb)
             for du_ in range(int((uhi - ulo).max()) + 1):
                 uu = ulo + du_
-                ok = okv & (uu <= uhi) & (uu >= 0) & (uu < w)
-                np.minimum.at(flat, vv[ok] * w + uu[ok], zf[ok])
-        best = flat.reshape(out.shape)
-        hit = np.isfinite(best)
-        out[hit] = best[hit]
-        return out
+                ok = okv & (uu <= uhi) & (uu >= 0) & (uu < wb)
+                np.minimum.at(flat, base[ok] + vv[ok] * wb[ok] + uu[ok], zf[ok])

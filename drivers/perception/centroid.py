@@ -45,7 +45,13 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from drivers.perception.depth import DepthSample, DepthSamplingConfig, deproject, sample_depth
+from drivers.perception.depth import (
+    DepthSample,
+    DepthSamplingConfig,
+    deproject,
+    patch_bounds,
+    sample_depth,
+)
 from drivers.perception.extrinsics import CameraIntrinsics
 from drivers.perception.pose import (
     LEFT_HIP,
@@ -136,6 +142,27 @@ def _midline_step(
     return worst
 
 
+def _usable_2d(pose: Pose2D, idx: int, cfg: TorsoConfig) -> bool:
+    return bool(pose.visibility[idx] >= cfg.min_visibility
+                and pose.in_image(idx, cfg.edge_margin_px))
+
+
+def _patches(pose: Pose2D, shape: tuple[int, ...], cfg: TorsoConfig,
+             dcfg: DepthSamplingConfig) -> list[tuple[int, int, int, int]]:
+    """Every depth patch :func:`measure_torso` may read for ``pose`` (the landmarks in view,
+    the shoulder midpoint and, with both hips in view, the midline), computed as
+    :func:`sample_depth` will, so that an aligned-depth view can align them in one pass."""
+    pts = [pose.landmarks_px[i] for i in _NAMES.values() if _usable_2d(pose, i, cfg)]
+    if _usable_2d(pose, LEFT_SHOULDER, cfg) and _usable_2d(pose, RIGHT_SHOULDER, cfg):
+        s = pose.landmarks_px[[LEFT_SHOULDER, RIGHT_SHOULDER]].mean(axis=0)
+        pts.append(s)
+        if _usable_2d(pose, LEFT_HIP, cfg) and _usable_2d(pose, RIGHT_HIP, cfg):
+            h = pose.landmarks_px[[LEFT_HIP, RIGHT_HIP]].mean(axis=0)
+            pts += [s + f * (h - s) for f in np.linspace(0.0, 1.0, cfg.midline_samples)]
+    boxes = (patch_bounds(shape, float(p[0]), float(p[1]), dcfg.patch_radius_px) for p in pts)
+    return [b for b in boxes if b is not None]
+
+
 def measure_torso(
     pose: Pose2D,
     depth_m: np.ndarray,
@@ -154,6 +181,9 @@ def measure_torso(
     if cfg.patch_radius_frac is not None:
         r = max(2, int(round(cfg.patch_radius_frac * depth_m.shape[1])))
         dcfg = DepthSamplingConfig(**{**dcfg.__dict__, "patch_radius_px": r})
+    prefetch = getattr(depth_m, "prefetch", None)  # drivers.perception.align
+    if prefetch is not None:
+        prefetch(_patches(pose, depth_m.shape, cfg, dcfg))
 
     rejected: dict[str, str] = {}
     samples: dict[str, DepthSample] = {}

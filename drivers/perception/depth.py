@@ -46,31 +46,46 @@ class DepthSample:
     n_pixels: int
 
 
+def patch_bounds(shape: tuple[int, ...], u: float, v: float, r: int
+                 ) -> tuple[int, int, int, int] | None:
+    """The patch :func:`sample_depth` reads around pixel ``(u, v)`` of an image of ``shape``:
+    ``(u0, u1, v0, v1)``, clipped to the image, or ``None`` when the pixel is outside."""
+    h, w = shape[0], shape[1]
+    ui, vi = int(round(u)), int(round(v))
+    if not (0 <= ui < w and 0 <= vi < h):
+        return None
+    return max(0, ui - r), min(w, ui + r + 1), max(0, vi - r), min(h, vi + r + 1)
+
+
+def _median_sorted(s: np.ndarray) -> float:
+    """``np.median`` of an ascending array (the same value, without its generic machinery)."""
+    m = s.size // 2
+    return float(s[m]) if s.size % 2 else float((s[m - 1] + s[m]) / 2.0)
+
+
 def sample_depth(
     depth_m: np.ndarray, u: float, v: float, cfg: DepthSamplingConfig | None = None
 ) -> DepthSample | None:
     """Depth (metres) under pixel ``(u, v)`` of an aligned depth image, or ``None``."""
     cfg = cfg or DepthSamplingConfig()
-    h, w = depth_m.shape
-    ui, vi = int(round(u)), int(round(v))
-    r = cfg.patch_radius_px
-    if not (0 <= ui < w and 0 <= vi < h):
+    box = patch_bounds(depth_m.shape, u, v, cfg.patch_radius_px)
+    if box is None:
         return None
-    patch = depth_m[max(0, vi - r) : vi + r + 1, max(0, ui - r) : ui + r + 1]
+    u0, u1, v0, v1 = box
+    patch = depth_m[v0:v1, u0:u1]
     n = patch.size
     vals = patch[(patch >= cfg.min_depth_m) & (patch <= cfg.max_depth_m)]
     if n == 0 or vals.size < max(3, cfg.min_valid_fraction * n):
         return None
     vals = np.sort(vals.astype(np.float64))
-    gaps = np.diff(vals)
     limit = np.maximum(cfg.gap_m, cfg.gap_rel * vals[:-1])
-    cuts = np.flatnonzero(gaps > limit) + 1
-    surfaces = np.split(vals, cuts)
-    need = cfg.min_surface_fraction * vals.size
-    for s in surfaces:  # nearest first
-        if s.size >= max(3, need):
-            z = float(np.median(s))
-            spread = float(np.median(np.abs(s - z)))
+    cuts = (np.flatnonzero(np.diff(vals) > limit) + 1).tolist()
+    need = max(3, cfg.min_surface_fraction * vals.size)
+    for a, b in zip([0, *cuts], [*cuts, vals.size], strict=True):  # surfaces, nearest first
+        if b - a >= need:
+            s = vals[a:b]
+            z = _median_sorted(s)
+            spread = _median_sorted(np.sort(np.abs(s - z)))
             return DepthSample(z, spread, vals.size / n, n)
     return None
 
