@@ -34,7 +34,10 @@ each is met, and the machine's load.
 process, one frame per tick just in time, patches aligned, frames converted when taken),
 ``max-rate`` (frames back to back), ``frame-align`` (and the whole frame aligned), ``eager``
 (and every frame converted as it arrives), ``thread`` (all that in the controller's process,
-as before: the perception's CPU then cannot be told apart).
+as before: the perception's CPU then cannot be told apart). ``--phase-lock off`` runs the
+10 Hz tick on the plain schedule instead of phase-locked to the camera's frames
+(``runtime/controller/phase.py``; the JSON's ``phase_lock_figures``, ``tick_period_ms`` and
+``tick_shift_ms`` say what the lock did).
 
 ``--soak`` (``make soak``: 120 minutes) injects faults at random through the emulator's control
 channel (protective stops, connection drops, a frozen stream) and the recording has the
@@ -333,7 +336,8 @@ class Run:
             f'schedule = "{perc["schedule"]}"\n'
             f'depth_alignment = "{perc["depth_alignment"]}"\n'
             f'convert_on_read = {str(perc["convert_on_read"]).lower()}\n\n'
-            f'[buttons]\nkeyboard = false\n\n[hmi]\nport = {port}\n')
+            f'[buttons]\nkeyboard = false\n\n[hmi]\nport = {port}\n\n'
+            f'[controller]\nphase_lock = {str(a.phase_lock == "on").lower()}\n')
         load0 = os.getloadavg()
         emu = EmulatorProcess(host, scenario="paper-real", log_path=out / "emulator.log",
                               extra_args=["--human", "fed"])
@@ -343,7 +347,7 @@ class Run:
                "--model", str(model), "--out", str(out / "data"), "--record-streams",
                str(out / "streams"), "--summary-json", str(out / "summary.json"),
                "--autostart"]
-        log(f"hrc-cell run ({a.perception}) -> {out}")
+        log(f"hrc-cell run ({a.perception}, phase lock {a.phase_lock}) -> {out}")
         logf = open(out / "run.log", "w")  # noqa: SIM115
         proc = subprocess.Popen(cmd, cwd=ROOT, stdout=subprocess.PIPE, stderr=logf, text=True)
         self.url = f"http://127.0.0.1:{port}/"
@@ -452,6 +456,7 @@ class Run:
         res = {
             "minutes": round(dt / 60.0, 2),
             "perception_mode": self.args.perception,
+            "phase_lock": self.args.phase_lock,
             "tick_overrun_ms_p99": over99,
             "tick_ms_p99": tm["tick_ms"]["p99"],
             "x_h_age_ms_p50": tm["x_h_age_ms"]["p50"],
@@ -472,6 +477,9 @@ class Run:
             "perception_cpu_ms_per_frame": None if cpu_frame is None else round(cpu_frame, 2),
             "tasks": summary.get("tasks"),
             "late_ticks": tm.get("late_ticks"),
+            "tick_period_ms": tm.get("tick_period_ms"),
+            "tick_shift_ms": tm.get("tick_shift_ms"),
+            "phase_lock_figures": tm.get("phase_lock"),
             "overload_warnings": sum(1 for e in events if e["kind"] == "warning"
                                      and str(e.get("warning", "")).startswith("overload")),
             "page_state": page_state,
@@ -538,6 +546,9 @@ def main() -> int:
     ap.add_argument("--soak", action="store_true", help="inject faults; the operator leaves "
                     "the camera's view at the refill shelf")
     ap.add_argument("--perception", choices=tuple(PERCEPTION), default="optimized")
+    ap.add_argument("--phase-lock", choices=("on", "off"), default="on",
+                    help="the 10 Hz tick phase-locked to the camera's frames (station "
+                    "[controller] phase_lock; runtime/controller/phase.py)")
     ap.add_argument("--model", help="greedy's model (default: trained here, cached)")
     ap.add_argument("--out", help="keep the run's files here (default: a temporary directory)")
     ap.add_argument("--cache", default=str(CACHE))

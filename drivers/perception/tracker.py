@@ -250,12 +250,18 @@ class CameraHumanTracker(HumanTracker):
             return self._stale(est)
         return self._give(est)
 
-    def step(self, timeout_s: float | None = None) -> HumanEstimate:
-        """Read the next frame and process it (frame-by-frame use)."""
+    def step(self, timeout_s: float | None = None, after_s: float | None = None
+             ) -> HumanEstimate:
+        """Read the next frame and process it (frame-by-frame use). ``after_s``: the first
+        frame that reaches the PC at or after this ``time.monotonic()`` (a real-time camera's
+        ``read_after``; the phase-locked tick, drivers.perception.worker)."""
         if self.finished or self.error is not None:
             return self._stale(self._latest)
         try:
-            frame = self.camera.read(timeout_s) if timeout_s else self.camera.read()
+            if after_s is not None and hasattr(self.camera, "read_after"):
+                frame = self.camera.read_after(after_s, timeout_s or 2.0)
+            else:
+                frame = self.camera.read(timeout_s) if timeout_s else self.camera.read()
         except EndOfRecording:
             self.finished = True
             return self._stale(self._latest)

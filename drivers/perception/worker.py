@@ -18,6 +18,14 @@ time plus at most one camera frame interval old, and perception costs a third of
 converted): more estimates, but each one waits on average half a processing time before a tick
 takes it, and on 2 cores 30 fps of MediaPipe leaves little for the rest of the cell.
 
+Phase-locked (``"consumer"`` with the controller's phase lock, runtime/controller/phase.py):
+the controller plans each read (:meth:`ProcessHumanTracker.plan_read`: when it reads, and
+that it wants the first frame arriving after a given time) and the worker processes that
+frame the moment it arrives, instead of the newest frame at a lead before the read;
+:meth:`~ProcessHumanTracker.frame_timing` gives the controller each estimate's frame number,
+the frame's arrival and the estimate's arrival here, from which it places its tick;
+:meth:`~ProcessHumanTracker.wait_estimate` lets it wait (bounded) for that frame's estimate.
+
 ``read_latest`` never blocks, and says
 ``STALE`` as the threaded tracker does (nothing for ``stale_after_s``, the end of a
 recording, a failed camera). Errors at start-up (a missing recording, a wrong calibration
@@ -90,7 +98,9 @@ def _worker_main(cfg: Any, conn: Any) -> None:  # pragma: no cover - runs in the
     from drivers.perception.tracker import make_tracker_from_config
 
     stop = threading.Event()
-    due: list[float | None] = [None]  # when the consumer reads next (schedule "consumer")
+    # when the consumer reads next, and the arrival time after which it wants its frame (None:
+    # the newest at a lead before the read) (schedule "consumer")
+    due: list[tuple[float, float | None] | None] = [None]
     new_due = threading.Event()
 
     def watch_parent() -> None:
@@ -101,7 +111,7 @@ def _worker_main(cfg: Any, conn: Any) -> None:  # pragma: no cover - runs in the
                     if msg == "stop":
                         break
                     if isinstance(msg, tuple) and msg[0] == "due":
-                        due[0] = msg[1]
+                        due[0] = (msg[1], msg[2] if len(msg) > 2 else None)
                         new_due.set()
                 if os.getppid() == 1:
                     break
@@ -126,24 +136,28 @@ def _worker_main(cfg: Any, conn: Any) -> None:  # pragma: no cover - runs in the
     paced = cfg.schedule == "consumer"
     try:
         while not stop.is_set():
+            after = None
             if paced and due[0] is not None:
-                d = due[0]
+                d, after = due[0]
                 if d == served:  # this read is served: wait for the next one
                     new_due.wait(0.5)
                     new_due.clear()
-                    if due[0] == served:
+                    if due[0] is not None and due[0][0] == served:
                         served = None  # the consumer stopped reading: run free until it does
                     continue
-                lead = (float(np.percentile(took, 90)) if took else 0.05) + PACE_MARGIN_S
-                wait = d - lead - time.monotonic()
+                if after is None:  # the newest frame, early enough to be ready for the read
+                    lead = (float(np.percentile(took, 90)) if took else 0.05) + PACE_MARGIN_S
+                    wait = d - lead - time.monotonic()
+                else:  # phase-locked: the frame wanted, as soon as it arrives
+                    wait = after - time.monotonic()
                 if wait > 0 and stop.wait(wait):
                     break
                 served = d
                 new_due.clear()  # wake up for the next read only
-                if due[0] != d:
+                if due[0] is not None and due[0][0] != d:
                     new_due.set()
             t0 = time.monotonic()
-            est = tracker.step(max(0.2, cfg.stale_after_s))
+            est = tracker.step(max(0.2, cfg.stale_after_s), after_s=after)
             took.append(time.monotonic() - t0)
             if tracker.error is not None:
                 conn.send(("error", f"{tracker.error}"))
@@ -191,6 +205,10 @@ class ProcessHumanTracker(HumanTracker):
         self.pose_ms_history: deque[float] = deque(maxlen=5000)
         self.latency_ms_history: deque[float] = deque(maxlen=5000)
         self._reads: deque[float] = deque(maxlen=11)  # when the consumer read (schedule)
+        # (frame number, the frame's arrival, the estimate's arrival here) of recent estimates
+        self._timing: deque[tuple[int, float, float]] = deque(maxlen=30)
+        self._new_est = threading.Condition(self._lock)
+        self._planned_t = -1e9  # when the consumer last planned a read (plan_read)
 
     @property
     def is_connected(self) -> bool:
@@ -246,7 +264,10 @@ class ProcessHumanTracker(HumanTracker):
                 est = _unpack(packed)
                 with self._lock:
                     self._latest = est
-                    self._latest_host_t = time.monotonic()
+                    self._latest_host_t = now = time.monotonic()
+                    if est.frame_index >= 0:
+                        self._timing.append((est.frame_index, est.t_s, now))
+                    self._new_est.notify_all()
                     if est.ok:
                         self._last_ok = est
                     self.frames_processed, self.frames_arrived, self.cpu_s = n, arrived, cpu_s
@@ -256,11 +277,17 @@ class ProcessHumanTracker(HumanTracker):
                     self.latency_ms_history.append(total_ms)
             elif kind == "finished":
                 self.finished = True
+                self._wake()
                 return
             elif kind == "error":
                 self.error = msg[1]
                 log.error("%s: %s", self.name, msg[1])
+                self._wake()
                 return
+
+    def _wake(self) -> None:
+        with self._lock:
+            self._new_est.notify_all()
 
     def disconnect(self) -> None:
         proc, conn = self._proc, self._conn
@@ -286,7 +313,8 @@ class ProcessHumanTracker(HumanTracker):
         median interval between reads), so that it starts on the newest frame just in time."""
         now = time.monotonic()
         self._reads.append(now)
-        if self.cfg.schedule != "consumer" or len(self._reads) < 3:
+        if (self.cfg.schedule != "consumer" or len(self._reads) < 3
+                or now - self._planned_t < 1.0):  # the consumer plans its reads itself
             return
         r = list(self._reads)
         period = float(np.median(np.diff(r)))
@@ -295,6 +323,42 @@ class ProcessHumanTracker(HumanTracker):
                 self._conn.send(("due", now + period))
             except (BrokenPipeError, OSError):
                 pass
+
+    # ------------------------------------------------------------------ phase lock
+    def frame_timing(self) -> list[tuple[int, float, float]]:
+        """Recent estimates' (frame number, the frame's arrival on this PC, the estimate's
+        arrival in this process), ``time.monotonic()`` seconds, oldest first; none unless
+        the estimates carry the host's time (``time_base = "host"``, the real backend's)."""
+        if self.cfg.time_base != "host":
+            return []
+        with self._lock:
+            return list(self._timing)
+
+    def plan_read(self, due_s: float, after_s: float) -> None:
+        """The consumer's next read is at ``due_s`` and wants the estimate of the first frame
+        that arrives after ``after_s``: the worker processes that frame as soon as it comes
+        (schedule "consumer"; ignored by "max_rate")."""
+        self._planned_t = time.monotonic()
+        if self.cfg.schedule != "consumer" or self._conn is None:
+            return
+        try:
+            self._conn.send(("due", float(due_s), float(after_s)))
+        except (BrokenPipeError, OSError):
+            pass
+
+    def wait_estimate(self, after_s: float, until_s: float) -> bool:
+        """Wait until the newest estimate is of a frame that arrived at or after ``after_s``,
+        or ``time.monotonic()`` reaches ``until_s``, or the worker has ended; whether such an
+        estimate is in."""
+        with self._lock:
+            while True:
+                est = self._latest
+                if est is not None and est.t_s >= after_s:
+                    return True
+                left = until_s - time.monotonic()
+                if left <= 0 or self.finished or self.error is not None or self._proc is None:
+                    return False
+                self._new_est.wait(left)
 
     def read_latest(self) -> HumanEstimate:
         if self._proc is None:

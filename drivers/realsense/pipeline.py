@@ -373,8 +373,39 @@ class _PipelineCamera(Camera):
             if frame is not None:
                 return self._hand_out(frame)
 
+    def read_after(self, t_s: float, timeout_s: float = 2.0) -> Frame:
+        """The newest frame that reached the PC at or after ``t_s`` (``time.monotonic()``),
+        waiting for one; frames that arrived earlier are passed over (not converted). For a
+        consumer that wants a frame as soon as it comes (the phase-locked controller tick,
+        runtime/controller/phase.py). Frame-by-frame playback: the next frame (``read``)."""
+        if self._thread is None:
+            return self.read(timeout_s)
+        deadline = time.monotonic() + timeout_s
+        while True:
+            with self._cond:
+                while (self._latest_seq <= self._given_seq
+                       or _arrival(self._latest) < t_s):
+                    if self._thread_error is not None:
+                        raise self._thread_error
+                    if self._eof:
+                        raise self._end_error()
+                    left = deadline - time.monotonic()
+                    if left <= 0:
+                        raise FrameTimeout(
+                            f"{self._describe()}: no frame within {timeout_s:.1f} s")
+                    self._cond.wait(left)
+                self._given_seq = self._latest_seq
+            frame = self._take_latest()
+            if frame is not None:
+                return self._hand_out(frame)
+
     def _end_error(self) -> CameraError:
         return EndOfRecording(f"{self._describe()}: end of recording")
+
+
+def _arrival(item: Any) -> float:
+    """When a reader thread's item (a Frame, or a kept frameset with its arrival) came."""
+    return item[1] if isinstance(item, tuple) else item.host_t_s
 
 
 class RealSenseCamera(_PipelineCamera):

@@ -6,6 +6,11 @@ scheduled from now, and ``overruns`` counts them). In the simulator ``clock.slee
 advances the world, so the loop runs as fast as the CPU allows; ``pace`` > 0 slows it to
 ``pace`` x real time (1.0 to watch a simulated shift on the web page).
 
+In real time with a camera tracker that supports it, each tick's start is phase-locked to the
+camera's frames (:mod:`runtime.controller.phase`: the tick starts just after the estimate of
+the newest frame is ready, at most a few ms a tick away from the plain schedule, and may wait
+up to 15 ms for that estimate); ``[controller] phase_lock = false`` keeps the plain schedule.
+
 If a tick raises, the loop stops the robot and records the crash through
 :meth:`CellController.abort` and re-raises: every sample written before is already on disk.
 The end of a replayed recording (:class:`drivers.streams.StreamEnd`) is not a crash: the loop
@@ -19,6 +24,7 @@ from collections.abc import Callable
 from dataclasses import dataclass
 
 from drivers.streams.errors import StreamEnd
+from runtime.controller.phase import PhaseLock
 
 
 @dataclass
@@ -45,23 +51,38 @@ def run_loop(controller, *, pace: float = 0.0, max_time_s: float | None = None,
     ticks = overruns = 0
     stop_sent = False
     timing = getattr(controller, "timing", None)  # runtime.controller.timing.TickTiming
+    phase = PhaseLock.for_controller(controller) if realtime else None
+    if timing is not None:
+        timing.phase_lock = phase
+    plan, waited = None, 0.0
     try:
         while not controller.finished:
             k += 1
             t_next = due = anchor + k * dt
+            restarted = False
             if realtime:
                 now = clock.now_s()
                 if now > t_next + dt:  # late by more than a tick: start again from now
                     overruns += 1
                     anchor, k = now, 0
                     t_next = now
+                    restarted = True
+                    if phase is not None:
+                        phase.reset()
+            grid = t_next  # the plain schedule's time for this tick
+            if phase is not None:  # the start moved towards the camera's frames
+                plan = phase.plan(grid)
+                t_next = plan.due_s
             clock.sleep_until(t_next)
             if pace > 0 and not realtime:
                 ahead = (t_next - t0) / pace - (time.monotonic() - w0)
                 if ahead > 0:
                     time.sleep(ahead)
-            if timing is not None:
-                timing.due_s = due  # the tick's lateness is measured against this
+            if plan is not None:
+                waited = phase.wait(plan)  # for the estimate of the tick's frame, bounded
+            if timing is not None:  # lateness: against the planned start (after the wait)
+                timing.due_s = due if plan is None or restarted else plan.due_s + waited
+                timing.grid_s, timing.waited_s = grid, waited
             controller.tick()
             ticks += 1
             if on_tick is not None:

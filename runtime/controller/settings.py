@@ -21,6 +21,10 @@ default, so a station file lists only what differs::
     model_check = true           # with a model: check its predictions against what follows
     model_check_window = 30      #   (runtime/learning/monitor.py) and warn when the last 30
     model_check_ratio = 3.0      #   checks average 3x its test MSE
+    phase_lock = true            # real time with the perception worker: each tick starts just
+                                 #   after the estimate of the newest camera frame is ready
+                                 #   (runtime/controller/phase.py); false: the plain schedule
+    phase_lock_wait_s = 0.015    #   a tick waits at most this long for that estimate
 
     [hmi]
     web = true
@@ -92,6 +96,9 @@ class ControllerSettings:
     model_check: bool = True
     model_check_window: int = 30
     model_check_ratio: float = 3.0
+    # runtime/controller/phase.py: the real-time tick phase-locked to the camera's frames
+    phase_lock: bool = True
+    phase_lock_wait_s: float = 0.015
 
 
 @dataclass(frozen=True)
@@ -189,7 +196,8 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
     c.unknown_keys({"tick_s", "robot_stale_s", "fresh_s", "reconnect_interval_s",
                     "motion_timeout_factor", "motion_timeout_margin_s", "motion_timeout_max_s",
                     "debounce_s", "autostart", "box_replacement", "model_check",
-                    "model_check_window", "model_check_ratio"})
+                    "model_check_window", "model_check_ratio", "phase_lock",
+                    "phase_lock_wait_s"})
     d = ControllerSettings()
     tick = None
     if c.has("tick_s"):
@@ -214,6 +222,9 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
         model_check_window=c.int("model_check_window", default=d.model_check_window, min=1),
         model_check_ratio=c.float("model_check_ratio", default=d.model_check_ratio, min=1.0,
                                   strict_min=True),
+        phase_lock=c.bool("phase_lock", default=d.phase_lock),
+        phase_lock_wait_s=c.float("phase_lock_wait_s", default=d.phase_lock_wait_s, min=0.0,
+                                  max=0.05),
     )
     h = root.sub("hmi", required=False)
     h.unknown_keys({"web", "host", "port", "token", "status_line", "foxglove_host",

@@ -8,6 +8,11 @@ bounded memory however long the shift:
   ``anchor + k * dt``; a tick that starts more than a tick late restarts the schedule, and its
   lateness is counted against the old one);
 - ``tick_ms``: how long each tick took (wall clock, ``time.perf_counter``);
+- ``tick_period_ms`` (from one tick's start to the next), ``tick_shift_ms`` (how far a tick
+  started from the plain schedule, as the phase lock moves it: its offset, its wait and its
+  lateness) and ``phase_wait_ms`` (how long a phase-locked tick waited for its frame's
+  estimate, :mod:`runtime.controller.phase`); with the phase lock a tick's lateness is
+  measured against its planned start after that wait;
 - ``x_h_age_ms``: at each 10 Hz sample, the age of the newest human estimate the controller
   had, from the camera frame's time (``HumanEstimate.t_s``: when the frame reached the PC),
   whatever its status: the freshness of perception, also when it is too old to be used;
@@ -73,6 +78,12 @@ class Histogram:
             return round(self.max, 2)
         return round(min(self.max, (k + 1) * self.step), 2)  # the bin's upper edge
 
+    def min(self) -> float | None:
+        """The lowest value, to a bin's width (its lower edge)."""
+        if self.n == 0:
+            return None
+        return round(float(np.flatnonzero(self.counts)[0]) * self.step, 2)
+
     def summary(self) -> dict:
         return {"p50": self.pct(50), "p99": self.pct(99), "max": round(self.max, 2),
                 "mean": None if not self.n else round(self.sum / self.n, 3), "n": self.n}
@@ -88,6 +99,13 @@ class TickTiming:
         self.realtime = realtime
         self.accept_s = float(stale_human_s)
         self.due_s: float | None = None  # set by the loop before each tick
+        self.grid_s: float | None = None  # ... the plain schedule's time for it
+        self.waited_s = 0.0  # ... and how long it waited for the estimate (phase lock)
+        self.phase_lock: Any = None  # the loop's runtime.controller.phase.PhaseLock, if any
+        self.period_ms = Histogram()
+        self.shift_ms = Histogram()
+        self.wait_ms = Histogram()
+        self._last_start: float | None = None
         self.tick_ms = Histogram()
         self.late_ms = Histogram()
         self.age_ms = Histogram(step_ms=1.0, max_ms=60_000.0)
@@ -112,6 +130,14 @@ class TickTiming:
             if late > LATE_S:
                 self.late_ticks += 1
             self.due_s = None
+        if self._last_start is not None:
+            self.period_ms.add((now - self._last_start) * 1000.0)
+        self._last_start = now
+        if self.grid_s is not None:
+            self.shift_ms.add(abs(now - self.grid_s) * 1000.0)
+            if self.phase_lock is not None:
+                self.wait_ms.add(self.waited_s * 1000.0)
+            self.grid_s = None
 
     def human(self, est: Any, now: float) -> None:
         self._est = est
@@ -167,11 +193,23 @@ class TickTiming:
                 "pose_ms_p50": p.get("pose_ms_p50"),
                 "perception_cpu_ms_per_frame": p.get("cpu_ms_per_frame"),
                 "perception_pid": p.get("pid"), "frame_index": self._last_fn,
-                "rtde_packages": getattr(robot, "packages_received", None)}
+                "rtde_packages": getattr(robot, "packages_received", None),
+                "phase_lock": self.phase_lock is not None,
+                "phase_offset_ms": (None if self.phase_lock is None
+                                    else round(self.phase_lock.offset_s * 1000.0, 2))}
+
+    def phase(self) -> dict | None:
+        """The phase lock's figures, None without it."""
+        if self.phase_lock is None:
+            return None
+        return {**self.phase_lock.figures(), "wait_ms": self.wait_ms.summary()}
 
     def summary(self, ctl: Any) -> dict:
         """The run's figures (``hrc-cell run --summary-json``)."""
         return {"tick_overrun_ms": self.late_ms.summary(), "tick_ms": self.tick_ms.summary(),
+                "tick_period_ms": {**self.period_ms.summary(), "p1": self.period_ms.pct(1),
+                                   "min": self.period_ms.min()},
+                "tick_shift_ms": self.shift_ms.summary(), "phase_lock": self.phase(),
                 "x_h_age_ms": self.age_ms.summary(), "late_ticks": self.late_ticks,
                 "late_s": LATE_S, "perception": self.perception(ctl),
                 "rtde_packages": getattr(_inner(ctl.robot), "packages_received", None)}

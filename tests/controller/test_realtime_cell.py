@@ -121,6 +121,11 @@ def test_the_cell_in_real_time_wiring(emulator, round_recording, model, browser,
         st = ctl.snapshot(history=False)
         assert st["timing"]["frames_processed"] > 0 and st["timing"]["rtde_packages"] > 0
         assert st["timing"]["perception_pid"] is not None  # the tracker's worker process
+        # the tick is phase-locked to the camera's frames: it planned reads from the worker's
+        # estimates (counts only: whether each estimate was in time is the bench's figure)
+        assert st["timing"]["phase_lock"] is True
+        wait_until(lambda: ctl.timing.summary(ctl)["phase_lock"]["plans"] >= 5, 60,
+                   "planned reads")
     finally:
         ctl.command("stop", "test")
         th.join(30)
