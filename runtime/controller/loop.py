@@ -64,11 +64,11 @@ def run_loop(controller, *, pace: float = 0.0, max_time_s: float | None = None,
                 now = clock.now_s()
                 if now > t_next + dt:  # late by more than a tick: start again from now
                     overruns += 1
-                    anchor, k = now, 0
-                    t_next = now
+                    # (with the phase lock, from now less its offset: the tick runs now, and
+                    # the lock slews from there as from any tick, at most max_step_s a tick)
+                    anchor, k = now - (0.0 if phase is None else phase.offset_s), 0
+                    t_next = anchor
                     restarted = True
-                    if phase is not None:
-                        phase.reset()
             grid = t_next  # the plain schedule's time for this tick
             if phase is not None:  # the start moved towards the camera's frames
                 plan = phase.plan(grid)

@@ -50,6 +50,7 @@ import numpy as np
 MIN_SAMPLES = 6  # estimates needed before the frames are modelled
 MIN_SPAN_FRAMES = 10  # ... spanning at least this many frame numbers
 MAX_SAMPLE_AGE_S = 1.0  # a model whose newest estimate is older than this is not used
+_now = time.monotonic  # the wall clock the lock waits on (a test gives a virtual one)
 
 
 @dataclass(frozen=True)
@@ -163,15 +164,11 @@ class PhaseLock:
         cfg = PhaseLockConfig() if wait is None else PhaseLockConfig(wait_s=float(wait))
         return PhaseLock(tracker, cfg)
 
-    def reset(self) -> None:
-        """The plain schedule restarted (a tick more than a tick late): lock again from 0."""
-        self.offset_s = 0.0
-
     def plan(self, grid_s: float, now_s: float | None = None) -> TickPlan:
         """The plan for the tick due at ``grid_s``; tells the tracker which frame to
         process."""
         model = fit_frames(self.tracker.frame_timing(), self.cfg.quantile)
-        now = time.monotonic() if now_s is None else now_s
+        now = _now() if now_s is None else now_s
         if model is not None and now - model.newest_s > MAX_SAMPLE_AGE_S:
             model = None  # no estimates lately (camera gone, worker stuck): plain schedule
         self.model = model
@@ -188,9 +185,9 @@ class PhaseLock:
         seconds waited."""
         if p.after_s is None or self.cfg.wait_s <= 0:
             return 0.0
-        t0 = time.monotonic()
+        t0 = _now()
         ok = self.tracker.wait_estimate(p.after_s, p.due_s + self.cfg.wait_s)
-        waited = max(0.0, time.monotonic() - t0)
+        waited = max(0.0, _now() - t0)
         if waited > 1e-4:
             self.waits += 1
             self.wait_s_total += waited

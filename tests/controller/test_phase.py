@@ -188,3 +188,100 @@ def test_no_recent_estimates_no_plan() -> None:
     p = lock.plan(s[-1][2] + 2.0, now_s=s[-1][2] + 2.0)  # the worker went quiet 2 s ago
     assert p.after_s is None and t.planned == [] and lock.model is None
     assert lock.wait(p) == 0.0 and t.waited == []
+
+
+# ----------------------------------------------------------------- the loop, in virtual time
+
+F0, LAT = 0.0123, 0.027  # frames arrive at F0 + k * P; each estimate is in LAT later
+
+
+class VirtualClock:
+    def __init__(self) -> None:
+        self.t = 50.0
+
+    def now_s(self) -> float:
+        return self.t
+
+    def sleep_until(self, t_s: float) -> None:
+        self.t = max(self.t, t_s)
+
+
+class VirtualTracker(FakeTracker):
+    """A worker processing one frame in three at 30 fps, each estimate LAT after its frame;
+    waiting for an estimate advances the virtual clock."""
+
+    def __init__(self, clock: VirtualClock) -> None:
+        super().__init__([])
+        self.clock = clock
+
+    def frame_timing(self):
+        kmax = int((self.clock.t - F0 - LAT) // P)
+        kmax -= kmax % 3
+        return [(k, F0 + k * P, F0 + k * P + LAT) for k in range(kmax - 87, kmax + 1, 3)]
+
+    def wait_estimate(self, after_s: float, until_s: float) -> bool:
+        self.waited.append((after_s, until_s))
+        k = int(-(-(after_s - F0) // P))  # the first frame arriving at or after after_s
+        ready = F0 + k * P + LAT
+        if ready <= until_s:
+            self.clock.t = max(self.clock.t, ready)
+            return True
+        self.clock.t = max(self.clock.t, until_s)
+        return False
+
+
+class LoopController:
+    def __init__(self, n: int, late_at: tuple[int, ...] = (), **settings) -> None:
+        self.clock = VirtualClock()
+        self.tracker = VirtualTracker(self.clock)
+        self.backend = SimpleNamespace(realtime=True)
+        self.settings = ControllerSettings(**settings)
+        self.tick_s, self.n, self.late_at = DT, n, late_at
+        self.finished, self.state, self.starts = False, "running", []
+
+    def tick(self) -> None:
+        self.starts.append(self.clock.t)
+        if len(self.starts) in self.late_at:
+            self.clock.t += 0.25  # this tick takes 2.5 ticks: the next one restarts the grid
+        self.finished = len(self.starts) >= self.n
+
+    def command(self, *_a) -> None:
+        pass
+
+    def abort(self, _e) -> None:
+        pass
+
+
+def ages(starts: list[float]) -> list[float]:
+    """The newest estimate's age at each tick (from its frame's arrival)."""
+    out = []
+    for t in starts:
+        k = int((t + 1e-9 - F0 - LAT) // P)
+        out.append(t - (F0 + k * P))
+    return out
+
+
+def test_the_loop_locks_its_ticks_onto_the_frames(monkeypatch) -> None:
+    from runtime.controller import phase
+    from runtime.controller.loop import run_loop
+
+    ctl = LoopController(400, late_at=(150, 300))
+    monkeypatch.setattr(phase, "_now", ctl.clock.now_s)
+    res = run_loop(ctl)
+    assert res.ticks == 400 and res.overruns == 2
+    cfg = PhaseLockConfig()
+    assert len(ctl.tracker.planned) >= 390  # the worker told which frame, at nearly every tick
+    a = ages(ctl.starts)
+    settled = [i for i in range(30, 400) if not any(0 <= i - j < 15 for j in (149, 299))]
+    for i in settled:  # locked: the tick starts just after its frame's estimate is in
+        assert LAT - 1e-6 <= a[i] <= LAT + cfg.margin_s + 1e-6, (i, a[i])
+    d = [b - x for x, b in zip(ctl.starts, ctl.starts[1:], strict=False)]
+    for i in settled[:-1]:
+        assert DT - cfg.max_step_s - 1e-9 <= d[i] <= DT + cfg.max_step_s + 1e-9, (i, d[i])
+
+    plain = LoopController(400, late_at=(150, 300), phase_lock=False)
+    monkeypatch.setattr(phase, "_now", plain.clock.now_s)
+    run_loop(plain)
+    assert plain.tracker.planned == []
+    b = ages(plain.starts)
+    assert max(b[i] for i in settled) > LAT + 0.02  # the plain schedule's phase is arbitrary
