@@ -337,7 +337,8 @@ class Run:
             f'depth_alignment = "{perc["depth_alignment"]}"\n'
             f'convert_on_read = {str(perc["convert_on_read"]).lower()}\n\n'
             f'[buttons]\nkeyboard = false\n\n[hmi]\nport = {port}\n\n'
-            f'[controller]\nphase_lock = {str(a.phase_lock == "on").lower()}\n')
+            f'[controller]\nphase_lock = {str(a.phase_lock == "on").lower()}\n'
+            f'phase_lock_wait_s = {a.phase_lock_wait_s}\n')
         load0 = os.getloadavg()
         emu = EmulatorProcess(host, scenario="paper-real", log_path=out / "emulator.log",
                               extra_args=["--human", "fed"])
@@ -457,6 +458,7 @@ class Run:
             "minutes": round(dt / 60.0, 2),
             "perception_mode": self.args.perception,
             "phase_lock": self.args.phase_lock,
+            "phase_lock_wait_s": self.args.phase_lock_wait_s,
             "tick_overrun_ms_p99": over99,
             "tick_ms_p99": tm["tick_ms"]["p99"],
             "x_h_age_ms_p50": tm["x_h_age_ms"]["p50"],
@@ -549,6 +551,8 @@ def main() -> int:
     ap.add_argument("--phase-lock", choices=("on", "off"), default="on",
                     help="the 10 Hz tick phase-locked to the camera's frames (station "
                     "[controller] phase_lock; runtime/controller/phase.py)")
+    ap.add_argument("--phase-lock-wait-s", type=float, default=0.015,
+                    help="how long a phase-locked tick waits at most for its frame's estimate")
     ap.add_argument("--model", help="greedy's model (default: trained here, cached)")
     ap.add_argument("--out", help="keep the run's files here (default: a temporary directory)")
     ap.add_argument("--cache", default=str(CACHE))
