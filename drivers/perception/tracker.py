@@ -33,6 +33,16 @@ Two ways to run: frame by frame (``threaded=False``: ``read_latest`` reads and p
 next frame; for recordings and tests, every frame in order) or with a worker thread
 (``threaded=True``, the default for a live camera: the worker always processes the newest
 frame, ``read_latest`` never blocks).
+
+**A camera that fails comes back.** When the camera reports a failure (its reader got no frame
+for its ``timeout_s``, e.g. after a machine stall or a USB hiccup, or pyrealsense2 raised an
+error), ``error`` is set and logged once, and the estimates are ``STALE`` (with the last
+position); the tracker then reopens the camera (``Camera.reopen``) after 0.25 s, 0.5 s, 1 s,
+then every ``reopen_interval_s`` (2 s) for as long as it takes, and clears ``error`` with the
+first frame processed after a reopen (``camera_recoveries`` counts these). A reopen is a new
+stream: the filter and MediaPipe's tracking start afresh. The end of a recording
+(``EndOfRecording``), a corrupt recording (``RecordingError``) and a failure in processing a
+frame stay final; ``reopen_interval_s = 0`` makes every camera failure final.
 """
 
 from __future__ import annotations
@@ -60,6 +70,7 @@ from drivers.realsense.camera import (
     FrameTimeout,
     PlaybackCameraConfig,
     RealSenseCameraConfig,
+    RecordingError,
 )
 
 log = logging.getLogger(__name__)
@@ -92,6 +103,9 @@ class TrackerConfig:
     # worker "process": "consumer" processes one frame per read of the consumer, ready just
     # before it; "max_rate" frames back to back (drivers.perception.worker)
     schedule: str = "consumer"
+    # a failed camera is reopened after 0.25 s, doubling up to every this many seconds, until
+    # it delivers again (module docstring); 0: a camera failure is final
+    reopen_interval_s: float = 2.0
 
 
 @dataclass
@@ -159,6 +173,12 @@ class CameraHumanTracker(HumanTracker):
         self._stop = threading.Event()
         self._worker: threading.Thread | None = None
         self.frames_processed = 0
+        self.camera_recoveries = 0  # reopens after a camera failure that gave frames again
+        self.recovering = False  # error is a camera failure that a reopen may cure
+        self.last_camera_error: CameraError | None = None  # kept after a recovery
+        self._reopen_wait_s = 0.0
+        self._next_reopen_t = 0.0
+        self._reopened = False
         # recent per-frame timings (bounded), for monitoring and the benchmark
         self.pose_ms_history: deque[float] = deque(maxlen=5000)
         self.latency_ms_history: deque[float] = deque(maxlen=5000)
@@ -191,20 +211,64 @@ class CameraHumanTracker(HumanTracker):
             self.camera.disconnect()
             raise
         if self._ever_connected:
-            # a fresh start: MediaPipe's tracking state and the filter belong to the old stream
-            self.estimator.reset()
-            if self._filter is not None:
-                self._filter.reset()
+            self._fresh_stream()
             self._latest = self._last_ok = None
-            self._last_given_fn = None
         self._ever_connected = True
         self._connected = True
         self.finished = False
         self.error = None
+        self.recovering = self._reopened = False
         if self.threaded:
             self._stop.clear()
             self._worker = threading.Thread(target=self._run, name="human-tracker", daemon=True)
             self._worker.start()
+
+    def _fresh_stream(self) -> None:
+        """A new stream: MediaPipe's tracking state and the filter belong to the old one."""
+        self.estimator.reset()
+        if self._filter is not None:
+            self._filter.reset()
+        self._last_given_fn = None
+
+    # ------------------------------------------------------------------ camera recovery
+
+    def _camera_failed(self, e: CameraError) -> None:
+        """Report a camera failure (once) and, unless it is final, plan the first reopen."""
+        first = self.error is None  # not a reopened camera that failed again
+        self.error = self.last_camera_error = e
+        self.recovering = self.cfg.reopen_interval_s > 0 and not isinstance(e, RecordingError)
+        self._reopened = False
+        if first:
+            self._reopen_wait_s = min(0.25, self.cfg.reopen_interval_s)
+        self._next_reopen_t = time.monotonic() + self._reopen_wait_s
+        then = (f"; reopening it (every {self.cfg.reopen_interval_s:g} s at most)"
+                if self.recovering else "")
+        (log.error if first else log.debug)("%s: %s%s", self.name, e, then)
+
+    def _try_reopen(self) -> bool:
+        """Reopen the camera if the next attempt is due; whether it is open again."""
+        if time.monotonic() < self._next_reopen_t:
+            return False
+        try:
+            self.camera.reopen()
+        except CameraError as e:
+            self._reopen_wait_s = min(2 * self._reopen_wait_s, self.cfg.reopen_interval_s)
+            self._next_reopen_t = time.monotonic() + self._reopen_wait_s
+            log.debug("%s: reopening the camera failed: %s", self.name, e)
+            return False
+        log.info("%s: camera reopened", self.name)
+        self._fresh_stream()
+        self._reopened = True
+        return True
+
+    def _frame_after_failure(self) -> None:
+        """A frame was processed: a failure before it is over."""
+        if self.error is not None and self._reopened:
+            self.error = None
+            self.recovering = self._reopened = False
+            self.camera_recoveries += 1
+            log.warning("%s: camera delivers again (recovery %d)", self.name,
+                        self.camera_recoveries)
 
     def disconnect(self) -> None:
         self._stop.set()
@@ -224,7 +288,8 @@ class CameraHumanTracker(HumanTracker):
                 "frames_arrived": int(getattr(self.camera, "frames_arrived", 0)
                                       or getattr(self.camera, "frames_delivered", 0)),
                 "pose_ms_p50": float(np.median(pose)) if pose else None,
-                "cpu_ms_per_frame": None, "cpu_s": None}
+                "cpu_ms_per_frame": None, "cpu_s": None,
+                "camera_recoveries": self.camera_recoveries}
 
     # ------------------------------------------------------------------ reading
 
@@ -255,8 +320,17 @@ class CameraHumanTracker(HumanTracker):
         """Read the next frame and process it (frame-by-frame use). ``after_s``: the first
         frame that reaches the PC at or after this ``time.monotonic()`` (a real-time camera's
         ``read_after``; the phase-locked tick, drivers.perception.worker)."""
-        if self.finished or self.error is not None:
+        if self.finished:
             return self._stale(self._latest)
+        if self.error is not None and not self._reopened:
+            if not self.recovering:
+                return self._stale(self._latest)
+            if not self._try_reopen():
+                # wait (bounded) for the next attempt rather than spin
+                left = self._next_reopen_t - time.monotonic()
+                if left > 0:
+                    self._stop.wait(min(left, timeout_s or 0.2))
+                return self._stale(self._latest)
         try:
             if after_s is not None and hasattr(self.camera, "read_after"):
                 frame = self.camera.read_after(after_s, timeout_s or 2.0)
@@ -268,16 +342,22 @@ class CameraHumanTracker(HumanTracker):
         except FrameTimeout:
             return self._stale(self._latest)  # the camera may come back
         except CameraError as e:
-            self.error = e
-            log.error("%s: %s", self.name, e)
+            self._camera_failed(e)
             return self._stale(self._latest)
         est = self.process(frame)
         self._latest = est
         self._latest_host_t = time.monotonic()
+        self._frame_after_failure()
         return self._give(est)
 
     def _run(self) -> None:
         while not self._stop.is_set():
+            if self.error is not None and not self._reopened:
+                if not self.recovering:
+                    return
+                if not self._try_reopen():
+                    self._stop.wait(max(0.0, min(self._next_reopen_t - time.monotonic(), 0.5)))
+                    continue
             try:
                 frame = self.camera.read(max(0.2, self.cfg.stale_after_s))
             except EndOfRecording:
@@ -286,9 +366,8 @@ class CameraHumanTracker(HumanTracker):
             except FrameTimeout:
                 continue  # staleness is reported by read_latest
             except CameraError as e:
-                self.error = e
-                log.error("%s: %s", self.name, e)
-                return
+                self._camera_failed(e)
+                continue
             try:
                 est = self.process(frame)
             except Exception as e:  # noqa: BLE001 - reported through error + STALE
@@ -298,6 +377,7 @@ class CameraHumanTracker(HumanTracker):
             with self._lock:
                 self._latest = est
                 self._latest_host_t = time.monotonic()
+            self._frame_after_failure()
 
     def _give(self, est: HumanEstimate) -> HumanEstimate:
         """Stamp the frames lost since the previous estimate handed out."""

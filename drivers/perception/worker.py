@@ -28,7 +28,9 @@ the frame's arrival and the estimate's arrival here, from which it places its ti
 
 ``read_latest`` never blocks, and says
 ``STALE`` as the threaded tracker does (nothing for ``stale_after_s``, the end of a
-recording, a failed camera). Errors at start-up (a missing recording, a wrong calibration
+recording, a failed camera). A failed camera is reopened in the worker as in the threaded
+tracker: ``error`` holds the failure until the camera delivers again, ``camera_recoveries``
+counts the recoveries. Errors at start-up (a missing recording, a wrong calibration
 file, no camera) are raised by :meth:`connect` with the worker's message.
 
 The worker's CPU time (every thread of that process: decoding, alignment, MediaPipe) comes
@@ -134,6 +136,8 @@ def _worker_main(cfg: Any, conn: Any) -> None:  # pragma: no cover - runs in the
     served: float | None = None
     took: deque[float] = deque(maxlen=20)  # recent wall time of one step (s)
     paced = cfg.schedule == "consumer"
+    reported = False  # the parent was told of the camera failure in progress
+    recoveries = 0
     try:
         while not stop.is_set():
             after = None
@@ -159,9 +163,15 @@ def _worker_main(cfg: Any, conn: Any) -> None:  # pragma: no cover - runs in the
             t0 = time.monotonic()
             est = tracker.step(max(0.2, cfg.stale_after_s), after_s=after)
             took.append(time.monotonic() - t0)
-            if tracker.error is not None:
-                conn.send(("error", f"{tracker.error}"))
-                break
+            if tracker.error is not None and not (reported and tracker.recovering):
+                # told once per failure (a reopened camera failing again is the same one)
+                reported = True
+                conn.send(("error", f"{tracker.error}", tracker.recovering))
+                if not tracker.recovering:
+                    break
+            if tracker.camera_recoveries != recoveries:  # the camera delivers again
+                recoveries, reported = tracker.camera_recoveries, False
+                conn.send(("recovered", recoveries))
             if tracker.finished:
                 conn.send(("finished", ""))
                 break
@@ -199,6 +209,7 @@ class ProcessHumanTracker(HumanTracker):
         self.error: str | None = None
         self.serial = ""
         self.frames_processed = 0
+        self.camera_recoveries = 0  # the worker's camera reopened and delivering again
         self.frames_arrived = 0
         self.cpu_s = 0.0  # the worker process's CPU time so far
         self._first: tuple[int, float] | None = None  # (frames, cpu_s) at the first estimate
@@ -283,7 +294,12 @@ class ProcessHumanTracker(HumanTracker):
                 self.error = msg[1]
                 log.error("%s: %s", self.name, msg[1])
                 self._wake()
-                return
+                if not (len(msg) > 2 and msg[2]):
+                    return  # final; else the worker reopens the camera (tracker module)
+            elif kind == "recovered":
+                with self._lock:
+                    self.camera_recoveries = msg[1]
+                    self.error = None
 
     def _wake(self) -> None:
         with self._lock:
@@ -391,4 +407,5 @@ class ProcessHumanTracker(HumanTracker):
         return {"worker": "process", "pid": self.pid, "frames_processed": n,
                 "frames_arrived": self.frames_arrived,
                 "pose_ms_p50": float(np.median(pose)) if pose else None,
-                "cpu_ms_per_frame": per_frame, "cpu_s": cpu}
+                "cpu_ms_per_frame": per_frame, "cpu_s": cpu,
+                "camera_recoveries": self.camera_recoveries}

@@ -125,6 +125,13 @@ class Camera(Device):
     def serial(self) -> str:
         return ""
 
+    def reopen(self) -> None:
+        """Close the device and open it again (after a stall or a USB hiccup: the tracker's
+        recovery, drivers.perception.tracker). Raises :class:`CameraError` while the device
+        is still away (the caller tries again later); the frame counters start afresh."""
+        self.disconnect()
+        self.connect()
+
 
 # --------------------------------------------------------------------------- configs
 

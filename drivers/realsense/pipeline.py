@@ -557,6 +557,13 @@ class PlaybackCamera(_PipelineCamera):
         elif self.cfg.prefetch_frames > 0:
             self._start_prefetch()
 
+    def reopen(self) -> None:
+        """Stop the playback and start it again **from the beginning of the file** (frame
+        numbers and timestamps start again too; the tracker restarts its filter on a reopen).
+        Restarting is what the reopen of a live camera amounts to (a new stream), and needs
+        no seek in the file (resuming where it stopped is not done)."""
+        super().reopen()
+
     def _is_eof(self) -> bool:
         return self._playback is not None and (
             self._playback.current_status() == rs.playback_status.stopped
