@@ -8,6 +8,7 @@ Budgets are counts and conditions; the deadlines only guard against a hang."""
 from __future__ import annotations
 
 import logging
+import threading
 import time
 
 import numpy as np
@@ -61,6 +62,7 @@ class _ScriptedCamera(Camera):
         self.pace_s = pace_s
         self.reopens = 0  # calls of reopen()
         self.reads_failed = 0
+        self.frames_delivered = 0
         self._n = 0  # frame number
         self._left = before
         self._failed = False
@@ -105,6 +107,7 @@ class _ScriptedCamera(Camera):
         if self._left is not None:
             self._left -= 1
         self._n += 1
+        self.frames_delivered += 1
         return Frame(np.zeros((24, 32, 3), np.uint8), np.full((24, 32), 1000, np.uint16),
                      0.001, INTR, self._n / 30.0, self._n, time.monotonic())
 
@@ -181,6 +184,69 @@ def test_threaded_tracker_recovers_and_gives_fresh_estimates() -> None:
     assert saw_error and saw_stale
     assert fresh_after is not None
     assert cam.reopens == 2 and tracker.camera_recoveries == 1
+
+
+class _InThread:
+    """Stands for the worker process: ``_worker_main`` run in a thread of this process."""
+
+    def __init__(self, target, args) -> None:  # noqa: ANN001
+        self._t = threading.Thread(target=target, args=args, daemon=True)
+        self._t.start()
+        self.pid = None
+        self.exitcode = None
+
+    def join(self, timeout: float | None = None) -> None:
+        self._t.join(timeout)
+
+    def is_alive(self) -> bool:
+        return self._t.is_alive()
+
+    def kill(self) -> None:
+        pass
+
+
+def test_worker_process_protocol_reports_then_recovers(monkeypatch: pytest.MonkeyPatch) -> None:
+    """The worker's loop (``_worker_main``, here in a thread with the scripted camera) and the
+    parent (``ProcessHumanTracker``) over a real pipe: the parent sees the failure (STALE,
+    ``error`` with the reason), then the recovery (``error`` cleared, ``camera_recoveries``)
+    and fresh estimates; the worker keeps running through it."""
+    import multiprocessing as mp
+
+    import drivers.perception.tracker as tracker_mod
+    from drivers.perception import worker
+
+    cam = _ScriptedCamera(before=5, bad_reopens=1, after=None, pace_s=0.005)
+    inner, _ = _tracker(cam, threaded=False)
+    monkeypatch.setattr(tracker_mod, "make_tracker_from_config", lambda cfg: inner)
+    cfg = TrackerConfig(worker="process", schedule="max_rate", stale_after_s=0.5)
+    parent_end, child_end = mp.Pipe(duplex=True)
+    proc = _InThread(worker._worker_main, (cfg, child_end))
+    assert parent_end.poll(HANG_GUARD_S)
+    assert parent_end.recv()[0] == "ready"
+    outer = worker.ProcessHumanTracker(cfg)
+    outer._proc, outer._conn = proc, parent_end
+    outer._rx = threading.Thread(target=outer._receive, daemon=True)
+    outer._rx.start()
+    saw_error = saw_stale = False
+    fresh_after = None
+    try:
+        deadline = time.monotonic() + HANG_GUARD_S
+        while time.monotonic() < deadline:
+            est = outer.read_latest()
+            if outer.error is not None:
+                assert "no frame for" in outer.error
+                saw_error = True
+                saw_stale = saw_stale or est.status is TrackStatus.STALE
+            elif saw_error and est.status is TrackStatus.NO_PERSON and est.frame_index > 5:
+                fresh_after = est
+                break
+            time.sleep(0.002)
+        assert proc.is_alive()
+    finally:
+        outer.disconnect()
+    assert saw_error and saw_stale and fresh_after is not None
+    assert outer.camera_recoveries == 1 and outer.perf()["camera_recoveries"] == 1
+    assert cam.reopens == 2
 
 
 @pytest.mark.parametrize("final", [
