@@ -464,6 +464,7 @@ class Run:
             "x_h_age_ms_p50": tm["x_h_age_ms"]["p50"],
             "x_h_age_ms_p99": age99,
             "frames_processed_pct": round(100.0 * processed / arrived, 1) if arrived else None,
+            "camera_recoveries": perc.get("camera_recoveries"),  # camera reopened after a stall
             "rtde_packages_per_s": round(got, 1),
             "emulator_sent_per_s": round(sent, 1),
             "rtde_received_pct": round(100.0 * got / sent, 2) if sent else None,

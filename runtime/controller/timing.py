@@ -193,6 +193,7 @@ class TickTiming:
                 "pose_ms_p50": p.get("pose_ms_p50"),
                 "perception_cpu_ms_per_frame": p.get("cpu_ms_per_frame"),
                 "perception_pid": p.get("pid"), "frame_index": self._last_fn,
+                "camera_recoveries": p.get("camera_recoveries"),  # reopens that gave frames
                 "rtde_packages": getattr(robot, "packages_received", None),
                 "phase_lock": self.phase_lock is not None,
                 "phase_offset_ms": (None if self.phase_lock is None
