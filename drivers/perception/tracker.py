@@ -201,12 +201,7 @@ class CameraHumanTracker(HumanTracker):
             )
         self.camera.connect()
         try:
-            serial = self.camera.serial
-            if self.cfg.check_serial and ext.serial and serial and ext.serial != serial:
-                raise DeviceError(
-                    f"{src}: camera.serial: calibrated for camera {ext.serial!r}, but the camera "
-                    f"is {serial!r}; recalibrate or set tracker.check_serial = false"
-                )
+            self._check_serial()
         except BaseException:
             self.camera.disconnect()
             raise
@@ -222,6 +217,17 @@ class CameraHumanTracker(HumanTracker):
             self._stop.clear()
             self._worker = threading.Thread(target=self._run, name="human-tracker", daemon=True)
             self._worker.start()
+
+    def _check_serial(self) -> None:
+        """Refuse a camera other than the one the transform file was calibrated for."""
+        ext = self.extrinsics
+        serial = self.camera.serial
+        if self.cfg.check_serial and ext.serial and serial and ext.serial != serial:
+            raise DeviceError(
+                f"{ext.source or '<camera-to-robot transform>'}: camera.serial: calibrated for "
+                f"camera {ext.serial!r}, but the camera is {serial!r}; recalibrate or set "
+                "tracker.check_serial = false"
+            )
 
     def _fresh_stream(self) -> None:
         """A new stream: MediaPipe's tracking state and the filter belong to the old one."""
@@ -251,10 +257,17 @@ class CameraHumanTracker(HumanTracker):
             return False
         try:
             self.camera.reopen()
-        except CameraError as e:
+        except (CameraError, RuntimeError) as e:  # still away (pyrealsense2 raises RuntimeError)
             self._reopen_wait_s = min(2 * self._reopen_wait_s, self.cfg.reopen_interval_s)
             self._next_reopen_t = time.monotonic() + self._reopen_wait_s
             log.debug("%s: reopening the camera failed: %s", self.name, e)
+            return False
+        try:
+            self._check_serial()
+        except DeviceError as e:  # another camera came back: final
+            self.camera.disconnect()
+            self.error, self.recovering = e, False
+            log.error("%s: %s", self.name, e)
             return False
         log.info("%s: camera reopened", self.name)
         self._fresh_stream()

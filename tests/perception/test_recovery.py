@@ -7,6 +7,7 @@ Budgets are counts and conditions; the deadlines only guard against a hang."""
 
 from __future__ import annotations
 
+import contextlib
 import logging
 import threading
 import time
@@ -56,7 +57,9 @@ class _ScriptedCamera(Camera):
     name = "scripted"
 
     def __init__(self, before: int, bad_reopens: int, after: int | None,
-                 fail_with: CameraError | None = None, pace_s: float = 0.0) -> None:
+                 fail_with: CameraError | None = None, pace_s: float = 0.0,
+                 reopen_raises: type[Exception] = CameraError) -> None:
+        self.reopen_raises = reopen_raises
         self.before, self.bad_reopens, self.after = before, bad_reopens, after
         self.fail_with = fail_with or CameraError("scripted: no frame for 0.1 s")
         self.pace_s = pace_s
@@ -83,7 +86,7 @@ class _ScriptedCamera(Camera):
         self.reopens += 1
         self._open = False
         if self.reopens <= self.bad_reopens:
-            raise CameraError("scripted: no device connected")
+            raise self.reopen_raises("scripted: no device connected")
         self._open, self._failed, self._second = True, False, True
         self._left = self.after
 
@@ -123,9 +126,10 @@ def _tracker(cam: Camera, threaded: bool, **kw) -> tuple[CameraHumanTracker, _No
     return CameraHumanTracker(cam, pose, ext, cfg), pose
 
 
-def test_frame_by_frame_reports_the_failure_then_recovers(caplog: pytest.LogCaptureFixture
-                                                          ) -> None:
-    cam = _ScriptedCamera(before=3, bad_reopens=2, after=4)
+@pytest.mark.parametrize("reopen_raises", [CameraError, RuntimeError])  # RuntimeError: rs's
+def test_frame_by_frame_reports_the_failure_then_recovers(
+        caplog: pytest.LogCaptureFixture, reopen_raises: type[Exception]) -> None:
+    cam = _ScriptedCamera(before=3, bad_reopens=2, after=4, reopen_raises=reopen_raises)
     tracker, pose = _tracker(cam, threaded=False)
     caplog.set_level(logging.DEBUG, logger="drivers.perception.tracker")
     with tracker:
@@ -190,7 +194,13 @@ class _InThread:
     """Stands for the worker process: ``_worker_main`` run in a thread of this process."""
 
     def __init__(self, target, args) -> None:  # noqa: ANN001
-        self._t = threading.Thread(target=target, args=args, daemon=True)
+        def run() -> None:
+            try:
+                target(*args)
+            finally:
+                args[1].close()  # as the process's exit closes its end of the pipe
+
+        self._t = threading.Thread(target=run, daemon=True)
         self._t.start()
         self.pid = None
         self.exitcode = None
@@ -249,6 +259,33 @@ def test_worker_process_protocol_reports_then_recovers(monkeypatch: pytest.Monke
     assert cam.reopens == 2
 
 
+def test_another_camera_coming_back_is_refused() -> None:
+    """The camera that comes back is not the one the transform file was calibrated for: a
+    final error naming both serials, not estimates in the wrong frame."""
+
+    class _Swapped(_ScriptedCamera):
+        @property
+        def serial(self) -> str:
+            return "222" if self.reopens else "111"
+
+    cam = _Swapped(before=2, bad_reopens=0, after=None)
+    pose = _NoPose()
+    ext = CameraExtrinsics(T_base_camera=np.eye(4), intrinsics=INTR, serial="111")
+    tracker = CameraHumanTracker(cam, pose, ext,
+                                 TrackerConfig(threaded=False, reopen_interval_s=0.05))
+    with tracker:
+        for _ in range(2):
+            assert tracker.read_latest().status is TrackStatus.NO_PERSON
+        deadline = time.monotonic() + HANG_GUARD_S
+        while cam.reopens == 0 and time.monotonic() < deadline:
+            assert tracker.read_latest().status is TrackStatus.STALE
+        for _ in range(5):
+            assert tracker.read_latest().status is TrackStatus.STALE
+        assert not tracker.recovering and "'111'" in str(tracker.error)
+        assert "'222'" in str(tracker.error)
+    assert cam.reopens == 1 and tracker.camera_recoveries == 0
+
+
 @pytest.mark.parametrize("final", [
     RecordingError("x.db3: playback stopped after 3 of 9 recorded frames: corrupt frame data"),
     CameraError("scripted: no frame for 0.1 s"),
@@ -294,9 +331,18 @@ def test_real_playback_stalled_longer_than_the_timeout_recovers(
     with tracker:
         wait_for(lambda: tracker.read_latest().ok, "a first estimate")
         errors_before = tracker.camera_recoveries
-        cam._playback.pause()  # the stream stalls (the device is still there)
-        wait_for(lambda: tracker.error is not None or tracker.camera_recoveries > errors_before,
-                 "the stall reported")
+
+        def stalled() -> bool:
+            """Pause the playback (the device is still there, the stream stalls) until the
+            stall is reported; paused again on each poll, as the looping playback's restart
+            of the file can undo a pause."""
+            if tracker.error is not None or tracker.camera_recoveries > errors_before:
+                return True
+            with contextlib.suppress(RuntimeError):  # a playback being reopened
+                cam._playback.pause()
+            return False
+
+        wait_for(stalled, "the stall reported")
         wait_for(lambda: tracker.camera_recoveries > errors_before, "the recovery")
         assert "no frame for 0.3 s" in str(tracker.last_camera_error)
         est = None
