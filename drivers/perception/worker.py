@@ -318,11 +318,11 @@ class ProcessHumanTracker(HumanTracker):
             if proc.is_alive():
                 proc.kill()
                 proc.join(2)
+        if self._rx is not None:  # it ends on the pipe's EOF (the worker has exited): let
+            self._rx.join(2)      # it, before closing the pipe under its recv()
+            self._rx = None
         if conn is not None:
             conn.close()
-        if self._rx is not None:
-            self._rx.join(2)
-            self._rx = None
 
     def _announce_next_read(self) -> None:
         """Schedule "consumer": tell the worker when the next read is due (this one plus the
