@@ -165,15 +165,9 @@ def cmd_rollback(args) -> int:
 @_user_errors("models add")
 def cmd_add(args) -> int:
     from runtime.config import load_scenario
-    from runtime.learning.registry import Registry, RegistryError
+    from runtime.learning.registry import Registry, read_model_meta
 
-    mp = Path(args.model) / "model.json"
-    try:
-        meta = json.loads(mp.read_text())
-    except FileNotFoundError:
-        raise RegistryError(f"{mp}: (file): missing: not a model directory") from None
-    except json.JSONDecodeError as e:
-        raise RegistryError(f"{mp}: line {e.lineno}: invalid JSON: {e.msg}") from None
+    meta = read_model_meta(args.model)
     cfg = load_scenario(args.scenario or meta.get("scenario", "?"))
     reg = Registry.create(args.registry, cfg)
     mid = reg.add(args.model, cfg=cfg, by="operator (hrc-cell models add)")

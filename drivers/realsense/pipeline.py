@@ -26,6 +26,7 @@ import dataclasses
 import queue
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 from typing import Any
 
@@ -354,10 +355,16 @@ class _PipelineCamera(Camera):
         return None if frame is None else self._hand_out(frame)
 
     def _threaded_read(self, timeout_s: float) -> Frame:
+        return self._wait_frame(timeout_s, lambda: True)
+
+    def _wait_frame(self, timeout_s: float, wanted: Callable[[], bool]) -> Frame:
+        """The reader thread's newest frame not handed out yet for which ``wanted()`` (called
+        under the lock) holds, waiting up to ``timeout_s``; the thread's error or the end of
+        the recording as soon as they are known."""
         deadline = time.monotonic() + timeout_s
         while True:
             with self._cond:
-                while self._latest_seq <= self._given_seq:
+                while self._latest_seq <= self._given_seq or not wanted():
                     if self._thread_error is not None:
                         raise self._thread_error
                     if self._eof:
@@ -380,24 +387,7 @@ class _PipelineCamera(Camera):
         runtime/controller/phase.py). Frame-by-frame playback: the next frame (``read``)."""
         if self._thread is None:
             return self.read(timeout_s)
-        deadline = time.monotonic() + timeout_s
-        while True:
-            with self._cond:
-                while (self._latest_seq <= self._given_seq
-                       or _arrival(self._latest) < t_s):
-                    if self._thread_error is not None:
-                        raise self._thread_error
-                    if self._eof:
-                        raise self._end_error()
-                    left = deadline - time.monotonic()
-                    if left <= 0:
-                        raise FrameTimeout(
-                            f"{self._describe()}: no frame within {timeout_s:.1f} s")
-                    self._cond.wait(left)
-                self._given_seq = self._latest_seq
-            frame = self._take_latest()
-            if frame is not None:
-                return self._hand_out(frame)
+        return self._wait_frame(timeout_s, lambda: _arrival(self._latest) >= t_s)
 
     def _end_error(self) -> CameraError:
         return EndOfRecording(f"{self._describe()}: end of recording")

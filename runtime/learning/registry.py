@@ -80,6 +80,17 @@ class ModelEntry:
         return dict(self.__dict__)
 
 
+def read_model_meta(model_dir: str | Path) -> dict:
+    """A model directory's ``model.json``, or a RegistryError naming the file."""
+    mp = Path(model_dir) / "model.json"
+    try:
+        return json.loads(mp.read_text())
+    except FileNotFoundError:
+        raise RegistryError(f"{mp}: (file): missing: not a model directory") from None
+    except json.JSONDecodeError as e:
+        raise RegistryError(f"{mp}: line {e.lineno}: invalid JSON: {e.msg}") from None
+
+
 class Registry:
     """A model registry on disk (module doc). ``Registry(root)`` opens one;
     :meth:`create` makes one for a cell."""
@@ -284,12 +295,7 @@ class Registry:
         registry's cell and, with ``cfg``, loaded against the scenario)."""
         src = Path(src)
         mp = src / "model.json"
-        try:
-            meta = json.loads(mp.read_text())
-        except FileNotFoundError:
-            raise RegistryError(f"{mp}: (file): missing: not a model directory") from None
-        except json.JSONDecodeError as e:
-            raise RegistryError(f"{mp}: line {e.lineno}: invalid JSON: {e.msg}") from None
+        meta = read_model_meta(src)
         self.check_cell(meta, str(mp))
         if cfg is not None:
             from runtime.learning.model import SlowdownModel
