@@ -38,6 +38,8 @@ from pathlib import Path
 
 import numpy as np
 
+from runtime.jsonl import InvalidLine, read_jsonl
+
 FORMAT = "hrc-cell/dataset"
 VERSION = 1
 COLUMNS = ("run", "t_s", "x_r_x", "x_r_y", "x_r_z", "x_h_x", "x_h_y", "x_h_z",
@@ -354,16 +356,10 @@ def read_events(directory: str | Path) -> list[dict]:
     p = Path(directory) / EVENTS
     if not p.exists():
         return []
-    out = []
-    lines = p.read_text().splitlines()
-    for i, line in enumerate(lines):
-        if not line.strip():
-            continue
-        try:
-            out.append(json.loads(line))
-        except json.JSONDecodeError:
-            if i == len(lines) - 1:
-                warnings.warn(f"{p}: line {i + 1}: partial last event dropped", stacklevel=2)
-                break
-            raise DatasetError(p, f"line {i + 1}", "invalid JSON") from None
+    try:
+        out, cut = read_jsonl(p)
+    except InvalidLine as e:
+        raise DatasetError(p, f"line {e.line_no}", "invalid JSON") from None
+    if cut is not None:
+        warnings.warn(f"{p}: line {cut}: partial last event dropped", stacklevel=2)
     return out

@@ -42,6 +42,8 @@ import shutil
 from dataclasses import dataclass
 from pathlib import Path
 
+from runtime.jsonl import InvalidLine, read_jsonl
+
 FORMAT = "hrc-cell/model-registry"
 VERSION = 1
 META = "registry.json"
@@ -182,18 +184,10 @@ class Registry:
         p = self.root / LOG
         if not p.exists():
             return []
-        out = []
-        lines = p.read_text(encoding="utf-8").split("\n")
-        for i, line in enumerate(lines):
-            if not line.strip():
-                continue
-            try:
-                out.append(json.loads(line))
-            except json.JSONDecodeError:
-                if i >= len(lines) - 2:  # a cut last line (a crash while writing it)
-                    break
-                raise RegistryError(f"{p}: line {i + 1}: invalid JSON") from None
-        return out
+        try:
+            return read_jsonl(p)[0]  # a cut last line (a crash while writing it) is dropped
+        except InvalidLine as e:
+            raise RegistryError(f"{p}: line {e.line_no}: invalid JSON") from None
 
     def log_size(self) -> int:
         p = self.root / LOG
