@@ -19,7 +19,7 @@ default, so a station file lists only what differs::
                                  #   "timer" (cell.box_replace_s); default: timer on the
                                  #   sim and emulator backends, button on the real one
     model_check = true           # with a model: check its predictions against what follows
-    model_check_window = 30      #   (runtime/learning/monitor.py) and warn when the last 30
+    model_check_window = 60      #   (runtime/learning/monitor.py) and warn when the last 60
     model_check_ratio = 4.5      #   checks average 4.5x its test MSE
     phase_lock = true            # real time with the perception worker: each tick starts just
                                  #   after the estimate of the newest camera frame is ready
@@ -101,7 +101,7 @@ class ControllerSettings:
     # warn when its error over the last model_check_window tasks is model_check_ratio x its
     # test MSE
     model_check: bool = True
-    model_check_window: int = 30
+    model_check_window: int = 60
     model_check_ratio: float = 4.5
     # runtime/controller/phase.py: the real-time tick phase-locked to the camera's frames
     phase_lock: bool = True

@@ -135,7 +135,8 @@ class ContinuousLearner:
         t = rec["t_s"]
         if kind == "model_drift" and self.settings.retrain_on_drift:
             fit = self.ctl.fit
-            onset = fit.recent[0].t_s if fit is not None and fit.recent else t
+            onset = fit.onset_t_s() if fit is not None else None
+            onset = t if onset is None else onset
             with self._lock:
                 if self._onset is not None and t <= self._adapting_until:
                     onset = self._onset  # the same change, still being learned
@@ -207,8 +208,8 @@ class ContinuousLearner:
         st = self.settings
         fields = st.job_fields()
         if trig["reason"] == "drift" and trig["onset_t_s"] is not None:
-            # the recent data: since the first decision the alarm's window checked; the
-            # older data are of the cell before the change
+            # the recent data: since the change point in the alarm's window (the
+            # monitor's onset_t_s); the older data are of the cell before the change
             fields = st.job_fields((trig["t_s"] - trig["onset_t_s"]) / 60.0)
             fields["older_share"] = st.drift_older_share
         older = ([str(p) for p in st.older_data] if st.older_data
@@ -384,8 +385,10 @@ def settle_job(registry: Registry, job: RetrainProcess, info: dict,
         return {"verdict": "failed", "why": why, "done": done}
     val = json.loads((dst / "model.json").read_text())["lineage"]["validation"]
     figures = (f"held-out MSE {val['candidate_mse']:.4g} vs {val['parent_mse']:.4g} of "
-               f"{info['parent']} ({val['ratio']:.2f}x; swap needs <= {1 - val['margin']:g}x) "
-               f"on {val['minutes']:g} min held out")
+               f"{info['parent']} ({val['ratio']:.2f}x)")
+    if "ranking_ratio" in val:  # models validated before the ranking error have only the MSE
+        figures += f", ranking error {val['ranking_ratio']:.2f}x"
+    figures += f"; swap needs <= {1 - val['margin']:g}x on {val['minutes']:g} min held out"
     done["validation"] = val
     try:
         registry.commit(mid, verdict=val["verdict"], by=info.get("by", "cell"),

@@ -18,6 +18,11 @@ x1.5 or moved out to 1.0-2.2 m, 4.0-6.9x (windows of 20: up to 2.4x against from
 and on the busy paper-real's (180 min of data) the unchanged cell reached 3.96x (3 false
 alarms in 600 tasks at 3x), the calm cell's 2.57x, where the same two changes gave 12-14x and
 5.9-6.4x after a full window: hence 4.5x. `bench/model_check.py` repeats it per scenario.
+The window is 60 checks (about 15 minutes of the busy cell): on the busy paper-real's 240 min
+model in a shift (bench/adaptation.py, its events replayed through this check), windows of 30
+reached 4.5x on the unchanged cell twice in 110 minutes (a few places of a busy operator held
+5-11 s longer than predicted), windows of 60 at most 3.8x, while with the operator's areas
+moved or the thresholds inflated they stood at 11-15x, found 3.7 minutes after the change.
 
 This is the signal a cell that keeps learning needs (the safety configuration, the layout or
 the way the operator works changed, so the model no longer predicts what happens): it is
@@ -82,7 +87,7 @@ def baseline_mse(meta: dict) -> float:
 class ModelFitMonitor:
     """Online check of a :class:`runtime.learning.model.SlowdownModel` (see the module)."""
 
-    def __init__(self, model, *, window: int = 30, ratio: float = 4.5,
+    def __init__(self, model, *, window: int = 60, ratio: float = 4.5,
                  min_checks: int | None = None, clip_sigma: float = 4.0) -> None:
         min_checks = window if min_checks is None else min_checks
         if window < 1 or min_checks < 1 or min_checks > window or ratio <= 1.0:
@@ -147,6 +152,27 @@ class ModelFitMonitor:
     def new_run(self) -> None:
         """A run boundary: windows in progress cannot complete."""
         self._pending.clear()
+
+    def onset_t_s(self) -> float | None:
+        """Where in the window the errors went up: the decision time of the first check after
+        the split of the window's (winsorized) squared errors into a before and an after that
+        best separates their means (the least-squares change point of a step up; at least
+        ``min_side`` checks either side); None without a full enough window. A retraining for
+        a drift alarm learns from the data since then: a window of 60 checks reaches about 15
+        minutes back, most of it from before the change (measured on the busy paper-real,
+        bench/adaptation.py: changes at minute 60.0, estimates 60.2-60.4)."""
+        min_side = 5
+        n = len(self.recent)
+        if n < 2 * min_side:
+            return None
+        e = np.minimum([c.error_sq for c in self.recent], self.clip_sq)
+        c = np.concatenate([[0.0], np.cumsum(e)])
+        k = np.arange(min_side, n - min_side + 1)
+        before, after = c[k] / k, (c[n] - c[k]) / (n - k)
+        score = np.where(after > before, k * (n - k) / n * (after - before) ** 2, 0.0)
+        if not (score > 0).any():
+            return self.recent[0].t_s
+        return self.recent[int(k[int(np.argmax(score))])].t_s
 
     @property
     def recent_mse(self) -> float | None:

@@ -40,8 +40,20 @@ The human goals (the goal table, g_h = mu[h_op]) are those of the recent data (a
 they do not have keeps the parent's), for every training sample: after the operator's areas
 moved, a mean over old and new positions would be neither.
 
-Verdict: the candidate is **better** when its held-out MSE is at most ``(1 - margin)`` x the
-running model's (default margin 0.1: 10 % lower), else **worse**. The cell swaps a better one
+Verdict: the candidate is **better** when, on the held-out place motions, both
+
+- its MSE is at most ``(1 - margin)`` x the running model's (default margin 0.1: 10 % lower),
+- and its *ranking error* is at most ``(1 - margin)`` x the running model's: the MSE left after
+  the best increasing affine map ``a + b * prediction`` (b > 0) of each model's predictions,
+  fitted on the held-out data for each model alone (``(1 - r^2) var(y)``; all of ``var(y)``
+  when b <= 0). Greedy takes the box of the best prediction, a choice no increasing affine map
+  changes: a model whose error is an overall offset or scale still ranks the boxes as well.
+  Measured on the busy paper-real (bench/adaptation.py, safety thresholds x1.5): candidates
+  trained on 10-30 min of the changed cell had 0.70-0.81x the running model's MSE but
+  1.32-1.46x its ranking error, and greedy with them ran slower than with the running model;
+  after the operator's areas moved, the candidates' ranking errors were 0.24-0.88x;
+
+else **worse**. The cell swaps a better one
 in at its next task boundary and keeps a worse one in the registry as rejected, with the
 figures (runtime/learning/learner.py).
 """
@@ -263,11 +275,38 @@ def recent_goal_table(recent: Dataset, parent, sigma_m: float = 0.1):
     return GoalTable(tuple(ops), mu, np.full(len(ops), float(sigma_m))), seen
 
 
+def ranking_mse(pred: np.ndarray, y: np.ndarray) -> float:
+    """The MSE left after the best increasing affine map of ``pred`` onto ``y`` (least squares;
+    ``var(y)`` when the best slope is not positive): the part of a model's error that can
+    change which box is best (see the module)."""
+    pred, y = np.asarray(pred, dtype=float), np.asarray(y, dtype=float)
+    var_p = float(np.var(pred))
+    if var_p <= 0.0:
+        return float(np.var(y))
+    slope = float(np.mean((pred - pred.mean()) * (y - y.mean()))) / var_p
+    if slope <= 0.0:
+        return float(np.var(y))
+    fit = y.mean() + slope * (pred - pred.mean())
+    return float(np.mean((fit - y) ** 2))
+
+
+def holdout_scores(model, ds: Dataset, pick_m=None) -> tuple[float, float, int]:
+    """The model's MSE and ranking error (:func:`ranking_mse`) on ``ds`` and the samples scored
+    (see :func:`holdout_mse`)."""
+    pred, y = _holdout_predictions(model, ds, pick_m)
+    return float(np.mean((pred - y) ** 2)), ranking_mse(pred, y), len(y)
+
+
 def holdout_mse(model, ds: Dataset, pick_m=None) -> tuple[float, int]:
     """The model's MSE on ``ds`` (its own goal table, horizon, inputs and target), and the
     samples scored. With ``pick_m`` (the pick point), only the samples of place motions (g_r at
     a box) are scored: the states a scheduling decision is about (during a pick g_r is the
     pick point, whatever the policy does)."""
+    pred, y = _holdout_predictions(model, ds, pick_m)
+    return float(np.mean((pred - y) ** 2)), len(y)
+
+
+def _holdout_predictions(model, ds: Dataset, pick_m=None) -> tuple[np.ndarray, np.ndarray]:
     w = build_features(ds, model.goal_table, model.horizon_s,
                        getattr(model, "feature_set", "paper"), getattr(model, "target", "mean_s"),
                        pick_m)
@@ -276,8 +315,7 @@ def holdout_mse(model, ds: Dataset, pick_m=None) -> tuple[float, int]:
         keep = np.linalg.norm(ds.g_r[w.index] - np.asarray(pick_m, dtype=float), axis=1) > 1e-3
         if not keep.any():
             raise RetrainError(f"{ds.path}: no place motion in the held-out data")
-    pred = model.predict(w.X[keep])
-    return float(np.mean((pred - w.y[keep]) ** 2)), int(keep.sum())
+    return np.asarray(model.predict(w.X[keep]), dtype=float), np.asarray(w.y[keep], dtype=float)
 
 
 # --------------------------------------------------------------------------- the process
@@ -361,15 +399,21 @@ def run_job(job_dir: str | Path) -> dict:
     set_progress_factory(None)
     _stage(job_dir, "validating")
     pick = cfg.robot.pick_position_m
-    cand_mse, n_scored = holdout_mse(res.model, sel.holdout, pick)
-    parent_mse, _ = holdout_mse(parent, sel.holdout, pick)
+    cand_mse, cand_rank, n_scored = holdout_scores(res.model, sel.holdout, pick)
+    parent_mse, parent_rank, _ = holdout_scores(parent, sel.holdout, pick)
     ratio = cand_mse / parent_mse if parent_mse > 0 else float("inf")
-    better = cand_mse <= (1.0 - spec.margin) * parent_mse
+    rank_ratio = cand_rank / parent_rank if parent_rank > 0 else float("inf")
+    keep = 1.0 - spec.margin
+    better = ratio <= keep and rank_ratio <= keep
     validation = {**sel.lineage["holdout"], "scored": n_scored,
                   "scored_what": "place motions (g_r at a box)",
                   "candidate_mse": round(cand_mse, 6), "parent_mse": round(parent_mse, 6),
-                  "ratio": round(ratio, 4), "margin": spec.margin,
-                  "rule": f"better when candidate_mse <= {1 - spec.margin:g} x parent_mse",
+                  "ratio": round(ratio, 4),
+                  "candidate_ranking_mse": round(cand_rank, 6),
+                  "parent_ranking_mse": round(parent_rank, 6),
+                  "ranking_ratio": round(rank_ratio, 4), "margin": spec.margin,
+                  "rule": f"better when candidate_mse <= {keep:g} x parent_mse and "
+                          f"candidate_ranking_mse <= {keep:g} x parent_ranking_mse",
                   "verdict": "better" if better else "worse"}
     meta = dict(res.model.meta)
     meta["goal_table"] = res.model.goal_table.to_json()

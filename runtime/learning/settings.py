@@ -10,7 +10,7 @@ registry is given, exploration off unless asked for)::
     followup_min = 5.0            #   times, this many cell minutes apart, on the data since
                                   #   the change as they grow
     recent_min = 30.0             # the recent window (schedule, operator; after a drift alarm:
-                                  #   since the first decision the alarm's window checked)
+                                  #   since the change point in the alarm's window)
     holdout_share = 0.3           # of which the last 30 % are held out to validate on,
     holdout_min = 2.0             #   at least 2
     holdout_max_min = 10.0        #   and at most 10 minutes

@@ -71,6 +71,20 @@ def test_drift_needs_a_full_window_above_the_ratio_and_clears_with_hysteresis():
         ModelFitMonitor(ConstantModel(), ratio=1.0)
 
 
+WINDOW = 30  # the tests' window (the station's default is 60): a change and a second alarm
+# after the swap fit in 110 tasks
+
+
+def _station(**controller):
+    from dataclasses import replace
+
+    from runtime.controller.settings import StationConfig
+
+    base = StationConfig()
+    return replace(base, controller=replace(base.controller, model_check_window=WINDOW,
+                                            **controller))
+
+
 def _commissioned_ratio(model_dir, cfg, out, seed: int = 12, tasks: int = 60) -> float:
     """The alarm ratio an integrator would set for this model: 1.5x the highest windowed
     error ratio it reaches over ``tasks`` tasks of another run of the unchanged cell (at least
@@ -83,15 +97,14 @@ def _commissioned_ratio(model_dir, cfg, out, seed: int = 12, tasks: int = 60) ->
     failed on one machine and not another; the default's false-alarm rate on well-trained
     models is bench/model_check.py's figure (0 in 600 tasks), not this test's."""
     from runtime.controller.session import open_session
-    from runtime.controller.settings import StationConfig
 
-    s = open_session(cfg, mode="execute", policy="greedy", model_dir=model_dir, out=out,
+    s = open_session(cfg, _station(), mode="execute", policy="greedy", model_dir=model_dir, out=out,
                      max_tasks=tasks, seed=seed, web=False, keyboard=False, autostart=True)
     try:
         s.run()
     finally:
         s.close()
-    window = StationConfig().controller.model_check_window
+    window = WINDOW
     ratios = [e["ratio"] for e in (json.loads(v) for v in (out / "events.jsonl").read_text()
                                    .splitlines()) if e["kind"] == "model_check"]
     assert len(ratios) > window + 10
@@ -112,18 +125,33 @@ def test_one_long_check_cannot_raise_the_alarm_alone():
     assert not mon.drifted and mon.status()["ratio"] == pytest.approx(2.0)
 
 
-def test_the_controller_warns_when_the_cell_changes_under_the_model(trained_model, tmp_path):
-    from dataclasses import replace
+def test_the_onset_is_where_the_errors_went_up():
+    mon = ModelFitMonitor(ConstantModel(0.5), window=40, ratio=3.0)  # baseline 0.01
+    rng = np.random.default_rng(4)
+    def task(t: float, err: float) -> None:
+        mon.decision(t, 0, np.zeros(3), np.ones(3), np.full(3, 2.0), 1)
+        mon.sample(0.5 + err)
+        mon.sample(0.5 + err)
 
+    for k in range(40):  # 28 checks as trained (1x), then 12 of a changed cell (~9x)
+        task(float(k), 0.1 if k < 28 else 0.3 + 0.03 * rng.standard_normal())
+    assert mon.drifted
+    assert mon.onset_t_s() == 28.0  # the first decision after the change
+    assert mon.recent[0].t_s == 0.0  # where the window begins: mostly the cell before
+    mon = ModelFitMonitor(ConstantModel(0.5), window=10)
+    for k in range(5):
+        task(float(k), 0.1)
+    assert mon.onset_t_s() is None  # too few checks to tell
+
+
+def test_the_controller_warns_when_the_cell_changes_under_the_model(trained_model, tmp_path):
     from runtime.backends import make_backend
     from runtime.controller.session import open_session
-    from runtime.controller.settings import StationConfig
     from sim_backends.safety import make_safety
 
     model_dir, cfg = trained_model
     ratio = _commissioned_ratio(model_dir, cfg, tmp_path / "commissioning")
-    base = StationConfig()
-    station = replace(base, controller=replace(base.controller, model_check_ratio=ratio))
+    station = _station(model_check_ratio=ratio)
     be = make_backend("sim", cfg, station, seed=2, web=False, keyboard=False)
     s = open_session(cfg, station, backend=be, mode="execute", policy="greedy",
                      model_dir=model_dir, out=tmp_path / "data", max_tasks=110, seed=2,

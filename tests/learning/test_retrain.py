@@ -15,7 +15,7 @@ import pytest
 from runtime.dataset import load_dataset
 from runtime.learning.learner import settle_job, start_job
 from runtime.learning.registry import Registry, RegistryError
-from runtime.learning.retrain import RetrainError, select_data
+from runtime.learning.retrain import RetrainError, ranking_mse, select_data
 
 # a bound on hanging (the retraining processes and the trained model of the fixture take
 # minutes on a loaded machine), not a speed check
@@ -50,6 +50,21 @@ def test_the_held_out_minutes_are_the_latest_and_older_data_are_drawn_in_blocks(
     with pytest.raises(RetrainError, match=r"only 1.0 min of recent data \(need 2\)"):
         select_data(ds, [], recent_min=1.0, holdout_min=3.0, older_share=0.5, block_min=5.0,
                     horizon_s=10.0, seed=0)
+
+
+def test_the_ranking_error_ignores_an_offset_and_a_scale_but_not_a_wrong_order():
+    rng = np.random.default_rng(0)
+    y = rng.uniform(5.0, 20.0, 400)
+    noisy = y + rng.normal(0.0, 1.0, 400)
+    assert ranking_mse(noisy, y) == pytest.approx(1.0, rel=0.15)
+    # a model that predicts a uniform change wrong (thresholds inflated: every place longer)
+    # has a large MSE and the same ranking error: it still picks the same boxes
+    shifted = 0.6 * noisy - 2.0
+    assert np.mean((shifted - y) ** 2) > 20.0
+    assert ranking_mse(shifted, y) == pytest.approx(ranking_mse(noisy, y))
+    # one that orders the states the wrong way round explains nothing: var(y)
+    assert ranking_mse(-noisy, y) == pytest.approx(np.var(y))
+    assert ranking_mse(np.full(400, 9.0), y) == pytest.approx(np.var(y))
 
 
 def _run_tasks(ctl, n: int) -> None:

@@ -60,6 +60,7 @@ def test_a_change_is_retrained_for_and_swapped_at_a_task_boundary_and_rolled_bac
     assert lin["reason"] == "drift" and lin["parent"] == "m0001"
     val = lin["validation"]
     assert val["verdict"] == "better" and val["candidate_mse"] <= 0.9 * val["parent_mse"]
+    assert val["candidate_ranking_mse"] <= 0.9 * val["parent_ranking_mse"]
     # held out: blocked in time after everything it was trained on, never seen in training
     (run_h, t0_h, _), = val["ranges"]
     recent = [src for src in lin["data"]["sources"] if src["role"] == "recent"][0]
