@@ -37,8 +37,7 @@ process, one frame per tick just in time, patches aligned, frames converted when
 as before: the perception's CPU then cannot be told apart). ``--phase-lock off`` runs the
 10 Hz tick on the plain schedule instead of phase-locked to the camera's frames
 (``runtime/controller/phase.py``; the JSON's ``phase_lock_figures``, ``tick_period_ms`` and
-``tick_shift_ms`` say what the lock did). ``--switch-interval-ms 0`` leaves the controller's
-Python thread switch interval at Python's 5 ms instead of the real-time loop's 1 ms.
+``tick_shift_ms`` say what the lock did).
 
 ``--soak`` (``make soak``: 120 minutes) injects faults at random through the emulator's control
 channel (protective stops, connection drops, a frozen stream) and the recording has the
@@ -339,8 +338,7 @@ class Run:
             f'convert_on_read = {str(perc["convert_on_read"]).lower()}\n\n'
             f'[buttons]\nkeyboard = false\n\n[hmi]\nport = {port}\n\n'
             f'[controller]\nphase_lock = {str(a.phase_lock == "on").lower()}\n'
-            f'phase_lock_wait_s = {a.phase_lock_wait_s}\n'
-            f'switch_interval_s = {a.switch_interval_ms / 1000.0}\n')
+            f'phase_lock_wait_s = {a.phase_lock_wait_s}\n')
         load0 = os.getloadavg()
         emu = EmulatorProcess(host, scenario="paper-real", log_path=out / "emulator.log",
                               extra_args=["--human", "fed"])
@@ -461,7 +459,6 @@ class Run:
             "perception_mode": self.args.perception,
             "phase_lock": self.args.phase_lock,
             "phase_lock_wait_s": self.args.phase_lock_wait_s,
-            "switch_interval_ms": self.args.switch_interval_ms,
             "tick_overrun_ms_p99": over99,
             "tick_ms_p99": tm["tick_ms"]["p99"],
             "x_h_age_ms_p50": tm["x_h_age_ms"]["p50"],
@@ -555,9 +552,6 @@ def main() -> int:
     ap.add_argument("--phase-lock", choices=("on", "off"), default="on",
                     help="the 10 Hz tick phase-locked to the camera's frames (station "
                     "[controller] phase_lock; runtime/controller/phase.py)")
-    ap.add_argument("--switch-interval-ms", type=float, default=1.0,
-                    help="the controller's Python thread switch interval in real time "
-                    "(station [controller] switch_interval_s; 0: Python's 5 ms)")
     ap.add_argument("--phase-lock-wait-s", type=float, default=0.015,
                     help="how long a phase-locked tick waits at most for its frame's estimate")
     ap.add_argument("--model", help="greedy's model (default: trained here, cached)")

@@ -19,7 +19,6 @@ records it (:meth:`CellController.input_ended`) and returns.
 
 from __future__ import annotations
 
-import sys
 import time
 from collections.abc import Callable
 from dataclasses import dataclass
@@ -41,26 +40,7 @@ def run_loop(controller, *, pace: float = 0.0, max_time_s: float | None = None,
              should_stop: Callable[[], bool] | None = None,
              on_tick: Callable[[], None] | None = None) -> LoopResult:
     """Tick until the machine is stopped, ``max_time_s`` of clock time has passed (then the
-    controller is sent ``stop``), or ``should_stop()`` returns True (checked every tick).
-
-    In real time, Python's thread switch interval is ``[controller] switch_interval_s`` (1 ms)
-    while the loop runs, and restored after: the process's threads (the 500 Hz RTDE reader, the
-    perception estimates' receiver, the web server) share one GIL, and with Python's 5 ms a
-    thread that has a package to take waits up to 5 ms behind a busy one."""
-    interval = float(getattr(getattr(controller, "settings", None), "switch_interval_s", 0.0))
-    if not (controller.backend.realtime and interval > 0):
-        return _run_loop(controller, pace, max_time_s, should_stop, on_tick)
-    before = sys.getswitchinterval()
-    sys.setswitchinterval(interval)
-    try:
-        return _run_loop(controller, pace, max_time_s, should_stop, on_tick)
-    finally:
-        sys.setswitchinterval(before)
-
-
-def _run_loop(controller, pace: float, max_time_s: float | None,
-              should_stop: Callable[[], bool] | None,
-              on_tick: Callable[[], None] | None) -> LoopResult:
+    controller is sent ``stop``), or ``should_stop()`` returns True (checked every tick)."""
     clock = controller.clock
     realtime = bool(controller.backend.realtime)
     dt = controller.tick_s

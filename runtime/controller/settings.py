@@ -25,10 +25,6 @@ default, so a station file lists only what differs::
                                  #   after the estimate of the newest camera frame is ready
                                  #   (runtime/controller/phase.py); false: the plain schedule
     phase_lock_wait_s = 0.015    #   a tick waits at most this long for that estimate
-    switch_interval_s = 0.001    # real time: Python's thread switch interval while the loop
-                                 #   runs (sys.setswitchinterval; Python's own is 0.005: the
-                                 #   500 Hz RTDE reader thread then waits up to 5 ms for the
-                                 #   GIL behind the tick or the web server); 0: Python's
 
     [hmi]
     web = true
@@ -110,8 +106,6 @@ class ControllerSettings:
     # runtime/controller/phase.py: the real-time tick phase-locked to the camera's frames
     phase_lock: bool = True
     phase_lock_wait_s: float = 0.015
-    # real time: sys.setswitchinterval while the loop runs (0: leave Python's 5 ms)
-    switch_interval_s: float = 0.001
 
 
 @dataclass(frozen=True)
@@ -213,7 +207,7 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
                     "motion_timeout_factor", "motion_timeout_margin_s", "motion_timeout_max_s",
                     "debounce_s", "autostart", "box_replacement", "model_check",
                     "model_check_window", "model_check_ratio", "phase_lock",
-                    "phase_lock_wait_s", "switch_interval_s"})
+                    "phase_lock_wait_s"})
     d = ControllerSettings()
     tick = None
     if c.has("tick_s"):
@@ -241,8 +235,6 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
         phase_lock=c.bool("phase_lock", default=d.phase_lock),
         phase_lock_wait_s=c.float("phase_lock_wait_s", default=d.phase_lock_wait_s, min=0.0,
                                   max=0.05),
-        switch_interval_s=c.float("switch_interval_s", default=d.switch_interval_s, min=0.0,
-                                  max=0.1),
     )
     h = root.sub("hmi", required=False)
     h.unknown_keys({"web", "host", "port", "token", "status_line", "foxglove_host",

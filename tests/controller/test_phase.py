@@ -285,26 +285,3 @@ def test_the_loop_locks_its_ticks_onto_the_frames(monkeypatch) -> None:
     assert plain.tracker.planned == []
     b = ages(plain.starts)
     assert max(b[i] for i in settled) > LAT + 0.02  # the plain schedule's phase is arbitrary
-
-
-def test_the_real_time_loop_switches_threads_every_ms_and_restores_the_interval(
-        monkeypatch) -> None:
-    import sys
-
-    from runtime.controller import phase
-    from runtime.controller.loop import run_loop
-
-    before = sys.getswitchinterval()
-    seen = []
-    ctl = LoopController(5)
-    monkeypatch.setattr(phase, "_now", ctl.clock.now_s)
-    tick = ctl.tick
-    ctl.tick = lambda: (seen.append(sys.getswitchinterval()), tick())
-    run_loop(ctl)
-    assert seen == [pytest.approx(0.001)] * 5 and sys.getswitchinterval() == before
-    off = LoopController(3, switch_interval_s=0.0)  # 0: Python's own
-    monkeypatch.setattr(phase, "_now", off.clock.now_s)
-    tick_off, seen = off.tick, []
-    off.tick = lambda: (seen.append(sys.getswitchinterval()), tick_off())
-    run_loop(off)
-    assert seen == [before] * 3
