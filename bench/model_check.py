@@ -6,14 +6,14 @@ the model was trained for, and how many tasks it takes to notice that the cell c
 
 Without ``--model`` it collects 240 min of the scenario's data (seed 7; on paper-real the data
 set of `make paper`) and trains greedy's model first. Then greedy runs on the simulated cell
-with the station's default monitor (30 checks, 4.5x the test MSE): ``--tasks`` tasks on each of
+with the station's default monitor (60 checks, 4.5x the test MSE): ``--tasks`` tasks on each of
 three operator seeds on the unchanged cell, and on each of two changes of the safety function
-made after 35 tasks (the staircase's thresholds x1.5; every threshold 0.5 m further out), 100
-tasks in all. Last line of stdout:
+made after 70 tasks (the first full window; the staircase's thresholds x1.5; every threshold 0.5 m
+further out), 100 tasks after the change. Last line of stdout:
 {"scenario": ..., "in_cell_false_alarms": ..., "in_cell_ratio_max": ..., "changed_detected": ...,
  "changed_detect_delay_tasks_max": ..., "changed_ratio_after_window_min": ...,
  "changed_warning_cleared": ..., ...}
-(ratios: the mean squared error of the last 30 checks over the model's test MSE).
+(ratios: the mean squared error of the last 60 checks over the model's test MSE).
 """
 
 from __future__ import annotations
@@ -36,7 +36,7 @@ from runtime.controller.session import open_session  # noqa: E402
 from runtime.learning.train import train_from_dataset  # noqa: E402
 from sim_backends.safety import make_safety  # noqa: E402
 
-CHANGE_AFTER_TASKS = 35
+CHANGE_AFTER_TASKS = 70  # after the first full window (60 checks)
 
 
 def _run(cfg, model: Path, out: Path, tasks: int, seed: int, change=None) -> dict:
@@ -96,7 +96,8 @@ def main() -> None:
         out = tuple(t + 0.5 for t in cfg.safety.thresholds_m)
         changes = {"thresholds_x1.5": cfg.with_safety(inflation=1.5).safety,
                    "thresholds_plus_0.5m": cfg.with_safety(thresholds_m=out).safety}
-        changed = {name: _run(cfg, model, tmp / f"chg-{name}", 100, 1, change=c)
+        changed = {name: _run(cfg, model, tmp / f"chg-{name}", CHANGE_AFTER_TASKS + 100, 1,
+                             change=c)
                    for name, c in changes.items()}
         wall = time.perf_counter() - t0
     delays = [r["delay_tasks"] for r in changed.values()]
