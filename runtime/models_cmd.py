@@ -119,12 +119,13 @@ def cmd_list(args) -> int:
     print(f"registry {reg.root} (cell {reg.cell}): {len(rows)} models, current "
           f"{reg.current() or '-'}")
     print(f"{'id':<7} {'status':<12} {'parent':<7} {'reason':<9} {'created':<26} "
-          f"{'test MSE':>9} {'held-out':>9} {'parent':>9} {'ratio':>6}")
+          f"{'test MSE':>9} {'held-out':>9} {'parent':>9} {'ratio':>6} {'ranking':>7}")
     for r in rows:
         v = r.validation or {}
         print(f"{r.id:<7} {r.status:<12} {r.parent or '-':<7} {r.reason:<9} {r.created:<26} "
               f"{_fmt(r.test_mse):>9} {_fmt(v.get('candidate_mse')):>9} "
-              f"{_fmt(v.get('parent_mse')):>9} {_fmt(v.get('ratio'), '.2f'):>6}")
+              f"{_fmt(v.get('parent_mse')):>9} {_fmt(v.get('ratio'), '.2f'):>6} "
+              f"{_fmt(v.get('ranking_ratio'), '.2f'):>7}")
     return 0
 
 
