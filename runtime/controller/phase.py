@@ -50,6 +50,7 @@ import numpy as np
 MIN_SAMPLES = 6  # estimates needed before the frames are modelled
 MIN_SPAN_FRAMES = 10  # ... spanning at least this many frame numbers
 MAX_SAMPLE_AGE_S = 1.0  # a model whose newest estimate is older than this is not used
+BREAK_PERIODS = 3.0  # frame numbers this many periods off the time between two estimates
 _now = time.monotonic  # the wall clock the lock waits on (a test gives a virtual one)
 
 
@@ -80,12 +81,25 @@ def fit_frames(samples: Sequence[tuple[int, float, float]], quantile: float = 0.
                ) -> FrameModel | None:
     """The frame model from ``(frame number, frame arrival s, estimate here s)`` of recent
     estimates, oldest first; None when they are too few, span too few frames, or do not
-    look like a camera (a period outside 4-240 fps). The samples after the last restart of
-    the frame numbers (a reconnected camera) count."""
+    look like a camera (a period outside 4-240 fps). The samples after the last break of
+    the frame clock count: a restart of the frame numbers (a reconnected camera), or frame
+    numbers that moved more than ``BREAK_PERIODS`` periods away from what the time between
+    two estimates allows (a looping recording's next pass, whose numbers go on but whose
+    times do not follow them; a frame that reached the PC that much late). Before, a
+    looping recording left the model on the old pass's clock until 30 estimates of the new
+    one had come: about 25 ticks took the frame a tick old (x_h ~110 ms instead of ~40)."""
     start = 0
     for i in range(1, len(samples)):
         if samples[i][0] <= samples[i - 1][0]:
             start = i
+    if len(samples) - start >= 3:
+        a = np.asarray(samples[start:], dtype=np.float64)
+        dn, dt = np.diff(a[:, 0]), np.diff(a[:, 1])
+        per = float(np.median(dt / dn))
+        if per > 0.0:
+            broken = np.flatnonzero(np.abs(dt - dn * per) > BREAK_PERIODS * per)
+            if len(broken):
+                start += int(broken[-1]) + 1
     s = samples[start:]
     if len(s) < MIN_SAMPLES or s[-1][0] - s[0][0] < MIN_SPAN_FRAMES:
         return None

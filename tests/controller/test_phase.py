@@ -75,6 +75,22 @@ def test_a_restart_of_the_frame_numbers_uses_the_frames_after_it() -> None:
     assert fit_frames(old + new[:4]) is None  # too few since the restart
 
 
+def test_a_looping_recordings_next_pass_uses_the_frames_after_it() -> None:
+    # the numbers go on (+60) but the frames of the new pass come 3.8 periods after the last
+    old = frames(30, first=3000)
+    t_next = old[-1][1] + 3.8 * P
+    new = [(k + 60, t_next + (k - old[-1][0] - 1) * P, t_next + (k - old[-1][0] - 1) * P
+            + 0.027) for k in range(old[-1][0] + 1, old[-1][0] + 1 + 24, 3)]
+    m = fit_frames(old + new)
+    assert m is not None and m.period_s == pytest.approx(P, rel=1e-6)
+    assert m.phase_s == pytest.approx(new[-1][1], abs=1e-6)  # the new pass's clock
+    assert fit_frames(old + new[:3]) is None  # too few since the break
+    # a frame that reached the PC 40 ms late (1.2 periods) is no break: all 30 count
+    late = [(n, t + (0.04 if i == 15 else 0.0), e) for i, (n, t, e) in enumerate(old)]
+    m = fit_frames(late)
+    assert m is not None and m.phase_s == pytest.approx(old[-1][1], abs=0.002)
+
+
 def model(phase: float = 100.0, latency: float = 0.027, period: float = P) -> FrameModel:
     return FrameModel(period_s=period, phase_s=phase, latency_s=latency, newest_s=phase)
 
