@@ -388,6 +388,9 @@ def settle_job(registry: Registry, job: RetrainProcess, info: dict,
                f"{info['parent']} ({val['ratio']:.2f}x)")
     if "ranking_ratio" in val:  # models validated before the ranking error have only the MSE
         figures += f", ranking error {val['ranking_ratio']:.2f}x"
+    if "improvement_z" in val:
+        figures += (f", improvement {val['improvement_z']:.2g} standard errors over "
+                    f"{val['places']} places (needs >= {val['min_z']:g})")
     figures += f"; swap needs <= {1 - val['margin']:g}x on {val['minutes']:g} min held out"
     done["validation"] = val
     try:

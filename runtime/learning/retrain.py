@@ -52,6 +52,14 @@ Verdict: the candidate is **better** when, on the held-out place motions, both
   trained on 10-30 min of the changed cell had 0.70-0.81x the running model's MSE but
   1.32-1.46x its ranking error, and greedy with them ran slower than with the running model;
   after the operator's areas moved, the candidates' ranking errors were 0.24-0.88x;
+- and its improvement stands out from the noise of a few minutes of held-out data: the mean
+  over the held-out place motions of each motion's mean (parent's squared error - the
+  candidate's) is at least ``min_z`` (1.5) standard errors above 0 (a motion's samples are not
+  independent, motions nearly are; 5 min hold ~18). On the busy paper-real without change, a
+  candidate trained on the 7 minutes after a false alarm had 0.81x the MSE and 0.85x the
+  ranking error of the running model on 9 held-out places, at z = 0.3: swapped in, it started
+  a chain of five swaps of ever more local models; the first swaps after the areas moved had
+  z = 1.7-2.5;
 
 else **worse**. The cell swaps a better one
 in at its next task boundary and keeps a worse one in the registry as rejected, with the
@@ -61,6 +69,7 @@ figures (runtime/learning/learner.py).
 from __future__ import annotations
 
 import json
+import math
 import os
 import subprocess
 import sys
@@ -100,6 +109,7 @@ class JobSpec:
     older_share: float = 0.5
     block_min: float = 5.0
     margin: float = 0.1
+    min_z: float = 1.5
     min_recent_min: float = 2.0
     seed: int = 0
     trigger_t_s: float | None = None  # cell time of the trigger (documentation)
@@ -293,8 +303,28 @@ def ranking_mse(pred: np.ndarray, y: np.ndarray) -> float:
 def holdout_scores(model, ds: Dataset, pick_m=None) -> tuple[float, float, int]:
     """The model's MSE and ranking error (:func:`ranking_mse`) on ``ds`` and the samples scored
     (see :func:`holdout_mse`)."""
-    pred, y = _holdout_predictions(model, ds, pick_m)
+    pred, y, _ = _holdout_predictions(model, ds, pick_m)
     return float(np.mean((pred - y) ** 2)), ranking_mse(pred, y), len(y)
+
+
+def improvement_z(parent_err_sq: np.ndarray, cand_err_sq: np.ndarray, blocks: np.ndarray
+                  ) -> tuple[float, int]:
+    """How clearly the candidate's squared errors are below the parent's: the mean over place
+    motions (``blocks``: one id per sample) of each motion's mean difference, in standard
+    errors of that mean (the samples of one motion are not independent, the motions nearly
+    are); and the number of motions. +inf when every motion improved by the same amount; 0
+    with fewer than 2 motions."""
+    d = np.asarray(parent_err_sq, dtype=float) - np.asarray(cand_err_sq, dtype=float)
+    ids, inv = np.unique(np.asarray(blocks), return_inverse=True)
+    k = len(ids)
+    if k < 2:
+        return 0.0, k
+    per = np.bincount(inv, weights=d, minlength=k) / np.bincount(inv, minlength=k)
+    se = float(np.std(per, ddof=1)) / np.sqrt(k)
+    m = float(per.mean())
+    if se <= 0.0:
+        return (math.inf if m > 0 else 0.0), k
+    return m / se, k
 
 
 def holdout_mse(model, ds: Dataset, pick_m=None) -> tuple[float, int]:
@@ -302,11 +332,14 @@ def holdout_mse(model, ds: Dataset, pick_m=None) -> tuple[float, int]:
     samples scored. With ``pick_m`` (the pick point), only the samples of place motions (g_r at
     a box) are scored: the states a scheduling decision is about (during a pick g_r is the
     pick point, whatever the policy does)."""
-    pred, y = _holdout_predictions(model, ds, pick_m)
+    pred, y, _ = _holdout_predictions(model, ds, pick_m)
     return float(np.mean((pred - y) ** 2)), len(y)
 
 
-def _holdout_predictions(model, ds: Dataset, pick_m=None) -> tuple[np.ndarray, np.ndarray]:
+def _holdout_predictions(model, ds: Dataset, pick_m=None
+                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Predictions, targets and, for each, the number of its place motion (a run of
+    consecutive rows with the same g_r) of the samples :func:`holdout_mse` scores."""
     w = build_features(ds, model.goal_table, model.horizon_s,
                        getattr(model, "feature_set", "paper"), getattr(model, "target", "mean_s"),
                        pick_m)
@@ -315,7 +348,12 @@ def _holdout_predictions(model, ds: Dataset, pick_m=None) -> tuple[np.ndarray, n
         keep = np.linalg.norm(ds.g_r[w.index] - np.asarray(pick_m, dtype=float), axis=1) > 1e-3
         if not keep.any():
             raise RetrainError(f"{ds.path}: no place motion in the held-out data")
-    return np.asarray(model.predict(w.X[keep]), dtype=float), np.asarray(w.y[keep], dtype=float)
+    idx = np.asarray(w.index)[keep]
+    g = ds.g_r[idx]
+    new = np.ones(len(idx), dtype=bool)
+    new[1:] = (np.diff(idx) != 1) | (np.abs(np.diff(g, axis=0)).sum(axis=1) > 1e-9)
+    return (np.asarray(model.predict(w.X[keep]), dtype=float),
+            np.asarray(w.y[keep], dtype=float), np.cumsum(new))
 
 
 # --------------------------------------------------------------------------- the process
@@ -399,12 +437,18 @@ def run_job(job_dir: str | Path) -> dict:
     set_progress_factory(None)
     _stage(job_dir, "validating")
     pick = cfg.robot.pick_position_m
-    cand_mse, cand_rank, n_scored = holdout_scores(res.model, sel.holdout, pick)
-    parent_mse, parent_rank, _ = holdout_scores(parent, sel.holdout, pick)
+    pc, y, blocks = _holdout_predictions(res.model, sel.holdout, pick)
+    pp, y_p, _ = _holdout_predictions(parent, sel.holdout, pick)
+    if len(y_p) != len(y) or not np.allclose(y_p, y):
+        raise RetrainError(f"{spec.parent}: scored on other held-out samples than the candidate")
+    cand_mse, parent_mse = float(np.mean((pc - y) ** 2)), float(np.mean((pp - y) ** 2))
+    cand_rank, parent_rank = ranking_mse(pc, y), ranking_mse(pp, y)
+    n_scored = len(y)
+    z, places = improvement_z((pp - y) ** 2, (pc - y) ** 2, blocks)
     ratio = cand_mse / parent_mse if parent_mse > 0 else float("inf")
     rank_ratio = cand_rank / parent_rank if parent_rank > 0 else float("inf")
     keep = 1.0 - spec.margin
-    better = ratio <= keep and rank_ratio <= keep
+    better = ratio <= keep and rank_ratio <= keep and z >= spec.min_z
     validation = {**sel.lineage["holdout"], "scored": n_scored,
                   "scored_what": "place motions (g_r at a box)",
                   "candidate_mse": round(cand_mse, 6), "parent_mse": round(parent_mse, 6),
@@ -412,8 +456,11 @@ def run_job(job_dir: str | Path) -> dict:
                   "candidate_ranking_mse": round(cand_rank, 6),
                   "parent_ranking_mse": round(parent_rank, 6),
                   "ranking_ratio": round(rank_ratio, 4), "margin": spec.margin,
-                  "rule": f"better when candidate_mse <= {keep:g} x parent_mse and "
-                          f"candidate_ranking_mse <= {keep:g} x parent_ranking_mse",
+                  "places": places, "improvement_z": round(z, 3) if math.isfinite(z) else z,
+                  "min_z": spec.min_z,
+                  "rule": f"better when candidate_mse <= {keep:g} x parent_mse, "
+                          f"candidate_ranking_mse <= {keep:g} x parent_ranking_mse and "
+                          f"improvement_z >= {spec.min_z:g}",
                   "verdict": "better" if better else "worse"}
     meta = dict(res.model.meta)
     meta["goal_table"] = res.model.goal_table.to_json()

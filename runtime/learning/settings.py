@@ -18,8 +18,10 @@ registry is given, exploration off unless asked for)::
     drift_older_share = 0.0       #   after a drift alarm: none (they are of the cell
                                   #   before the change; README, "Continuous learning")
     block_min = 5.0               #   drawn in blocks of this many minutes
-    margin = 0.1                  # swap only when the candidate's held-out MSE is at most
-                                  #   (1 - margin) x the running model's
+    margin = 0.1                  # swap only when the candidate's held-out MSE and ranking
+                                  #   error are at most (1 - margin) x the running model's
+    min_z = 1.5                   #   and its improvement is this many standard errors over
+                                  #   the held-out place motions (runtime/learning/retrain.py)
     older_data = []               # older datasets (default: those the running model was
                                   #   trained on)
     explore_epsilon = 0.0         # exploration share (runtime/scheduling/explore.py): off
@@ -51,6 +53,7 @@ class LearningSettings:
     drift_older_share: float = 0.0
     block_min: float = 5.0
     margin: float = 0.1
+    min_z: float = 1.5
     min_recent_min: float = 2.0
     older_data: tuple[str, ...] = field(default_factory=tuple)
     explore_epsilon: float = 0.0
@@ -71,12 +74,13 @@ class LearningSettings:
         hold = min(self.holdout_max_min, max(self.holdout_min, self.holdout_share * w))
         return {"recent_min": max(self.min_recent_min, w - hold), "holdout_min": hold,
                 "older_share": self.older_share, "block_min": self.block_min,
-                "margin": self.margin, "min_recent_min": self.min_recent_min}
+                "margin": self.margin, "min_z": self.min_z,
+                "min_recent_min": self.min_recent_min}
 
 
 KEYS = {"registry", "retrain_on_drift", "schedule_min", "followups", "followup_min",
         "recent_min", "holdout_share", "holdout_min", "holdout_max_min", "older_share",
-        "drift_older_share", "block_min", "margin", "min_recent_min", "older_data",
+        "drift_older_share", "block_min", "margin", "min_z", "min_recent_min", "older_data",
         "explore_epsilon", "explore_drift_epsilon", "explore_drift_min", "explore_max_fraction"}
 
 
@@ -101,6 +105,7 @@ def parse_learning(r) -> LearningSettings:
         drift_older_share=r.float("drift_older_share", default=d.drift_older_share, min=0.0),
         block_min=r.float("block_min", default=d.block_min, min=0.0, strict_min=True),
         margin=r.float("margin", default=d.margin, min=0.0, max=1.0, strict_max=True),
+        min_z=r.float("min_z", default=d.min_z, min=0.0),
         min_recent_min=r.float("min_recent_min", default=d.min_recent_min, min=0.0,
                                strict_min=True),
         older_data=tuple(older),
