@@ -54,12 +54,14 @@ Verdict: the candidate is **better** when, on the held-out place motions, both
   after the operator's areas moved, the candidates' ranking errors were 0.24-0.88x;
 - and its improvement stands out from the noise of a few minutes of held-out data: the mean
   over the held-out place motions of each motion's mean (parent's squared error - the
-  candidate's) is at least ``min_z`` (1.5) standard errors above 0 (a motion's samples are not
+  candidate's) is at least ``min_z`` (1.0) standard errors above 0 (a motion's samples are not
   independent, motions nearly are; 5 min hold ~18). On the busy paper-real without change, a
   candidate trained on the 7 minutes after a false alarm had 0.81x the MSE and 0.85x the
   ranking error of the running model on 9 held-out places, at z = 0.3: swapped in, it started
-  a chain of five swaps of ever more local models; the first swaps after the areas moved had
-  z = 1.7-2.5;
+  a chain of five swaps of ever more local models. bench/adaptation.py, seeds 1 and 2, min_z
+  0 / 1.0 / 1.5: swaps without change 0+5 / 0+0 / 0+0; penalty after the areas moved (frozen
+  24.8 / 27.6 %) 8.2+12.6 / 9.7+11.6 / 10.7+17.1 %: 1.0 stops the chain and keeps most of the
+  adaptation;
 
 else **worse**. The cell swaps a better one
 in at its next task boundary and keeps a worse one in the registry as rejected, with the
@@ -109,7 +111,7 @@ class JobSpec:
     older_share: float = 0.5
     block_min: float = 5.0
     margin: float = 0.1
-    min_z: float = 1.5
+    min_z: float = 1.0
     min_recent_min: float = 2.0
     seed: int = 0
     trigger_t_s: float | None = None  # cell time of the trigger (documentation)

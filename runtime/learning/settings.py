@@ -20,7 +20,7 @@ registry is given, exploration off unless asked for)::
     block_min = 5.0               #   drawn in blocks of this many minutes
     margin = 0.1                  # swap only when the candidate's held-out MSE and ranking
                                   #   error are at most (1 - margin) x the running model's
-    min_z = 1.5                   #   and its improvement is this many standard errors over
+    min_z = 1.0                   #   and its improvement is this many standard errors over
                                   #   the held-out place motions (runtime/learning/retrain.py)
     older_data = []               # older datasets (default: those the running model was
                                   #   trained on)
@@ -53,7 +53,7 @@ class LearningSettings:
     drift_older_share: float = 0.0
     block_min: float = 5.0
     margin: float = 0.1
-    min_z: float = 1.5
+    min_z: float = 1.0
     min_recent_min: float = 2.0
     older_data: tuple[str, ...] = field(default_factory=tuple)
     explore_epsilon: float = 0.0

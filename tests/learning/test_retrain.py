@@ -70,13 +70,15 @@ def test_the_ranking_error_ignores_an_offset_and_a_scale_but_not_a_wrong_order()
 def test_an_improvement_counts_by_place_motions_not_by_samples():
     rng = np.random.default_rng(1)
     blocks = np.repeat(np.arange(18), 40)  # 18 place motions of 40 samples each
-    parent = (32.0 + rng.gamma(1.0, 4.0, 18))[blocks]  # one motion's samples err alike
-    # the candidate is better on average but not clearly: three motions much better, the rest
-    # a little worse; 720 samples would make it look certain, 18 motions do not
-    cand = parent + np.where(np.arange(18) < 3, -32.0, 1.5)[blocks]
+    per = 30.0 + rng.gamma(1.0, 4.0, 18)
+    per[0] = 230.0  # one place the running model got badly wrong
+    parent = per[blocks]  # one motion's samples err alike
+    # the candidate is better on average but not clearly: it fixes that one place and is a
+    # little worse on the 17 others; 720 samples would make it look certain, 18 motions do not
+    cand = parent + np.where(np.arange(18) == 0, -200.0, 1.5)[blocks]
     assert np.mean(cand) < 0.9 * np.mean(parent)
     z, k = improvement_z(parent, cand, blocks)
-    assert k == 18 and z < 1.5
+    assert k == 18 and 0.0 < z < 1.0
     z, _ = improvement_z(parent, 0.5 * parent + rng.normal(0, 0.1, parent.shape), blocks)
     assert z > 3.0  # better on every motion
     assert improvement_z(parent[:40], cand[:40], blocks[:40]) == (0.0, 1)
