@@ -160,7 +160,7 @@ class ModelFitMonitor:
         ``min_side`` checks either side); None without a full enough window. A retraining for
         a drift alarm learns from the data since then: a window of 60 checks reaches about 15
         minutes back, most of it from before the change (measured on the busy paper-real,
-        bench/adaptation.py: changes at minute 60.0, estimates 60.2-60.4)."""
+        bench/adaptation.py: changes at minute 60.0, estimates 59.9-60.4)."""
         min_side = 5
         n = len(self.recent)
         if n < 2 * min_side:

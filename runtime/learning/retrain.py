@@ -71,7 +71,6 @@ figures (runtime/learning/learner.py).
 from __future__ import annotations
 
 import json
-import math
 import os
 import subprocess
 import sys
@@ -302,19 +301,12 @@ def ranking_mse(pred: np.ndarray, y: np.ndarray) -> float:
     return float(np.mean((fit - y) ** 2))
 
 
-def holdout_scores(model, ds: Dataset, pick_m=None) -> tuple[float, float, int]:
-    """The model's MSE and ranking error (:func:`ranking_mse`) on ``ds`` and the samples scored
-    (see :func:`holdout_mse`)."""
-    pred, y, _ = _holdout_predictions(model, ds, pick_m)
-    return float(np.mean((pred - y) ** 2)), ranking_mse(pred, y), len(y)
-
-
 def improvement_z(parent_err_sq: np.ndarray, cand_err_sq: np.ndarray, blocks: np.ndarray
                   ) -> tuple[float, int]:
     """How clearly the candidate's squared errors are below the parent's: the mean over place
     motions (``blocks``: one id per sample) of each motion's mean difference, in standard
     errors of that mean (the samples of one motion are not independent, the motions nearly
-    are); and the number of motions. +inf when every motion improved by the same amount; 0
+    are); and the number of motions. 1e6 when every motion improved by the same amount; 0
     with fewer than 2 motions."""
     d = np.asarray(parent_err_sq, dtype=float) - np.asarray(cand_err_sq, dtype=float)
     ids, inv = np.unique(np.asarray(blocks), return_inverse=True)
@@ -325,23 +317,17 @@ def improvement_z(parent_err_sq: np.ndarray, cand_err_sq: np.ndarray, blocks: np
     se = float(np.std(per, ddof=1)) / np.sqrt(k)
     m = float(per.mean())
     if se <= 0.0:
-        return (math.inf if m > 0 else 0.0), k
+        return (1e6 if m > 0 else 0.0), k
     return m / se, k
 
 
-def holdout_mse(model, ds: Dataset, pick_m=None) -> tuple[float, int]:
-    """The model's MSE on ``ds`` (its own goal table, horizon, inputs and target), and the
-    samples scored. With ``pick_m`` (the pick point), only the samples of place motions (g_r at
-    a box) are scored: the states a scheduling decision is about (during a pick g_r is the
+def holdout_predictions(model, ds: Dataset, pick_m=None
+                        ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The model's predictions and targets on ``ds`` (its own goal table, horizon, inputs and
+    target) and, for each sample, the number of its place motion (a run of consecutive rows
+    with the same g_r). With ``pick_m`` (the pick point), only the samples of place motions (g_r
+    at a box) are scored: the states a scheduling decision is about (during a pick g_r is the
     pick point, whatever the policy does)."""
-    pred, y, _ = _holdout_predictions(model, ds, pick_m)
-    return float(np.mean((pred - y) ** 2)), len(y)
-
-
-def _holdout_predictions(model, ds: Dataset, pick_m=None
-                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Predictions, targets and, for each, the number of its place motion (a run of
-    consecutive rows with the same g_r) of the samples :func:`holdout_mse` scores."""
     w = build_features(ds, model.goal_table, model.horizon_s,
                        getattr(model, "feature_set", "paper"), getattr(model, "target", "mean_s"),
                        pick_m)
@@ -439,8 +425,8 @@ def run_job(job_dir: str | Path) -> dict:
     set_progress_factory(None)
     _stage(job_dir, "validating")
     pick = cfg.robot.pick_position_m
-    pc, y, blocks = _holdout_predictions(res.model, sel.holdout, pick)
-    pp, y_p, _ = _holdout_predictions(parent, sel.holdout, pick)
+    pc, y, blocks = holdout_predictions(res.model, sel.holdout, pick)
+    pp, y_p, _ = holdout_predictions(parent, sel.holdout, pick)
     if len(y_p) != len(y) or not np.allclose(y_p, y):
         raise RetrainError(f"{spec.parent}: scored on other held-out samples than the candidate")
     cand_mse, parent_mse = float(np.mean((pc - y) ** 2)), float(np.mean((pp - y) ** 2))
@@ -458,7 +444,7 @@ def run_job(job_dir: str | Path) -> dict:
                   "candidate_ranking_mse": round(cand_rank, 6),
                   "parent_ranking_mse": round(parent_rank, 6),
                   "ranking_ratio": round(rank_ratio, 4), "margin": spec.margin,
-                  "places": places, "improvement_z": round(z, 3) if math.isfinite(z) else z,
+                  "places": places, "improvement_z": round(z, 3),
                   "min_z": spec.min_z,
                   "rule": f"better when candidate_mse <= {keep:g} x parent_mse, "
                           f"candidate_ranking_mse <= {keep:g} x parent_ranking_mse and "
