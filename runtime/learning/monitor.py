@@ -22,7 +22,9 @@ The window is 60 checks (about 15 minutes of the busy cell): on the busy paper-r
 model in a shift (bench/adaptation.py, its events replayed through this check), windows of 30
 reached 4.5x on the unchanged cell twice in 110 minutes (a few places of a busy operator held
 5-11 s longer than predicted), windows of 60 at most 3.8x, while with the operator's areas
-moved or the thresholds inflated they stood at 11-15x, found 3.7 minutes after the change.
+moved or the thresholds inflated they stood at 11-15x, found 3.7 minutes after the change;
+`bench/model_check.py` with 60 checks: 0 false alarms in 600 tasks on both cells (at most
+3.33x busy, 1.93x calm), the safety changes found 14 (busy) and 29-40 (calm) tasks after.
 
 This is the signal a cell that keeps learning needs (the safety configuration, the layout or
 the way the operator works changed, so the model no longer predicts what happens): it is
