@@ -15,7 +15,7 @@ import time
 import numpy as np
 import pytest
 
-from drivers.base import TrackStatus
+from drivers.base import HumanEstimate, TrackStatus
 from drivers.perception.extrinsics import CameraExtrinsics, CameraIntrinsics
 from drivers.perception.pose import MediaPipePoseEstimator, PoseEstimator
 from drivers.perception.tracker import CameraHumanTracker, TrackerConfig
@@ -118,6 +118,25 @@ class _ScriptedCamera(Camera):
         return self.read()
 
 
+def _watch_recovery(tracker, check_error=None) -> tuple[bool, bool, HumanEstimate | None]:
+    """Read a running tracker until its camera has failed and a fresh estimate of a frame
+    after the failure (number > 5) has come (or the hang guard): whether it reported the
+    error, whether its estimates were STALE meanwhile, and that fresh estimate."""
+    saw_error = saw_stale = False
+    deadline = time.monotonic() + HANG_GUARD_S
+    while time.monotonic() < deadline:
+        est = tracker.read_latest()
+        if tracker.error is not None:
+            if check_error is not None:
+                assert check_error(tracker.error), tracker.error
+            saw_error = True
+            saw_stale = saw_stale or est.status is TrackStatus.STALE
+        elif saw_error and est.status is TrackStatus.NO_PERSON and est.frame_index > 5:
+            return saw_error, saw_stale, est
+        time.sleep(0.002)
+    return saw_error, saw_stale, None
+
+
 def _tracker(cam: Camera, threaded: bool, **kw) -> tuple[CameraHumanTracker, _NoPose]:
     pose = _NoPose()
     ext = CameraExtrinsics(T_base_camera=np.eye(4), intrinsics=INTR)
@@ -166,19 +185,8 @@ def test_frame_by_frame_reports_the_failure_then_recovers(
 def test_threaded_tracker_recovers_and_gives_fresh_estimates() -> None:
     cam = _ScriptedCamera(before=5, bad_reopens=1, after=None, pace_s=0.005)
     tracker, _ = _tracker(cam, threaded=True)
-    saw_error = saw_stale = False
-    fresh_after = None
     with tracker:
-        deadline = time.monotonic() + HANG_GUARD_S
-        while time.monotonic() < deadline:
-            est = tracker.read_latest()
-            if tracker.error is not None:
-                saw_error = True
-                saw_stale = saw_stale or est.status is TrackStatus.STALE
-            elif saw_error and est.status is TrackStatus.NO_PERSON and est.frame_index > 5:
-                fresh_after = est
-                break
-            time.sleep(0.002)
+        saw_error, saw_stale, fresh_after = _watch_recovery(tracker)
         # the worker thread is still alive and processing
         n = tracker.frames_processed
         deadline = time.monotonic() + HANG_GUARD_S
@@ -237,20 +245,9 @@ def test_worker_process_protocol_reports_then_recovers(monkeypatch: pytest.Monke
     outer._proc, outer._conn = proc, parent_end
     outer._rx = threading.Thread(target=outer._receive, daemon=True)
     outer._rx.start()
-    saw_error = saw_stale = False
-    fresh_after = None
     try:
-        deadline = time.monotonic() + HANG_GUARD_S
-        while time.monotonic() < deadline:
-            est = outer.read_latest()
-            if outer.error is not None:
-                assert "no frame for" in outer.error
-                saw_error = True
-                saw_stale = saw_stale or est.status is TrackStatus.STALE
-            elif saw_error and est.status is TrackStatus.NO_PERSON and est.frame_index > 5:
-                fresh_after = est
-                break
-            time.sleep(0.002)
+        saw_error, saw_stale, fresh_after = _watch_recovery(
+            outer, check_error=lambda e: "no frame for" in e)
         assert proc.is_alive()
     finally:
         outer.disconnect()
