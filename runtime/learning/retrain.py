@@ -35,6 +35,11 @@ records into) and older datasets (by default those the running model was trained
   ``older_share x recent / older`` (at most 1) against a recent one: the candidate learns
   what the cell does now, and keeps seeing the states the recent data do not cover (the boxes
   greedy did not choose).
+  After a drift alarm the learner asks for ``older_share`` 0 (the older data are of the cell
+  before the change) *unless* the data show the same cell (:func:`same_cell`: the safety's
+  response to the robot-human distance and the operator's areas as they were, as when the
+  operator's habits or a box changed): then ``older_share_same_cell`` (0.5). The check and the
+  share taken are in the lineage (``data.same_cell``).
 
 The human goals (the goal table, g_h = mu[h_op]) are those of the recent data (an operation
 they do not have keeps the parent's), for every training sample: after the operator's areas
@@ -112,6 +117,11 @@ class JobSpec:
     margin: float = 0.1
     min_z: float = 1.0
     min_recent_min: float = 2.0
+    # after a drift alarm: the older share when the cell is the same cell (same_cell below),
+    # None: always ``older_share``
+    older_share_same_cell: float | None = None
+    same_safety_tol: float = 0.05
+    same_areas_m: float = 0.5
     seed: int = 0
     trigger_t_s: float | None = None  # cell time of the trigger (documentation)
     by: str = "cell"
@@ -154,6 +164,7 @@ class Selection:
     holdout: Dataset
     lineage: dict  # sources, weighting, held-out range
     recent: Dataset | None = None  # the recent part of ``train``
+    older_pool: list[tuple[Dataset, np.ndarray]] = field(default_factory=list)  # all older rows
 
 
 def _rows_per_min(ds: Dataset) -> int:
@@ -266,7 +277,7 @@ def select_data(live: Dataset, older: list[Dataset], *, recent_min: float, holdo
                     "samples": int(len(hold_rows)), "minutes": holdout_min,
                     "gap_s": horizon_s, "fingerprint": holdout.fingerprint()},
     }
-    return Selection(train, holdout, lineage, recent)
+    return Selection(train, holdout, lineage, recent, pools)
 
 
 def recent_goal_table(recent: Dataset, parent, sigma_m: float = 0.1):
@@ -284,6 +295,67 @@ def recent_goal_table(recent: Dataset, parent, sigma_m: float = 0.1):
             mu[j] = recent.x_h[m].mean(axis=0)
             seen.append(ops[j])
     return GoalTable(tuple(ops), mu, np.full(len(ops), float(sigma_m))), seen
+
+
+SAFETY_BIN_M = 0.1
+SAFETY_MIN_SAMPLES = 20  # per distance bin, in both the older and the recent data
+
+
+def _s_by_distance(parts: list[tuple[Dataset, np.ndarray]], edges: np.ndarray
+                   ) -> tuple[np.ndarray, np.ndarray]:
+    """Sum of s and count per bin of the robot-human distance (in the floor plane; samples
+    with a human estimate)."""
+    tot, cnt = np.zeros(len(edges) + 1), np.zeros(len(edges) + 1)
+    for ds, rows in parts:
+        if len(rows) == 0:
+            continue
+        xh = ds.x_h[rows]
+        ok = ~np.isnan(xh).any(axis=1)
+        d = np.linalg.norm(ds.x_r[rows][ok, :2] - xh[ok, :2], axis=1)
+        k = np.digitize(d, edges)
+        np.add.at(tot, k, ds.s[rows][ok])
+        np.add.at(cnt, k, 1.0)
+    return tot, cnt
+
+
+def same_cell(older: list[tuple[Dataset, np.ndarray]], recent: Dataset, parent_goals,
+              recent_goals, seen: list[str], *, safety_tol: float = 0.05,
+              areas_m: float = 0.5) -> dict:
+    """Is the cell of the recent data the cell of the older data, as far as the data show?
+
+    - **the safety's response**: the speed scaling s as a function of the robot-human distance
+      at the same instant (binned by ``SAFETY_BIN_M``; the bins with at least
+      ``SAFETY_MIN_SAMPLES`` samples in both). ``safety_shift`` is the mean over the recent
+      samples of the difference of the two curves, in absolute value. Whatever the safety
+      system's logic, it acts on the present state, not on what the operator does next: this
+      curve stays where the operator's habits, a box or the areas changed, and moves when the
+      safety's distances did (bench/adaptation.py's cells: 0.001-0.005 after those changes and
+      between two halves of an unchanged shift, 0.26-0.27 after the thresholds x1.5);
+    - **the operator's areas**: each operation's mean position in the recent data against the
+      running model's goal table (``areas_shift_m``, the largest; 0.16-0.28 m after the habits
+      changed, from walking paths twice as spread; 1.5 m after the areas moved).
+
+    ``same``: ``safety_shift <= safety_tol`` and ``areas_shift_m <= areas_m``: then the older
+    data still say what the cell does, where the recent data have not been yet.
+    """
+    edges = np.arange(SAFETY_BIN_M, 10.0, SAFETY_BIN_M)
+    t_o, n_o = _s_by_distance(older, edges)
+    t_r, n_r = _s_by_distance([(recent, np.arange(len(recent)))], edges)
+    both = (n_o >= SAFETY_MIN_SAMPLES) & (n_r >= SAFETY_MIN_SAMPLES)
+    if both.any():
+        diff = np.abs(t_r[both] / n_r[both] - t_o[both] / n_o[both])
+        shift = float(np.average(diff, weights=n_r[both]))
+    else:
+        shift = float("nan")  # nothing to compare: not the same cell as far as we know
+    names = list(recent_goals.names)
+    moved = [float(np.linalg.norm(np.asarray(recent_goals.mu[names.index(o)], dtype=float)
+                                  - np.asarray(parent_goals.mu[names.index(o)], dtype=float)))
+             for o in seen]
+    areas = max(moved, default=0.0)
+    same = bool(np.isfinite(shift) and shift <= safety_tol and areas <= areas_m)
+    return {"safety_shift": round(shift, 4) if np.isfinite(shift) else None,
+            "safety_bins": int(both.sum()), "safety_tol": safety_tol,
+            "areas_shift_m": round(areas, 3), "areas_m": areas_m, "same": same}
 
 
 def ranking_mse(pred: np.ndarray, y: np.ndarray) -> float:
@@ -405,16 +477,27 @@ def run_job(job_dir: str | Path) -> dict:
     older = [load_dataset(p) for p in spec.older]
     for ds in (live, *older):  # data of another cell is refused
         reg.check_cell(ds.meta, str(Path(ds.path) / "meta.json"))
-    sel = select_data(live, older, recent_min=spec.recent_min, holdout_min=spec.holdout_min,
-                      older_share=spec.older_share, block_min=spec.block_min,
-                      horizon_s=parent.horizon_s, seed=spec.seed,
-                      min_recent_min=spec.min_recent_min)
+    def select(share: float) -> Selection:
+        return select_data(live, older, recent_min=spec.recent_min,
+                           holdout_min=spec.holdout_min, older_share=share,
+                           block_min=spec.block_min, horizon_s=parent.horizon_s,
+                           seed=spec.seed, min_recent_min=spec.min_recent_min)
+
+    sel = select(spec.older_share)
+    goals, seen = recent_goal_table(sel.recent, parent)
+    check = None
+    if spec.older_share_same_cell is not None:
+        check = same_cell(sel.older_pool, sel.recent, parent.goal_table, goals, seen,
+                          safety_tol=spec.same_safety_tol, areas_m=spec.same_areas_m)
+        check["older_share"] = spec.older_share_same_cell if check["same"] else spec.older_share
+        if check["same"] and spec.older_share_same_cell != spec.older_share:
+            sel = select(spec.older_share_same_cell)
+        sel.lineage["same_cell"] = check
     _stage(job_dir, "training", samples=len(sel.train))
     set_progress_factory(lambda total, desc, unit: _FileProgress(
         job_dir / PROGRESS, total, desc, unit, "training"))
     inc = reg.incoming_dir(spec.id)
     t_train = time.perf_counter()
-    goals, seen = recent_goal_table(sel.recent, parent)
     # trained as the running model was (its inputs, target and horizon; the scenario's other
     # learning settings), so that the two are scored in the same units on the same samples
     res = train_from_dataset(sel.train, cfg, inc, horizon_s=parent.horizon_s, seed=spec.seed,

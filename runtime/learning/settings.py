@@ -17,6 +17,10 @@ registry is given, exploration off unless asked for)::
     older_share = 0.5             # older data: at most this share of the recent samples
     drift_older_share = 0.0       #   after a drift alarm: none (they are of the cell
                                   #   before the change; README, "Continuous learning")
+    drift_older_share_same_cell = 0.5  # unless the data show the same safety response and
+    same_safety_tol = 0.05        #   areas (s by robot-human distance within this, on
+    same_areas_m = 0.5            #   average; each operation's place within this many m):
+                                  #   then this share (runtime/learning/retrain.py same_cell)
     block_min = 5.0               #   drawn in blocks of this many minutes
     margin = 0.1                  # swap only when the candidate's held-out MSE and ranking
                                   #   error are at most (1 - margin) x the running model's
@@ -51,6 +55,9 @@ class LearningSettings:
     holdout_max_min: float = 10.0
     older_share: float = 0.5
     drift_older_share: float = 0.0
+    drift_older_share_same_cell: float = 0.5
+    same_safety_tol: float = 0.05
+    same_areas_m: float = 0.5
     block_min: float = 5.0
     margin: float = 0.1
     min_z: float = 1.0
@@ -80,7 +87,8 @@ class LearningSettings:
 
 KEYS = {"registry", "retrain_on_drift", "schedule_min", "followups", "followup_min",
         "recent_min", "holdout_share", "holdout_min", "holdout_max_min", "older_share",
-        "drift_older_share", "block_min", "margin", "min_z", "min_recent_min", "older_data",
+        "drift_older_share", "drift_older_share_same_cell", "same_safety_tol",
+        "same_areas_m", "block_min", "margin", "min_z", "min_recent_min", "older_data",
         "explore_epsilon", "explore_drift_epsilon", "explore_drift_min", "explore_max_fraction"}
 
 
@@ -103,6 +111,10 @@ def parse_learning(r) -> LearningSettings:
         holdout_max_min=r.float("holdout_max_min", default=d.holdout_max_min, min=1.0),
         older_share=r.float("older_share", default=d.older_share, min=0.0),
         drift_older_share=r.float("drift_older_share", default=d.drift_older_share, min=0.0),
+        drift_older_share_same_cell=r.float("drift_older_share_same_cell",
+                                            default=d.drift_older_share_same_cell, min=0.0),
+        same_safety_tol=r.float("same_safety_tol", default=d.same_safety_tol, min=0.0),
+        same_areas_m=r.float("same_areas_m", default=d.same_areas_m, min=0.0),
         block_min=r.float("block_min", default=d.block_min, min=0.0, strict_min=True),
         margin=r.float("margin", default=d.margin, min=0.0, max=1.0, strict_max=True),
         min_z=r.float("min_z", default=d.min_z, min=0.0),

@@ -8,14 +8,22 @@ import json
 import os
 import signal
 import time
+from pathlib import Path
 
 import numpy as np
 import pytest
 
-from runtime.dataset import load_dataset
+from runtime.dataset import Dataset, load_dataset
 from runtime.learning.learner import settle_job, start_job
 from runtime.learning.registry import Registry, RegistryError
-from runtime.learning.retrain import RetrainError, improvement_z, ranking_mse, select_data
+from runtime.learning.retrain import (
+    RetrainError,
+    improvement_z,
+    ranking_mse,
+    same_cell,
+    select_data,
+)
+from runtime.scheduling.base import GoalTable
 
 # a bound on hanging (the retraining processes and the trained model of the fixture take
 # minutes on a loaded machine), not a speed check
@@ -82,6 +90,47 @@ def test_an_improvement_counts_by_place_motions_not_by_samples():
     z, _ = improvement_z(parent, 0.5 * parent + rng.normal(0, 0.1, parent.shape), blocks)
     assert z > 3.0  # better on every motion
     assert improvement_z(parent[:40], cand[:40], blocks[:40]) == (0.0, 1)
+
+
+def _staircase_cell(n: int, seed: int, *, inflation: float = 1.0, areas_y: float = 1.0
+                    ) -> Dataset:
+    """``n`` samples of a cell whose safety slows the robot by the robot-human distance (a
+    staircase, its distances x ``inflation``), the operator at two areas (y = +-areas_y)."""
+    rng = np.random.default_rng(seed)
+    h_op = rng.integers(0, 2, n)
+    x_h = np.column_stack([rng.normal(1.2, 0.3, n), np.where(h_op == 0, areas_y, -areas_y)
+                           + rng.normal(0.0, 0.2, n), np.full(n, 1.0)])
+    x_r = np.column_stack([rng.uniform(-0.5, 0.5, n), rng.uniform(-0.5, 0.5, n),
+                           np.full(n, 0.3)])
+    d = np.linalg.norm(x_r[:, :2] - x_h[:, :2], axis=1) / inflation
+    s = np.select([d < 0.8, d < 1.4], [0.2, 0.6], 1.0)
+    meta = {"ops": ["a", "b"], "actions": ["box1"], "dt_s": 0.1}
+    return Dataset(Path("cell"), meta, np.zeros(n, dtype=int), 0.1 * np.arange(n), x_r, x_h,
+                   np.zeros((n, 3)), h_op, s)
+
+
+def test_the_same_cell_is_told_by_the_safety_response_and_the_areas():
+    older = _staircase_cell(20000, 0)
+    parent = GoalTable(("a", "b"), np.array([[1.2, 1.0, 1.0], [1.2, -1.0, 1.0]]),
+                       np.full(2, 0.1))
+
+    def check(recent: Dataset) -> dict:
+        mu = np.array([recent.x_h[recent.h_op == j].mean(axis=0) for j in (0, 1)])
+        goals = GoalTable(("a", "b"), mu, np.full(2, 0.1))
+        return same_cell([(older, np.arange(len(older)))], recent, parent, goals, ["a", "b"])
+
+    same = check(_staircase_cell(3000, 1))  # the operator's habits are not in these columns
+    assert same["same"] and same["safety_shift"] < 0.02 and same["areas_shift_m"] < 0.05
+    assert same["safety_bins"] >= 10
+    inflated = check(_staircase_cell(3000, 2, inflation=1.5))
+    assert not inflated["same"] and inflated["safety_shift"] > 0.1
+    assert inflated["areas_shift_m"] < 0.05  # the areas are where they were
+    moved = check(_staircase_cell(3000, 3, areas_y=1.8))
+    assert not moved["same"] and moved["areas_shift_m"] == pytest.approx(0.8, abs=0.05)
+    # nothing to compare (no human estimate in the recent data): not the same, as far as known
+    blind = _staircase_cell(3000, 4)
+    blind.x_h[:] = np.nan
+    assert same_cell([(older, np.arange(len(older)))], blind, parent, parent, [])["same"] is False
 
 
 def _run_tasks(ctl, n: int) -> None:

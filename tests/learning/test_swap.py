@@ -61,6 +61,11 @@ def test_a_change_is_retrained_for_and_swapped_at_a_task_boundary_and_rolled_bac
     val = lin["validation"]
     assert val["verdict"] == "better" and val["candidate_mse"] <= 0.9 * val["parent_mse"]
     assert val["candidate_ranking_mse"] <= 0.9 * val["parent_ranking_mse"]
+    # the operator's areas moved: the older data are of another cell, none are drawn
+    sc = lin["data"]["same_cell"]
+    assert sc["same"] is False and sc["areas_shift_m"] > sc["areas_m"]
+    assert sc["older_share"] == 0.0
+    assert not [src for src in lin["data"]["sources"] if src["role"] == "older"]
     # held out: blocked in time after everything it was trained on, never seen in training
     (run_h, t0_h, _), = val["ranges"]
     recent = [src for src in lin["data"]["sources"] if src["role"] == "recent"][0]
