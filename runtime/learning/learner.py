@@ -41,7 +41,12 @@ from pathlib import Path
 from typing import Any
 
 from runtime.learning.registry import Registry, RegistryError
-from runtime.learning.retrain import JobSpec, RetrainProcess, describe_exit
+from runtime.learning.retrain import (
+    JobSpec,
+    RetrainProcess,
+    describe_exit,
+    describe_same_cell,
+)
 from runtime.learning.settings import LearningSettings
 
 
@@ -388,7 +393,8 @@ def settle_job(registry: Registry, job: RetrainProcess, info: dict,
         why = f"{describe_exit(rc)}: {job.log_tail() or 'no output'}"
         registry.record("retrain_failed", job=mid, error=why, exit=rc, t_s=t)
         return {"verdict": "failed", "why": why, "done": done}
-    val = json.loads((dst / "model.json").read_text())["lineage"]["validation"]
+    lineage = json.loads((dst / "model.json").read_text())["lineage"]
+    val = lineage["validation"]
     figures = (f"held-out MSE {val['candidate_mse']:.4g} vs {val['parent_mse']:.4g} of "
                f"{info['parent']} ({val['ratio']:.2f}x)")
     if "ranking_ratio" in val:  # models validated before the ranking error have only the MSE
@@ -397,6 +403,8 @@ def settle_job(registry: Registry, job: RetrainProcess, info: dict,
         figures += (f", improvement {val['improvement_z']:.2g} standard errors over "
                     f"{val['places']} places (needs >= {val['min_z']:g})")
     figures += f"; swap needs <= {1 - val['margin']:g}x on {val['minutes']:g} min held out"
+    if lineage.get("data", {}).get("same_cell"):
+        figures += "; " + describe_same_cell(lineage["data"]["same_cell"])
     done["validation"] = val
     try:
         registry.commit(mid, verdict=val["verdict"], by=info.get("by", "cell"),

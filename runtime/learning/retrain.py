@@ -358,6 +358,24 @@ def same_cell(older: list[tuple[Dataset, np.ndarray]], recent: Dataset, parent_g
             "areas_shift_m": round(areas, 3), "areas_m": areas_m, "same": same}
 
 
+def describe_same_cell(check: dict) -> str:
+    """What :func:`same_cell` found, for the operator (the HMI's last decision, the registry's
+    reason): which part of the cell the recent data show changed."""
+    shift = check.get("safety_shift")
+    parts = []
+    if shift is None:
+        parts.append("the safety's response: not comparable (too few samples)")
+    else:
+        parts.append(f"the safety's response to the robot-human distance moved {shift:.3g} "
+                     + ("(changed" if shift > check["safety_tol"] else "(as before")
+                     + f", tolerance {check['safety_tol']:g})")
+    a = check["areas_shift_m"]
+    parts.append(f"the operator's areas moved up to {a:.2f} m "
+                 + ("(changed" if a > check["areas_m"] else "(as before")
+                 + f", tolerance {check['areas_m']:g} m)")
+    return "; ".join(parts) + f": older data at {check['older_share']:g}"
+
+
 def ranking_mse(pred: np.ndarray, y: np.ndarray) -> float:
     """The MSE left after the best increasing affine map of ``pred`` onto ``y`` (least squares;
     ``var(y)`` when the best slope is not positive): the part of a model's error that can

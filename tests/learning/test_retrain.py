@@ -18,6 +18,7 @@ from runtime.learning.learner import settle_job, start_job
 from runtime.learning.registry import Registry, RegistryError
 from runtime.learning.retrain import (
     RetrainError,
+    describe_same_cell,
     improvement_z,
     ranking_mse,
     same_cell,
@@ -127,6 +128,11 @@ def test_the_same_cell_is_told_by_the_safety_response_and_the_areas():
     assert inflated["areas_shift_m"] < 0.05  # the areas are where they were
     moved = check(_staircase_cell(3000, 3, areas_y=1.8))
     assert not moved["same"] and moved["areas_shift_m"] == pytest.approx(0.8, abs=0.05)
+    moved["older_share"] = 0.0
+    assert "areas moved up to 0.8" in describe_same_cell(moved)
+    inflated["older_share"] = 0.0
+    assert "distance moved" in describe_same_cell(inflated) and "(changed" in \
+        describe_same_cell(inflated).split(";")[0]
     # nothing to compare (no human estimate in the recent data): not the same, as far as known
     blind = _staircase_cell(3000, 4)
     blind.x_h[:] = np.nan

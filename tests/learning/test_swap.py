@@ -66,6 +66,9 @@ def test_a_change_is_retrained_for_and_swapped_at_a_task_boundary_and_rolled_bac
     assert sc["same"] is False and sc["areas_shift_m"] > sc["areas_m"]
     assert sc["older_share"] == 0.0
     assert not [src for src in lin["data"]["sources"] if src["role"] == "older"]
+    # and the operator is told which part of the cell changed
+    why = next(h["why"] for h in ln.history if h.get("model") == "m0002")
+    assert f"areas moved up to {sc['areas_shift_m']:.2f} m (changed" in why
     # held out: blocked in time after everything it was trained on, never seen in training
     (run_h, t0_h, _), = val["ranges"]
     recent = [src for src in lin["data"]["sources"] if src["role"] == "recent"][0]
