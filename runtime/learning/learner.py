@@ -217,8 +217,8 @@ class ContinuousLearner:
             # monitor's onset_t_s); the older data are of the cell before the change
             fields = st.job_fields((trig["t_s"] - trig["onset_t_s"]) / 60.0)
             fields["older_share"] = st.drift_older_share
-            # unless the recent data show the cell as it was (the same safety response and
-            # areas: the operator's habits or a box changed): then the older data still hold
+            # or, when the recent data show the cell as it was (the same safety response and
+            # areas: the operator's habits or a box changed), the share for that case
             fields["older_share_same_cell"] = st.drift_older_share_same_cell
             fields["same_safety_tol"] = st.same_safety_tol
             fields["same_areas_m"] = st.same_areas_m

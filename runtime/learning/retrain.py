@@ -36,10 +36,12 @@ records into) and older datasets (by default those the running model was trained
   what the cell does now, and keeps seeing the states the recent data do not cover (the boxes
   greedy did not choose).
   After a drift alarm the learner asks for ``older_share`` 0 (the older data are of the cell
-  before the change) *unless* the data show the same cell (:func:`same_cell`: the safety's
-  response to the robot-human distance and the operator's areas as they were, as when the
-  operator's habits or a box changed): then ``older_share_same_cell`` (0.5). The check and the
-  share taken are in the lineage (``data.same_cell``).
+  before the change), and checks whether the data show the same cell (:func:`same_cell`: the
+  safety's response to the robot-human distance and the operator's areas as they were, as
+  when the operator's habits or a box changed); when they do, ``older_share_same_cell`` is
+  taken instead (the station's ``drift_older_share_same_cell``, 0 by default: README,
+  "Continuous learning"). The check and the share taken are in the lineage
+  (``data.same_cell``) and in the decision the operator sees (:func:`describe_same_cell`).
 
 The human goals (the goal table, g_h = mu[h_op]) are those of the recent data (an operation
 they do not have keeps the parent's), for every training sample: after the operator's areas

@@ -17,10 +17,12 @@ registry is given, exploration off unless asked for)::
     older_share = 0.5             # older data: at most this share of the recent samples
     drift_older_share = 0.0       #   after a drift alarm: none (they are of the cell
                                   #   before the change; README, "Continuous learning")
-    drift_older_share_same_cell = 0.5  # unless the data show the same safety response and
+    drift_older_share_same_cell = 0.0  # when the data show the same safety response and
     same_safety_tol = 0.05        #   areas (s by robot-human distance within this, on
     same_areas_m = 0.5            #   average; each operation's place within this many m):
-                                  #   then this share (runtime/learning/retrain.py same_cell)
+                                  #   this share (runtime/learning/retrain.py same_cell; the
+                                  #   check is recorded and told either way; 0.5 measured in
+                                  #   the README: no clear gain, one false swap)
     block_min = 5.0               #   drawn in blocks of this many minutes
     margin = 0.1                  # swap only when the candidate's held-out MSE and ranking
                                   #   error are at most (1 - margin) x the running model's
@@ -55,7 +57,7 @@ class LearningSettings:
     holdout_max_min: float = 10.0
     older_share: float = 0.5
     drift_older_share: float = 0.0
-    drift_older_share_same_cell: float = 0.5
+    drift_older_share_same_cell: float = 0.0
     same_safety_tol: float = 0.05
     same_areas_m: float = 0.5
     block_min: float = 5.0
