@@ -26,9 +26,11 @@ human estimate, from the frame's arrival), ``frames_processed_pct``, ``rtde_pack
 with ``emulator_sent_per_s`` and ``rtde_received_pct``, ``decision_ms_p99``,
 ``samples_expected`` / ``samples_recorded`` (10 Hz slots while recording vs rows written),
 ``cpu_pct`` per process, ``rss_growth_pct`` (after the first minute, or the first third of a
-shorter run), ``pose_ms_p50`` (the pose network alone, in the run), ``perception_cpu_ms_per_
-frame`` (the perception worker's CPU per processed frame), the targets' ratios and whether
-each is met, and the machine's load.
+shorter run), ``pose_ms_p50`` (the pose network alone, in the run), ``estimate_ms_p50`` /
+``_p99`` (a frame's arrival in the perception process to its estimate: what of the x_h age
+the perception makes; the rest is the pipe to the controller and the tick's wait),
+``perception_cpu_ms_per_frame`` (the perception worker's CPU per processed frame), the
+targets' ratios and whether each is met, and the machine's load.
 
 ``--perception`` chooses what the gains are measured against: ``optimized`` (default: worker
 process, one frame per tick just in time, patches aligned, frames converted when taken),
@@ -135,6 +137,10 @@ def recording(cache: Path, cfg, soak: bool):
                                 write_truth=False)
         truth.extrinsics.save(cal)
     return path, cal, rnd
+
+
+def _r(v: float | None) -> float | None:
+    return None if v is None else round(float(v), 2)
 
 
 # --------------------------------------------------------------------------- /proc
@@ -477,6 +483,11 @@ class Run:
             "rss_mb": {k: round(v, 1) for k, v in rss_end.items() if v},
             "rss_growth_pct": growth,
             "pose_ms_p50": None if pose is None else round(pose, 2),
+            # what the x_h age is made of: the frame's arrival in the perception process to its
+            # estimate (pose, centroid, filter), the rest is the camera's delivery, the pipe to
+            # the controller and the tick's wait for it
+            "estimate_ms_p50": _r(perc.get("estimate_ms_p50")),
+            "estimate_ms_p99": _r(perc.get("estimate_ms_p99")),
             "perception_cpu_ms_per_frame": None if cpu_frame is None else round(cpu_frame, 2),
             "tasks": summary.get("tasks"),
             "late_ticks": tm.get("late_ticks"),

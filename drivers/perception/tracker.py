@@ -108,6 +108,16 @@ class TrackerConfig:
     reopen_interval_s: float = 2.0
 
 
+def latency_percentiles(history) -> dict:
+    """``estimate_ms_p50`` / ``_p99``: from a frame's arrival in the tracker's process to its
+    estimate (the pose network, the centroid, the filter; recent frames), None before one."""
+    a = np.asarray(list(history), dtype=float)
+    if not len(a):
+        return {"estimate_ms_p50": None, "estimate_ms_p99": None}
+    return {"estimate_ms_p50": float(np.percentile(a, 50)),
+            "estimate_ms_p99": float(np.percentile(a, 99))}
+
+
 @dataclass
 class FrameDiagnostics:
     """What happened to the last processed frame (for logs, tests and the benchmark)."""
@@ -301,6 +311,7 @@ class CameraHumanTracker(HumanTracker):
                 "frames_arrived": int(getattr(self.camera, "frames_arrived", 0)
                                       or getattr(self.camera, "frames_delivered", 0)),
                 "pose_ms_p50": float(np.median(pose)) if pose else None,
+                **latency_percentiles(self.latency_ms_history),
                 "cpu_ms_per_frame": None, "cpu_s": None,
                 "camera_recoveries": self.camera_recoveries}
 

@@ -59,6 +59,7 @@ from drivers.base import (
     HumanTracker,
     TrackStatus,
 )
+from drivers.perception.tracker import latency_percentiles
 
 log = logging.getLogger(__name__)
 
@@ -400,12 +401,13 @@ class ProcessHumanTracker(HumanTracker):
         (median of the recent frames), the worker's CPU per processed frame."""
         with self._lock:
             pose = list(self.pose_ms_history)
+            lat = latency_percentiles(self.latency_ms_history)
             first, n, cpu = self._first, self.frames_processed, self.cpu_s
         per_frame = None
         if first is not None and n > first[0]:
             per_frame = (cpu - first[1]) * 1000.0 / (n - first[0])
         return {"worker": "process", "pid": self.pid, "frames_processed": n,
                 "frames_arrived": self.frames_arrived,
-                "pose_ms_p50": float(np.median(pose)) if pose else None,
+                "pose_ms_p50": float(np.median(pose)) if pose else None, **lat,
                 "cpu_ms_per_frame": per_frame, "cpu_s": cpu,
                 "camera_recoveries": self.camera_recoveries}

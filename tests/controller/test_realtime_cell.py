@@ -126,6 +126,10 @@ def test_the_cell_in_real_time_wiring(emulator, round_recording, model, browser,
         assert st["timing"]["phase_lock"] is True
         wait_until(lambda: ctl.timing.summary(ctl)["phase_lock"]["plans"] >= 5, 60,
                    "planned reads")
+        # what the age is made of: each estimate's time in the worker, which holds the pose's
+        perf = ctl.timing.summary(ctl)["perception"]
+        assert perf["estimate_ms_p50"] >= perf["pose_ms_p50"] > 0
+        assert perf["estimate_ms_p99"] >= perf["estimate_ms_p50"]
     finally:
         ctl.command("stop", "test")
         th.join(30)
