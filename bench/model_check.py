@@ -6,7 +6,7 @@ the model was trained for, and how many tasks it takes to notice that the cell c
 
 Without ``--model`` it collects 240 min of the scenario's data (seed 7; on paper-real the data
 set of `make paper`) and trains greedy's model first. Then greedy runs on the simulated cell
-with the station's default monitor (60 checks, 4.5x the test MSE): ``--tasks`` tasks on each of
+with the station's default monitor (60 checks, 5x the test MSE): ``--tasks`` tasks on each of
 three operator seeds on the unchanged cell, and on each of two changes of the safety function
 made after 70 tasks (the first full window; the staircase's thresholds x1.5; every threshold 0.5 m
 further out), 100 tasks after the change. Last line of stdout:

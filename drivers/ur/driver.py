@@ -62,12 +62,10 @@ from __future__ import annotations
 import atexit
 import collections
 import concurrent.futures
-import ctypes
 import dataclasses
 import enum
 import logging
 import math
-import re
 import threading
 import time
 import weakref
@@ -78,6 +76,15 @@ import numpy as np
 
 from drivers.base import DeviceNotConnectedError, MotionState, MotionStatus, Robot, RobotState
 from drivers.ur import wire
+from drivers.ur.client import (
+    _bounded,
+    _import_ur_rtde,
+    _map_rtde_error,
+    _retire,
+    _retire_after_disconnect,
+    open_control_interface,
+    registers_in_use,
+)
 from drivers.ur.errors import (
     URCommandError,
     URConfigError,
@@ -89,7 +96,6 @@ from drivers.ur.errors import (
     URProtectiveStopError,
     URRobotNotReadyError,
     URStaleDataError,
-    URUnknownVariableError,
 )
 from drivers.ur.kinematics import DH_PARAMETERS, URKinematics, matrix_to_pose
 
@@ -127,7 +133,7 @@ JOINT_SPEED_MAX, JOINT_ACCEL_MAX = 3.14, 40.0
 EVENT_KINDS = ("connected", "stale", "fresh", "disconnected", "reconnecting", "reconnect_failed",
                "reconnected", "protective_stop", "protective_stop_cleared", "emergency_stop",
                "emergency_stop_cleared", "program_stopped", "program_running", "robot_mode",
-               "tcp_mismatch", "control_unavailable", "closed")
+               "tcp_mismatch", "control_unavailable", "registers_switched", "closed")
 
 
 # --------------------------------------------------------------------------- config
@@ -153,6 +159,9 @@ class URRobotConfig:
     reconnect_timeout_s: float = 5.0  # a reconnect()/disconnect() call longer than this is
     # abandoned (the interface is replaced)
     probe_timeout_s: float = 1.0
+    # a control interface refused for its input registers this long, while disposed ones of
+    # ours are swept, goes to the other range (drivers/ur/client.py)
+    registers_switch_after_s: float = 20.0
     command_timeout_s: float = 3.0  # a command the controller does not acknowledge in time
     program_start_timeout_s: float = 5.0
     stop_deceleration: float = 2.0  # stopL [m/s^2] / stopJ [rad/s^2]
@@ -178,7 +187,8 @@ class URRobotConfig:
                                 f"{self.model!r}")
         for name in ("stale_after_s", "lost_after_s", "connect_timeout_s",
                      "reconnect_interval_s", "reconnect_timeout_s", "probe_timeout_s",
-                     "command_timeout_s", "program_start_timeout_s", "stop_deceleration",
+                     "registers_switch_after_s", "command_timeout_s", "program_start_timeout_s",
+                     "stop_deceleration",
                      "position_tolerance_m", "joint_tolerance_rad", "tcp_check_tolerance_m",
                      "poll_interval_s"):
             v = getattr(self, name)
@@ -290,89 +300,6 @@ class URRobotEvent:
     t_s: float  # time.monotonic() when it happened
     kind: str  # one of EVENT_KINDS
     message: str = ""
-
-
-_RETIRED: list = []
-
-
-def _retire(obj) -> None:
-    """Keep a ur_rtde interface alive forever: its C++ destructor calls disconnect(), which
-    sleeps 0.5 s and can block, all with the GIL held."""
-    if obj is None:
-        return
-    _RETIRED.append(obj)
-    try:
-        ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
-    except (AttributeError, OSError):  # pragma: no cover - non-CPython
-        pass
-
-
-def _bounded(fn: Callable, timeout_s: float, name: str,
-             on_late: Callable[[object], None] | None = None
-             ) -> tuple[bool, object, BaseException | None]:
-    """Run ``fn`` in a daemon thread; (finished, result, exception). An unfinished call is left
-    behind (it cannot be cancelled); if it returns later, ``on_late(result)`` runs in its
-    thread (to close what it opened)."""
-    box: dict = {}
-    lock = threading.Lock()
-
-    def run() -> None:
-        try:
-            box["result"] = fn()
-        except BaseException as e:  # noqa: BLE001 - reported to the caller
-            box["exc"] = e
-        with lock:
-            late = box.get("abandoned", False)
-        if late and on_late is not None and "exc" not in box:
-            try:
-                on_late(box.get("result"))
-            except Exception:  # noqa: BLE001
-                log.exception("cleanup after a late %s", name)
-
-    th = threading.Thread(target=run, name=f"ur-{name}", daemon=True)
-    th.start()
-    th.join(timeout_s)
-    with lock:
-        if th.is_alive():
-            box["abandoned"] = True
-            return False, None, None
-    return True, box.get("result"), box.get("exc")
-
-
-def _import_ur_rtde():
-    try:
-        import rtde_control
-        import rtde_io
-        import rtde_receive
-    except ImportError as e:  # pragma: no cover - the dependency is pinned
-        raise URError("-", f"ur_rtde is not installed ({e}); pip install ur-rtde") from None
-    return rtde_receive, rtde_control, rtde_io
-
-
-_NOT_FOUND_RE = re.compile(r"not found by the controller: \[([^\]]*)\]")
-
-
-def _map_rtde_error(host: str, e: BaseException, what: str) -> URError:
-    text = str(e)
-    m = _NOT_FOUND_RE.search(text)
-    if m:
-        names = [n.strip() for n in m.group(1).split(",") if n.strip()]
-        return URUnknownVariableError(host, names)
-    low = text.lower()
-    if "remote control" in low:
-        return URNotInRemoteControlError(
-            host, "the teach pendant is in local control; switch it to Remote Control")
-    if "failed to start control script" in low or "control script is not running" in low:
-        return URProgramNotRunningError(
-            host, f"{what}: the controller did not start ur_rtde's control script ({text}); "
-                  "is the robot in remote control, powered on, brakes released, no stop "
-                  "active, and no other program running on the pendant?")
-    if "could not connect" in low or "connection refused" in low or "timeout connecting" in low:
-        return URConnectionError(host, f"{what}: {text}")
-    if "in use" in low:
-        return URConnectionError(host, f"{what}: {text} (another client, a fieldbus adapter "
-                                       "or a URCap writes the same RTDE inputs)")
-    return URConnectionError(host, f"{what}: {text}")
 
 
 @dataclass
@@ -600,7 +527,9 @@ class URRobot(Robot):
         self.controller_version: tuple[int, ...] | None = None
         self.stats = {"packages": 0, "reconnects": 0, "reconnect_failures": 0,
                       "abandoned_calls": 0, "commands": 0, "last_command_roundtrip_s": None,
-                      "old_controls_swept": 0}
+                      "old_controls_swept": 0, "register_range_switches": 0}
+        self._upper_registers = False  # the control interface's RTDE input registers: 24-47
+        self._registers_refused_since: float | None = None  # refused for its registers since
         _LIVE.add(self)
 
     # ------------------------------------------------------------------ properties
@@ -851,22 +780,37 @@ class URRobot(Robot):
             return reason[0]
         self._sweep_old_controls()  # one of them may hold the input registers again
         freq = cfg.frequency_hz or -1.0
-        flags = rtde_control.RTDEControlInterface.FLAG_UPLOAD_SCRIPT
         try:
-            c = rtde_control.RTDEControlInterface(host, freq, flags)
+            # on the register range that worked last, or the other one when it is held by an
+            # interface stuck inside ur_rtde (drivers/ur/client.py)
+            since = self._registers_refused_since
+            other = not self._old_controls or (
+                since is not None and time.monotonic() - since >= cfg.registers_switch_after_s)
+            c, upper = open_control_interface(rtde_control, host, freq,
+                                              upper=self._upper_registers, other_range=other)
         except RuntimeError as e:
+            if not registers_in_use(e):
+                self._registers_refused_since = None
+            elif self._registers_refused_since is None:
+                self._registers_refused_since = time.monotonic()
             err = _map_rtde_error(host, e, "RTDE control interface")
             self._control_ready, self._control_reason = False, str(err)
             return err
         io = None
         if cfg.enable_speed_slider:
             try:
-                io = rtde_io.RTDEIOInterface(host)
+                io = rtde_io.RTDEIOInterface(host, False, upper)
             except RuntimeError as e:
                 _retire_after_disconnect(c)
                 err = _map_rtde_error(host, e, "RTDE IO interface")
                 self._control_ready, self._control_reason = False, str(err)
                 return err
+        self._registers_refused_since = None
+        if upper != self._upper_registers:
+            self.stats["register_range_switches"] += 1
+            self._emit("registers_switched", f"RTDE input registers {'24-47' if upper else '0-23'}"
+                       f": the others are held by another client")
+            self._upper_registers = upper
         self._c, self._io = c, io
         self._worker = _Worker(self, c, io)
         self._worker.start()
@@ -886,7 +830,7 @@ class URRobot(Robot):
     def _open_io_only(self) -> None:
         _, _, rtde_io = _import_ur_rtde()
         try:
-            io = rtde_io.RTDEIOInterface(self.host)
+            io = rtde_io.RTDEIOInterface(self.host, False, self._upper_registers)
         except RuntimeError as e:
             raise _map_rtde_error(self.host, e, "RTDE IO interface") from None
         self._io = io
@@ -1538,10 +1482,3 @@ class URRobot(Robot):
             raise URConnectionError(self.host, "the IO interface is not connected")
         fut = w.submit("setSpeedSlider", lambda c, io: io.setSpeedSlider(f))
         fut.result(self.cfg.command_timeout_s)
-
-
-def _retire_after_disconnect(obj, timeout_s: float = 3.0) -> bool:
-    """disconnect() in a bounded thread, then keep the object alive forever (see _retire)."""
-    done, _, _ = _bounded(obj.disconnect, timeout_s, "disconnect")
-    _retire(obj)
-    return done

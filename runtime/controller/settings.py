@@ -20,7 +20,7 @@ default, so a station file lists only what differs::
                                  #   sim and emulator backends, button on the real one
     model_check = true           # with a model: check its predictions against what follows
     model_check_window = 60      #   (runtime/learning/monitor.py) and warn when the last 60
-    model_check_ratio = 4.5      #   checks average 4.5x its test MSE
+    model_check_ratio = 5.0      #   checks average 5x its test MSE
     phase_lock = true            # real time with the perception worker: each tick starts just
                                  #   after the estimate of the newest camera frame is ready
                                  #   (runtime/controller/phase.py); false: the plain schedule
@@ -102,7 +102,7 @@ class ControllerSettings:
     # test MSE
     model_check: bool = True
     model_check_window: int = 60
-    model_check_ratio: float = 4.5
+    model_check_ratio: float = 5.0
     # runtime/controller/phase.py: the real-time tick phase-locked to the camera's frames
     phase_lock: bool = True
     phase_lock_wait_s: float = 0.015

@@ -25,6 +25,12 @@ reached 4.5x on the unchanged cell twice in 110 minutes (a few places of a busy 
 moved or the thresholds inflated they stood at 11-15x, found 3.7 minutes after the change;
 `bench/model_check.py` with 60 checks: 0 false alarms in 600 tasks on both cells (at most
 3.33x busy, 1.93x calm), the safety changes found 14 (busy) and 29-40 (calm) tasks after.
+The ratio is 5x: over ten operator seeds of 4 hours each of the unchanged busy cell (the
+adaptation benchmark's shift without change, its 240 min model), the 60-check window reached
+at most 2.92-4.63x (one seed above 4.5x: a false alarm and a retraining); the changes reach
+11-15x, the operator's habits 6-7x at their height. At 5x, `bench/model_check.py` finds the
+safety changes 16-18 (busy) and 39-42 (calm) tasks after them, and the habits change is
+alarmed 7.9-9.0 minutes after it (4.5x: 7.1).
 
 This is the signal a cell that keeps learning needs (the safety configuration, the layout or
 the way the operator works changed, so the model no longer predicts what happens): it is
@@ -89,7 +95,7 @@ def baseline_mse(meta: dict) -> float:
 class ModelFitMonitor:
     """Online check of a :class:`runtime.learning.model.SlowdownModel` (see the module)."""
 
-    def __init__(self, model, *, window: int = 60, ratio: float = 4.5,
+    def __init__(self, model, *, window: int = 60, ratio: float = 5.0,
                  min_checks: int | None = None, clip_sigma: float = 4.0) -> None:
         min_checks = window if min_checks is None else min_checks
         if window < 1 or min_checks < 1 or min_checks > window or ratio <= 1.0:

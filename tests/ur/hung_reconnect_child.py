@@ -17,6 +17,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
+from drivers.base import MotionState  # noqa: E402
 from drivers.ur import ConnectionState, URRobot, URRobotConfig  # noqa: E402
 from sim_backends.ur_emulator.process import EmulatorProcess  # noqa: E402
 
@@ -33,10 +34,30 @@ def main(host: str) -> None:
     while time.monotonic() < deadline and not any(e.kind == "reconnect_failed" for e in seen):
         seen += robot.poll_events()
         time.sleep(0.05)
+    lost = robot.connection_state is ConnectionState.LOST
+    # the controller comes back: new connections get data again. The abandoned reconnect is
+    # still inside ur_rtde, its session holding the input registers 0-23
+    emu.control.unfreeze()
+    moved, deadline = False, time.monotonic() + 60.0
+    while time.monotonic() < deadline and not robot.control_ready:
+        seen += robot.poll_events()
+        time.sleep(0.05)
+    if robot.control_ready:
+        pose = list(robot.read_latest().tcp_pose)
+        pose[2] += 0.01
+        robot.move_l(pose, 0.1, 1.0)
+        while time.monotonic() < deadline and robot.motion_status().state is MotionState.MOVING:
+            time.sleep(0.05)
+        moved = robot.motion_status().state is MotionState.DONE
+    seen += robot.poll_events()
+    status = emu.control.status()
     print("RESULT " + json.dumps({
         "events": [e.kind for e in seen],
         "abandoned_calls": robot.stats["abandoned_calls"],
-        "lost": robot.connection_state is ConnectionState.LOST,
+        "lost": lost,
+        "control_ready": robot.control_ready, "moved": moved,
+        "register_range_switches": robot.stats["register_range_switches"],
+        "refused_notes": sum("input setup refused" in n for n in status.get("notes", [])),
     }), flush=True)
     emu.stop()
     os._exit(0)

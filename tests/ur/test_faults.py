@@ -16,6 +16,8 @@ test is time-bounded), and the driver works again once the fault is cleared.
 from __future__ import annotations
 
 import json
+import socket
+import struct
 import subprocess
 import sys
 import threading
@@ -27,6 +29,7 @@ import pytest
 from drivers.base import MotionState
 from drivers.ur import (
     ConnectionState,
+    URConnectionError,
     UREmergencyStopError,
     URProgramNotRunningError,
     URProtectiveStopError,
@@ -231,6 +234,70 @@ def test_variable_rejected_after_a_reconnect(emulator, robot, wait_motion, event
     _works(robot, wait_motion)
 
 
+def _hold_input_registers(host: str, names: str) -> socket.socket:
+    """An RTDE session that claims input registers and then stays silent: what the controller
+    keeps of a control interface stuck inside ur_rtde's own reconnect (drivers/ur/client.py),
+    or a fieldbus adapter or URCap that writes the same registers."""
+    from sim_backends.ur_emulator import protocol as P
+
+    sock = socket.create_connection((host, 30004), timeout=10)
+    sock.sendall(P.pack_message(P.REQUEST_PROTOCOL_VERSION, struct.pack(">H", 2)))
+    sock.recv(64)
+    sock.sendall(P.pack_message(P.CONTROL_PACKAGE_SETUP_INPUTS, names.encode()))
+    reply = sock.recv(256)
+    assert reply[3] != 0, "the registers were not free to claim"  # recipe id, 0: refused
+    return sock
+
+
+def test_input_registers_held_by_another_session_the_control_takes_the_other_range(
+        emulator, robot_factory, events_until, wait_motion):
+    held = _hold_input_registers(emulator.host, "input_int_register_0,input_double_register_0")
+    try:
+        robot = robot_factory(emulator)  # connects: the lower registers are refused
+        assert robot.control_ready
+        assert robot.stats["register_range_switches"] == 1
+        ev = events_until(robot, "registers_switched", 10)
+        assert "24-47" in next(e.message for e in ev if e.kind == "registers_switched")
+        refused = [n for n in emulator.control.status()["notes"] if "input setup refused" in n]
+        assert refused and "IN_USE" in refused[0]
+        # the control script runs on the upper registers: it moves
+        pose = list(robot.read_latest().tcp_pose)
+        pose[2] += 0.02
+        robot.move_l(pose, 0.1, 1.0)
+        assert wait_motion(robot).state is MotionState.DONE
+        # a reconnect keeps the range that worked
+        robot.disconnect()
+        robot.connect()
+        assert robot.control_ready and robot.stats["register_range_switches"] == 1
+    finally:
+        held.close()
+        robot.disconnect()
+
+
+def test_after_a_reconnect_the_other_range_waits_for_the_sweep(emulator, robot_factory):
+    """With interfaces of its own disposed of (one may be about to take the registers back),
+    the driver takes the other range only once they have been refused for
+    ``registers_switch_after_s``."""
+    robot = robot_factory(emulator, registers_switch_after_s=1.5)  # on the lower registers
+    robot.disconnect()  # its interfaces disposed of; then someone claims the registers
+    held = _hold_input_registers(emulator.host, "input_int_register_0")
+    refused: list[float] = []
+    try:
+        for _ in range(50):  # attempts, each refused at once while the registers are held
+            try:
+                robot.connect()
+                break
+            except URConnectionError as e:
+                assert "in use" in str(e)
+                refused.append(time.monotonic())
+                time.sleep(0.1)
+        assert robot.control_ready and robot.stats["register_range_switches"] == 1
+        assert len(refused) >= 2 and refused[-1] - refused[0] >= 1.0  # not at the first one
+    finally:
+        held.close()
+        robot.disconnect()
+
+
 def test_disconnect_during_a_frozen_stream_does_not_hang(emulator, robot, events_until):
     emulator.control.freeze()
     events_until(robot, "disconnected", timeout_s=20)
@@ -249,10 +316,12 @@ def test_reconnect_that_never_returns_is_abandoned(free_host):
     (handshake, no data) for the driver's full recipe: ur_rtde's reconnect() blocks forever.
     The driver must not hang: it abandons the call, reports reconnect_failed and stays LOST.
 
+    Once the controller answers again, the driver reconnects and moves (an abandoned control
+    connection that kept the RTDE input registers would send it to the other range:
+    test_input_registers_held_by_another_session_the_control_takes_the_other_range).
+
     Runs in a child process (tests/ur/hung_reconnect_child.py): a ur_rtde call abandoned
-    inside the C++ library has crashed the test process when it resumed. Recovery once such a
-    controller comes back is NOT asserted: the abandoned control connection can keep the RTDE
-    input registers ("already in use") until it dies, a known gap written in the issue notes."""
+    inside the C++ library has crashed the test process when it resumed."""
     child = Path(__file__).with_name("hung_reconnect_child.py")
     out = subprocess.run([sys.executable, str(child), free_host], capture_output=True,
                          text=True, timeout=120)
@@ -263,3 +332,4 @@ def test_reconnect_that_never_returns_is_abandoned(free_host):
     assert "reconnect_failed" in report["events"]
     assert report["abandoned_calls"] >= 1  # the hung reconnect() was left behind
     assert report["lost"]
+    assert report["control_ready"] and report["moved"]  # recovered once the controller answers

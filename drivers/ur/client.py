@@ -1,0 +1,157 @@
+"""ur_rtde's C++ client as the driver (drivers/ur/driver.py) uses it: calls bounded in time,
+interfaces retired instead of destroyed, its errors mapped to the driver's, and the control
+interface opened on whichever range of RTDE input registers is free.
+
+Why the last one: ur_rtde's control interface reconnects by itself when it loses its
+connection (its own thread). An interface the driver has disposed of can be inside that
+reconnect when the driver disconnects it; ur_rtde 1.6.5 then waits forever, on both sides:
+``disconnect()`` joins the reconnect thread, which polls without a timeout for the answer to its
+input setup on a socket ``disconnect()`` has closed under it. The controller keeps that session
+and the input registers it claimed (0-23), so every new control interface is refused
+("One of the RTDE input registers are already in use"). Seen once in a real-time soak after a
+0.6 s stall of the stream on a loaded PC (bench/realtime_cell.py; the stuck threads in gdb);
+the cell stayed paused for 9 minutes. The same can happen with a real controller, and there
+it is also what a fieldbus adapter or a URCap holding the lower registers looks like.
+:func:`open_control_interface` then opens the interface on the other range (24-47, ur_rtde's
+``FLAG_UPPER_RANGE_REGISTERS``; its control script is written for that range), and the driver
+keeps the range that worked.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import logging
+import re
+import threading
+from collections.abc import Callable
+
+from drivers.ur.errors import (
+    URConnectionError,
+    URError,
+    URNotInRemoteControlError,
+    URProgramNotRunningError,
+    URUnknownVariableError,
+)
+
+log = logging.getLogger("drivers.ur.driver")
+
+_RETIRED: list = []
+
+
+def _retire(obj) -> None:
+    """Keep a ur_rtde interface alive forever: its C++ destructor calls disconnect(), which
+    sleeps 0.5 s and can block, all with the GIL held."""
+    if obj is None:
+        return
+    _RETIRED.append(obj)
+    try:
+        ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
+    except (AttributeError, OSError):  # pragma: no cover - non-CPython
+        pass
+
+
+def _bounded(fn: Callable, timeout_s: float, name: str,
+             on_late: Callable[[object], None] | None = None
+             ) -> tuple[bool, object, BaseException | None]:
+    """Run ``fn`` in a daemon thread; (finished, result, exception). An unfinished call is left
+    behind (it cannot be cancelled); if it returns later, ``on_late(result)`` runs in its
+    thread (to close what it opened)."""
+    box: dict = {}
+    lock = threading.Lock()
+
+    def run() -> None:
+        try:
+            box["result"] = fn()
+        except BaseException as e:  # noqa: BLE001 - reported to the caller
+            box["exc"] = e
+        with lock:
+            late = box.get("abandoned", False)
+        if late and on_late is not None and "exc" not in box:
+            try:
+                on_late(box.get("result"))
+            except Exception:  # noqa: BLE001
+                log.exception("cleanup after a late %s", name)
+
+    th = threading.Thread(target=run, name=f"ur-{name}", daemon=True)
+    th.start()
+    th.join(timeout_s)
+    with lock:
+        if th.is_alive():
+            box["abandoned"] = True
+            return False, None, None
+    return True, box.get("result"), box.get("exc")
+
+
+def _import_ur_rtde():
+    try:
+        import rtde_control
+        import rtde_io
+        import rtde_receive
+    except ImportError as e:  # pragma: no cover - the dependency is pinned
+        raise URError("-", f"ur_rtde is not installed ({e}); pip install ur-rtde") from None
+    return rtde_receive, rtde_control, rtde_io
+
+
+_NOT_FOUND_RE = re.compile(r"not found by the controller: \[([^\]]*)\]")
+
+
+def _map_rtde_error(host: str, e: BaseException, what: str) -> URError:
+    text = str(e)
+    m = _NOT_FOUND_RE.search(text)
+    if m:
+        names = [n.strip() for n in m.group(1).split(",") if n.strip()]
+        return URUnknownVariableError(host, names)
+    low = text.lower()
+    if "remote control" in low:
+        return URNotInRemoteControlError(
+            host, "the teach pendant is in local control; switch it to Remote Control")
+    if "failed to start control script" in low or "control script is not running" in low:
+        return URProgramNotRunningError(
+            host, f"{what}: the controller did not start ur_rtde's control script ({text}); "
+                  "is the robot in remote control, powered on, brakes released, no stop "
+                  "active, and no other program running on the pendant?")
+    if "could not connect" in low or "connection refused" in low or "timeout connecting" in low:
+        return URConnectionError(host, f"{what}: {text}")
+    if "in use" in low:
+        return URConnectionError(host, f"{what}: {text} (another client, a fieldbus adapter "
+                                       "or a URCap writes the same RTDE inputs)")
+    return URConnectionError(host, f"{what}: {text}")
+
+
+def _retire_after_disconnect(obj, timeout_s: float = 3.0) -> bool:
+    """disconnect() in a bounded thread, then keep the object alive forever (see _retire)."""
+    done, _, _ = _bounded(obj.disconnect, timeout_s, "disconnect")
+    _retire(obj)
+    return done
+
+
+def registers_in_use(e: BaseException) -> bool:
+    """ur_rtde refused the control interface: its input registers are held by someone else."""
+    return "in use" in str(e).lower()
+
+
+def open_control_interface(rtde_control, host: str, frequency_hz: float, *, upper: bool,
+                           other_range: bool = True, flags: int | None = None):
+    """A control interface on the ``upper`` (24-47) or lower (0-23) input registers, or, with
+    ``other_range``, on the other range when those are in use (module doc). Returns (interface,
+    upper range used). Raises what ur_rtde raised when the registers are refused (both ranges,
+    or the one without ``other_range``) or on any other error.
+
+    The driver asks for the other range only when no interface it disposed of can take the
+    registers back, or when they have been refused for ``registers_switch_after_s`` (20 s)
+    while its sweep ran (seconds, not attempts: after a frozen stream they stay held by a
+    disposed interface for a few attempts, 0.2 s apart in the tests): a disposed
+    interface that is merely reconnecting by itself (not stuck) would otherwise get the freed
+    range and upload its control script over the running one (seen: a segfault in the frozen
+    stream test, in about one run in three)."""
+    cls = rtde_control.RTDEControlInterface
+    base = cls.FLAG_UPLOAD_SCRIPT if flags is None else flags
+    up = cls.FLAG_UPPER_RANGE_REGISTERS
+    try:
+        return cls(host, frequency_hz, base | (up if upper else 0)), upper
+    except RuntimeError as e:
+        if not (other_range and registers_in_use(e)):
+            raise
+        log.warning("UR %s: RTDE input registers %s in use (%s): trying %s", host,
+                    "24-47" if upper else "0-23", e, "0-23" if upper else "24-47")
+    return cls(host, frequency_hz, base | (0 if upper else up)), not upper
