@@ -332,9 +332,9 @@ def same_cell(older: list[tuple[Dataset, np.ndarray]], recent: Dataset, parent_g
       system's logic, it acts on the present state, not on what the operator does next: this
       curve stays where the operator's habits, a box or the areas changed, and moves when the
       safety's distances did (bench/adaptation.py's cells: 0.001-0.005 after those changes and
-      between two halves of an unchanged shift, 0.26-0.27 after the thresholds x1.5);
+      between two halves of an unchanged shift, 0.25-0.28 after the thresholds x1.5);
     - **the operator's areas**: each operation's mean position in the recent data against the
-      running model's goal table (``areas_shift_m``, the largest; 0.16-0.28 m after the habits
+      running model's goal table (``areas_shift_m``, the largest; 0.16-0.34 m after the habits
       changed, from walking paths twice as spread; 1.5 m after the areas moved).
 
     ``same``: ``safety_shift <= safety_tol`` and ``areas_shift_m <= areas_m``: then the older
