@@ -131,7 +131,7 @@ def registers_in_use(e: BaseException) -> bool:
 
 
 def open_control_interface(rtde_control, host: str, frequency_hz: float, *, upper: bool,
-                           other_range: bool = True, flags: int | None = None):
+                           other_range: bool = True):
     """A control interface on the ``upper`` (24-47) or lower (0-23) input registers, or, with
     ``other_range``, on the other range when those are in use (module doc). Returns (interface,
     upper range used). Raises what ur_rtde raised when the registers are refused (both ranges,
@@ -145,7 +145,7 @@ def open_control_interface(rtde_control, host: str, frequency_hz: float, *, uppe
     range and upload its control script over the running one (seen: a segfault in the frozen
     stream test, in about one run in three)."""
     cls = rtde_control.RTDEControlInterface
-    base = cls.FLAG_UPLOAD_SCRIPT if flags is None else flags
+    base = cls.FLAG_UPLOAD_SCRIPT
     up = cls.FLAG_UPPER_RANGE_REGISTERS
     try:
         return cls(host, frequency_hz, base | (up if upper else 0)), upper
