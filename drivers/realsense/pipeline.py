@@ -9,7 +9,7 @@ thread decodes and aligns the next frames (a bounded queue, so nothing is droppe
 consumer works on the current one, which uses the second core.
 
 Facts this relies on (measured with pyrealsense2 2.59): playback with ``set_real_time(False)``
-waits for the consumer, so no frame is dropped after the start; the first 0-3 framesets of a
+waits for the consumer, so no frame is dropped after the start; the first few framesets of a
 file are sometimes not delivered, and there a colour frame can come paired with the next depth
 frame (such pairs, more than 0.75 frame periods apart, are skipped); at the end of the file
 the playback status turns ``stopped``; a frame whose data cannot be decoded makes playback stop

@@ -194,12 +194,18 @@ def test_live_camera_config_errors() -> None:
 
 
 def test_reconnect_plays_from_the_start(short_clip: RecordingTruth) -> None:
+    # The file holds 17 frames (6 lead-in). How many of the first ones a playback loses
+    # varies with the machine's load (pyrealsense2's lead-in losses, seen 0-5), so the test
+    # does not count them. What tells a restart from a resume: after 11 frames (all the file
+    # minus its lead-in), the second connection goes back to a frame number at or before the
+    # first connection's last one (a resume would go on after it), in order.
     cam = playback(short_clip.path)
-    firsts = []
-    for _ in range(2):
+    runs = []
+    for n in (11, 4):
         with cam:
-            f = [cam.read() for _ in range(8)]
-            firsts.append(f[-1].frame_number)
-            assert cam.frames_delivered == 8
+            runs.append([cam.read().frame_number for _ in range(n)])
+            assert cam.frames_delivered == n
         assert not cam.is_connected
-    assert firsts[0] == firsts[1] or abs(firsts[0] - firsts[1]) <= 3  # lead-in losses vary
+    for numbers in runs:
+        assert numbers == sorted(set(numbers)), numbers
+    assert runs[1][0] < runs[0][-1], runs
