@@ -271,6 +271,10 @@ class Dataset:
     g_r: np.ndarray  # (n, 3)
     h_op: np.ndarray  # (n,) int
     s: np.ndarray  # (n,)
+    # (n, 3) the human goal of each sample, when a retraining gives older data the goals of
+    # their own time (runtime/learning/retrain.py); None: the goal table's mu[h_op]. Never
+    # recorded: derived from the samples.
+    g_h: np.ndarray | None = None
 
     def __len__(self) -> int:
         return len(self.t_s)
@@ -285,6 +289,8 @@ class Dataset:
         h = hashlib.sha256()
         for a in (self.run, self.t_s, self.x_r, self.x_h, self.g_r, self.h_op, self.s):
             h.update(np.ascontiguousarray(a).tobytes())
+        if self.g_h is not None:
+            h.update(np.ascontiguousarray(self.g_h).tobytes())
         return h.hexdigest()[:16]
 
 

@@ -177,6 +177,8 @@ def build_features(ds: Dataset, goals: GoalTable, horizon_s: float,
             y[a:b] = window_mean(ds.s[a:b], n_ahead)
     use = ~np.isnan(y) & ~np.isnan(ds.x_h).any(axis=1) & (ds.h_op >= 0)
     use &= ds.h_op < len(goals.names)
+    if ds.g_h is not None:
+        use &= ~np.isnan(ds.g_h).any(axis=1)
     extra = None
     if feature_set == "motion":
         extra = np.concatenate([human_velocity(ds), op_elapsed(ds)[:, None]], axis=1)
@@ -188,7 +190,8 @@ def build_features(ds: Dataset, goals: GoalTable, horizon_s: float,
                             else "no place action is recorded to its end")
                            + " with a human estimate and a known operation; the recording is "
                            "too short")
-    parts = [ds.x_r[idx], ds.x_h[idx], ds.g_r[idx], goals.mu[ds.h_op[idx]]]
+    g_h = goals.mu[ds.h_op[idx]] if ds.g_h is None else ds.g_h[idx]
+    parts = [ds.x_r[idx], ds.x_h[idx], ds.g_r[idx], g_h]
     if extra is not None:
         parts.append(extra[idx])
     X = np.concatenate(parts, axis=1)

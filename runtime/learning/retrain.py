@@ -97,6 +97,7 @@ PROGRESS = "progress.json"
 RESULT = "result.json"
 LOGFILE = "retrain.log"
 REASONS = ("drift", "schedule", "operator")
+OLDER_GOALS = ("own", "recent")
 
 
 class RetrainError(ValueError):
@@ -124,6 +125,9 @@ class JobSpec:
     older_share_same_cell: float | None = None
     same_safety_tol: float = 0.05
     same_areas_m: float = 0.5
+    # the human goals of the older samples: "own", each older block's own (each operation's
+    # mean position in that block), or "recent", the recent data's for every sample
+    older_goals: str = "recent"
     seed: int = 0
     trigger_t_s: float | None = None  # cell time of the trigger (documentation)
     by: str = "cell"
@@ -145,6 +149,9 @@ class JobSpec:
             spec = cls(**d)
         except TypeError as e:
             raise RetrainError(f"{p}: {e}") from None
+        if spec.older_goals not in OLDER_GOALS:
+            raise RetrainError(f"{p}: older_goals: expected one of {', '.join(OLDER_GOALS)}, "
+                               f"got {spec.older_goals!r}")
         if spec.reason not in REASONS:
             raise RetrainError(f"{p}: reason: expected one of {', '.join(REASONS)}, got "
                                f"{spec.reason!r}")
@@ -167,18 +174,22 @@ class Selection:
     lineage: dict  # sources, weighting, held-out range
     recent: Dataset | None = None  # the recent part of ``train``
     older_pool: list[tuple[Dataset, np.ndarray]] = field(default_factory=list)  # all older rows
+    goals: object = None  # with own goals: the recent data's goal table (GoalTable)
+    seen: list[str] = field(default_factory=list)  #   and the operations they have
 
 
 def _rows_per_min(ds: Dataset) -> int:
     return int(round(60.0 / ds.dt_s))
 
 
-def _subset(parts: list[tuple[Dataset, np.ndarray]], path: Path, meta: dict) -> Dataset:
+def _subset(parts: list[tuple[Dataset, np.ndarray]], path: Path, meta: dict,
+            g_h: list[np.ndarray] | None = None) -> Dataset:
     """One dataset of the given rows of several, each contiguous stretch its own run (so no
-    learning window bridges two stretches)."""
+    learning window bridges two stretches); ``g_h``: each part's human goal per row."""
     cols = {k: [] for k in ("run", "t_s", "x_r", "x_h", "g_r", "h_op", "s")}
+    goals: list[np.ndarray] = []
     run = 0
-    for ds, rows in parts:
+    for i, (ds, rows) in enumerate(parts):
         if len(rows) == 0:
             continue
         for a, b in _chunks(ds, rows):
@@ -187,10 +198,40 @@ def _subset(parts: list[tuple[Dataset, np.ndarray]], path: Path, meta: dict) -> 
             run += 1
             for k in ("t_s", "x_r", "x_h", "g_r", "h_op", "s"):
                 cols[k].append(getattr(ds, k)[idx])
+            if g_h is not None:
+                goals.append(g_h[i][a:b])
     if not cols["run"]:
         raise RetrainError(f"{path}: no samples selected")
     return Dataset(path, dict(meta), *(np.concatenate(cols[k]) for k in
-                                       ("run", "t_s", "x_r", "x_h", "g_r", "h_op", "s")))
+                                       ("run", "t_s", "x_r", "x_h", "g_r", "h_op", "s")),
+                   g_h=np.concatenate(goals) if g_h is not None else None)
+
+
+def goals_of(ds: Dataset, rows: np.ndarray, fallback, sigma_m: float = 0.1):
+    """The human goals in ``rows`` of ``ds``: each operation's mean human position there, or
+    ``fallback``'s (a GoalTable) for an operation they do not have; and the operations seen."""
+    from runtime.scheduling.base import GoalTable
+
+    ops = list(fallback.names)
+    mu = np.array(fallback.mu, dtype=float).copy()
+    xh, op = ds.x_h[rows], ds.h_op[rows]
+    ok = ~np.isnan(xh).any(axis=1)
+    seen = []
+    for j in range(len(ops)):
+        m = ok & (op == j)
+        if m.any():
+            mu[j] = xh[m].mean(axis=0)
+            seen.append(ops[j])
+    return GoalTable(tuple(ops), mu, np.full(len(ops), float(sigma_m))), seen
+
+
+def _goal_rows(ds: Dataset, rows: np.ndarray, table) -> np.ndarray:
+    """mu[h_op] of each row (nan where the operation is unknown)."""
+    op = ds.h_op[rows]
+    ok = (op >= 0) & (op < len(table.names))
+    out = np.full((len(rows), 3), np.nan)
+    out[ok] = np.asarray(table.mu, dtype=float)[op[ok]]
+    return out
 
 
 def _chunks(ds: Dataset, rows: np.ndarray) -> list[tuple[int, int]]:
@@ -213,8 +254,11 @@ def _ranges(ds: Dataset, rows: np.ndarray) -> list[list]:
 
 def select_data(live: Dataset, older: list[Dataset], *, recent_min: float, holdout_min: float,
                 older_share: float, block_min: float, horizon_s: float, seed: int,
-                min_recent_min: float = 2.0) -> Selection:
-    """The held-out, recent and older data of a retraining (module doc)."""
+                min_recent_min: float = 2.0, own_goals=None) -> Selection:
+    """The held-out, recent and older data of a retraining (module doc). ``own_goals`` (the
+    running model's GoalTable): the recent samples take the recent data's goals, each older
+    block its own (an operation a part does not have: ``own_goals``'), in ``train.g_h``;
+    None: no per-sample goals (the caller gives one table for all)."""
     rpm = _rows_per_min(live)
     n = len(live)
     h = int(round(holdout_min * rpm))
@@ -252,21 +296,32 @@ def select_data(live: Dataset, older: list[Dataset], *, recent_min: float, holdo
         chosen.setdefault(k, []).append(b)
         got += len(b)
     parts = [(live, rec_rows)]
+    part_goals: list[np.ndarray] = []
+    goals, seen = None, []
+    if own_goals is not None:
+        goals, seen = goals_of(live, rec_rows, own_goals)
+        part_goals.append(_goal_rows(live, rec_rows, goals))
     sources = [{"path": str(live.path), "fingerprint": live.fingerprint(), "role": "recent",
                 "samples": int(len(rec_rows)), "weight": 1.0,
                 "ranges": _ranges(live, rec_rows)}]
     for k, (ds, _) in enumerate(pools):
         if k not in chosen:
             continue
-        rows = np.sort(np.concatenate(chosen[k]))
+        cat = np.concatenate(chosen[k])
+        order = np.argsort(cat, kind="stable")
+        rows = cat[order]
         parts.append((ds, rows))
+        if own_goals is not None:  # each block the goals of its own time
+            g = np.concatenate([_goal_rows(ds, b, goals_of(ds, b, own_goals)[0])
+                                for b in chosen[k]])
+            part_goals.append(g[order])
         sources.append({"path": str(ds.path), "fingerprint": ds.fingerprint(),
                         "role": "older", "samples": int(len(rows)),
                         "ranges": _ranges(ds, rows)})
     w_old = min(1.0, got / total_old) if total_old else 0.0
     for s in sources[1:]:
         s["weight"] = round(w_old, 4)
-    train = _subset(parts, live.path, live.meta)
+    train = _subset(parts, live.path, live.meta, part_goals if own_goals is not None else None)
     holdout = _subset([(live, hold_rows)], live.path, live.meta)
     recent = _subset([(live, rec_rows)], live.path, live.meta)
     lineage = {
@@ -279,24 +334,15 @@ def select_data(live: Dataset, older: list[Dataset], *, recent_min: float, holdo
                     "samples": int(len(hold_rows)), "minutes": holdout_min,
                     "gap_s": horizon_s, "fingerprint": holdout.fingerprint()},
     }
-    return Selection(train, holdout, lineage, recent, pools)
+    lineage["human_goals"] = ("older blocks their own" if own_goals is not None
+                              else "the recent data's for every sample")
+    return Selection(train, holdout, lineage, recent, pools, goals, seen)
 
 
 def recent_goal_table(recent: Dataset, parent, sigma_m: float = 0.1):
     """The human goals of the cell as it is now: each operation's mean human position in the
     recent data, or the parent model's where the recent data do not have the operation."""
-    from runtime.scheduling.base import GoalTable
-
-    ops = list(recent.meta["ops"])
-    mu = np.array(parent.goal_table.mu, dtype=float).copy()
-    ok = ~np.isnan(recent.x_h).any(axis=1)
-    seen = []
-    for j in range(len(ops)):
-        m = ok & (recent.h_op == j)
-        if m.any():
-            mu[j] = recent.x_h[m].mean(axis=0)
-            seen.append(ops[j])
-    return GoalTable(tuple(ops), mu, np.full(len(ops), float(sigma_m))), seen
+    return goals_of(recent, np.arange(len(recent)), parent.goal_table, sigma_m)
 
 
 SAFETY_BIN_M = 0.1
@@ -322,7 +368,7 @@ def _s_by_distance(parts: list[tuple[Dataset, np.ndarray]], edges: np.ndarray
 
 def same_cell(older: list[tuple[Dataset, np.ndarray]], recent: Dataset, parent_goals,
               recent_goals, seen: list[str], *, safety_tol: float = 0.05,
-              areas_m: float = 0.5) -> dict:
+              areas_m: float = 0.5, areas_matter: bool = True) -> dict:
     """Is the cell of the recent data the cell of the older data, as far as the data show?
 
     - **the safety's response**: the speed scaling s as a function of the robot-human distance
@@ -338,7 +384,10 @@ def same_cell(older: list[tuple[Dataset, np.ndarray]], recent: Dataset, parent_g
       changed, from walking paths twice as spread; 1.5 m after the areas moved).
 
     ``same``: ``safety_shift <= safety_tol`` and ``areas_shift_m <= areas_m``: then the older
-    data still say what the cell does, where the recent data have not been yet.
+    data still say what the cell does, where the recent data have not been yet. With
+    ``areas_matter`` False (the older samples keep the goals of their own time, JobSpec's
+    ``older_goals`` "own"), the areas are told but do not decide: an older sample then says
+    what the cell did with the operator going where they went then.
     """
     edges = np.arange(SAFETY_BIN_M, 10.0, SAFETY_BIN_M)
     t_o, n_o = _s_by_distance(older, edges)
@@ -354,10 +403,12 @@ def same_cell(older: list[tuple[Dataset, np.ndarray]], recent: Dataset, parent_g
                                   - np.asarray(parent_goals.mu[names.index(o)], dtype=float)))
              for o in seen]
     areas = max(moved, default=0.0)
-    same = bool(np.isfinite(shift) and shift <= safety_tol and areas <= areas_m)
+    same = bool(np.isfinite(shift) and shift <= safety_tol
+                and (areas <= areas_m or not areas_matter))
     return {"safety_shift": round(shift, 4) if np.isfinite(shift) else None,
             "safety_bins": int(both.sum()), "safety_tol": safety_tol,
-            "areas_shift_m": round(areas, 3), "areas_m": areas_m, "same": same}
+            "areas_shift_m": round(areas, 3), "areas_m": areas_m,
+            "areas_matter": areas_matter, "same": same}
 
 
 def describe_same_cell(check: dict) -> str:
@@ -374,7 +425,9 @@ def describe_same_cell(check: dict) -> str:
     a = check["areas_shift_m"]
     parts.append(f"the operator's areas moved up to {a:.2f} m "
                  + ("(changed" if a > check["areas_m"] else "(as before")
-                 + f", tolerance {check['areas_m']:g} m)")
+                 + f", tolerance {check['areas_m']:g} m"
+                 + ("" if check.get("areas_matter", True)
+                    else "; older data keep the areas of their time") + ")")
     return "; ".join(parts) + f": older data at {check['older_share']:g}"
 
 
@@ -497,18 +550,22 @@ def run_job(job_dir: str | Path) -> dict:
     older = [load_dataset(p) for p in spec.older]
     for ds in (live, *older):  # data of another cell is refused
         reg.check_cell(ds.meta, str(Path(ds.path) / "meta.json"))
+    own = spec.older_goals == "own"
+
     def select(share: float) -> Selection:
         return select_data(live, older, recent_min=spec.recent_min,
                            holdout_min=spec.holdout_min, older_share=share,
                            block_min=spec.block_min, horizon_s=parent.horizon_s,
-                           seed=spec.seed, min_recent_min=spec.min_recent_min)
+                           seed=spec.seed, min_recent_min=spec.min_recent_min,
+                           own_goals=parent.goal_table if own else None)
 
     sel = select(spec.older_share)
-    goals, seen = recent_goal_table(sel.recent, parent)
+    goals, seen = (sel.goals, sel.seen) if own else recent_goal_table(sel.recent, parent)
     check = None
     if spec.older_share_same_cell is not None:
         check = same_cell(sel.older_pool, sel.recent, parent.goal_table, goals, seen,
-                          safety_tol=spec.same_safety_tol, areas_m=spec.same_areas_m)
+                          safety_tol=spec.same_safety_tol, areas_m=spec.same_areas_m,
+                          areas_matter=not own)
         check["older_share"] = spec.older_share_same_cell if check["same"] else spec.older_share
         if check["same"] and spec.older_share_same_cell != spec.older_share:
             sel = select(spec.older_share_same_cell)

@@ -139,6 +139,47 @@ def test_the_same_cell_is_told_by_the_safety_response_and_the_areas():
     assert same_cell([(older, np.arange(len(older)))], blind, parent, parent, [])["same"] is False
 
 
+def test_older_blocks_keep_the_goals_of_their_own_time():
+    """After the operator's areas moved, an older sample trained with the new goal would say
+    the operator walked to where they did not: with own goals each older block takes its
+    operations' places of its own time, and the areas no longer decide the same-cell check."""
+    from runtime.learning.features import build_features
+
+    before, after = _staircase_cell(12000, 0), _staircase_cell(6000, 5, areas_y=1.8)
+    live = Dataset(Path("cell"), before.meta, np.zeros(18000, dtype=int),
+                   0.1 * np.arange(18000),
+                   *(np.concatenate([getattr(before, k), getattr(after, k)])
+                     for k in ("x_r", "x_h", "g_r", "h_op", "s")))
+    parent = GoalTable(("a", "b"), np.array([[1.2, 1.0, 1.0], [1.2, -1.0, 1.0]]),
+                       np.full(2, 0.1))
+    kw = dict(recent_min=5.0, holdout_min=2.0, older_share=1.0, block_min=5.0, horizon_s=1.0,
+              seed=0)
+    sel = select_data(live, [], own_goals=parent, **kw)
+    tr = sel.train
+    assert tr.g_h is not None and not np.isnan(tr.g_h).any()
+    moved = tr.t_s >= 1200.0 - 1e-9  # the samples recorded after the areas moved
+    assert moved.sum() >= 3000 and (~moved).sum() >= 1000  # recent data and older blocks
+    assert np.allclose(np.abs(tr.g_h[moved, 1]), 1.8, atol=0.05)
+    assert np.allclose(np.abs(tr.g_h[~moved, 1]), 1.0, atol=0.05)
+    assert sel.goals is not None and sel.seen == ["a", "b"]
+    assert np.allclose(np.abs(sel.goals.mu[:, 1]), 1.8, atol=0.05)  # the model's: the new
+    assert sel.lineage["human_goals"] == "older blocks their own"
+    w = build_features(tr, sel.goals, 1.0)  # the network's g_h inputs are the samples' own
+    assert np.array_equal(w.X[:, 9:12], tr.g_h[w.index].astype(np.float32))
+    # the one table for every sample, as before: no per-sample goals
+    assert select_data(live, [], **kw).train.g_h is None
+    # the check: the safety's response decides; the areas are told
+    older = [(before, np.arange(len(before)))]
+    check = same_cell(older, after, parent, sel.goals, sel.seen, areas_matter=False)
+    assert check["same"] and check["areas_shift_m"] == pytest.approx(0.8, abs=0.05)
+    check["older_share"] = 1.0
+    assert "older data keep the areas of their time" in describe_same_cell(check)
+    assert not same_cell(older, after, parent, sel.goals, sel.seen)["same"]
+    inflated = _staircase_cell(3000, 2, inflation=1.5)
+    assert not same_cell(older, inflated, parent, parent, ["a", "b"],
+                         areas_matter=False)["same"]
+
+
 def _run_tasks(ctl, n: int) -> None:
     target = ctl.tasks_done + n
     while ctl.tasks_done < target:
