@@ -77,8 +77,10 @@ figures (runtime/learning/learner.py).
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import os
+import shutil
 import subprocess
 import sys
 import time
@@ -128,6 +130,10 @@ class JobSpec:
     # the human goals of the older samples: "own", each older block's own (each operation's
     # mean position in that block), or "recent", the recent data's for every sample
     older_goals: str = "recent"
+    # also score the running model's network with the recent goal table (no training: what
+    # the operator's areas moving asks for) and take it as the candidate when it validates
+    # better than the trained one
+    parent_network: bool = False
     seed: int = 0
     trigger_t_s: float | None = None  # cell time of the trigger (documentation)
     by: str = "cell"
@@ -466,6 +472,44 @@ def improvement_z(parent_err_sq: np.ndarray, cand_err_sq: np.ndarray, blocks: np
     return m / se, k
 
 
+def _validate(cand, pp: np.ndarray, y: np.ndarray, blocks: np.ndarray, sel: Selection,
+              spec: JobSpec, pick_m) -> dict:
+    """The candidate against the running model on the held-out place motions (``pp``, ``y``,
+    ``blocks``: the running model's predictions there, the targets, the motions), with the
+    verdict (module doc)."""
+    pc, y_c, _ = holdout_predictions(cand, sel.holdout, pick_m)
+    if len(y_c) != len(y) or not np.allclose(y_c, y):
+        raise RetrainError(f"{spec.parent}: scored on other held-out samples than the candidate")
+    cand_mse, parent_mse = float(np.mean((pc - y) ** 2)), float(np.mean((pp - y) ** 2))
+    cand_rank, parent_rank = ranking_mse(pc, y), ranking_mse(pp, y)
+    z, places = improvement_z((pp - y) ** 2, (pc - y) ** 2, blocks)
+    ratio = cand_mse / parent_mse if parent_mse > 0 else float("inf")
+    rank_ratio = cand_rank / parent_rank if parent_rank > 0 else float("inf")
+    keep = 1.0 - spec.margin
+    better = ratio <= keep and rank_ratio <= keep and z >= spec.min_z
+    return {**sel.lineage["holdout"], "scored": len(y),
+            "scored_what": "place motions (g_r at a box)",
+            "candidate_mse": round(cand_mse, 6), "parent_mse": round(parent_mse, 6),
+            "ratio": round(ratio, 4),
+            "candidate_ranking_mse": round(cand_rank, 6),
+            "parent_ranking_mse": round(parent_rank, 6),
+            "ranking_ratio": round(rank_ratio, 4), "margin": spec.margin,
+            "places": places, "improvement_z": round(z, 3),
+            "min_z": spec.min_z,
+            "rule": f"better when candidate_mse <= {keep:g} x parent_mse, "
+                    f"candidate_ranking_mse <= {keep:g} x parent_ranking_mse and "
+                    f"improvement_z >= {spec.min_z:g}",
+            "verdict": "better" if better else "worse"}
+
+
+def _preferred(a: dict, b: dict) -> bool:
+    """Is validation ``a`` the one to keep over ``b``: better where ``b`` is not, or both
+    better (or both not) and a lower ranking error."""
+    if (a["verdict"] == "better") != (b["verdict"] == "better"):
+        return a["verdict"] == "better"
+    return a["candidate_ranking_mse"] < b["candidate_ranking_mse"]
+
+
 def holdout_predictions(model, ds: Dataset, pick_m=None
                         ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The model's predictions and targets on ``ds`` (its own goal table, horizon, inputs and
@@ -585,33 +629,30 @@ def run_job(job_dir: str | Path) -> dict:
     set_progress_factory(None)
     _stage(job_dir, "validating")
     pick = cfg.robot.pick_position_m
-    pc, y, blocks = holdout_predictions(res.model, sel.holdout, pick)
-    pp, y_p, _ = holdout_predictions(parent, sel.holdout, pick)
-    if len(y_p) != len(y) or not np.allclose(y_p, y):
-        raise RetrainError(f"{spec.parent}: scored on other held-out samples than the candidate")
-    cand_mse, parent_mse = float(np.mean((pc - y) ** 2)), float(np.mean((pp - y) ** 2))
-    cand_rank, parent_rank = ranking_mse(pc, y), ranking_mse(pp, y)
-    n_scored = len(y)
-    z, places = improvement_z((pp - y) ** 2, (pc - y) ** 2, blocks)
-    ratio = cand_mse / parent_mse if parent_mse > 0 else float("inf")
-    rank_ratio = cand_rank / parent_rank if parent_rank > 0 else float("inf")
-    keep = 1.0 - spec.margin
-    better = ratio <= keep and rank_ratio <= keep and z >= spec.min_z
-    validation = {**sel.lineage["holdout"], "scored": n_scored,
-                  "scored_what": "place motions (g_r at a box)",
-                  "candidate_mse": round(cand_mse, 6), "parent_mse": round(parent_mse, 6),
-                  "ratio": round(ratio, 4),
-                  "candidate_ranking_mse": round(cand_rank, 6),
-                  "parent_ranking_mse": round(parent_rank, 6),
-                  "ranking_ratio": round(rank_ratio, 4), "margin": spec.margin,
-                  "places": places, "improvement_z": round(z, 3),
-                  "min_z": spec.min_z,
-                  "rule": f"better when candidate_mse <= {keep:g} x parent_mse, "
-                          f"candidate_ranking_mse <= {keep:g} x parent_ranking_mse and "
-                          f"improvement_z >= {spec.min_z:g}",
-                  "verdict": "better" if better else "worse"}
-    meta = dict(res.model.meta)
-    meta["goal_table"] = res.model.goal_table.to_json()
+    pp, y, blocks = holdout_predictions(parent, sel.holdout, pick)
+    validation = _validate(res.model, pp, y, blocks, sel, spec, pick)
+    network = "trained"
+    if spec.parent_network:
+        # the running network with the recent goals: the same inputs but g_h, no training
+        regoaled = dataclasses.replace(parent, goal_table=goals)
+        other = _validate(regoaled, pp, y, blocks, sel, spec, pick)
+        validation["parent_network"] = {k: other[k] for k in (
+            "candidate_mse", "ratio", "candidate_ranking_mse", "ranking_ratio",
+            "improvement_z", "verdict")}
+        if _preferred(other, validation):
+            other["trained_network"] = {k: validation[k] for k in (
+                "candidate_mse", "ratio", "candidate_ranking_mse", "ranking_ratio",
+                "improvement_z", "verdict")}
+            validation, network = other, "the running model's, with the recent goal table"
+    if network != "trained":  # the candidate is the parent's network: its weights, as they are
+        from runtime.learning.model import WEIGHTS
+        for f in (WEIGHTS, "heatmap.png"):
+            (inc / f).unlink(missing_ok=True)
+        shutil.copyfile(parent_dir / WEIGHTS, inc / WEIGHTS)
+        meta = {k: v for k, v in parent.meta.items() if k != "lineage"}
+    else:
+        meta = dict(res.model.meta)
+    meta["goal_table"] = goals.to_json()
     meta["lineage"] = {
         "id": spec.id, "parent": spec.parent, "reason": spec.reason, "by": spec.by,
         "created": now_iso(), "trigger_t_s": spec.trigger_t_s,
@@ -619,6 +660,7 @@ def run_job(job_dir: str | Path) -> dict:
         "goal_table": {"from": "the recent data", "ops_seen": seen,
                        "ops_from_parent": [o for o in goals.names if o not in seen]},
         "validation": validation, "train_wall_s": round(train_wall_s, 2),
+        "network": network,
     }
     _write_json(inc / "model.json", meta)
     dst = reg.root / "models" / spec.id
@@ -626,7 +668,7 @@ def run_job(job_dir: str | Path) -> dict:
     result = {"ok": True, "id": spec.id, "verdict": validation["verdict"],
               "validation": validation, "train_wall_s": round(train_wall_s, 2),
               "wall_s": round(time.perf_counter() - t0, 2), "test_mse": res.test_mse,
-              "samples": len(sel.train)}
+              "samples": len(sel.train), "network": network}
     _write_json(job_dir / RESULT, result)
     _stage(job_dir, "done", verdict=validation["verdict"])
     return result

@@ -234,6 +234,47 @@ def test_a_worse_candidate_is_not_swapped_and_is_kept_as_rejected(registry, lear
     assert ctl.snapshot(history=False)["staged_policy"] is None
 
 
+def test_the_running_network_with_the_areas_where_they_are_can_be_the_candidate(
+        tmp_path, learning_session, lh, cell_model):
+    """The areas moved in miniature: the running model's goal table has every operation where
+    another one is (mirrored). The candidate of a short window is then the running network
+    with the recent goals (no training; its weights byte for byte), validated as any other,
+    and the trained one's figures are kept beside it."""
+    import shutil
+
+    from runtime.learning.model import WEIGHTS, SlowdownModel
+
+    model, _, cfg = cell_model
+    moved = tmp_path / "moved-model"
+    shutil.copytree(model, moved)
+    meta = json.loads((moved / "model.json").read_text())
+    true_mu = np.array(meta["goal_table"]["mu_m"], dtype=float)
+    meta["goal_table"]["mu_m"] = (true_mu * [1.0, -1.0, 1.0]).tolist()
+    (moved / "model.json").write_text(json.dumps(meta))
+    reg = Registry.create(tmp_path / "registry", cfg)
+    reg.promote(reg.add(moved, cfg=cfg), by="test")
+    s = learning_session(reg, station=lh.learning_station(
+        reg, recent_min=4.0, retrain_on_drift=False, parent_network=True))
+    ctl, ln = s.controller, s.learner
+    _run_tasks(ctl, 20)
+    ln.request("test")
+    lh.wait_learner(ln)
+    (e,) = [x for x in reg.entries() if x.id == "m0002"]
+    lin = json.loads((reg.model_dir("m0002") / "model.json").read_text())["lineage"]
+    v = lin["validation"]
+    assert lin["network"] == "the running model's, with the recent goal table", v
+    assert v["verdict"] == "better" and v["ratio"] < 0.5  # the goals were the error
+    assert v["trained_network"]["candidate_ranking_mse"] >= v["candidate_ranking_mse"]
+    assert reg.current() == "m0002" and ln.status()["last"]["verdict"] == "promoted"
+    assert (reg.model_dir("m0002") / WEIGHTS).read_bytes() == (moved / WEIGHTS).read_bytes()
+    cand = SlowdownModel.load(reg.model_dir("m0002"), cfg)
+    seen = [cand.goal_table.names.index(o) for o in lin["goal_table"]["ops_seen"]]
+    assert seen and np.allclose(cand.goal_table.mu[seen], true_mu[seen], atol=0.3)
+    _run_tasks(ctl, 2)  # swapped in at a task boundary
+    assert str(ctl.model.path) == str(reg.model_dir("m0002"))
+    lh.wait_for(lambda: ln.running_id == "m0002", "the learner saw the swap")
+
+
 def _state(reg: Registry, live, lh) -> tuple:
     return (reg.ids(), reg.current(), lh.tree_digest(reg.root / "models"))
 
