@@ -10,11 +10,11 @@ cell starts with (cached under ``--out``). Each change: a shift of 150 cell minu
 minute 60, run frozen, adapting and oracle on the same operator (the frozen and oracle runs are
 reused from ``--out`` when the same shift was run there before); then a 240 min shift without
 change, adapting. ``--quick``: change at 30 of 90 min, 120 min of data, 60 min without change
-(a smoke run, not the targets' figures). The adapting cell explores after a drift alarm
-(``explore_drift_epsilon`` 0.2, at most 0.2 of any 50 decisions, for 30 min; off otherwise)
-and holds out at most 5 min (``holdout_max_min``). Each change also runs greedy swapped at the
-change to a model trained on as much data of the changed cell as the initial model had (the
-"retrained offline" reference: what a full retraining gets).
+(a smoke run, not the targets' figures). The adapting cell runs the station's defaults
+(no exploration: exploring 0.2 of the decisions for 30 min after a drift alarm cost more than
+its data brought, README) and holds out at most 5 min (``holdout_max_min``). Each change also
+runs greedy swapped at the change to a model trained on as much data of the changed cell as
+the initial model had (the "retrained offline" reference: what a full retraining gets).
 Progress on stderr; the last line of stdout:
 
 {"changes": {KIND: {"recovery_min", "frozen_penalty_pct", "adapted_penalty_pct",
@@ -42,8 +42,7 @@ from runtime.adaptation import CHANGES, adapt, initial_model  # noqa: E402
 from runtime.config import load_scenario  # noqa: E402
 from runtime.learning.settings import LearningSettings  # noqa: E402
 
-BENCH_LEARNING = replace(LearningSettings(), explore_drift_epsilon=0.2, explore_max_fraction=0.2,
-                         explore_drift_min=30.0, holdout_max_min=5.0)
+BENCH_LEARNING = replace(LearningSettings(), holdout_max_min=5.0)
 
 
 def main() -> None:

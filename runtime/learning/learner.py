@@ -403,6 +403,11 @@ def settle_job(registry: Registry, job: RetrainProcess, info: dict,
         figures += (f", improvement {val['improvement_z']:.2g} standard errors over "
                     f"{val['places']} places (needs >= {val['min_z']:g})")
     figures += f"; swap needs <= {1 - val['margin']:g}x on {val['minutes']:g} min held out"
+    if lineage.get("network", "trained") != "trained":
+        alt = val.get("trained_network", {})
+        figures += (f"; network: {lineage['network']}"
+                    + (f" (the trained one: {alt['ratio']:.2f}x, ranking error "
+                       f"{alt['ranking_ratio']:.2f}x)" if alt else ""))
     if lineage.get("data", {}).get("same_cell"):
         figures += "; " + describe_same_cell(lineage["data"]["same_cell"])
     done["validation"] = val

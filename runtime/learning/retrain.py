@@ -45,7 +45,21 @@ records into) and older datasets (by default those the running model was trained
 
 The human goals (the goal table, g_h = mu[h_op]) are those of the recent data (an operation
 they do not have keeps the parent's), for every training sample: after the operator's areas
-moved, a mean over old and new positions would be neither.
+moved, a mean over old and new positions would be neither. With ``older_goals`` "own" the
+older samples keep the goals of their own time instead (each drawn block's operations' mean
+places, ``Dataset.g_h``), and the areas no longer decide :func:`same_cell`; measured no
+better (README), so "recent" is the default.
+
+Two candidates (``parent_network``, on by default): the network trained here, and the running
+model's network as it is with the recent goal table (no training: when the operator's areas
+moved, the network's inputs still say where the operator goes, only the table is wrong). Both
+are validated as below on the same held-out data; the one that is better where the other is
+not, or with the lower ranking error, is the candidate (its lineage's ``network`` says which,
+and the other's figures are kept beside its own). bench/adaptation.py, seeds 1 / 2, areas:
+the first candidate after the alarm was the running network with the new goals (0.08 / 0.33x
+the running model's MSE against 0.58 / 0.59x ranking error for the trained one), penalty
+6.35 / 10.4 % against 10.54 / 8.91 % with trained candidates only; after the other changes
+it was never the better one.
 
 Verdict: the candidate is **better** when, on the held-out place motions, both
 
@@ -100,6 +114,7 @@ RESULT = "result.json"
 LOGFILE = "retrain.log"
 REASONS = ("drift", "schedule", "operator")
 OLDER_GOALS = ("own", "recent")
+TRAIN_INIT = ("parent", "scratch")
 
 
 class RetrainError(ValueError):
@@ -134,6 +149,9 @@ class JobSpec:
     # the operator's areas moving asks for) and take it as the candidate when it validates
     # better than the trained one
     parent_network: bool = False
+    # the trained candidate starts from "scratch" (random weights) or from the "parent"'s
+    # network (fine-tuned on the selected data; a parent of several networks: from scratch)
+    train_init: str = "scratch"
     seed: int = 0
     trigger_t_s: float | None = None  # cell time of the trigger (documentation)
     by: str = "cell"
@@ -155,6 +173,9 @@ class JobSpec:
             spec = cls(**d)
         except TypeError as e:
             raise RetrainError(f"{p}: {e}") from None
+        if spec.train_init not in TRAIN_INIT:
+            raise RetrainError(f"{p}: train_init: expected one of {', '.join(TRAIN_INIT)}, "
+                               f"got {spec.train_init!r}")
         if spec.older_goals not in OLDER_GOALS:
             raise RetrainError(f"{p}: older_goals: expected one of {', '.join(OLDER_GOALS)}, "
                                f"got {spec.older_goals!r}")
@@ -621,10 +642,14 @@ def run_job(job_dir: str | Path) -> dict:
     t_train = time.perf_counter()
     # trained as the running model was (its inputs, target and horizon; the scenario's other
     # learning settings), so that the two are scored in the same units on the same samples
+    init = "scratch"
+    if spec.train_init == "parent" and int(parent.meta.get("ensemble", 1)) == 1:
+        init = "parent"
     res = train_from_dataset(sel.train, cfg, inc, horizon_s=parent.horizon_s, seed=spec.seed,
                              progress=True, goal_table=goals,
                              feature_set=getattr(parent, "feature_set", "paper"),
-                             target=getattr(parent, "target", "mean_s"))
+                             target=getattr(parent, "target", "mean_s"),
+                             init_from=parent if init == "parent" else None)
     train_wall_s = time.perf_counter() - t_train
     set_progress_factory(None)
     _stage(job_dir, "validating")
@@ -660,7 +685,7 @@ def run_job(job_dir: str | Path) -> dict:
         "goal_table": {"from": "the recent data", "ops_seen": seen,
                        "ops_from_parent": [o for o in goals.names if o not in seen]},
         "validation": validation, "train_wall_s": round(train_wall_s, 2),
-        "network": network,
+        "network": network, "trained_from": init,
     }
     _write_json(inc / "model.json", meta)
     dst = reg.root / "models" / spec.id

@@ -28,9 +28,11 @@ registry is given, exploration off unless asked for)::
                                   #   own (its operations' mean places), so that older data
                                   #   stay true after the areas moved (then the areas do not
                                   #   decide the same-cell check)
-    parent_network = false        # also validate the running network with the recent goal
+    parent_network = true         # also validate the running network with the recent goal
                                   #   table (no training) and take it when it validates
                                   #   better than the trained candidate
+    train_init = "scratch"        # the trained candidate from random weights, or "parent":
+                                  #   the running network fine-tuned on the selected data
     block_min = 5.0               #   drawn in blocks of this many minutes
     margin = 0.1                  # swap only when the candidate's held-out MSE and ranking
                                   #   error are at most (1 - margin) x the running model's
@@ -69,7 +71,8 @@ class LearningSettings:
     same_safety_tol: float = 0.05
     same_areas_m: float = 0.5
     older_goals: str = "recent"
-    parent_network: bool = False
+    parent_network: bool = True
+    train_init: str = "scratch"
     block_min: float = 5.0
     margin: float = 0.1
     min_z: float = 1.0
@@ -95,13 +98,14 @@ class LearningSettings:
                 "older_share": self.older_share, "block_min": self.block_min,
                 "margin": self.margin, "min_z": self.min_z,
                 "min_recent_min": self.min_recent_min, "older_goals": self.older_goals,
-                "parent_network": self.parent_network}
+                "parent_network": self.parent_network, "train_init": self.train_init}
 
 
 KEYS = {"registry", "retrain_on_drift", "schedule_min", "followups", "followup_min",
         "recent_min", "holdout_share", "holdout_min", "holdout_max_min", "older_share",
         "drift_older_share", "drift_older_share_same_cell", "same_safety_tol",
-        "same_areas_m", "older_goals", "parent_network", "block_min", "margin", "min_z",
+        "same_areas_m", "older_goals", "parent_network", "train_init", "block_min", "margin",
+        "min_z",
         "min_recent_min", "older_data",
         "explore_epsilon", "explore_drift_epsilon", "explore_drift_min", "explore_max_fraction"}
 
@@ -131,6 +135,7 @@ def parse_learning(r) -> LearningSettings:
         same_areas_m=r.float("same_areas_m", default=d.same_areas_m, min=0.0),
         older_goals=r.str("older_goals", default=d.older_goals, choices=("own", "recent")),
         parent_network=r.bool("parent_network", default=d.parent_network),
+        train_init=r.str("train_init", default=d.train_init, choices=("parent", "scratch")),
         block_min=r.float("block_min", default=d.block_min, min=0.0, strict_min=True),
         margin=r.float("margin", default=d.margin, min=0.0, max=1.0, strict_max=True),
         min_z=r.float("min_z", default=d.min_z, min=0.0),

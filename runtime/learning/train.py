@@ -45,7 +45,8 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
                 ensemble: int = 1, split: str = "random",
                 layer_grid: Sequence[int] = (), ema_decay: float = 0.0,
                 feature_set: str = "paper", target: str = "mean_s",
-                pick_m=None, goal_table: GoalTable | None = None) -> TrainResult:
+                pick_m=None, goal_table: GoalTable | None = None,
+                init_from=None) -> TrainResult:
     """Train the slowdown predictor on ``ds``. With a ``layer_grid`` (the paper's suggestion
     for its one hyper-parameter, the number of hidden layers: a grid search), a network is
     trained for every layer count on the same split and the one with the lowest validation MSE
@@ -58,7 +59,10 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
     ``Y_SCALE[target]`` (so that one learning rate fits both); the model predicts seconds and
     its test MSE is in s^2. ``goal_table``: the human goals to use instead of learning them
     from ``ds`` (a retraining on recent and older data takes them from the recent data:
-    runtime/learning/retrain.py)."""
+    runtime/learning/retrain.py). ``init_from`` (a SlowdownModel of one network): fine-tune it
+    instead of starting from random weights: its K, layers, width and input normalization
+    are kept (``k``, ``hidden_layers``, ``layer_grid`` and ``ensemble`` are then unused), and
+    the network it starts from is itself the first candidate of the early stopping."""
     import torch
 
     from runtime.learning.network import fold
@@ -68,6 +72,12 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
     goals = goal_table if goal_table is not None else goal_table_from_dataset(ds, goal_sigma_m)
     w = build_features(ds, goals, horizon_s, feature_set, target, pick_m)
     y_scale = Y_SCALE[target]
+    if init_from is not None:
+        if int(init_from.meta.get("ensemble", 1)) != 1:
+            raise ValueError("fine-tuning needs a model of one network, not an ensemble")
+        k, hidden_layers, width = (int(init_from.meta[f]) for f in
+                                   ("k", "hidden_layers", "hidden_width"))
+        layer_grid, ensemble = (), 1
     if k is None:
         k = estimate_k(ds.s, seed=seed)
     n = len(w.y)
@@ -79,9 +89,13 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
     n_val = max(1, int(round(0.1 * len(train_all))))
     val_idx, train_idx = train_all[:n_val], train_all[n_val:]
 
-    x_mean = w.X[train_all].mean(axis=0)
-    x_std = w.X[train_all].std(axis=0)
-    x_std[x_std < 1e-6] = 1.0  # constant features (e.g. fixed heights) pass through
+    if init_from is not None:  # the network's inputs as it learned them
+        x_mean = np.asarray(init_from.meta["x_mean"], dtype=np.float64)
+        x_std = np.asarray(init_from.meta["x_std"], dtype=np.float64)
+    else:
+        x_mean = w.X[train_all].mean(axis=0)
+        x_std = w.X[train_all].std(axis=0)
+        x_std[x_std < 1e-6] = 1.0  # constant features (e.g. fixed heights) pass through
     Xn = ((w.X - x_mean) / x_std).astype(np.float32)
     Xt = torch.from_numpy(Xn)
     yt = torch.from_numpy((w.y / y_scale).astype(np.float32))
@@ -101,7 +115,9 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
             torch, Xt, yt, tr, val_idx, k=k, layers=layers, width=width, ensemble=ensemble,
             seed=seed, lr=lr, batch_size=batch_size, max_epochs=max_epochs, patience=patience,
             ema_decay=ema_decay, progress=progress, label=f"train K={k} w={horizon_s:g}s"
-            + (f" L={layers}" if len(grid) > 1 else ""), deadline=deadline)
+            + (f" L={layers}" if len(grid) > 1 else "") + (" (fine-tuned)" if init_from
+                                                           is not None else ""),
+            deadline=deadline, init=None if init_from is None else init_from.net)
         with torch.no_grad():
             val = float(torch.mean((net(Xt[val_idx]) - yt[val_idx]) ** 2))
         search.append({"hidden_layers": layers, "val_mse": round(val, 8), "epochs": epochs_run})
@@ -170,7 +186,7 @@ def split_order(ds: Dataset, rows: np.ndarray, split: str, seed: int) -> np.ndar
 
 
 def _fit_members(torch, Xt, yt, tr, val_idx, *, k: int, layers: int, width: int,
-                 ensemble: int, seed: int, label: str, **fit):
+                 ensemble: int, seed: int, label: str, init=None, **fit):
     """``ensemble`` networks of ``layers`` hidden layers from seeds ``seed + 7919 m``; returns
     (the network, or their mean, in eval mode; each member's best validation MSE; epochs run by
     the longest)."""
@@ -179,9 +195,12 @@ def _fit_members(torch, Xt, yt, tr, val_idx, *, k: int, layers: int, width: int,
     members, member_val, epochs_run = [], [], 0
     for m in range(ensemble):
         torch.manual_seed(seed + 7919 * m)
-        net, best, ep = _fit(torch, SlowdownNet(Xt.shape[1], k, layers, width), Xt, yt, tr,
-                             val_idx, label=label + (f" [{m + 1}/{ensemble}]" if ensemble > 1
-                                                     else ""), **fit)
+        net0 = SlowdownNet(Xt.shape[1], k, layers, width)
+        if init is not None:
+            net0.load_state_dict(init.state_dict())
+        net, best, ep = _fit(torch, net0, Xt, yt, tr, val_idx,
+                             label=label + (f" [{m + 1}/{ensemble}]" if ensemble > 1 else ""),
+                             from_start=init is not None, **fit)
         members.append(net)
         member_val.append(best)
         epochs_run = max(epochs_run, ep)
@@ -191,10 +210,12 @@ def _fit_members(torch, Xt, yt, tr, val_idx, *, k: int, layers: int, width: int,
 
 
 def _fit(torch, net, Xt, yt, tr, val_idx, *, lr: float, batch_size: int, max_epochs: int,
-         patience: int, ema_decay: float, progress: bool, label: str, deadline: float | None):
+         patience: int, ema_decay: float, progress: bool, label: str, deadline: float | None,
+         from_start: bool = False):
     """Adam + MSE with early stopping on the validation split; returns (best net, best
     validation MSE, epochs run). With ``ema_decay`` the network validated each epoch (and so
-    the one returned) is the moving average of the weights, updated after every step."""
+    the one returned) is the moving average of the weights, updated after every step. With
+    ``from_start`` the network as given is scored first (fine-tuning: it may stay as it is)."""
     from torch.optim.swa_utils import AveragedModel, get_ema_multi_avg_fn
 
     opt = torch.optim.Adam(net.parameters(), lr=lr)
@@ -204,6 +225,11 @@ def _fit(torch, net, Xt, yt, tr, val_idx, *, lr: float, batch_size: int, max_epo
            if ema_decay > 0 else None)
     scored = net if avg is None else avg.module
     best, best_state, bad, epochs_run = np.inf, None, 0, 0
+    if from_start:
+        scored.eval()
+        with torch.no_grad():
+            best = float(loss_fn(scored(Xt[val_idx]), yt[val_idx]))
+        best_state = {kk: v.clone() for kk, v in scored.state_dict().items()}
     bar = None
     if progress:
         from runtime.progress import progress_bar
@@ -277,7 +303,7 @@ def train_from_dataset(data_dir: str | Path | Dataset, cfg, out_dir: str | Path,
                        ema_decay: float | None = None,
                        feature_set: str | None = None,
                        target: str | None = None,
-                       goal_table: GoalTable | None = None) -> TrainResult:
+                       goal_table: GoalTable | None = None, init_from=None) -> TrainResult:
     """Load a dataset, train, write the model directory (weights, metadata, heatmap).
     ``ensemble`` (default: the scenario's learning.ensemble) networks are trained from
     different seeds and the model predicts their mean. ``hidden_layers`` given and no
@@ -297,7 +323,8 @@ def train_from_dataset(data_dir: str | Path | Dataset, cfg, out_dir: str | Path,
                       layer_grid=layer_grid,
                       ema_decay=lc.ema_decay if ema_decay is None else ema_decay,
                       feature_set=feature_set or lc.features, target=target or lc.target,
-                      pick_m=cfg.robot.pick_position_m, goal_table=goal_table)
+                      pick_m=cfg.robot.pick_position_m, goal_table=goal_table,
+                      init_from=init_from)
     out = Path(out_dir)
     res.model.save(out)
     heatmap_png(res.test_actual, res.test_pred, out / "heatmap.png",

@@ -266,6 +266,8 @@ def test_the_running_network_with_the_areas_where_they_are_can_be_the_candidate(
     assert v["verdict"] == "better" and v["ratio"] < 0.5  # the goals were the error
     assert v["trained_network"]["candidate_ranking_mse"] >= v["candidate_ranking_mse"]
     assert reg.current() == "m0002" and ln.status()["last"]["verdict"] == "promoted"
+    assert "network: the running model's, with the recent goal table (the trained one: " \
+        in ln.status()["last"]["why"]
     assert (reg.model_dir("m0002") / WEIGHTS).read_bytes() == (moved / WEIGHTS).read_bytes()
     cand = SlowdownModel.load(reg.model_dir("m0002"), cfg)
     seen = [cand.goal_table.names.index(o) for o in lin["goal_table"]["ops_seen"]]
@@ -363,3 +365,39 @@ def test_a_candidate_on_another_cells_data_is_refused(registry, tmp_path, cell_m
     with pytest.raises(RegistryError, match=r"model.json: actions: \['a', 'b'\] differ"):
         registry.add(foreign)
     assert _state(registry, None, lh) == before
+
+
+def test_fine_tuning_starts_from_the_running_network(cell_model):
+    """train_init "parent": the candidate is the running network trained further, with its K,
+    layers and input normalization; the network it starts from is the early stopping's first
+    candidate, so with nothing learnt (learning rate 0) it is returned as it was."""
+    from runtime.learning.model import SlowdownModel
+    from runtime.learning.retrain import holdout_predictions
+    from runtime.learning.train import train_model
+
+    model, data, cfg = cell_model
+    parent = SlowdownModel.load(model, cfg)
+    ds = load_dataset(data)
+    part = select_data(ds, [], recent_min=8.0, holdout_min=2.0, older_share=0.0,
+                       block_min=5.0, horizon_s=parent.horizon_s, seed=0)
+    kw = dict(horizon_s=parent.horizon_s, seed=1, feature_set=parent.feature_set,
+              target=parent.target, pick_m=cfg.robot.pick_position_m,
+              goal_table=parent.goal_table, max_epochs=3, hidden_layers=2, k=3)
+    still = train_model(part.train, init_from=parent, lr=0.0, **kw).model
+    assert still.meta["k"] == parent.k and still.meta["hidden_layers"] == \
+        parent.meta["hidden_layers"]  # the parent's, not the k=3, 2 layers asked for
+    assert still.meta["x_mean"] == parent.meta["x_mean"]
+    p0, y, _ = holdout_predictions(parent, part.holdout, cfg.robot.pick_position_m)
+    p1, _, _ = holdout_predictions(still, part.holdout, cfg.robot.pick_position_m)
+    assert np.allclose(p0, p1, atol=1e-5)
+    # where the running network is wrong (here: given each operation's goal at another's
+    # place), it learns; and it is never worse than where it started on its validation split
+    mirrored = GoalTable(parent.goal_table.names, parent.goal_table.mu * [1.0, -1.0, 1.0],
+                         parent.goal_table.sigma)
+    kw["goal_table"] = mirrored
+    start = train_model(part.train, init_from=parent, lr=0.0, **kw).model
+    tuned = train_model(part.train, init_from=parent, **kw).model
+    assert tuned.meta["val_mse"] < 0.9 * start.meta["val_mse"]
+    p2, _, _ = holdout_predictions(tuned, part.holdout, cfg.robot.pick_position_m)
+    p3, _, _ = holdout_predictions(start, part.holdout, cfg.robot.pick_position_m)
+    assert np.mean((p2 - y) ** 2) < np.mean((p3 - y) ** 2)
