@@ -524,11 +524,12 @@ def _validate(cand, pp: np.ndarray, y: np.ndarray, blocks: np.ndarray, sel: Sele
 
 
 def _preferred(a: dict, b: dict) -> bool:
-    """Is validation ``a`` the one to keep over ``b``: better where ``b`` is not, or both
-    better (or both not) and a lower ranking error."""
+    """Is validation ``a`` (the running network with the recent goals) the one to keep over
+    ``b`` (the trained one): better where ``b`` is not, or both better (or both not) and a
+    ranking error no higher (a tie: the fine-tuning kept the network it started from)."""
     if (a["verdict"] == "better") != (b["verdict"] == "better"):
         return a["verdict"] == "better"
-    return a["candidate_ranking_mse"] < b["candidate_ranking_mse"]
+    return a["candidate_ranking_mse"] <= b["candidate_ranking_mse"]
 
 
 def holdout_predictions(model, ds: Dataset, pick_m=None

@@ -31,8 +31,8 @@ registry is given, exploration off unless asked for)::
     parent_network = true         # also validate the running network with the recent goal
                                   #   table (no training) and take it when it validates
                                   #   better than the trained candidate
-    train_init = "scratch"        # the trained candidate from random weights, or "parent":
-                                  #   the running network fine-tuned on the selected data
+    train_init = "parent"         # the trained candidate: the running network fine-tuned on
+                                  #   the selected data; "scratch": from random weights
     block_min = 5.0               #   drawn in blocks of this many minutes
     margin = 0.1                  # swap only when the candidate's held-out MSE and ranking
                                   #   error are at most (1 - margin) x the running model's
@@ -72,7 +72,7 @@ class LearningSettings:
     same_areas_m: float = 0.5
     older_goals: str = "recent"
     parent_network: bool = True
-    train_init: str = "scratch"
+    train_init: str = "parent"
     block_min: float = 5.0
     margin: float = 0.1
     min_z: float = 1.0

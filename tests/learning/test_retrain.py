@@ -206,7 +206,10 @@ def test_a_worse_candidate_is_not_swapped_and_is_kept_as_rejected(registry, lear
     from runtime.adaptation import apply_change, changed_config
 
     _, _, cfg = cell_model
-    s = learning_session(registry, station=lh.learning_station(registry, recent_min=6.0))
+    # the trained candidate only: the running network with the goal table of these few
+    # minutes (this session's operator) can validate better here, and is tested on its own
+    s = learning_session(registry, station=lh.learning_station(registry, recent_min=6.0,
+                                                               parent_network=False))
     ctl, ln = s.controller, s.learner
     # a passing disturbance: the safety distances inflated for 20 tasks, then as before; the
     # operator asks for a retraining once the cell is back to normal for a few minutes
