@@ -637,6 +637,8 @@ class CellController:
             if op is not None:
                 if op != self.h_op:
                     self.h_op_since_s = self.now_s
+                    if self.fit is not None:
+                        self.fit.operation(self.now_s, op)
                 self.h_op = op
                 self._event("button", button=ev.button, op=op, source=ev.source,
                             press_t_s=round(ev.t_s, 3))
@@ -972,7 +974,8 @@ class CellController:
         st = self.settings
         if model is None or not st.model_check:
             return None
-        return ModelFitMonitor(model, window=st.model_check_window, ratio=st.model_check_ratio)
+        return ModelFitMonitor(model, window=st.model_check_window, ratio=st.model_check_ratio,
+                               operations=st.model_check_operations)
 
     def _check_fit(self, s: float | None = None, place_end_s: float | None = None) -> None:
         checks = (self.fit.sample(s) if place_end_s is None
@@ -985,9 +988,15 @@ class CellController:
         if self.fit.drifted and "model" not in self.warnings:
             st = self.fit.status()
             self._event("model_drift", **st)
-            self._warn("model", f"the model no longer fits this cell: its error over the last "
-                                f"{st['window']} tasks is {st['ratio']:.1f}x its test MSE "
-                                "(retrain on recent data)")
+            if st["drift_by"] == "operations":
+                why = (f"the operator's last {st['operations']['window']} operations last "
+                       f"otherwise than it learnt (surprise {st['operations']['mean_surprise']:.1f}"
+                       f", limit {st['operations']['limit']:g})")
+            else:
+                why = (f"its error over the last {st['window']} tasks is {st['ratio']:.1f}x its "
+                       "test MSE")
+            self._warn("model", f"the model no longer fits this cell: {why} (retrain on "
+                                "recent data)")
         elif not self.fit.drifted and "model" in self.warnings:
             self._event("model_fits_again", **self.fit.status())
             self._warn("model", None)

@@ -21,6 +21,8 @@ default, so a station file lists only what differs::
     model_check = true           # with a model: check its predictions against what follows
     model_check_window = 60      #   (runtime/learning/monitor.py) and warn when the last 60
     model_check_ratio = 5.0      #   checks average 5x its test MSE
+    model_check_operations = true  # and when the operator's last 20 operations no longer
+                                 #   last as the model recorded (runtime/learning/opcheck.py)
     phase_lock = true            # real time with the perception worker: each tick starts just
                                  #   after the estimate of the newest camera frame is ready
                                  #   (runtime/controller/phase.py); false: the plain schedule
@@ -103,6 +105,7 @@ class ControllerSettings:
     model_check: bool = True
     model_check_window: int = 60
     model_check_ratio: float = 5.0
+    model_check_operations: bool = True
     # runtime/controller/phase.py: the real-time tick phase-locked to the camera's frames
     phase_lock: bool = True
     phase_lock_wait_s: float = 0.015
@@ -206,7 +209,8 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
     c.unknown_keys({"tick_s", "robot_stale_s", "fresh_s", "reconnect_interval_s",
                     "motion_timeout_factor", "motion_timeout_margin_s", "motion_timeout_max_s",
                     "debounce_s", "autostart", "box_replacement", "model_check",
-                    "model_check_window", "model_check_ratio", "phase_lock",
+                    "model_check_window", "model_check_ratio", "model_check_operations",
+                    "phase_lock",
                     "phase_lock_wait_s"})
     d = ControllerSettings()
     tick = None
@@ -232,6 +236,8 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
         model_check_window=c.int("model_check_window", default=d.model_check_window, min=1),
         model_check_ratio=c.float("model_check_ratio", default=d.model_check_ratio, min=1.0,
                                   strict_min=True),
+        model_check_operations=c.bool("model_check_operations",
+                                      default=d.model_check_operations),
         phase_lock=c.bool("phase_lock", default=d.phase_lock),
         phase_lock_wait_s=c.float("phase_lock_wait_s", default=d.phase_lock_wait_s, min=0.0,
                                   max=0.05),

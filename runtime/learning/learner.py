@@ -10,7 +10,10 @@ appends to a queue), and everything else happens here or in the retraining proce
   (the HMI's *Retrain* button, :meth:`request`; `hrc-cell models retrain`, which records a
   request in the registry's log that this learner takes). After a drift swap it retrains again
   ``followups`` times, ``followup_min`` apart, on the data since the change as they grow.
-  One retraining at a time; a trigger while one runs waits for it (several are one).
+  One retraining at a time; a trigger while one runs waits for it (several are one). A drift
+  alarm that comes before the data since its onset hold a retraining's held-out and minimum
+  recent minutes (the operations check alarms ~1 min after a change of the operator's
+  habits) starts it at the first task end once they do.
 - **what**: a job (runtime/learning/retrain.py) in a separate process, on the live dataset
   (the one the session records) and the older datasets the running model was trained on; the
   candidate is validated there on held-out recent data against the running model.
@@ -49,6 +52,10 @@ from runtime.learning.retrain import (
 )
 from runtime.learning.settings import LearningSettings
 
+#: a drift retraining waits until the data since the change hold its held-out and its
+#: minimum recent minutes, and this much more
+DATA_MARGIN_MIN = 0.5
+
 
 class ContinuousLearner:
     """See the module. ``loader(spec)`` builds (policy, model) from ``{"policy": name,
@@ -77,6 +84,9 @@ class ContinuousLearner:
         self._triggers: deque[dict] = deque()
         self._switches: deque[dict] = deque()
         self._followups: list[tuple[float, float, int]] = []  # (due t_s, onset t_s, k)
+        # a drift alarm that came before a retraining's minimum of data since its onset:
+        # (due t_s, onset t_s), started at the first task end after due
+        self._deferred: tuple[float, float] | None = None
         self._onset: float | None = None  # where the data of the change being learned begin
         self._adapting_until = -1.0  # cell time until which a drift alarm is that change
         self._next_schedule_s: float | None = None
@@ -146,16 +156,28 @@ class ContinuousLearner:
                 if self._onset is not None and t <= self._adapting_until:
                     onset = self._onset  # the same change, still being learned
                 self._onset = onset
-            self._trigger("drift", t, onset=onset, by="model_drift")
+            st = self.settings
+            due = onset + 60.0 * (st.holdout_min + st.min_recent_min + DATA_MARGIN_MIN)
+            if t < due:  # the operations check alarms ~1 min after a change: wait for data
+                with self._lock:
+                    self._deferred = (due, onset)
+            else:
+                self._trigger("drift", t, onset=onset, by="model_drift")
         elif kind == "policy_switched":
             self._switches.append(rec)
         elif kind == "task_end" and not self._triggers and self.job is None:
             with self._lock:
+                waited, self._deferred = (
+                    (self._deferred, None) if self._deferred and t >= self._deferred[0]
+                    else (None, self._deferred))
                 due = self._followups[0] if self._followups and t >= self._followups[0][0] \
                     else None
-                if due is not None:
+                if due is not None and waited is None:
                     self._followups.pop(0)
-            if due is not None:
+            if waited is not None:
+                self._trigger("drift", t, onset=waited[1], by="model_drift (after waiting for "
+                              "data since the change)")
+            elif due is not None:
                 self._trigger("drift", t, onset=due[1], by=f"follow-up {due[2]}",
                               followup=due[2])
             elif self._next_schedule_s is not None and t >= self._next_schedule_s:

@@ -57,6 +57,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from runtime.learning.features import model_inputs
+from runtime.learning.opcheck import OperationsCheck
 
 
 @dataclass(frozen=True)
@@ -96,7 +97,8 @@ class ModelFitMonitor:
     """Online check of a :class:`runtime.learning.model.SlowdownModel` (see the module)."""
 
     def __init__(self, model, *, window: int = 60, ratio: float = 5.0,
-                 min_checks: int | None = None, clip_sigma: float = 4.0) -> None:
+                 min_checks: int | None = None, clip_sigma: float = 4.0,
+                 operations: bool = True) -> None:
         min_checks = window if min_checks is None else min_checks
         if window < 1 or min_checks < 1 or min_checks > window or ratio <= 1.0:
             raise ValueError("need window >= min_checks >= 1 and ratio > 1")
@@ -110,8 +112,31 @@ class ModelFitMonitor:
         self.window, self.ratio, self.min_checks = window, ratio, min_checks
         self.recent: deque[FitCheck] = deque(maxlen=window)
         self.checks = 0
-        self.drifted = False
+        self.errors_drifted = False  # the slowdown predictions' check
         self._pending: list[_Pending] = []
+        # and the operator's operations (runtime/learning/opcheck.py), from the durations the
+        # model's operation model recorded
+        ops = getattr(model, "operations", None)
+        self.operations = (OperationsCheck(ops.durations_s)
+                           if operations and ops is not None else None)
+
+    @property
+    def drifted(self) -> bool:
+        """The model no longer fits: its predictions' error, or the operations' durations."""
+        return self.errors_drifted or (self.operations is not None and self.operations.changed)
+
+    @property
+    def drift_by(self) -> str | None:
+        if self.errors_drifted:
+            return "errors"
+        if self.operations is not None and self.operations.changed:
+            return "operations"
+        return None
+
+    def operation(self, t_s: float, op: int) -> None:
+        """The operator's button: operation ``op`` started at ``t_s``."""
+        if self.operations is not None:
+            self.operations.press(t_s, op)
 
     def decision(self, t_s: float, box: int, x_r: np.ndarray, x_h: np.ndarray | None,
                  g_r: np.ndarray, h_op: int | None, v_h: np.ndarray | None = None,
@@ -160,6 +185,8 @@ class ModelFitMonitor:
     def new_run(self) -> None:
         """A run boundary: windows in progress cannot complete."""
         self._pending.clear()
+        if self.operations is not None:
+            self.operations.new_run()
 
     def onset_t_s(self) -> float | None:
         """Where in the window the errors went up: the decision time of the first check after
@@ -168,7 +195,10 @@ class ModelFitMonitor:
         ``min_side`` checks either side); None without a full enough window. A retraining for
         a drift alarm learns from the data since then: a window of 60 checks reaches about 15
         minutes back, most of it from before the change (measured on the busy paper-real,
-        bench/adaptation.py: changes at minute 60.0, estimates 59.9-60.4)."""
+        bench/adaptation.py: changes at minute 60.0, estimates 59.9-60.4). When the operations
+        check alarmed first, its own onset (runtime/learning/opcheck.py)."""
+        if not self.errors_drifted and self.drift_by == "operations":
+            return self.operations.onset_t_s()
         min_side = 5
         n = len(self.recent)
         if n < 2 * min_side:
@@ -192,10 +222,10 @@ class ModelFitMonitor:
         m = self.recent_mse
         if len(self.recent) < self.min_checks or m is None:
             return
-        if not self.drifted and m > self.ratio * self.baseline_mse:
-            self.drifted = True
-        elif self.drifted and m < self.ratio / 1.5 * self.baseline_mse:
-            self.drifted = False
+        if not self.errors_drifted and m > self.ratio * self.baseline_mse:
+            self.errors_drifted = True
+        elif self.errors_drifted and m < self.ratio / 1.5 * self.baseline_mse:
+            self.errors_drifted = False
 
     def status(self) -> dict:
         m = self.recent_mse
@@ -203,4 +233,5 @@ class ModelFitMonitor:
                 "recent_mse": None if m is None else round(m, 6),
                 "baseline_mse": round(self.baseline_mse, 6),
                 "ratio": None if m is None else round(m / self.baseline_mse, 2),
-                "drifted": self.drifted}
+                "drifted": self.drifted, "drift_by": self.drift_by,
+                "operations": None if self.operations is None else self.operations.status()}

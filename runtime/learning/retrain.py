@@ -54,12 +54,15 @@ Two candidates (``parent_network``, on by default): the network trained here, an
 model's network as it is with the recent goal table (no training: when the operator's areas
 moved, the network's inputs still say where the operator goes, only the table is wrong). Both
 are validated as below on the same held-out data; the one that is better where the other is
-not, or with the lower ranking error, is the candidate (its lineage's ``network`` says which,
-and the other's figures are kept beside its own). bench/adaptation.py, seeds 1 / 2, areas:
-the first candidate after the alarm was the running network with the new goals (0.08 / 0.33x
-the running model's MSE against 0.58 / 0.59x ranking error for the trained one), penalty
-6.35 / 10.4 % against 10.54 / 8.91 % with trained candidates only; after the other changes
-it was never the better one.
+not, or with a ranking error no higher, is the candidate (its lineage's ``network`` says
+which, and the other's figures are kept beside its own). The trained one is fine-tuned from
+the running network by default (``train_init`` "parent": its K, layers and input
+normalization, the network it starts from the early stopping's first candidate), or trained
+from random weights ("scratch"). bench/adaptation.py, seeds 1 / 2 (README, "Measured here"):
+after the areas moved the first candidate was the running network with the new goals (0.08 /
+0.33x the running model's MSE; the trained one 0.58 / 0.59x ranking error), penalty 6.4 /
+9.9 % against 10.5 / 8.9 % with trained candidates only; after the thresholds change
+fine-tuned candidates 10.4 / 11.6 % against 15.3 / 14.3 % from scratch (frozen 10.4 / 12.3).
 
 Verdict: the candidate is **better** when, on the held-out place motions, both
 

@@ -66,7 +66,7 @@ def test_drift_needs_a_full_window_above_the_ratio_and_clears_with_hysteresis():
     _task(mon, 0.5)
     assert not mon.drifted and mon.status() == {
         "checks": 8, "window": 4, "recent_mse": 0.0, "baseline_mse": 0.01, "ratio": 0.0,
-        "drifted": False}
+        "drifted": False, "drift_by": None, "operations": None}
     with pytest.raises(ValueError, match="ratio > 1"):
         ModelFitMonitor(ConstantModel(), ratio=1.0)
 
@@ -210,3 +210,75 @@ def test_the_controller_warns_when_the_cell_changes_under_the_model(trained_mode
 
         parse_station({"controller": {"model_check_ratio": 1.0}}, "st.toml",
                       load_scenario("paper-real-calm"))
+
+
+def _ops(rng, n: int, scale: float = 1.0, start_t: float = 0.0):
+    """``n`` operations a, b, a, b, ... with durations 6-15 s (x ``scale``): (start t_s, op)."""
+    t, out = start_t, []
+    for i in range(n):
+        out.append((t, i % 2))
+        t += scale * rng.uniform(6.0, 15.0)
+    return out, t
+
+
+def test_the_operations_check_alarms_when_the_operations_last_otherwise():
+    from runtime.learning.opcheck import OperationsCheck
+
+    rng = np.random.default_rng(5)
+    recorded = [rng.uniform(6.0, 15.0, 400), rng.uniform(6.0, 15.0, 400)]
+    chk = OperationsCheck(recorded, window=20, limit=2.5)
+    same, t = _ops(rng, 2000)
+    worst = 0.0
+    for ts, op in same:
+        chk.press(ts, op)
+        if len(chk.recent) == 20:
+            worst = max(worst, chk.mean)
+    assert not chk.changed and 1.2 < worst < 2.5  # 2,000 operations as recorded: no alarm
+    change_t = t
+    halved, t = _ops(rng, 60, scale=0.5, start_t=t)
+    alarm = None
+    for i, (ts, op) in enumerate(halved):
+        chk.press(ts, op)
+        if chk.changed and alarm is None:
+            alarm = i
+            onset = chk.onset_t_s()
+    assert alarm is not None and alarm <= 12, alarm  # within a dozen operations
+    assert abs(onset - change_t) < 30.0  # the first halved ones, within a few operations
+    assert chk.status()["changed"] and chk.status()["mean_surprise"] > 2.5
+    back, t = _ops(rng, 40, start_t=t)
+    for ts, op in back:
+        chk.press(ts, op)
+    assert not chk.changed  # as recorded again: clears (below limit / 1.5)
+    # a run boundary: the operation in progress has no known start, it is not checked
+    n = len(chk.recent)
+    chk.new_run()
+    assert chk.press(t + 100.0, 0) is None and chk.press(t + 110.0, 1) is not None
+    assert chk.surprise(0, 10.0) < 0.7 and chk.surprise(0, 1.0) > 5.0
+    assert OperationsCheck([np.ones(3)]).surprise(0, 1.0) is None  # too few recorded
+    with pytest.raises(ValueError, match="limit > 1"):
+        OperationsCheck(recorded, limit=1.0)
+    assert len(chk.recent) == min(20, n + 1)
+
+
+def test_the_model_check_alarms_on_the_operations_and_says_so():
+    from runtime.learning.opmodel import OperationModel
+
+    rng = np.random.default_rng(6)
+    m = ConstantModel(0.5)
+    m.operations = OperationModel(("a", "b"), np.array([[0.0, 1.0], [1.0, 0.0]]),
+                                  [np.sort(rng.uniform(6.0, 15.0, 300)) for _ in range(2)],
+                                  15.0)
+    mon = ModelFitMonitor(m, window=4, ratio=3.0)
+    for _ in range(4):
+        _task(mon, 0.5)  # the predictions fit
+    ops, t = _ops(rng, 30)
+    for ts, op in ops:
+        mon.operation(ts, op)
+    assert not mon.drifted and mon.status()["drift_by"] is None
+    halved, _ = _ops(rng, 30, scale=0.5, start_t=t)
+    for ts, op in halved:
+        mon.operation(ts, op)
+    st = mon.status()
+    assert mon.drifted and st["drift_by"] == "operations" and st["ratio"] == pytest.approx(0.0)
+    assert st["operations"]["changed"] and abs(mon.onset_t_s() - t) < 30.0
+    assert not ModelFitMonitor(m, window=4, ratio=3.0, operations=False).operations
