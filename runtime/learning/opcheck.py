@@ -16,9 +16,11 @@ its standard error over 20 is ~0.22), and not any more below ``limit / 1.5``.
 
 Measured (bench/adaptation.py's shifts, seeds 1 and 2, the 240 min model's durations, the
 recorded button presses replayed through this check): without change the windowed mean
-stayed at or below 1.64 / 1.48 before minute 60 and 1.78 / 1.67 over the 240 min shift, and
-after the thresholds, areas or a box changed at most 1.80; the habits change crossed 2.5
-0.9 / 1.3 minutes after it (4.4-5.9 from then on). An operation whose recorded durations are
+stayed at or below 1.63 / 1.49 before minute 60 and 1.79 / 1.67 over the 240 min shift, and
+after the thresholds, areas or a box changed at most 1.81; the habits change crossed 2.5
+0.9 / 1.3 minutes after it (4.4-5.9 from then on), onset found at minute 59.97 / 60.33 (the
+change at 60). In the benchmark itself (four seeds): alarms 0.9-1.3 min after the habits
+change, none in 240 min without change. An operation whose recorded durations are
 fewer than ``MIN_DURATIONS`` is not checked; neither is the first operation after a run
 boundary (its start is not known).
 """
