@@ -260,7 +260,8 @@ function render(st) {
   const f = st.model_fit;  // the model's error over the last tasks / its test MSE
   document.getElementById("fit").textContent = !f ? "no model" : f.ratio === null
     ? "waiting for the first check" : f.ratio.toFixed(1) + "x its test error over "
-    + f.window + " tasks" + (f.drifted ? " (no longer fits)" : "");
+    + f.window + " tasks" + (!f.drifted ? "" : f.drift_by === "operations"
+      ? " (no longer fits: the operator's operations last otherwise)" : " (no longer fits)");
   document.getElementById("reasons").textContent =
     st.pause_reasons.length ? "paused: " + st.pause_reasons.join(", ") : "";
   document.getElementById("fault").textContent = st.fault ? "fault: " + st.fault : "";
