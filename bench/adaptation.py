@@ -85,7 +85,8 @@ def main() -> None:
             # greedy with a model trained offline on data of the changed cell: the floor
             "retrained_offline_penalty_pct": s.get("reference_penalty_pct"),
             "retrained_offline_excess_pct": s.get("reference_excess_pct"),
-            "drift_alarms_min": a["drift_alarms_min"], "swaps_min": a["swaps_min"],
+            "drift_alarms_min": a["drift_alarms_min"],
+            "drift_alarms_by": a.get("drift_alarms_by", []), "swaps_min": a["swaps_min"],
             "retrains": len(a["retrains"]),
             "retrain_wall_s": [r["wall_s"] for r in a["retrains"]],
             "explored_decisions": a["explored_decisions"],

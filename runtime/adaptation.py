@@ -145,6 +145,7 @@ class ArmResult:
     retrains: list[dict] = field(default_factory=list)
     wall_s: float = 0.0
     explored: int = 0
+    drift_by: list[str] = field(default_factory=list)  # which check alarmed, per alarm
 
     def save(self, path: Path, key: dict) -> None:
         path.write_text(json.dumps({"key": key, "result": self.__dict__}) + "\n")
@@ -167,6 +168,7 @@ class ArmResult:
         return {"tasks": len(self.tasks),
                 "exec_time_s_mean": round(float(np.mean(ex)), 3) if ex else None,
                 "drift_alarms_min": [round(t / 60, 2) for t in self.drift_t_s],
+                "drift_alarms_by": list(self.drift_by),
                 "swaps_min": [round(t / 60, 2) for t in self.swaps_t_s],
                 "retrains": self.retrains, "explored_decisions": self.explored,
                 "wall_s": round(self.wall_s, 1)}
@@ -268,6 +270,7 @@ def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: f
     ev = read_events(out / "data")
     res = ArmResult(arm, [(e["t_s"], e["exec_time_s"]) for e in ev if e["kind"] == "task_end"])
     res.drift_t_s = [e["t_s"] for e in ev if e["kind"] == "model_drift"]
+    res.drift_by = [e.get("drift_by") or "errors" for e in ev if e["kind"] == "model_drift"]
     res.swaps_t_s = [e["t_s"] for e in ev if e["kind"] == "policy_switched"
                      and e["label"] not in ("oracle", "reference")]
     res.explored = sum(1 for e in ev if e["kind"] == "decision" and e.get("explore"))
