@@ -272,7 +272,7 @@ class Dataset:
     h_op: np.ndarray  # (n,) int
     s: np.ndarray  # (n,)
     # (n, 3) the human goal of each sample, when a retraining gives older data the goals of
-    # their own time (runtime/learning/retrain.py); None: the goal table's mu[h_op]. Never
+    # their own time (runtime/learning/selection.py); None: the goal table's mu[h_op]. Never
     # recorded: derived from the samples.
     g_h: np.ndarray | None = None
 

@@ -44,12 +44,8 @@ from pathlib import Path
 from typing import Any
 
 from runtime.learning.registry import Registry, RegistryError
-from runtime.learning.retrain import (
-    JobSpec,
-    RetrainProcess,
-    describe_exit,
-    describe_same_cell,
-)
+from runtime.learning.retrain import JobSpec, RetrainProcess, describe_exit
+from runtime.learning.selection import describe_same_cell
 from runtime.learning.settings import LearningSettings
 
 #: a drift retraining waits until the data since the change hold its held-out and its

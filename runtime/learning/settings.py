@@ -20,7 +20,7 @@ registry is given, exploration off unless asked for)::
     drift_older_share_same_cell = 0.0  # when the data show the same safety response and
     same_safety_tol = 0.05        #   areas (s by robot-human distance within this, on
     same_areas_m = 0.5            #   average; each operation's place within this many m):
-                                  #   this share (runtime/learning/retrain.py same_cell; the
+                                  #   this share (runtime/learning/selection.py same_cell; the
                                   #   check is recorded and told either way; 0.5 measured in
                                   #   the README: no clear gain, one false swap)
     older_goals = "recent"        # the human goals the older samples are trained with:
@@ -37,7 +37,7 @@ registry is given, exploration off unless asked for)::
     margin = 0.1                  # swap only when the candidate's held-out MSE and ranking
                                   #   error are at most (1 - margin) x the running model's
     min_z = 1.0                   #   and its improvement is this many standard errors over
-                                  #   the held-out place motions (runtime/learning/retrain.py)
+                                  #   the held-out place motions (runtime/learning/validation.py)
     older_data = []               # older datasets (default: those the running model was
                                   #   trained on)
     explore_epsilon = 0.0         # exploration share (runtime/scheduling/explore.py): off
@@ -45,7 +45,8 @@ registry is given, exploration off unless asked for)::
     explore_drift_min = 30.0
     explore_max_fraction = 0.1    #   at most this share of any 50 consecutive decisions
 
-See runtime/learning/retrain.py for the data selection and the validation, and
+See runtime/learning/selection.py for the data selection, runtime/learning/validation.py for
+the validation, runtime/learning/retrain.py for the retraining process, and
 runtime/learning/learner.py for how the cell uses them.
 """
 

@@ -16,14 +16,8 @@ import pytest
 from runtime.dataset import Dataset, load_dataset
 from runtime.learning.learner import settle_job, start_job
 from runtime.learning.registry import Registry, RegistryError
-from runtime.learning.retrain import (
-    RetrainError,
-    describe_same_cell,
-    improvement_z,
-    ranking_mse,
-    same_cell,
-    select_data,
-)
+from runtime.learning.selection import RetrainError, describe_same_cell, same_cell, select_data
+from runtime.learning.validation import improvement_z, ranking_mse
 from runtime.scheduling.base import GoalTable
 
 # a bound on hanging (the retraining processes and the trained model of the fixture take
@@ -375,8 +369,8 @@ def test_fine_tuning_starts_from_the_running_network(cell_model):
     layers and input normalization; the network it starts from is the early stopping's first
     candidate, so with nothing learnt (learning rate 0) it is returned as it was."""
     from runtime.learning.model import SlowdownModel
-    from runtime.learning.retrain import holdout_predictions
     from runtime.learning.train import train_model
+    from runtime.learning.validation import holdout_predictions
 
     model, data, cfg = cell_model
     parent = SlowdownModel.load(model, cfg)
