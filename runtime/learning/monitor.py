@@ -38,6 +38,11 @@ reported (events, a warning on the HMI, the status) and, with a model registry, 
 retraining (runtime/learning/learner.py). A window that a run boundary interrupts (a pause, a
 stop) is dropped, as the learning targets never bridge one.
 
+Beside the predictions' errors the monitor runs the **operations check**
+(runtime/learning/opcheck.py: the operator's operation durations against those the model's
+operation model recorded), which sees a change of the operator's habits within minutes where
+the errors take many; either one makes the model *drifted* (``drift_by`` says which).
+
 A model of the ``place_s`` target predicts the place action's duration instead: its check is
 completed by :meth:`ModelFitMonitor.place_done` when the action ends (the realized duration),
 and the baseline is its test MSE in s^2. Place durations have a long tail: an operator who
@@ -197,7 +202,7 @@ class ModelFitMonitor:
         minutes back, most of it from before the change (measured on the busy paper-real,
         bench/adaptation.py: changes at minute 60.0, estimates 59.9-60.4). When the operations
         check alarmed first, its own onset (runtime/learning/opcheck.py)."""
-        if not self.errors_drifted and self.drift_by == "operations":
+        if self.drift_by == "operations":
             return self.operations.onset_t_s()
         min_side = 5
         n = len(self.recent)
