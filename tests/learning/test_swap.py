@@ -105,3 +105,48 @@ def test_a_change_is_retrained_for_and_swapped_at_a_task_boundary_and_rolled_bac
     assert rep_sw == labels
     assert json.loads((reg.root / "log.jsonl").read_text().splitlines()[-1])["event"] == \
         "deployed"
+
+
+def test_a_change_of_the_operators_habits_is_found_by_the_operations_check_and_waited_for(
+        tmp_path, registry, learning_session, cell_model, lh):
+    """The habits change (operations half as long, always in the same order): the operations
+    check alarms within a few tasks, and the retraining waits until the data since the change
+    can fill its held-out and recent minutes, then trains on those."""
+    from runtime.learning.learner import DATA_MARGIN_MIN
+
+    _, _, cfg = cell_model
+    st = lh.learning_station(registry, followups=0)
+    s = learning_session(registry, station=st, max_tasks=80)
+    ctl, ln = s.controller, s.learner
+    new = changed_config(cfg, "habits")
+    mark: dict = {}
+
+    def on_tick() -> None:
+        if "changed" not in mark and ctl.tasks_done >= 20:
+            apply_change(s, new)
+            mark["changed"] = (ctl.now_s, ctl.tasks_done)
+        if ln.busy:  # freeze the simulated world while the learner works
+            lh.wait_learner(ln, "the retraining")
+        if ln.history and "stop" not in mark:
+            mark["stop"] = ctl.tasks_done
+            ctl.command("stop", "test")
+
+    s.run(on_tick=on_tick)
+    s.close()
+    ev = read_events(s.out)
+    changed_t, changed_task = mark["changed"]
+    drift = [e for e in ev if e["kind"] == "model_drift"]
+    assert drift and drift[0]["drift_by"] == "operations", drift[:1]
+    assert drift[0]["t_s"] > changed_t
+    tasks_to_alarm = sum(1 for e in ev if e["kind"] == "task_end"
+                         and changed_t < e["t_s"] <= drift[0]["t_s"])
+    assert tasks_to_alarm <= 12, tasks_to_alarm  # the errors' check needed 40+ here
+    assert drift[0]["operations"]["mean_surprise"] > 2.5
+    warn = [e for e in ev if e["kind"] == "warning" and e.get("warning") == "model"]
+    assert warn and "operations last otherwise" in warn[0]["text"]
+    (h,) = ln.history[:1]
+    assert h["reason"] == "drift" and "waiting for data" in h["by"]
+    onset = h["onset_t_s"]
+    assert abs(onset - changed_t) < 60.0  # the change point, within a few operations
+    need = 60.0 * (st.learning.holdout_min + st.learning.min_recent_min + DATA_MARGIN_MIN)
+    assert h["trigger_t_s"] >= onset + need  # waited for the data since the change
