@@ -163,9 +163,9 @@ class ContinuousLearner:
             self._switches.append(rec)
         elif kind == "task_end" and not self._triggers and self.job is None:
             with self._lock:
-                waited, self._deferred = (
-                    (self._deferred, None) if self._deferred and t >= self._deferred[0]
-                    else (None, self._deferred))
+                waited = self._deferred if self._deferred and t >= self._deferred[0] else None
+                if waited is not None:
+                    self._deferred = None
                 due = self._followups[0] if self._followups and t >= self._followups[0][0] \
                     else None
                 if due is not None and waited is None:

@@ -62,7 +62,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from runtime.learning.features import model_inputs
-from runtime.learning.opcheck import OperationsCheck
+from runtime.learning.opcheck import OperationsCheck, step_up_at
 
 
 @dataclass(frozen=True)
@@ -208,14 +208,8 @@ class ModelFitMonitor:
         n = len(self.recent)
         if n < 2 * min_side:
             return None
-        e = np.minimum([c.error_sq for c in self.recent], self.clip_sq)
-        c = np.concatenate([[0.0], np.cumsum(e)])
-        k = np.arange(min_side, n - min_side + 1)
-        before, after = c[k] / k, (c[n] - c[k]) / (n - k)
-        score = np.where(after > before, k * (n - k) / n * (after - before) ** 2, 0.0)
-        if not (score > 0).any():
-            return self.recent[0].t_s
-        return self.recent[int(k[int(np.argmax(score))])].t_s
+        i = step_up_at(np.minimum([c.error_sq for c in self.recent], self.clip_sq), min_side)
+        return self.recent[0 if i is None else i].t_s
 
     @property
     def recent_mse(self) -> float | None:

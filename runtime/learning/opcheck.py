@@ -35,6 +35,22 @@ MIN_DURATIONS = 10
 MIN_SIDE = 3  # operations either side of the onset's split
 
 
+def step_up_at(values, min_side: int) -> int | None:
+    """The index of the first value after the split of ``values`` into a before and an after
+    that best separates their means upwards (the least-squares change point of a step up, at
+    least ``min_side`` values either side); None when no split has the after above the
+    before. The model check's errors and this module's surprises both use it."""
+    e = np.asarray(values, dtype=float)
+    n = len(e)
+    c = np.concatenate([[0.0], np.cumsum(e)])
+    k = np.arange(min_side, n - min_side + 1)
+    before, after = c[k] / k, (c[n] - c[k]) / (n - k)
+    score = np.where(after > before, k * (n - k) / n * (after - before) ** 2, 0.0)
+    if not (score > 0).any():
+        return None
+    return int(k[int(np.argmax(score))])
+
+
 class OperationsCheck:
     def __init__(self, durations_s: list[np.ndarray], *, window: int = 20,
                  limit: float = 2.5) -> None:
@@ -103,16 +119,8 @@ class OperationsCheck:
         n = len(self.recent)
         if n == 0:
             return None
-        if n < 2 * MIN_SIDE:
-            return self.recent[0][0]
-        e = np.array([v for _, v in self.recent])
-        c = np.concatenate([[0.0], np.cumsum(e)])
-        k = np.arange(MIN_SIDE, n - MIN_SIDE + 1)
-        before, after = c[k] / k, (c[n] - c[k]) / (n - k)
-        score = np.where(after > before, k * (n - k) / n * (after - before) ** 2, 0.0)
-        if not (score > 0).any():
-            return self.recent[0][0]
-        return self.recent[int(k[int(np.argmax(score))])][0]
+        i = step_up_at([v for _, v in self.recent], MIN_SIDE) if n >= 2 * MIN_SIDE else None
+        return self.recent[0 if i is None else i][0]
 
     def status(self) -> dict:
         m = self.mean

@@ -118,6 +118,12 @@ class JobSpec:
         return spec
 
 
+def _figures(validation: dict) -> dict:
+    """The figures of the candidate not taken, kept beside the one taken."""
+    return {k: validation[k] for k in ("candidate_mse", "ratio", "candidate_ranking_mse",
+                                       "ranking_ratio", "improvement_z", "verdict")}
+
+
 def _write_json(path: Path, obj: dict) -> None:
     tmp = path.with_name(path.name + ".tmp")
     tmp.write_text(json.dumps(obj, indent=2) + "\n")
@@ -231,14 +237,11 @@ def run_job(job_dir: str | Path) -> dict:
         # the running network with the recent goals: the same inputs but g_h, no training
         regoaled = dataclasses.replace(parent, goal_table=goals)
         other = validate(regoaled, pp, y, blocks, sel, spec, pick)
-        validation["parent_network"] = {k: other[k] for k in (
-            "candidate_mse", "ratio", "candidate_ranking_mse", "ranking_ratio",
-            "improvement_z", "verdict")}
         if preferred(other, validation):
-            other["trained_network"] = {k: validation[k] for k in (
-                "candidate_mse", "ratio", "candidate_ranking_mse", "ranking_ratio",
-                "improvement_z", "verdict")}
+            other["trained_network"] = _figures(validation)
             validation, network = other, "the running model's, with the recent goal table"
+        else:
+            validation["parent_network"] = _figures(other)
     if network != "trained":  # the candidate is the parent's network: its weights, as they are
         from runtime.learning.model import WEIGHTS
         for f in (WEIGHTS, "heatmap.png"):
