@@ -7,12 +7,15 @@
     hrc-cell models promote --registry DIR ID
     hrc-cell models rollback --registry DIR
     hrc-cell models retrain --registry DIR [--data DIR --scenario NAME]
+    hrc-cell models check MODEL_DIR --data DIR [DIR ...] [--station FILE] [--out DIR]
 
 ``promote`` and ``rollback`` change which model the registry says is current; a cell running
 with that registry swaps it in at its next task boundary. ``retrain`` without ``--data`` asks
 the cell running with the registry for a retraining (as its web page's button does); with
 ``--data`` it runs one here, on that dataset as the recent data, validated against the
 current model, and promotes the candidate when it is better (runtime/learning/retrain.py).
+``check`` replays recorded shifts through the model check at the station's limits and says how
+close they came (runtime/learning/fitreplay.py): how an integrator sets the limits on a cell.
 """
 
 from __future__ import annotations
@@ -73,6 +76,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     q.add_argument("--margin", type=float, default=0.1)
     q.add_argument("--seed", type=int, default=0)
     q.set_defaults(func=cmd_retrain)
+
+    q = msub.add_parser("check", help="replay recorded shifts through the model check: "
+                        "the highest windows, the alarms, the headroom to its limits")
+    q.add_argument("model", nargs="?", help="a model directory; with --registry a model id "
+                   "(default: the registry's current model)")
+    q.add_argument("--registry", help="take the model from this registry")
+    q.add_argument("--data", nargs="+", required=True, help="datasets (hrc-cell run's or "
+                   "collect's), replayed one after the other")
+    q.add_argument("--station", help="the station file whose [controller] model_check_* "
+                   "limits to use (default: the defaults)")
+    q.add_argument("--scenario", help="the cell (default: the first dataset's)")
+    q.add_argument("--out", help="write check.json and check.png (both checks over time) here")
+    q.set_defaults(func=cmd_check)
 
     p = sub.add_parser("adapt", help="the adaptation experiment: the cell changes mid-shift; "
                        "frozen model, adapting cell and oracle on the same operator")
@@ -177,6 +193,45 @@ def cmd_add(args) -> int:
         reg.promote(mid, by="operator (hrc-cell models add)", why="the first model")
         msg += " (current)"
     print(msg)
+    return 0
+
+
+@_user_errors("models check")
+def cmd_check(args) -> int:
+    from runtime.config import load_scenario
+    from runtime.controller.settings import load_station
+    from runtime.dataset import dataset_cell
+    from runtime.learning.fitreplay import plot_png, replay_fit
+    from runtime.learning.model import SlowdownModel
+
+    if args.registry:
+        reg = _registry(args.registry)
+        mid = args.model or reg.current()
+        if mid is None:
+            raise ValueError(f"{reg.root}: no current model; name one")
+        model_dir = reg.model_dir(mid)
+    elif args.model:
+        model_dir = Path(args.model)
+    else:
+        raise ValueError("name a model directory, or --registry DIR [ID]")
+    cfg = (load_scenario(args.scenario) if args.scenario
+           else dataset_cell(args.data[0], note=lambda m: print(m, file=sys.stderr)))
+    model = SlowdownModel.load(model_dir, cfg)
+    c = load_station(args.station, cfg).controller
+    rep = replay_fit(model, args.data, cfg, window=c.model_check_window,
+                     ratio=c.model_check_ratio, operations=c.model_check_operations,
+                     operations_window=c.model_check_operations_window,
+                     operations_limit=c.model_check_operations_limit)
+    summary = {"model": str(model_dir), **rep.summary()}
+    for line in summary["advice"]:
+        print(line, file=sys.stderr)
+    if args.out:
+        out = Path(args.out)
+        out.mkdir(parents=True, exist_ok=True)
+        (out / "check.json").write_text(json.dumps(summary, indent=2) + "\n")
+        plot_png(rep, out / "check.png")
+        print(f"report: {out / 'check.json'}, {out / 'check.png'}", file=sys.stderr)
+    print(json.dumps(summary))
     return 0
 
 

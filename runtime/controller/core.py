@@ -975,7 +975,9 @@ class CellController:
         if model is None or not st.model_check:
             return None
         return ModelFitMonitor(model, window=st.model_check_window, ratio=st.model_check_ratio,
-                               operations=st.model_check_operations)
+                               operations=st.model_check_operations,
+                               operations_window=st.model_check_operations_window,
+                               operations_limit=st.model_check_operations_limit)
 
     def _check_fit(self, s: float | None = None, place_end_s: float | None = None) -> None:
         checks = (self.fit.sample(s) if place_end_s is None

@@ -22,7 +22,10 @@ default, so a station file lists only what differs::
     model_check_window = 60      #   (runtime/learning/monitor.py) and warn when the last 60
     model_check_ratio = 5.0      #   checks average 5x its test MSE
     model_check_operations = true  # and when the operator's last 20 operations no longer
-                                 #   last as the model recorded (runtime/learning/opcheck.py)
+                                 #   last as the model recorded (runtime/learning/opcheck.py):
+    model_check_operations_window = 20  # their mean surprise (1 while the operator works as
+    model_check_operations_limit = 2.5  #   recorded) above 2.5; `hrc-cell models check`
+                                 #   replays recorded shifts through both checks to set them
     phase_lock = true            # real time with the perception worker: each tick starts just
                                  #   after the estimate of the newest camera frame is ready
                                  #   (runtime/controller/phase.py); false: the plain schedule
@@ -106,6 +109,8 @@ class ControllerSettings:
     model_check_window: int = 60
     model_check_ratio: float = 5.0
     model_check_operations: bool = True
+    model_check_operations_window: int = 20
+    model_check_operations_limit: float = 2.5
     # runtime/controller/phase.py: the real-time tick phase-locked to the camera's frames
     phase_lock: bool = True
     phase_lock_wait_s: float = 0.015
@@ -210,6 +215,7 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
                     "motion_timeout_factor", "motion_timeout_margin_s", "motion_timeout_max_s",
                     "debounce_s", "autostart", "box_replacement", "model_check",
                     "model_check_window", "model_check_ratio", "model_check_operations",
+                    "model_check_operations_window", "model_check_operations_limit",
                     "phase_lock",
                     "phase_lock_wait_s"})
     d = ControllerSettings()
@@ -238,6 +244,11 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
                                   strict_min=True),
         model_check_operations=c.bool("model_check_operations",
                                       default=d.model_check_operations),
+        model_check_operations_window=c.int("model_check_operations_window",
+                                            default=d.model_check_operations_window, min=1),
+        model_check_operations_limit=c.float("model_check_operations_limit",
+                                             default=d.model_check_operations_limit, min=1.0,
+                                             strict_min=True),
         phase_lock=c.bool("phase_lock", default=d.phase_lock),
         phase_lock_wait_s=c.float("phase_lock_wait_s", default=d.phase_lock_wait_s, min=0.0,
                                   max=0.05),

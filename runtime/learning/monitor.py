@@ -103,7 +103,8 @@ class ModelFitMonitor:
 
     def __init__(self, model, *, window: int = 60, ratio: float = 5.0,
                  min_checks: int | None = None, clip_sigma: float = 4.0,
-                 operations: bool = True) -> None:
+                 operations: bool = True, operations_window: int = 20,
+                 operations_limit: float = 2.5) -> None:
         min_checks = window if min_checks is None else min_checks
         if window < 1 or min_checks < 1 or min_checks > window or ratio <= 1.0:
             raise ValueError("need window >= min_checks >= 1 and ratio > 1")
@@ -122,7 +123,8 @@ class ModelFitMonitor:
         # and the operator's operations (runtime/learning/opcheck.py), from the durations the
         # model's operation model recorded
         ops = getattr(model, "operations", None)
-        self.operations = (OperationsCheck(ops.durations_s)
+        self.operations = (OperationsCheck(ops.durations_s, window=operations_window,
+                                           limit=operations_limit)
                            if operations and ops is not None else None)
 
     @property
@@ -138,10 +140,12 @@ class ModelFitMonitor:
             return "operations"
         return None
 
-    def operation(self, t_s: float, op: int) -> None:
-        """The operator's button: operation ``op`` started at ``t_s``."""
+    def operation(self, t_s: float, op: int) -> float | None:
+        """The operator's button: operation ``op`` started at ``t_s``; returns the surprise of
+        the operation that ended, when it was checked."""
         if self.operations is not None:
-            self.operations.press(t_s, op)
+            return self.operations.press(t_s, op)
+        return None
 
     def decision(self, t_s: float, box: int, x_r: np.ndarray, x_h: np.ndarray | None,
                  g_r: np.ndarray, h_op: int | None, v_h: np.ndarray | None = None,
@@ -165,10 +169,15 @@ class ModelFitMonitor:
             return []
         p = self._pending.pop(0)
         c = FitCheck(p.t_s, p.box, p.predicted, float(t_s - p.t_s))
+        self.add_check(c)
+        return [c]
+
+    def add_check(self, c: FitCheck) -> None:
+        """One completed check into the window (the controller's by place_done and sample;
+        a recorded shift's by runtime/learning/fitreplay.py)."""
         self.recent.append(c)
         self.checks += 1
         self._update()
-        return [c]
 
     def sample(self, s: float) -> list[FitCheck]:
         """One recorded 10 Hz sample of s; returns the checks whose horizon it completes."""
@@ -180,11 +189,8 @@ class ModelFitMonitor:
         while self._pending and len(self._pending[0].s) >= self.n_samples:
             p = self._pending.pop(0)
             c = FitCheck(p.t_s, p.box, p.predicted, float(np.mean(p.s[:self.n_samples])))
-            self.recent.append(c)
-            self.checks += 1
+            self.add_check(c)
             done.append(c)
-        if done:
-            self._update()
         return done
 
     def new_run(self) -> None:
