@@ -493,7 +493,7 @@ class CellController:
             h_op=self.h_op, boxes=self.boxes.copy(), action_goals=self.geo.boxes,
             pick_m=self.geo.pick,
             h_op_elapsed_s=None if self.h_op_since_s is None else self.now_s - self.h_op_since_s,
-            v_h=self.human_track.velocity())
+            v_h=self.human_track.velocity_at(self.now_s, self.x_h))
 
     def _start_decision(self) -> None:
         ctx = self.context()

@@ -254,3 +254,17 @@ class HumanHistory:
         if a is None or b is None or abs((t1 - t0) - self.lag * self.dt_s) >= 0.5 * self.dt_s:
             return None
         return (b[:2] - a[:2]) / (t1 - t0)
+
+    def velocity_at(self, t_s: float, x_h: np.ndarray | None) -> np.ndarray | None:
+        """The velocity the recording will have at the sample ``(t_s, x_h)`` that is not pushed
+        yet (a decision in the tick before its sample is recorded): what the model was trained
+        with at that row. When ``t_s`` is no sample time after the last one (already pushed,
+        or between the grid's samples), the last sample's :meth:`velocity`."""
+        if not self._buf or t_s - self._buf[-1][0] < 0.5 * self.dt_s:
+            return self.velocity()
+        if len(self._buf) < self.lag:
+            return None
+        t0, a = self._buf[-self.lag]
+        if a is None or x_h is None or abs((t_s - t0) - self.lag * self.dt_s) >= 0.5 * self.dt_s:
+            return None
+        return (np.asarray(x_h, float)[:2] - a[:2]) / (t_s - t0)

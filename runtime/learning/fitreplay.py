@@ -11,9 +11,10 @@ cell: record a few shifts of the unchanged cell with its model, then
 replays each dataset's place motions and button presses through both checks as the running
 controller feeds them (the prediction at the first sample of each place motion against the
 mean s of the horizon that follows, or the place's duration for a ``place_s`` model; each
-operation's duration from its button to the next; on a recorded greedy shift, 29 of 30
-checks the same as the controller's to 0.01 s of predicted place duration and 0.2 s of
-realized one, tests/learning/test_fit_replay.py), and reports each check's
+operation's duration from its button to the next; on a recorded greedy shift of 40 tasks
+every check but the recording's first the same as the controller's, to 0.003 s of predicted
+place duration and a sample, 0.2 s, of realized one: tests/learning/test_fit_replay.py), and
+reports each check's
 highest windowed value, the alarms it would have raised at the configured limits, and the
 *headroom*: the limit over the highest value. A headroom under 1.2 on shifts that did not
 change means false alarms (and retrainings) on some days: the report says which limit to
@@ -28,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from runtime.dataset import Dataset, DatasetError, load_dataset, read_events
-from runtime.learning.features import build_features, human_velocity
+from runtime.learning.features import build_features
 from runtime.learning.monitor import FitCheck, ModelFitMonitor
 
 HEADROOM_MIN = 1.2  # below this on an unchanged cell: the report advises a higher limit
@@ -107,35 +108,21 @@ class FitReplay:
 def place_starts(model, ds: Dataset, pick_m) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """(t_s, predicted, realized) at the first sample of each place motion (g_r at a box,
     after the pick point or another box) that has a human estimate, a known operation and a
-    full horizon: what the controller checks when the place starts. The inputs are that
-    sample's, but for the motion features' human velocity, which the controller takes from
-    its history of samples before the current one is recorded (one sample older than the
-    recording's own at that row); the realized place duration is to a sample (0.1 s)."""
-    feature_set = getattr(model, "feature_set", "paper")
-    w = build_features(ds, model.goal_table, model.horizon_s, feature_set,
-                       getattr(model, "target", "mean_s"), pick_m)
+    full horizon: what the controller checks when the place starts, with that sample's
+    inputs (the realized place duration to a sample, 0.1 s)."""
+    w = build_features(ds, model.goal_table, model.horizon_s,
+                       getattr(model, "feature_set", "paper"), getattr(model, "target", "mean_s"),
+                       pick_m)
     at_box = np.linalg.norm(ds.g_r - np.asarray(pick_m, dtype=float), axis=1) > 1e-3
     new = at_box.copy()
     new[1:] &= ((np.abs(np.diff(ds.g_r, axis=0)).sum(axis=1) > 1e-9)
                 | (np.diff(ds.run) != 0))
     keep = new[w.index]
     rows = np.asarray(w.index)[keep]
-    X = w.X[keep].copy()
-    if feature_set == "motion" and rows.size:
-        # columns: x_r, x_h, g_r, g_h (3 each), then v_h (2) and the operation's elapsed time
-        v = human_velocity(ds)
-        prev = np.maximum(rows - 1, 0)
-        v_prev = np.where(((rows > 0) & (ds.run[prev] == ds.run[rows]))[:, None], v[prev],
-                          np.nan)
-        ok = ~np.isnan(v_prev).any(axis=1)
-        X[:, 12:14] = np.where(ok[:, None], v_prev, 0.0)
-        rows, X, keep_y = rows[ok], X[ok], np.asarray(w.y[keep])[ok]
-    else:
-        keep_y = np.asarray(w.y[keep])
     if rows.size == 0:
         return np.zeros(0), np.zeros(0), np.zeros(0)
-    pred = np.asarray(model.predict(X), dtype=float)
-    return ds.t_s[rows].astype(float), pred, keep_y.astype(float)
+    pred = np.asarray(model.predict(w.X[keep]), dtype=float)
+    return ds.t_s[rows].astype(float), pred, np.asarray(w.y[keep], dtype=float)
 
 
 def _presses(events: list[dict]) -> list[tuple[float, int, int]]:

@@ -113,6 +113,27 @@ def test_live_history_gives_the_recordings_velocity():
     assert h.velocity() is None
 
 
+def test_a_decision_before_its_sample_gets_the_velocity_that_sample_will_have(tmp_path):
+    """The controller decides in a tick before that tick's sample is recorded: the velocity
+    it gives the model is the one the recording (the training data) has at that row."""
+    xs = [(0.03 * i + 0.002 * i * i, 0.01 * i, 0.25) for i in range(12)]
+    ds = _dataset(tmp_path, [(0, round(0.1 * i, 3), x, 0) for i, x in enumerate(xs)])
+    rec = human_velocity(ds)
+    h = HumanHistory(0.1)
+    for i, x in enumerate(xs):
+        live = h.velocity_at(round(0.1 * i, 3), np.array(x))  # before the push
+        if i < VELOCITY_LAG:
+            assert live is None and np.isnan(rec[i]).all()
+        else:
+            np.testing.assert_allclose(live, rec[i], atol=1e-4)  # the recording's 5 digits
+        h.push(round(0.1 * i, 3), np.array(x))
+        # after the push (a second decision in the same tick): the pushed sample's
+        v, again = h.velocity(), h.velocity_at(round(0.1 * i, 3), np.array(x))
+        assert (v is None and again is None) or np.allclose(v, again)
+    assert h.velocity_at(1.2, None) is None  # no estimate now: absent, as recorded
+    np.testing.assert_allclose(h.velocity_at(1.13, np.zeros(3)), h.velocity())  # off the grid
+
+
 class _MotionModel:
     feature_set = "motion"
     t_op_default_s = 7.5
