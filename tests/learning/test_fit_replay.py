@@ -135,3 +135,15 @@ def test_the_operations_limits_are_station_settings():
     for bad in ({"model_check_operations_limit": 1.0}, {"model_check_operations_window": 0}):
         with pytest.raises(ValueError, match=f"st.toml.*{next(iter(bad))}"):
             parse_station({"controller": bad}, "st.toml", cfg)
+
+
+def test_the_command_takes_the_registrys_current_model(shift, registry, tmp_path):
+    _, _, data = shift
+    r = _cli("--registry", str(registry.root), "--data", str(data))
+    assert r.returncode == 0, r.stderr
+    out = json.loads(r.stdout.strip().splitlines()[-1])
+    assert Path(out["model"]) == registry.model_dir(registry.current())
+    r = _cli("--registry", str(registry.root), "m9999", "--data", str(data))
+    assert r.returncode == 2 and "m9999" in r.stderr
+    r = _cli("--data", str(data))
+    assert r.returncode == 2 and "name a model directory" in r.stderr
