@@ -8,7 +8,8 @@ runs the simulated cell in virtual time and the hardware in real time; what diff
 the backend (``runtime.backends``): its clock, and whether blocking device calls (reconnect,
 a Monte Carlo decision) go to a worker thread.
 
-One tick, in order:
+One tick, in order (phases 1 and 3 in their own modules, mixins of :class:`CellController`:
+``runtime/controller/link.py`` and ``runtime/controller/operator.py``):
 
 1. read the robot; watch the link (lost: pause, reconnect, resume only after ``fresh_s`` of
    fresh, advancing readings) and the safety state (protective or emergency stop, program not
@@ -59,12 +60,14 @@ from statemachine.exceptions import TransitionNotAllowed
 
 from drivers.base import DeviceError, RobotState
 from drivers.streams.errors import StreamDivergence, StreamEnd
+from runtime.controller.link import LinkPhase
 from runtime.controller.machine import (
     ACTIVE_STATES,
     MOTION_STATES,
     RECORDING_STATES,
     CellMachine,
 )
+from runtime.controller.operator import OperatorPhase
 from runtime.controller.planner import DecisionRunner
 from runtime.controller.settings import COMMAND_BUTTONS, ControllerSettings
 from runtime.controller.timing import TickTiming
@@ -76,12 +79,9 @@ from runtime.tasks import CellGeometry, MotionFailed, Sequencer, Step, StepKind
 log = logging.getLogger("hrc_cell.controller")
 
 SAMPLE_PERIOD_S = 0.1  # the learning dataset is sampled at 10 Hz
-UR_ROBOT_MODE_RUNNING = 7
 #: why the UR driver refuses a motion when the link is the problem (drivers/ur/driver.py
 #: URRobot._motion_blocker): such a failed motion is a lost connection, not a fault
 LINK_REFUSALS = ("readings are stale", "connection lost", "not connected")
-#: pause reasons that need the operator's acknowledgement (the others clear by themselves)
-ACK_REASONS = frozenset({"operator", "protective_stop", "emergency_stop", "robot_not_running"})
 
 
 class ControllerError(RuntimeError):
@@ -167,7 +167,7 @@ def furthest_from_goal(ctx: DecisionContext, goal_mu: np.ndarray) -> Decision:
     return Decision(avail[int(np.argmax(score))])
 
 
-class CellController:
+class CellController(LinkPhase, OperatorPhase):
     """Runs the cell. ``backend`` is a :class:`runtime.backends.Backend` (robot, tracker,
     buttons, clock, ``realtime``); ``policy`` a :class:`runtime.scheduling.base.Policy`;
     ``recorder`` a :class:`runtime.dataset.DatasetWriter` or None.
@@ -524,91 +524,6 @@ class CellController:
             self._record(now)
             self.timing.end(self)
 
-    def _read_robot(self) -> RobotState | None:
-        try:
-            rs = self.robot.read_latest()
-        except DeviceError as e:
-            self._warn("robot_read", f"robot reading failed: {e}")
-            return None
-        self.rs = rs
-        if self._poll_robot_events is not None:
-            for ev in self._poll_robot_events():
-                self._event("robot_event", event=ev.kind, message=ev.message)
-        return rs
-
-    def _watch_link(self, rs: RobotState | None, now: float) -> None:
-        st = self.settings
-        ok = rs is not None and rs.connected and now - rs.t_s <= st.robot_stale_s
-        advancing = ok and (self._prev_robot_t is None or rs.t_s > self._prev_robot_t)
-        if rs is not None:
-            self._prev_robot_t = rs.t_s
-        result = self._job_result("reconnect", "_reconnect_result")
-        if result is not None:
-            self._event("reconnect_attempt", result=result)
-        if not ok:
-            if "connection_lost" not in self.pause_reasons:
-                self.pause_reasons.add("connection_lost")
-                age = None if rs is None else round(now - rs.t_s, 3)
-                self._event("connection_lost", connected=None if rs is None else rs.connected,
-                            reading_age_s=age)
-                self._warn("connection", "robot connection lost: reconnecting")
-            self._fresh_since = None
-            self._reconnect(now)
-        elif "connection_lost" in self.pause_reasons:
-            if not advancing:
-                self._fresh_since = None
-            elif self._fresh_since is None:
-                self._fresh_since = now
-            if self._fresh_since is not None and now - self._fresh_since + 1e-9 >= st.fresh_s:
-                self.pause_reasons.discard("connection_lost")
-                self._clear_cause = "connection restored"
-                self._event("connection_restored", fresh_s=st.fresh_s)
-                self._warn("connection", None)
-        self.link_ok = ok and "connection_lost" not in self.pause_reasons
-
-    def _reconnect(self, now: float) -> None:
-        if getattr(getattr(self.robot, "cfg", None), "reconnect", False):
-            return  # the driver reconnects by itself (the UR driver's watchdog)
-        if now - self._reconnect_at < self.settings.reconnect_interval_s:
-            return
-        self._reconnect_at = now
-        if self._job_alive("reconnect"):
-            self._warn("connection", "robot connection lost: a reconnect attempt is still "
-                       "running")
-            return
-        self._start_job("reconnect", self._do_reconnect)
-
-    def _do_reconnect(self) -> None:
-        fn = getattr(self.robot, "reconnect", None) or self.robot.connect
-        try:
-            fn()
-            self._reconnect_result = "connected"
-        except Exception as e:
-            self._reconnect_result = f"failed: {type(e).__name__}: {e}"
-
-    def _watch_safety(self, rs: RobotState) -> None:
-        checks = (("emergency_stop", rs.emergency_stop), ("protective_stop", rs.protective_stop))
-        for reason, active in checks:
-            if active and reason not in self.pause_reasons:
-                self.pause_reasons.add(reason)
-                self._acked = False
-                self._event(reason, safety_mode=rs.safety_mode, robot_mode=rs.robot_mode)
-        running = rs.program_running and rs.robot_mode == UR_ROBOT_MODE_RUNNING
-        stopped = rs.emergency_stop or rs.protective_stop
-        if not running and not stopped and "robot_not_running" not in self.pause_reasons:
-            self.pause_reasons.add("robot_not_running")  # (an ack given stays valid)
-            self._event("robot_not_running", program_running=rs.program_running,
-                        robot_mode=rs.robot_mode)
-        self.robot_healthy = running and not stopped
-        result = self._job_result("recovery", "_recovery_result")
-        if result is not None:
-            self._event("recovery", result=result)
-            if result != "ok":
-                self._acked = False
-                self._event("command_refused", command="ack", reason=f"recovery {result}")
-        if self._acked and self.robot_healthy and self.pause_reasons & ACK_REASONS:
-            self._clear_acked("operator (after recovery)")
-
     def _watch_human(self, now: float) -> None:
         try:
             est = self.tracker.read_latest()
@@ -625,106 +540,6 @@ class CellController:
             why = est.status.value if not est.ok else f"{now - est.t_s:.1f} s old"
             self._warn("human", f"no fresh human estimate ({why}): scheduling on the "
                        "operation's goal (conservative fallback)")
-
-    def _take_buttons(self) -> None:
-        try:
-            events = self.buttons.poll()
-        except DeviceError as e:
-            self._warn("buttons", f"buttons failed: {e}")
-            return
-        for ev in events:
-            op = self.button_ops.get(ev.button)
-            if op is not None:
-                if op != self.h_op:
-                    self.h_op_since_s = self.now_s
-                    if self.fit is not None:
-                        self.fit.operation(self.now_s, op)
-                self.h_op = op
-                self._event("button", button=ev.button, op=op, source=ev.source,
-                            press_t_s=round(ev.t_s, 3))
-            elif ev.button in COMMAND_BUTTONS:
-                self._event("button", button=ev.button, source=ev.source,
-                            press_t_s=round(ev.t_s, 3))
-                self._command(ev.button, ev.source)
-            else:
-                self._event("button_ignored", button=ev.button, source=ev.source)
-
-    def _take_commands(self) -> None:
-        streams = getattr(self.backend, "streams", None)  # recorded, or replayed
-        taken = self._drain_commands() if streams is None else streams.commands(
-            self._drain_commands)
-        for name, source in taken:
-            self._command(name, source)
-
-    def _drain_commands(self) -> list[tuple[str, str]]:
-        out = []
-        while self._commands:
-            out.append(self._commands.popleft())
-        return out
-
-    def _command(self, name: str, source: str) -> None:
-        st = self.state
-        cause = f"{name} ({source})"
-        if name == "start":
-            if st == "idle" and not self._send("start", cause):
-                self._event("command_refused", command=name, reason=self._not_ready_reason())
-        elif name == "pause":
-            if st in ACTIVE_STATES or st == "paused":
-                self.pause_reasons.add("operator")
-            else:
-                self._event("command_ignored", command=name, state=st)
-        elif name in ("resume", "ack"):
-            if st == "faulted":
-                if self._send("reset", cause):
-                    self.fault_reason = None
-                else:
-                    self._event("command_refused", command=name,
-                                reason=self._not_ready_reason())
-            elif self.pause_reasons & ACK_REASONS:
-                self._acknowledge(name)
-        elif name == "reset":
-            if st == "faulted" and self._send("reset", cause):
-                self.fault_reason = None
-        elif name == "stop":
-            self._send("stop", cause)
-        elif name == "finish":
-            self.finish_requested = True
-            self._event("finish_requested", source=source)
-            if st in ("idle", "faulted", "paused"):
-                self._send("stop", cause)
-        elif name == "boxes_replaced":
-            if st == "waiting_for_boxes":
-                self._boxes_replaced_pressed = True
-
-    def _acknowledge(self, name: str) -> None:
-        """The operator acknowledges the pause. With the robot healthy, the reasons that need an
-        acknowledgement clear at once. Otherwise a driver with ``recover()`` (the UR driver:
-        unlock the protective stop, restart the control script) is asked to recover, off the
-        tick in real time, and the reasons clear when the robot reports healthy. A robot without
-        it, or in an emergency stop, must be cleared at the robot first: the ack is refused."""
-        rs = self.rs
-        if self.link_ok and self.robot_healthy:
-            self._clear_acked(f"operator {name}")
-            return
-        if rs is not None and rs.emergency_stop:
-            self._event("command_refused", command=name,
-                        reason="the emergency stop is still active: release it and power the "
-                        "robot on, then acknowledge again")
-            return
-        recover = getattr(self.robot, "recover", None)
-        if recover is None:
-            what = ("the protective stop is still active: clear it on the teach pendant"
-                    if rs is not None and rs.protective_stop
-                    else "the robot program is not running: start it on the teach pendant")
-            self._event("command_refused", command=name,
-                        reason=f"{what}, then acknowledge again")
-            return
-        self._acked = True
-        if self._job_alive("recovery"):
-            self._event("command_refused", command=name, reason="a recovery is under way")
-            return
-        self._event("recovery_requested", command=name)
-        self._start_job("recovery", lambda: self._do_recover(recover))
 
     # ------------------------------------------------------------------ background jobs
     # A reconnect or a recovery blocks on the robot: in real time it runs on its own thread
@@ -756,29 +571,6 @@ class CellController:
 
         streams = getattr(self.backend, "streams", None)
         return take() if streams is None else streams.taken(name, take)
-
-    def _do_recover(self, recover) -> None:
-        try:
-            recover(unlock_protective_stop=True)
-            self._recovery_result = "ok"
-        except Exception as e:
-            self._recovery_result = f"failed: {type(e).__name__}: {e}"
-
-    def _clear_acked(self, by: str) -> None:
-        cleared = sorted(self.pause_reasons & ACK_REASONS)
-        self.pause_reasons -= ACK_REASONS
-        self._acked = False
-        self._clear_cause = f"{by}: acknowledged {','.join(cleared)}"
-        self._event("acknowledged", reasons=cleared, by=by)
-
-    def _not_ready_reason(self) -> str:
-        if not self.link_ok:
-            return "no fresh robot connection"
-        if not self.robot_healthy:
-            return "the robot is not running normally (stop active or program not running)"
-        if self.pause_reasons:
-            return "unacknowledged: " + ", ".join(sorted(self.pause_reasons))
-        return "not ready"
 
     def _update_pause(self) -> None:
         st = self.state
