@@ -134,6 +134,11 @@ def op_elapsed(ds: Dataset, cap_s: float = T_OP_CAP_S) -> np.ndarray:
     return out
 
 
+def at_box(g_r: np.ndarray, pick_m) -> np.ndarray:
+    """(n,) bool: the robot's goal g_r is a box, not the pick point (a place motion)."""
+    return np.linalg.norm(np.asarray(g_r) - np.asarray(pick_m, dtype=float), axis=1) > 1e-3
+
+
 def place_time_remaining(ds: Dataset, pick_m, tol_m: float = PLACE_END_TOL_M) -> np.ndarray:
     """(n,) for the samples of a place action (g_r a box, not ``pick_m``): the time [s] until
     the action ends, i.e. the first later sample, after g_r went back to the pick point, whose
@@ -142,7 +147,7 @@ def place_time_remaining(ds: Dataset, pick_m, tol_m: float = PLACE_END_TOL_M) ->
     out = np.full(len(ds), np.nan)
     pick = np.asarray(pick_m, dtype=float)
     for a, b in segments(ds):
-        box = np.linalg.norm(ds.g_r[a:b] - pick, axis=1) > 1e-3
+        box = at_box(ds.g_r[a:b], pick)
         x, t = ds.x_r[a:b], ds.t_s[a:b]
         starts = np.flatnonzero(box & ~np.concatenate([[False], box[:-1]]))
         for i in starts:

@@ -29,7 +29,7 @@ from pathlib import Path
 import numpy as np
 
 from runtime.dataset import Dataset, DatasetError, load_dataset, read_events
-from runtime.learning.features import build_features
+from runtime.learning.features import at_box, build_features
 from runtime.learning.monitor import FitCheck, ModelFitMonitor
 
 HEADROOM_MIN = 1.2  # below this on an unchanged cell: the report advises a higher limit
@@ -113,8 +113,7 @@ def place_starts(model, ds: Dataset, pick_m) -> tuple[np.ndarray, np.ndarray, np
     w = build_features(ds, model.goal_table, model.horizon_s,
                        getattr(model, "feature_set", "paper"), getattr(model, "target", "mean_s"),
                        pick_m)
-    at_box = np.linalg.norm(ds.g_r - np.asarray(pick_m, dtype=float), axis=1) > 1e-3
-    new = at_box.copy()
+    new = at_box(ds.g_r, pick_m)
     new[1:] &= ((np.abs(np.diff(ds.g_r, axis=0)).sum(axis=1) > 1e-9)
                 | (np.diff(ds.run) != 0))
     keep = new[w.index]

@@ -50,7 +50,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from runtime.dataset import Dataset
-from runtime.learning.features import build_features
+from runtime.learning.features import at_box, build_features
 from runtime.learning.selection import RetrainError
 
 if TYPE_CHECKING:
@@ -144,7 +144,7 @@ def holdout_predictions(model, ds: Dataset, pick_m=None
                        pick_m)
     keep = np.ones(len(w.y), dtype=bool)
     if pick_m is not None:
-        keep = np.linalg.norm(ds.g_r[w.index] - np.asarray(pick_m, dtype=float), axis=1) > 1e-3
+        keep = at_box(ds.g_r[w.index], pick_m)
         if not keep.any():
             raise RetrainError(f"{ds.path}: no place motion in the held-out data")
     idx = np.asarray(w.index)[keep]
