@@ -4,13 +4,15 @@
     hrc-cell models add --registry DIR MODEL_DIR [--scenario NAME] [--no-promote]
     hrc-cell models list --registry DIR [--json]
     hrc-cell models show --registry DIR ID
-    hrc-cell models promote --registry DIR ID
+    hrc-cell models promote --registry DIR ID [--trial]
     hrc-cell models rollback --registry DIR
     hrc-cell models retrain --registry DIR [--data DIR --scenario NAME]
     hrc-cell models check MODEL_DIR --data DIR [DIR ...] [--station FILE] [--out DIR]
 
 ``promote`` and ``rollback`` change which model the registry says is current; a cell running
-with that registry swaps it in at its next task boundary. ``retrain`` without ``--data`` asks
+with that registry swaps it in at its next task boundary (``--trial``: and rolls it back when
+over its first place motions it fits the cell clearly worse than the model it replaced, as
+the cell's own retrained models are; runtime/learning/trial.py). ``retrain`` without ``--data`` asks
 the cell running with the registry for a retraining (as its web page's button does); with
 ``--data`` it runs one here, on that dataset as the recent data, validated against the
 current model, and promotes the candidate when it is better (runtime/learning/retrain.py).
@@ -52,6 +54,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     reg_arg(q)
     q.add_argument("id")
     q.add_argument("--why", default="", help="recorded in the registry's log")
+    q.add_argument("--trial", action="store_true",
+                   help="on trial: a running cell rolls it back when, over its first place "
+                   "motions ([learning] trial_places), it fits the cell clearly worse than the "
+                   "model it replaced")
     q.set_defaults(func=cmd_promote)
     q = msub.add_parser("rollback", help="back to the model current before the current one")
     reg_arg(q)
@@ -161,12 +167,14 @@ def cmd_show(args) -> int:
 def cmd_promote(args) -> int:
     reg = _registry(args.registry)
     status = {e.id: e for e in reg.entries()}.get(args.id)
-    reg.promote(args.id, by="operator (hrc-cell models promote)", why=args.why)
+    reg.promote(args.id, by="operator (hrc-cell models promote)", why=args.why,
+                trial=args.trial)
     if status is not None and status.status == "rejected":
         print(f"note: {args.id} was rejected by its validation ({status.validation})",
               file=sys.stderr)
     print(f"{args.id} is the current model of {reg.root} (a running cell swaps it in at its "
-          "next task boundary)")
+          "next task boundary" + (", on trial against the one it replaces" if args.trial
+                                  else "") + ")")
     return 0
 
 

@@ -60,6 +60,7 @@ from statemachine.exceptions import TransitionNotAllowed
 
 from drivers.base import DeviceError, RobotState
 from drivers.streams.errors import StreamDivergence, StreamEnd
+from runtime.controller.fitcheck import FitCheckPhase
 from runtime.controller.link import LinkPhase
 from runtime.controller.machine import (
     ACTIVE_STATES,
@@ -72,7 +73,6 @@ from runtime.controller.planner import DecisionRunner
 from runtime.controller.settings import COMMAND_BUTTONS, ControllerSettings
 from runtime.controller.timing import TickTiming
 from runtime.learning.features import HumanHistory
-from runtime.learning.monitor import ModelFitMonitor
 from runtime.scheduling.base import BoxState, Decision, DecisionContext, GoalTable, Policy
 from runtime.tasks import CellGeometry, MotionFailed, Sequencer, Step, StepKind
 
@@ -110,14 +110,18 @@ class _Staged:
     model: Any
     mode: str
     label: str
+    trial: dict | None = None  # {"places", "margin", "min_z"}: a swap trial (fitcheck.py)
 
 
 def _spec(st: _Staged) -> dict:
     """A staged switch as data: the policy's name, the model's directory (None: no model, or
     one not loaded from a directory), the mode and the label."""
     path = getattr(st.model, "path", None) if st.model is not None else None
-    return {"policy": getattr(st.policy, "name", type(st.policy).__name__),
+    spec = {"policy": getattr(st.policy, "name", type(st.policy).__name__),
             "model": None if path is None else str(path), "mode": st.mode, "label": st.label}
+    if st.trial:
+        spec["trial"] = dict(st.trial)
+    return spec
 
 
 @dataclass
@@ -167,7 +171,7 @@ def furthest_from_goal(ctx: DecisionContext, goal_mu: np.ndarray) -> Decision:
     return Decision(avail[int(np.argmax(score))])
 
 
-class CellController(LinkPhase, OperatorPhase):
+class CellController(LinkPhase, OperatorPhase, FitCheckPhase):
     """Runs the cell. ``backend`` is a :class:`runtime.backends.Backend` (robot, tracker,
     buttons, clock, ``realtime``); ``policy`` a :class:`runtime.scheduling.base.Policy`;
     ``recorder`` a :class:`runtime.dataset.DatasetWriter` or None.
@@ -333,12 +337,14 @@ class CellController(LinkPhase, OperatorPhase):
         self._commands.append((name, source))
 
     def stage_policy(self, policy: Policy, model: Any = None, mode: str | None = None,
-                     label: str = "") -> None:
+                     label: str = "", trial: dict | None = None) -> None:
         """Switch policy (and model) at the next task boundary, without a restart (any thread).
-        The caller builds the policy and loads the model, off the tick thread."""
+        The caller builds the policy and loads the model, off the tick thread. ``trial``
+        ({"places", "margin", "min_z"}): the model swapped out predicts beside the new one
+        until that many place motions are in (runtime/learning/trial.py)."""
         with self._lock:
             self._staged = _Staged(policy, model, mode or self.mode,
-                                   label or getattr(policy, "name", "?"))
+                                   label or getattr(policy, "name", "?"), trial)
 
     # ------------------------------------------------------------------ guards
     def robot_ready(self) -> bool:
@@ -410,8 +416,7 @@ class CellController(LinkPhase, OperatorPhase):
         self._start_steps(self.geo.place_steps(d.action))
         if self.fit is not None and self.rs is not None:
             ctx = self.context()
-            self.fit.decision(self.now_s, int(d.action), self.rs.x_r_m, self.x_h, self.g_r,
-                              self.h_op, v_h=ctx.v_h, t_op_s=ctx.h_op_elapsed_s)
+            self._fit_decision(int(d.action), ctx.v_h, ctx.h_op_elapsed_s)
 
     def begin_box_wait(self) -> None:
         self.g_r = self.geo.pick.copy()
@@ -460,7 +465,7 @@ class CellController(LinkPhase, OperatorPhase):
             if self.recorder is not None:
                 self.recorder.new_run()
             if self.fit is not None:
-                self.fit.new_run()
+                self._fit_new_run()
 
     # ------------------------------------------------------------------ policies
     def _apply_staged(self) -> None:
@@ -474,9 +479,10 @@ class CellController(LinkPhase, OperatorPhase):
                     raise RuntimeError("a recorded policy switch needs the controller's "
                                        "policy_loader")
                 policy, model = self.policy_loader(spec)
-                staged = _Staged(policy, model, spec["mode"], spec["label"])
+                staged = _Staged(policy, model, spec["mode"], spec["label"], spec.get("trial"))
         if staged is None:
             return
+        swapped_out = self.model
         self.policy, self.model, self.mode = staged.policy, staged.model, staged.mode
         self.goal_table = self._goal_table_of(staged.model)
         self.fit = self._fit_monitor(staged.model)
@@ -484,6 +490,7 @@ class CellController(LinkPhase, OperatorPhase):
         self._wrapped = FallbackPolicy(staged.policy, self.goal_table.mu)
         self._event("policy_switched", policy=self._wrapped.name, mode=self.mode,
                     label=staged.label, decide_at=self._wrapped.decide_at)
+        self._start_trial(swapped_out, staged.label, staged.trial)
 
     def context(self) -> DecisionContext:
         """What the policy sees now (copies, so a planning thread is never disturbed)."""
@@ -762,39 +769,6 @@ class CellController(LinkPhase, OperatorPhase):
                 self._check_fit(s)
         self._rec_tick += 1
 
-    def _fit_monitor(self, model) -> ModelFitMonitor | None:
-        st = self.settings
-        if model is None or not st.model_check:
-            return None
-        return ModelFitMonitor(model, window=st.model_check_window, ratio=st.model_check_ratio,
-                               operations=st.model_check_operations,
-                               operations_window=st.model_check_operations_window,
-                               operations_limit=st.model_check_operations_limit)
-
-    def _check_fit(self, s: float | None = None, place_end_s: float | None = None) -> None:
-        checks = (self.fit.sample(s) if place_end_s is None
-                  else self.fit.place_done(place_end_s))
-        for c in checks:
-            st = self.fit.status()
-            self._event("model_check", decision_t_s=round(c.t_s, 3), box=c.box,
-                        predicted=round(c.predicted, 4), realized=round(c.realized, 4),
-                        recent_mse=st["recent_mse"], ratio=st["ratio"])
-        if self.fit.drifted and "model" not in self.warnings:
-            st = self.fit.status()
-            self._event("model_drift", **st)
-            if st["drift_by"] == "operations":
-                why = (f"the operator's last {st['operations']['window']} operations last "
-                       f"otherwise than it learnt (surprise {st['operations']['mean_surprise']:.1f}"
-                       f", limit {st['operations']['limit']:g})")
-            else:
-                why = (f"its error over the last {st['window']} tasks is {st['ratio']:.1f}x its "
-                       "test MSE")
-            self._warn("model", f"the model no longer fits this cell: {why} (retrain on "
-                                "recent data)")
-        elif not self.fit.drifted and "model" in self.warnings:
-            self._event("model_fits_again", **self.fit.status())
-            self._warn("model", None)
-
     # ------------------------------------------------------------------ crash
     def input_ended(self, reason: str) -> None:
         """Called by the loop when a replayed recording has no more input: nothing to stop,
@@ -862,6 +836,7 @@ class CellController(LinkPhase, OperatorPhase):
                               strict=True)],
                 "samples": self.samples,
                 "model_fit": None if self.fit is None else self.fit.status(),
+                "model_trial": None if self.trial is None else self.trial.status(),
                 "learning": None if self.learning is None else self.learning.status(),
                 "exploration": None if self.explore is None else self.explore.status(),
                 "staged_policy": None if self._staged is None else self._staged.label,

@@ -81,6 +81,7 @@ PAGE = """<!doctype html>
   <div>Training: <span id="model-job">none</span></div>
   <progress id="model-progress" max="1" value="0" style="display:none"></progress>
   <div>Last decision: <span id="model-last">-</span></div>
+  <div id="model-trial"></div>
   <div id="model-explore"></div>
   <button id="btn-retrain">Retrain now</button>
   <button id="btn-rollback">Roll back</button>
@@ -118,7 +119,7 @@ document.querySelectorAll("button[data-button]").forEach(
 document.getElementById("btn-retrain").addEventListener("click", () => post("/api/retrain", {}));
 document.getElementById("btn-rollback").addEventListener("click",
   () => post("/api/rollback", {}));
-function renderLearning(l, x) {
+function renderLearning(l, x, snap_trial) {
   const run = document.getElementById("model-running");
   if (!l) {
     run.textContent = "no registry";
@@ -136,6 +137,12 @@ function renderLearning(l, x) {
     document.getElementById("model-last").textContent = l.last
       ? l.last.model + " " + l.last.verdict + ": " + l.last.why : "-";
   }
+  const t = snap_trial;
+  document.getElementById("model-trial").textContent = t
+    ? "Trial of " + t.model + " against the model it replaced: " + (t.result
+      ? t.result.verdict + " (" + t.result.ratio + "x its squared error over "
+        + t.places + " places)"
+      : t.places + "/" + t.of + " place motions") : "";
   document.getElementById("model-explore").textContent = x && x.epsilon > 0
     ? "exploring " + x.explored + " of " + x.decisions + " decisions (at most "
       + Math.round(x.max_fraction * 100) + "%)" : "";
@@ -287,7 +294,7 @@ function render(st) {
     tb.appendChild(tr);
   }
   plot(st.history);
-  renderLearning(st.learning, st.exploration);
+  renderLearning(st.learning, st.exploration, st.model_trial);
   renderTopView(st);
 }
 async function poll() {

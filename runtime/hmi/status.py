@@ -2,7 +2,8 @@
 
 One line: time, state, s, the current operation, the chosen box and the predicted s for each
 box, tasks done, with a model registry the running model, a retraining under way or the last
-decision (``model=``, ``retrain=``, ``last=``, runtime/learning/learner.py), the model's recent
+decision (``model=``, ``retrain=``, ``last=``, runtime/learning/learner.py), a swap trial under
+way (``trial=12/30``, runtime/learning/trial.py), the model's recent
 error over its test MSE (``fit=``, see runtime/learning/monitor.py), and any pause reason,
 fault or warning. On a terminal it is rewritten in place (at most ``period_s`` apart); on a
 pipe or a log file a new line is written whenever the state, the task or a warning changes, so
@@ -45,6 +46,9 @@ def format_status(snap: dict, width: int = 160) -> str:
             parts.append(f"retrain={job['id']}:{job['stage']}:{job['fraction'] * 100:.0f}%")
         elif lrn.get("last"):
             parts.append(f"last={lrn['last']['model']}:{lrn['last']['verdict']}")
+    trial = snap.get("model_trial")  # the new model's trial against its parent, under way
+    if trial and trial.get("result") is None:
+        parts.append(f"trial={trial['places']}/{trial['of']}")
     fit = snap.get("model_fit")
     if fit and fit.get("ratio") is not None:  # the model's recent error / its test MSE
         parts.append(f"fit={fit['ratio']:.1f}x")

@@ -24,6 +24,11 @@ appends to a queue), and everything else happens here or in the retraining proce
   *worse* one stays in the registry as rejected, with its figures. A process that crashes, is
   killed or refuses (another cell's data, too little data) changes nothing but is reported
   (``retrain_failed`` in the registry's log, the HMI's last decision).
+- **trial**: a promoted candidate is staged with a trial (``trial_places``; runtime/learning/
+  trial.py): for that many place motions after the swap the model it replaced predicts beside
+  it on the cell's own decisions; when the new one fitted them clearly worse, the learner rolls
+  the registry back to the parent (``rollback`` by "trial" in the registry's log, ``trial``
+  records both verdicts), which the cell swaps in at its next task boundary.
 - **rollback**: a model promoted or rolled back in the registry by someone else (`hrc-cell
   models promote|rollback`, the HMI's *Roll back* button) is staged the same way: the
   registry says which model the cell runs, the cell follows at its next task boundary.
@@ -79,6 +84,7 @@ class ContinuousLearner:
         self.job_info: dict | None = None
         self._triggers: deque[dict] = deque()
         self._switches: deque[dict] = deque()
+        self._trials: deque[dict] = deque()  # model_trial verdicts, handled off the tick
         self._followups: list[tuple[float, float, int]] = []  # (due t_s, onset t_s, k)
         # a drift alarm that came before a retraining's minimum of data since its onset:
         # (due t_s, onset t_s), started at the first task end after due
@@ -91,7 +97,8 @@ class ContinuousLearner:
         self._labels: dict[str, str] = {}
         self.history: list[dict] = []  # every job: trigger, result, figures (for reports)
         self.last: dict | None = None
-        self.counts = {"retrains": 0, "promoted": 0, "rejected": 0, "failed": 0, "swaps": 0}
+        self.counts = {"retrains": 0, "promoted": 0, "rejected": 0, "failed": 0, "swaps": 0,
+                       "trials_failed": 0}
         self._thread: threading.Thread | None = None
         self._stop = threading.Event()
         self._lock = threading.Lock()
@@ -161,6 +168,8 @@ class ContinuousLearner:
                 self._trigger("drift", t, onset=onset, by="model_drift")
         elif kind == "policy_switched":
             self._switches.append(rec)
+        elif kind == "model_trial" and rec.get("verdict") in ("passed", "failed"):
+            self._trials.append(rec)
         elif kind == "task_end" and not self._triggers and self.job is None:
             with self._lock:
                 waited = self._deferred if self._deferred and t >= self._deferred[0] else None
@@ -212,6 +221,8 @@ class ContinuousLearner:
         """One round (the learner thread calls it every ``poll_s``; tests may call it)."""
         while self._switches:
             self._deployed(self._switches.popleft())
+        while self._trials:
+            self._trial_done(self._trials.popleft())
         self._watch_registry()
         if self.job is not None:
             self._watch_job()
@@ -257,10 +268,12 @@ class ContinuousLearner:
         job, info = self.job, self.job_info
         if job.poll() is None:
             return
-        out = settle_job(self.registry, job, info, t_s=self._now())
+        out = settle_job(self.registry, job, info, t_s=self._now(),
+                         trial=self.settings.trial() is not None)
         self.counts[out["verdict"]] += 1
         if out["verdict"] == "promoted":
-            self._stage(info["id"], f"{info['id']} ({info['reason']})")
+            self._stage(info["id"], f"{info['id']} ({info['reason']})",
+                        trial=self.settings.trial())
         self._decided(out["verdict"], info["id"], out["why"],
                       {**info, **out["done"], "done_t_s": self._now()})
         self._after_drift_job(info)
@@ -278,16 +291,39 @@ class ContinuousLearner:
                                for k in range(1, st.followups + 1)]
             self._adapting_until = now + 60.0 * st.followup_min * (st.followups + 1)
 
-    def _stage(self, mid: str, label: str) -> None:
+    def _stage(self, mid: str, label: str, trial: dict | None = None) -> None:
         """Build the policy with the model (here, off the tick) and stage it for the next task
-        boundary."""
+        boundary (with a swap trial, runtime/learning/trial.py)."""
         ctl = self.ctl
         name = getattr(ctl.policy, "name", "greedy")
         policy, model = self.loader({"policy": name,
                                      "model": str(self.registry.model_dir(mid))})
         self._labels[label] = mid
         self.staged_id = mid
-        ctl.stage_policy(policy, model, "execute", label)
+        ctl.stage_policy(policy, model, "execute", label, trial=trial)
+
+    def _trial_done(self, rec: dict) -> None:
+        """A swap trial's verdict: recorded; a failed one rolls back to the parent, when the
+        model tried is still the registry's current one (nothing promoted since)."""
+        mid = self._labels.get(rec.get("model", ""))
+        if mid is None:
+            return
+        fig = {k: rec[k] for k in ("places", "new_mse", "parent_mse", "ratio", "z") if k in rec}
+        self.registry.record("trial", model=mid, verdict=rec["verdict"], t_s=rec["t_s"], **fig)
+        for h in reversed(self.history):
+            if h.get("model") == mid:
+                h["trial"] = {"verdict": rec["verdict"], "t_s": rec["t_s"], **fig}
+                break
+        if rec["verdict"] != "failed":
+            return
+        self.counts["trials_failed"] += 1
+        why = f"trial: {rec.get('why', '')}"
+        if self.registry.current() != mid or self.registry.previous() is None:
+            self._decided("trial_failed", mid, why + " (not the current model any more: kept)")
+            return
+        back = self.registry.rollback(by="trial", why=why)
+        self._decided("trial_failed", mid, f"{why}; back to {back['model']} at the next task "
+                      "boundary")
 
     def _deployed(self, rec: dict) -> None:
         mid = self._labels.get(rec.get("label", ""))
@@ -319,9 +355,13 @@ class ContinuousLearner:
                 self._trigger("operator", self._now(), by=e.get("by", "operator"))
         cur = self.registry.current()
         if cur is not None and cur not in (self.running_id, self.staged_id):
-            why = next((f"{e['event']} by {e.get('by', '?')}" for e in reversed(new)
-                        if e["event"] in ("promoted", "rollback")), "registry")
-            self._stage(cur, f"{cur} ({why})")
+            last = next((e for e in reversed(new) if e["event"] in ("promoted", "rollback")),
+                        {})
+            why = f"{last['event']} by {last.get('by', '?')}" if last else "registry"
+            trial = None  # promoted on trial (`hrc-cell models promote --trial`)
+            if last.get("event") == "promoted" and last.get("trial"):
+                trial = self.settings.trial() or LearningSettings().trial()
+            self._stage(cur, f"{cur} ({why})", trial=trial)
             self._decided("staged", cur, f"{why}: swapped in at the next task boundary")
         elif cur is not None and cur == self.running_id and self.staged_id is not None:
             # rolled back before the staged one was swapped in: stay on the running one
@@ -396,7 +436,7 @@ def start_job(registry: Registry, *, scenario: str, parent: str, reason: str,
 
 
 def settle_job(registry: Registry, job: RetrainProcess, info: dict,
-               t_s: float | None = None) -> dict:
+               t_s: float | None = None, trial: bool = False) -> dict:
     """After the process ended: a whole candidate enters the registry, promoted when better
     (``verdict`` "promoted") or kept as rejected with its figures ("rejected"); a process that
     crashed, was killed or refused leaves nothing but a ``retrain_failed`` record
@@ -436,7 +476,7 @@ def settle_job(registry: Registry, job: RetrainProcess, info: dict,
         registry.record("retrain_failed", job=mid, error=f"refused: {e}", exit=rc, t_s=t)
         return {"verdict": "failed", "why": f"refused: {e}", "done": done}
     if val["verdict"] == "better":
-        registry.promote(mid, by="cell", why=f"{info['reason']}: {figures}")
+        registry.promote(mid, by="cell", why=f"{info['reason']}: {figures}", trial=trial)
         return {"verdict": "promoted", "why": figures, "done": done}
     registry.reject(mid, why=figures)
     return {"verdict": "rejected", "why": figures, "done": done}

@@ -333,16 +333,19 @@ class Registry:
         if inc.exists():
             shutil.rmtree(inc, ignore_errors=True)
 
-    def promote(self, model_id: str, *, by: str = "operator", why: str = "") -> dict:
+    def promote(self, model_id: str, *, by: str = "operator", why: str = "",
+                trial: bool = False) -> dict:
         """Make ``model_id`` the current model (the cell swaps it in at its next task
-        boundary)."""
+        boundary). ``trial``: on trial against the model it replaces, rolled back when it
+        fits the cell clearly worse (runtime/learning/trial.py)."""
         d = self.model_dir(model_id)
         meta = self.model_meta(model_id)
         self.check_cell(meta, str(d / "model.json"))
         if self.current() == model_id:
             raise RegistryError(f"{self.root}: {model_id} is already the current model")
+        extra = {"trial": True} if trial else {}
         return self.record("promoted", model=model_id, by=by, why=why,
-                           replaces=self.current())
+                           replaces=self.current(), **extra)
 
     def reject(self, model_id: str, *, why: str, by: str = "validation") -> dict:
         self.model_dir(model_id)

@@ -38,6 +38,11 @@ registry is given, exploration off unless asked for)::
                                   #   error are at most (1 - margin) x the running model's
     min_z = 1.0                   #   and its improvement is this many standard errors over
                                   #   the held-out place motions (runtime/learning/validation.py)
+    trial_places = 30             # after a swap, the model swapped out predicts beside the new
+    trial_margin = 0.1            #   one for this many place motions (0: no trial); the new
+    trial_min_z = 2.0             #   one is rolled back when its squared error is above
+                                  #   (1 + trial_margin) x the parent's by trial_min_z standard
+                                  #   errors of the pairs (runtime/learning/trial.py)
     older_data = []               # older datasets (default: those the running model was
                                   #   trained on)
     explore_epsilon = 0.0         # exploration share (runtime/scheduling/explore.py): off
@@ -78,6 +83,9 @@ class LearningSettings:
     margin: float = 0.1
     min_z: float = 1.0
     min_recent_min: float = 2.0
+    trial_places: int = 30
+    trial_margin: float = 0.1
+    trial_min_z: float = 2.0
     older_data: tuple[str, ...] = field(default_factory=tuple)
     explore_epsilon: float = 0.0
     explore_drift_epsilon: float = 0.0
@@ -88,6 +96,13 @@ class LearningSettings:
         """[epsilon, max_fraction, drift_epsilon, drift_min] (as a session records them)."""
         return [self.explore_epsilon, self.explore_max_fraction, self.explore_drift_epsilon,
                 self.explore_drift_min]
+
+    def trial(self) -> dict | None:
+        """The swap trial a promoted candidate is staged with (None: off)."""
+        if self.trial_places <= 0:
+            return None
+        return {"places": self.trial_places, "margin": self.trial_margin,
+                "min_z": self.trial_min_z}
 
     def job_fields(self, window_min: float | None = None) -> dict:
         """The fields a retraining job takes from here (runtime.learning.retrain.JobSpec), for
@@ -107,7 +122,7 @@ KEYS = {"registry", "retrain_on_drift", "schedule_min", "followups", "followup_m
         "drift_older_share", "drift_older_share_same_cell", "same_safety_tol",
         "same_areas_m", "older_goals", "parent_network", "train_init", "block_min", "margin",
         "min_z",
-        "min_recent_min", "older_data",
+        "min_recent_min", "older_data", "trial_places", "trial_margin", "trial_min_z",
         "explore_epsilon", "explore_drift_epsilon", "explore_drift_min", "explore_max_fraction"}
 
 
@@ -142,6 +157,9 @@ def parse_learning(r) -> LearningSettings:
         min_z=r.float("min_z", default=d.min_z, min=0.0),
         min_recent_min=r.float("min_recent_min", default=d.min_recent_min, min=0.0,
                                strict_min=True),
+        trial_places=r.int("trial_places", default=d.trial_places, min=0),
+        trial_margin=r.float("trial_margin", default=d.trial_margin, min=0.0),
+        trial_min_z=r.float("trial_min_z", default=d.trial_min_z, min=0.0),
         older_data=tuple(older),
         explore_epsilon=r.float("explore_epsilon", default=d.explore_epsilon, min=0.0, max=1.0),
         explore_drift_epsilon=r.float("explore_drift_epsilon", default=d.explore_drift_epsilon,
@@ -150,4 +168,6 @@ def parse_learning(r) -> LearningSettings:
         explore_max_fraction=r.float("explore_max_fraction", default=d.explore_max_fraction,
                                      min=0.0, max=1.0),
     )
+    if s.trial_places == 1:
+        raise r.fail("trial_places", "expected 0 (no trial) or at least 2 place motions, got 1")
     return s
