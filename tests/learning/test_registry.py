@@ -82,8 +82,10 @@ def test_the_models_command(registry, cell_model, tmp_path, capsys):
     assert main(["models", "list", "--registry", root]) == 0
     out = capsys.readouterr().out
     assert "m0001   current" in out and "m0002   candidate" in out
-    assert main(["models", "promote", "--registry", root, "m0002"]) == 0
-    assert "m0002 is the current model" in capsys.readouterr().out
+    assert main(["models", "promote", "--registry", root, "m0002", "--trial"]) == 0
+    out = capsys.readouterr().out
+    assert "m0002 is the current model" in out and "on trial" in out
+    assert [e.get("trial") for e in Registry(root).log() if e["event"] == "promoted"][-1] is True
     assert main(["models", "show", "--registry", root, "m0002"]) == 0
     shown = json.loads(capsys.readouterr().out)
     assert shown["status"] == "current" and shown["lineage"]["reason"] == "import"
