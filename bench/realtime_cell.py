@@ -46,7 +46,11 @@ channel (protective stops, connection drops, a frozen stream) and the recording 
 operator leave the camera's view at the refill shelf; the bench acknowledges a protective stop
 as the operator would (the web page's ack, repeated until the robot unlocks) and adds
 ``faults_injected``, ``faults_recovered``, ``max_recovery_s`` and ``controller_faults`` (a
-fault, not a pause: the bench resets and starts again as the operator would, and counts it).
+fault, not a pause: the bench resets and starts again as the operator would, and counts it),
+and ``rtde_received_pct_outside_faults``: the RTDE share over the seconds no fault touched
+(2 s before its injection to 5 s after its recovery; ``window_share_outside_faults`` of the
+window), from counters read every second, since a dropped connection or a frozen stream loses
+packages by design.
 """
 
 from __future__ import annotations
@@ -215,6 +219,9 @@ class Run:
         self.faults: list[dict] = []
         self.controller_faults: list[str] = []
         self.errors: list[str] = []
+        # (t, packages the driver saw, ticks the emulator sent), every second of the window:
+        # the RTDE share outside the faults' windows (received_outside_faults)
+        self.counters: list[tuple[float, int, int]] = []
 
     def get_status(self) -> dict:
         with urllib.request.urlopen(self.url + "api/status", timeout=5) as r:
@@ -256,6 +263,32 @@ class Run:
             except Exception as e:  # noqa: BLE001
                 self.errors.append(f"status: {e}")
             self.stop.wait(0.2)
+
+    def count_packages(self, emu: EmulatorProcess) -> None:
+        try:
+            got = self.get_status()["timing"]["rtde_packages"]
+            sent = emu.control.status()["stats"]["sent_ticks"]
+        except Exception:  # noqa: BLE001 - a gap in the series, not a figure
+            return
+        if got is not None:
+            self.counters.append((time.monotonic(), int(got), int(sent)))
+
+    def received_outside_faults(self, before_s: float = 2.0, after_s: float = 5.0
+                                ) -> tuple[float | None, float]:
+        """(percent of the emulator's packages the driver saw, over the seconds of the window
+        that no fault touched: from ``before_s`` before its injection to ``after_s`` after
+        its recovery; the share of the window that is)."""
+        spans = [(f["t"] - before_s, f["t"] + (f["recovered_s"] or 120.0) + after_s)
+                 for f in self.faults]
+        got = sent = 0
+        t_in = t_all = 0.0
+        for (ta, ga, sa), (tb, gb, sb) in zip(self.counters, self.counters[1:], strict=False):
+            t_all += tb - ta
+            if any(a < tb and ta < b for a, b in spans):
+                continue
+            got, sent, t_in = got + gb - ga, sent + sb - sa, t_in + tb - ta
+        return (round(100.0 * got / sent, 2) if sent else None,
+                round(t_in / t_all, 3) if t_all else 0.0)
 
     def operator_resets(self) -> None:
         """A fault (not a pause) needs the operator: count it, reset and start again, so that
@@ -413,6 +446,7 @@ class Run:
                     raise SystemExit(f"hrc-cell run ended early: see {out / 'run.log'}")
                 if rss_ref is None and time.monotonic() - t1 >= ref_t:
                     rss_ref = {k: rss_mb(v) for k, v in pids.items() if v}
+                self.count_packages(emu)
                 time.sleep(1.0)
             if page is not None:
                 page_state = page.inner_text("#state")
@@ -521,6 +555,11 @@ class Run:
             res["faults"] = {k: sum(1 for f in self.faults if f["kind"] == k)
                              for k in ("protective_stop", "drop", "freeze")}
             res["controller_faults"] = self.controller_faults
+            # what the driver saw of the stream apart from the faults (a dropped connection,
+            # a frozen stream lose packages by design)
+            pct, share = self.received_outside_faults()
+            res["rtde_received_pct_outside_faults"] = pct
+            res["window_share_outside_faults"] = share
             res["targets_met"]["every_fault_recovered"] = (len(rec) == len(self.faults)
                                                            and not self.controller_faults)
         res["bench_errors"] = self.errors[-5:]
