@@ -370,7 +370,8 @@ class Run:
         station = out / "station.toml"
         perc = PERCEPTION[a.perception]
         station.write_text(
-            f'[robot]\nhost = "{host}"\n\n[perception]\ncalibration = "{cal}"\n'
+            f'[robot]\nhost = "{host}"\nreader_nice = {a.reader_nice}\n\n'
+            f'[perception]\ncalibration = "{cal}"\n'
             f'recording = "{rec}"\nrecording_loop = true\nworker = "{perc["worker"]}"\n'
             f'schedule = "{perc["schedule"]}"\n'
             f'depth_alignment = "{perc["depth_alignment"]}"\n'
@@ -499,6 +500,7 @@ class Run:
             "perception_mode": self.args.perception,
             "phase_lock": self.args.phase_lock,
             "phase_lock_wait_s": self.args.phase_lock_wait_s,
+            "reader_nice": self.args.reader_nice,
             "tick_overrun_ms_p99": over99,
             "tick_ms_p99": tm["tick_ms"]["p99"],
             "x_h_age_ms_p50": tm["x_h_age_ms"]["p50"],
@@ -604,6 +606,9 @@ def main() -> int:
                     "[controller] phase_lock; runtime/controller/phase.py)")
     ap.add_argument("--phase-lock-wait-s", type=float, default=0.015,
                     help="how long a phase-locked tick waits at most for its frame's estimate")
+    ap.add_argument("--reader-nice", type=int, default=0,
+                    help="[robot] reader_nice: the RTDE reader thread's nice value (below 0 "
+                    "needs root or CAP_SYS_NICE)")
     ap.add_argument("--model", help="greedy's model (default: trained here, cached)")
     ap.add_argument("--out", help="keep the run's files here (default: a temporary directory)")
     ap.add_argument("--cache", default=str(CACHE))

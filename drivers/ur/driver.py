@@ -66,6 +66,7 @@ import dataclasses
 import enum
 import logging
 import math
+import os
 import threading
 import time
 import weakref
@@ -172,6 +173,12 @@ class URRobotConfig:
     default_joint_speed_radps: float = 1.05
     default_joint_accel_radps2: float = 1.4
     poll_interval_s: float = 0.0004  # reader thread period (must be well below 2 ms)
+    # the reader thread's nice value (0: the process's; -20..19, lower runs first): on a
+    # loaded cell PC a reader descheduled for more than 2 ms misses packages. Below 0 needs
+    # CAP_SYS_NICE (root, or systemd's Nice= / AmbientCapabilities); refused, the driver
+    # says so (a "warning" event) and reads at the process's priority. A scheduling
+    # priority, not a safety function: the controller's own safety never depends on it.
+    reader_nice: int = 0
     keep_readings: int = 0  # keep the last N readings for recent_readings() (0: off)
     named_poses: Mapping[str, tuple[float, ...]] = field(default_factory=dict)
     source: str = "URRobotConfig"
@@ -195,6 +202,9 @@ class URRobotConfig:
             if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v) \
                     or v <= 0:
                 raise fail(name, f"expected a positive number, got {v!r}")
+        if isinstance(self.reader_nice, bool) or not isinstance(self.reader_nice, int) \
+                or not -20 <= self.reader_nice <= 19:
+            raise fail("reader_nice", f"expected an integer in -20..19, got {self.reader_nice!r}")
         if isinstance(self.keep_readings, bool) or not isinstance(self.keep_readings, int) \
                 or self.keep_readings < 0:
             raise fail("keep_readings", f"expected an integer >= 0, got {self.keep_readings!r}")
@@ -362,9 +372,21 @@ class _Reader(threading.Thread):
                 return ts, vals
         return ts, vals  # still changing after 4 tries: the newest, possibly mixed
 
+    def set_priority(self) -> None:
+        robot = self.robot_ref()
+        nice = 0 if robot is None else robot.cfg.reader_nice
+        if not nice:
+            return
+        try:  # on Linux a thread's nice value is its own (the thread id as the "process")
+            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
+        except OSError as e:
+            robot._emit("warning", f"reader_nice {nice} refused ({e.strerror}): reading at the "
+                                   "process's priority (needs CAP_SYS_NICE below 0)")
+
     def run(self) -> None:
         r = self.r
         n = 0
+        self.set_priority()
         while not self.stop_flag.is_set():
             robot = self.robot_ref()
             if robot is None:

@@ -335,3 +335,21 @@ def test_config_errors_name_the_field():
     cfg = URRobotConfig.from_mapping({"host": "h", "tcp_offset": [0, 0, 0.1, 0, 0, 0]}, "x")
     assert cfg.tcp_offset == (0.0, 0.0, 0.1, 0.0, 0.0, 0.0)
     assert URRobot("h", stale_after_s=0.3).cfg.stale_after_s == 0.3
+
+
+def test_the_reader_thread_runs_at_its_configured_nice_value(emulator, robot_factory, wait_until):
+    import os
+
+    robot = robot_factory(emulator, reader_nice=7)  # raising a nice value needs no privilege
+    tid = robot._reader.native_id
+    assert os.getpriority(os.PRIO_PROCESS, tid) == 7
+    n = robot.packages_received
+    wait_until(lambda: robot.packages_received > n + 50, 20, "readings at nice 7")
+    robot.disconnect()  # one control interface at a time holds the input registers
+    # the default leaves the thread at the process's own priority
+    plain = robot_factory(emulator)
+    assert os.getpriority(os.PRIO_PROCESS, plain._reader.native_id) == os.getpriority(
+        os.PRIO_PROCESS, 0)
+    for bad in (25, -21, 1.5, True):
+        with pytest.raises(URConfigError, match="reader_nice"):
+            URRobotConfig(host="127.0.0.2", reader_nice=bad)
