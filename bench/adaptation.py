@@ -87,8 +87,13 @@ def main() -> None:
             "retrained_offline_excess_pct": s.get("reference_excess_pct"),
             "drift_alarms_min": a["drift_alarms_min"],
             "drift_alarms_by": a.get("drift_alarms_by", []), "swaps_min": a["swaps_min"],
-            "retrains": len(a["retrains"]),
-            "retrain_wall_s": [r["wall_s"] for r in a["retrains"]],
+            # the learner's history also holds its other decisions (a trial's rollback, a
+            # model staged from the registry): the retrainings are the jobs
+            "retrains": len(jobs := [r for r in a["retrains"]
+                                     if r["verdict"] in ("promoted", "rejected", "failed")]),
+            "retrain_wall_s": [r["wall_s"] for r in jobs],
+            "trials": {v: sum(1 for r in a["retrains"] if (r.get("trial") or {}).get(
+                "verdict") == v) for v in ("passed", "failed")},
             "explored_decisions": a["explored_decisions"],
         }
         log(f"change {kind}: {json.dumps(changes[kind])}")

@@ -286,7 +286,8 @@ def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: f
                 "recent_min": (None if h.get("recent_min") is None
                                else round(h["recent_min"], 2)),
                 "candidate_mse": v.get("candidate_mse"), "parent_mse": v.get("parent_mse"),
-                "ratio": v.get("ratio"), "why": h.get("why")})
+                "ratio": v.get("ratio"), "why": h.get("why"),
+                "trial": h.get("trial")})  # the swap trial's verdict and figures
     return res
 
 

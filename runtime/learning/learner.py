@@ -362,7 +362,8 @@ class ContinuousLearner:
             if last.get("event") == "promoted" and last.get("trial"):
                 trial = self.settings.trial() or LearningSettings().trial()
             self._stage(cur, f"{cur} ({why})", trial=trial)
-            self._decided("staged", cur, f"{why}: swapped in at the next task boundary")
+            said = f" ({last['why']})" if last.get("why") else ""  # the trial's figures
+            self._decided("staged", cur, f"{why}{said}: swapped in at the next task boundary")
         elif cur is not None and cur == self.running_id and self.staged_id is not None:
             # rolled back before the staged one was swapped in: stay on the running one
             self._stage(cur, f"{cur} (rollback)")

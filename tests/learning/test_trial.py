@@ -110,9 +110,9 @@ def test_a_model_that_fits_worse_than_its_parent_is_rolled_back_after_its_trial(
         if e["kind"] == "policy_switched":
             nxt = next(x for x in ev[i + 1:] if x["kind"] in ("task_start", "task_end"))
             assert nxt["kind"] == "task_start"
-    # a trial that ended did not start one for the rollback
+    # the operator sees why (the web page's last decision), with the trial's figures
     assert ln.counts["trials_failed"] == 1
-    assert ln.last["verdict"] in ("trial_failed", "staged")
+    assert ln.last["verdict"] in ("trial_failed", "staged") and "its parent's" in ln.last["why"]
 
 
 def test_a_model_as_good_as_its_parent_stays_after_its_trial(
