@@ -47,10 +47,11 @@ def mirrored_model(cell_model, tmp_path_factory):
     return d / "model"
 
 
-def _run_promoted_on_trial(tmp_path, reg, learning_session, lh, model_dir, cfg, places):
+def _run_promoted_on_trial(reg, learning_session, lh, model_dir, cfg, places):
     """m0001 runs; after 10 tasks ``model_dir`` is added and promoted on trial (as `hrc-cell
     models promote --trial` does); the shift goes on until the trial is over and 3 tasks
-    after the model it ended on is running again. Returns (events, models seen, mark)."""
+    after the model it ended on is running again. Returns (events, the model_trial events,
+    the models the controller ran, the learner)."""
     st = lh.learning_station(reg, trial_places=places, retrain_on_drift=False)
     s = learning_session(reg, station=st, max_tasks=places + 60)
     ctl, ln = s.controller, s.learner
@@ -81,16 +82,15 @@ def _run_promoted_on_trial(tmp_path, reg, learning_session, lh, model_dir, cfg, 
 
     s.run(on_tick=on_tick)
     s.close()
-    return read_events(s.out), models_seen, mark, ln
+    ev = read_events(s.out)
+    return ev, [e for e in ev if e["kind"] == "model_trial"], models_seen, ln
 
 
 def test_a_model_that_fits_worse_than_its_parent_is_rolled_back_after_its_trial(
-        tmp_path, registry, learning_session, cell_model, mirrored_model, lh):
-    _, _, cfg = cell_model
+        registry, learning_session, cell_model, mirrored_model, lh):
     reg = registry
-    ev, models_seen, mark, ln = _run_promoted_on_trial(tmp_path, reg, learning_session, lh,
-                                                       mirrored_model, cfg, places=20)
-    trials = [e for e in ev if e["kind"] == "model_trial"]
+    ev, trials, models_seen, ln = _run_promoted_on_trial(reg, learning_session, lh,
+                                                         mirrored_model, cell_model[2], 20)
     assert [e["verdict"] for e in trials] == ["started", "failed"], trials
     done = trials[-1]
     assert done["places"] == 20 and done["ratio"] > 1.1 and done["z"] >= 2.0
@@ -116,12 +116,10 @@ def test_a_model_that_fits_worse_than_its_parent_is_rolled_back_after_its_trial(
 
 
 def test_a_model_as_good_as_its_parent_stays_after_its_trial(
-        tmp_path, registry, learning_session, cell_model, lh):
-    model, _, cfg = cell_model
+        registry, learning_session, cell_model, lh):
     reg = registry
-    ev, models_seen, mark, ln = _run_promoted_on_trial(tmp_path, reg, learning_session, lh,
-                                                       model, cfg, places=20)
-    trials = [e for e in ev if e["kind"] == "model_trial"]
+    _, trials, models_seen, ln = _run_promoted_on_trial(reg, learning_session, lh,
+                                                        cell_model[0], cell_model[2], 20)
     assert [e["verdict"] for e in trials] == ["started", "passed"], trials
     assert trials[-1]["places"] == 20 and trials[-1]["ratio"] == pytest.approx(1.0)
     assert reg.current() == "m0002" and ln.running_id == "m0002"
