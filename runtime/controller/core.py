@@ -115,7 +115,8 @@ class _Staged:
 
 def _spec(st: _Staged) -> dict:
     """A staged switch as data: the policy's name, the model's directory (None: no model, or
-    one not loaded from a directory), the mode and the label."""
+    one not loaded from a directory), the mode and the label (and its trial, when it has one:
+    a replay runs the same trial)."""
     path = getattr(st.model, "path", None) if st.model is not None else None
     spec = {"policy": getattr(st.policy, "name", type(st.policy).__name__),
             "model": None if path is None else str(path), "mode": st.mode, "label": st.label}
