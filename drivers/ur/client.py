@@ -2,19 +2,20 @@
 interfaces retired instead of destroyed, its errors mapped to the driver's, and the control
 interface opened on whichever range of RTDE input registers is free.
 
-Why the last one: ur_rtde's control interface reconnects by itself when it loses its
-connection (its own thread). An interface the driver has disposed of can be inside that
-reconnect when the driver disconnects it; ur_rtde 1.6.5 then waits forever, on both sides:
-``disconnect()`` joins the reconnect thread, which polls without a timeout for the answer to its
-input setup on a socket ``disconnect()`` has closed under it. The controller keeps that session
-and the input registers it claimed (0-23), so every new control interface is refused
-("One of the RTDE input registers are already in use"). Seen once in a real-time soak after a
-0.6 s stall of the stream on a loaded PC (bench/realtime_cell.py; the stuck threads in gdb);
-the cell stayed paused for 9 minutes. The same can happen with a real controller, and there
-it is also what a fieldbus adapter or a URCap holding the lower registers looks like.
-:func:`open_control_interface` then opens the interface on the other range (24-47, ur_rtde's
-``FLAG_UPPER_RANGE_REGISTERS``; its control script is written for that range), and the driver
-keeps the range that worked.
+The control and IO interfaces live in processes of their own (drivers/ur/remote.py): a
+disposed one is ended with its process, so that ur_rtde's own reconnect (its receive thread
+reconnects an interface that lost its connection, which has segfaulted and hung the driver's
+process) never runs behind the driver's back.
+
+Why the register ranges: before that, an interface the driver had disposed of could be inside
+ur_rtde's own reconnect when the driver disconnected it; ur_rtde 1.6.5 then waited forever, and
+the controller kept that session and the input registers it claimed (0-23), so every new
+control interface was refused ("One of the RTDE input registers are already in use"; seen
+once in a real-time soak after a 0.6 s stall of the stream: the cell paused for 9 minutes).
+With a real controller the same refusal is what a fieldbus adapter or a URCap holding the
+lower registers looks like. :func:`open_control_interface` then opens the interface on the
+other range (24-47, ur_rtde's ``FLAG_UPPER_RANGE_REGISTERS``; its control script is written for
+that range), and the driver keeps the range that worked.
 """
 
 from __future__ import annotations
@@ -32,6 +33,7 @@ from drivers.ur.errors import (
     URProgramNotRunningError,
     URUnknownVariableError,
 )
+from drivers.ur.remote import RemoteInterface
 
 log = logging.getLogger("drivers.ur.driver")
 
@@ -40,8 +42,12 @@ _RETIRED: list = []
 
 def _retire(obj) -> None:
     """Keep a ur_rtde interface alive forever: its C++ destructor calls disconnect(), which
-    sleeps 0.5 s and can block, all with the GIL held."""
+    sleeps 0.5 s and can block, all with the GIL held. An interface in its own process
+    (:mod:`drivers.ur.remote`) is ended with its process instead."""
     if obj is None:
+        return
+    if isinstance(obj, RemoteInterface):
+        obj.disconnect()
         return
     _RETIRED.append(obj)
     try:
@@ -131,27 +137,32 @@ def registers_in_use(e: BaseException) -> bool:
 
 
 def open_control_interface(rtde_control, host: str, frequency_hz: float, *, upper: bool,
-                           other_range: bool = True):
+                           other_range: bool = True, timeout_s: float = 10.0):
     """A control interface on the ``upper`` (24-47) or lower (0-23) input registers, or, with
     ``other_range``, on the other range when those are in use (module doc). Returns (interface,
     upper range used). Raises what ur_rtde raised when the registers are refused (both ranges,
     or the one without ``other_range``) or on any other error.
 
-    The driver asks for the other range only when no interface it disposed of can take the
-    registers back, or when they have been refused for ``registers_switch_after_s`` (20 s)
-    while its sweep ran (seconds, not attempts: after a frozen stream they stay held by a
-    disposed interface for a few attempts, 0.2 s apart in the tests): a disposed
-    interface that is merely reconnecting by itself (not stuck) would otherwise get the freed
-    range and upload its control script over the running one (seen: a segfault in the frozen
-    stream test, in about one run in three)."""
+    The interface lives in its own process (:mod:`drivers.ur.remote`); its constructor is
+    bounded by ``timeout_s`` (then ``RuntimeError("timeout connecting ...")``)."""
     cls = rtde_control.RTDEControlInterface
     base = cls.FLAG_UPLOAD_SCRIPT
     up = cls.FLAG_UPPER_RANGE_REGISTERS
+
+    def new(flags: int) -> RemoteInterface:
+        return RemoteInterface("rtde_control", "RTDEControlInterface",
+                               (host, frequency_hz, flags), timeout_s)
+
     try:
-        return cls(host, frequency_hz, base | (up if upper else 0)), upper
+        return new(base | (up if upper else 0)), upper
     except RuntimeError as e:
         if not (other_range and registers_in_use(e)):
             raise
         log.warning("UR %s: RTDE input registers %s in use (%s): trying %s", host,
                     "24-47" if upper else "0-23", e, "0-23" if upper else "24-47")
-    return cls(host, frequency_hz, base | (0 if upper else up)), not upper
+    return new(base | (0 if upper else up)), not upper
+
+
+def open_io_interface(host: str, upper: bool, timeout_s: float = 10.0) -> RemoteInterface:
+    """ur_rtde's IO interface (the speed slider) in its own process (:mod:`drivers.ur.remote`)."""
+    return RemoteInterface("rtde_io", "RTDEIOInterface", (host, False, upper), timeout_s)

@@ -33,17 +33,21 @@ Faults and the watchdog. Measured facts about ur_rtde 1.6.5 shape this (see DESI
 constructors hold the GIL (a hung one freezes every Python thread), ``reconnect()`` can block
 forever against a controller that handshakes and sends nothing, and after a dropped
 connection ``RTDEControlInterface`` loops on its own reconnect forever, restarting the control
-script each time, while ``disconnect()`` blocks as long as the controller is frozen. So the
-watchdog thread: detects loss (closed connection, no data for ``lost_after_s``, a command not
-acknowledged within ``command_timeout_s``), fails the current motion, and then, every
-``reconnect_interval_s``, probes the controller with a bounded pure-Python RTDE handshake
-(:mod:`drivers.ur.wire`). Only when the controller streams again (or refuses connections) does
-it dispose of the old control interface, reconnect the receiver (bounded; an interface whose
-call does not return is abandoned and replaced) and build a new control interface. Objects
-that were disconnected are kept alive forever (their C++ destructor would sleep or block with
-the GIL held). Every change is an event: connected, stale, fresh, disconnected,
-reconnecting, reconnect_failed, reconnected, control_unavailable, protective_stop(_cleared),
-emergency_stop(_cleared), program_stopped, program_running, robot_mode, tcp_mismatch, closed.
+script each time (after a frozen stream two of its threads then race on one socket: a
+segfault), while ``disconnect()`` blocks as long as the controller is frozen. So the control
+and IO interfaces live in processes of their own (:mod:`drivers.ur.remote`): disposing of one
+ends its process, at once and whatever ur_rtde is doing in it, and a constructor that does not
+return is bounded. The watchdog thread: detects loss (closed connection, no data for
+``lost_after_s``, a command not acknowledged within ``command_timeout_s``), fails the current
+motion, ends the control interface, and then, every ``reconnect_interval_s``, probes the
+controller with a bounded pure-Python RTDE handshake (:mod:`drivers.ur.wire`). Only when the
+controller streams again (or refuses connections) does it reconnect the receiver (bounded; an
+interface whose call does not return is abandoned and replaced) and build a new control
+interface. Receive interfaces that were disconnected are kept alive forever (their C++
+destructor would sleep or block with the GIL held). Every change is an event: connected,
+stale, fresh, disconnected, reconnecting, reconnect_failed, reconnected, control_unavailable,
+protective_stop(_cleared), emergency_stop(_cleared), program_stopped, program_running,
+robot_mode, tcp_mismatch, closed.
 A reconnect whose control interface fails for a connection reason (e.g. IN_USE while the
 old interface's connection lingers) is retried; one blocked by the robot's state (a stop,
 powered off) completes read-only with ``control_unavailable``, and :meth:`recover` builds the
@@ -84,7 +88,7 @@ from drivers.ur.client import (
     _retire,
     _retire_after_disconnect,
     open_control_interface,
-    registers_in_use,
+    open_io_interface,
 )
 from drivers.ur.errors import (
     URCommandError,
@@ -160,9 +164,6 @@ class URRobotConfig:
     reconnect_timeout_s: float = 5.0  # a reconnect()/disconnect() call longer than this is
     # abandoned (the interface is replaced)
     probe_timeout_s: float = 1.0
-    # a control interface refused for its input registers this long, while disposed ones of
-    # ours are swept, goes to the other range (drivers/ur/client.py)
-    registers_switch_after_s: float = 20.0
     command_timeout_s: float = 3.0  # a command the controller does not acknowledge in time
     program_start_timeout_s: float = 5.0
     stop_deceleration: float = 2.0  # stopL [m/s^2] / stopJ [rad/s^2]
@@ -194,7 +195,7 @@ class URRobotConfig:
                                 f"{self.model!r}")
         for name in ("stale_after_s", "lost_after_s", "connect_timeout_s",
                      "reconnect_interval_s", "reconnect_timeout_s", "probe_timeout_s",
-                     "registers_switch_after_s", "command_timeout_s", "program_start_timeout_s",
+                     "command_timeout_s", "program_start_timeout_s",
                      "stop_deceleration",
                      "position_tolerance_m", "joint_tolerance_rad", "tcp_check_tolerance_m",
                      "poll_interval_s"):
@@ -517,12 +518,6 @@ class URRobot(Robot):
         self.on_event = on_event
         self._lock = threading.RLock()
         self._r = self._c = self._io = None
-        # control interfaces disposed of: ur_rtde's own receive thread reconnects a control
-        # interface that lost its connection, and one that gets through after our disconnect()
-        # holds the RTDE input registers ("already in use" for the next one); swept before a
-        # new control interface is opened; (interface, the worker thread still inside one of its
-        # calls or None)
-        self._old_controls: collections.deque = collections.deque(maxlen=8)
         self._reader: _Reader | None = None
         self._worker: _Worker | None = None
         self._watchdog: threading.Thread | None = None
@@ -549,12 +544,16 @@ class URRobot(Robot):
         self.controller_version: tuple[int, ...] | None = None
         self.stats = {"packages": 0, "reconnects": 0, "reconnect_failures": 0,
                       "abandoned_calls": 0, "commands": 0, "last_command_roundtrip_s": None,
-                      "old_controls_swept": 0, "register_range_switches": 0}
+                      "control_processes_ended": 0, "register_range_switches": 0}
         self._upper_registers = False  # the control interface's RTDE input registers: 24-47
-        self._registers_refused_since: float | None = None  # refused for its registers since
         _LIVE.add(self)
 
     # ------------------------------------------------------------------ properties
+    @property
+    def _construct_timeout_s(self) -> float:
+        """Bound on a control or IO interface's constructor (connect, upload, script start)."""
+        return self.cfg.connect_timeout_s + self.cfg.program_start_timeout_s
+
     @property
     def is_connected(self) -> bool:
         return self._state in (ConnectionState.CONNECTED, ConnectionState.STALE)
@@ -793,41 +792,33 @@ class URRobot(Robot):
 
     def _open_control(self) -> URError | None:
         """Create the control (and IO) interfaces; returns the error instead of raising."""
-        _, rtde_control, rtde_io = _import_ur_rtde()
+        _, rtde_control, _ = _import_ur_rtde()
         cfg, host = self.cfg, self.host
         st = self._latest
         reason = self._control_blocker(st, for_start=True)
         if reason is not None:
             self._control_ready, self._control_reason = False, reason[1]
             return reason[0]
-        self._sweep_old_controls()  # one of them may hold the input registers again
         freq = cfg.frequency_hz or -1.0
         try:
-            # on the register range that worked last, or the other one when it is held by an
-            # interface stuck inside ur_rtde (drivers/ur/client.py)
-            since = self._registers_refused_since
-            other = not self._old_controls or (
-                since is not None and time.monotonic() - since >= cfg.registers_switch_after_s)
+            # on the register range that worked last, or the other one when it is held by
+            # someone else (a fieldbus adapter, a URCap; drivers/ur/client.py)
             c, upper = open_control_interface(rtde_control, host, freq,
-                                              upper=self._upper_registers, other_range=other)
+                                              upper=self._upper_registers,
+                                              timeout_s=self._construct_timeout_s)
         except RuntimeError as e:
-            if not registers_in_use(e):
-                self._registers_refused_since = None
-            elif self._registers_refused_since is None:
-                self._registers_refused_since = time.monotonic()
             err = _map_rtde_error(host, e, "RTDE control interface")
             self._control_ready, self._control_reason = False, str(err)
             return err
         io = None
         if cfg.enable_speed_slider:
             try:
-                io = rtde_io.RTDEIOInterface(host, False, upper)
+                io = open_io_interface(host, upper, self._construct_timeout_s)
             except RuntimeError as e:
                 _retire_after_disconnect(c)
                 err = _map_rtde_error(host, e, "RTDE IO interface")
                 self._control_ready, self._control_reason = False, str(err)
                 return err
-        self._registers_refused_since = None
         if upper != self._upper_registers:
             self.stats["register_range_switches"] += 1
             self._emit("registers_switched", f"RTDE input registers {'24-47' if upper else '0-23'}"
@@ -850,9 +841,9 @@ class URRobot(Robot):
         return None
 
     def _open_io_only(self) -> None:
-        _, _, rtde_io = _import_ur_rtde()
+        _import_ur_rtde()
         try:
-            io = rtde_io.RTDEIOInterface(self.host, False, self._upper_registers)
+            io = open_io_interface(self.host, self._upper_registers, self._construct_timeout_s)
         except RuntimeError as e:
             raise _map_rtde_error(self.host, e, "RTDE IO interface") from None
         self._io = io
@@ -925,38 +916,25 @@ class URRobot(Robot):
         self._control_ready, self._control_reason = False, "not connected"
 
     def _dispose_control(self) -> None:
+        """End the control and IO interfaces: each lives in its own process
+        (drivers/ur/remote.py), ended with every thread of ur_rtde's in it, also while the
+        worker is inside one of its calls (that call then fails) and while ur_rtde is inside
+        its own reconnect (which, in the driver's process, raced into a segfault)."""
         w, self._worker = self._worker, None
         if w is not None:
             w.stop_flag.set()
             w.cancel_pending()
             with w.cond:
                 w.cond.notify()
+        for o in (self._c, self._io):
+            if o is not None:
+                _retire(o)
+                self.stats["control_processes_ended"] += 1
+        self._c = self._io = None
+        if w is not None:
             w.join(0.5)
             if w.is_alive():
                 self.stats["abandoned_calls"] += 1
-        objs = [o for o in (self._c, self._io) if o is not None]
-        busy = w is not None and w.is_alive()
-        self._old_controls.extend((o, w if busy else None) for o in objs)
-        self._c = self._io = None
-        if busy:
-            # the worker is still inside one of their calls (descheduled on a loaded machine,
-            # or a call that does not return): disconnecting under it is a race in the C++
-            # client (a segfault seen in the tests). They stay alive; the sweep disconnects
-            # them once that thread has ended.
-            for o in objs:
-                _retire(o)
-            objs = []
-        results: list[bool] = []
-        threads = [threading.Thread(
-            target=lambda o=o: results.append(
-                _retire_after_disconnect(o, self.cfg.reconnect_timeout_s)), daemon=True)
-            for o in objs]
-        for th in threads:
-            th.start()
-        for th in threads:
-            th.join(self.cfg.reconnect_timeout_s + 0.5)
-        self.stats["abandoned_calls"] += sum(1 for ok in results if not ok) + sum(
-            1 for th in threads if th.is_alive())
         self._async = None
         self._control_ready = False
 
@@ -1005,6 +983,7 @@ class URRobot(Robot):
         self._state = ConnectionState.LOST
         self._control_ready, self._control_reason = False, f"connection lost: {reason}"
         self._fail_motion(f"connection lost: {reason}")
+        self._dispose_control()  # ends ur_rtde's own reconnect with the interface's process
         self._attempts = 0
         self._next_attempt_t = time.monotonic()
         self._emit("disconnected", reason)
@@ -1014,11 +993,6 @@ class URRobot(Robot):
         self._attempts += 1
         self._emit("reconnecting", f"attempt {self._attempts}")
         probe = wire.probe_rtde(host, cfg.probe_timeout_s)
-        if probe.result is wire.ProbeResult.UNREACHABLE:
-            # safe: the old control interface's own reconnect fails fast too
-            self._dispose_control()
-            self._reconnect_failed(probe.detail)
-            return
         if not probe.ok:
             self._reconnect_failed(probe.detail)
             return
@@ -1050,23 +1024,6 @@ class URRobot(Robot):
         self._state = ConnectionState.CONNECTED
         self.stats["reconnects"] += 1
         self._emit("reconnected", f"after {self._attempts} attempt(s){msg}")
-
-    def _sweep_old_controls(self) -> None:
-        """Disconnect (bounded) every disposed control/IO interface that has reconnected by
-        itself since; the object itself stays retired."""
-        for o, user in list(self._old_controls):
-            if user is not None and user.is_alive():
-                continue  # its worker is still inside a call (see _dispose_control)
-            try:
-                connected = bool(o.isConnected())
-            except Exception:  # noqa: BLE001
-                connected = False
-            if connected:
-                done, _, _ = _bounded(o.disconnect, self.cfg.reconnect_timeout_s,
-                                      "old control disconnect")
-                self.stats["old_controls_swept"] += 1
-                if not done:
-                    self.stats["abandoned_calls"] += 1
 
     def _reconnect_failed(self, detail: str) -> None:
         self.stats["reconnect_failures"] += 1

@@ -16,6 +16,7 @@ test is time-bounded), and the driver works again once the fault is cleared.
 from __future__ import annotations
 
 import json
+import os
 import socket
 import struct
 import subprocess
@@ -29,7 +30,6 @@ import pytest
 from drivers.base import MotionState
 from drivers.ur import (
     ConnectionState,
-    URConnectionError,
     UREmergencyStopError,
     URProgramNotRunningError,
     URProtectiveStopError,
@@ -161,6 +161,7 @@ def test_frozen_stream(emulator, robot_factory, wait_until, wait_motion, events_
     robot = robot_factory(emulator, stale_after_s=0.25, lost_after_s=2.0)
     robot.poll_events()
     _moving(robot, wait_until)
+    old_pid = robot._c.pid
     ctl.freeze()  # sockets stay open, no data: ur_rtde's getters keep the last values
     seen = events_until(robot, "stale", timeout_s=20)
     assert robot.connection_state in (ConnectionState.STALE, ConnectionState.LOST)
@@ -176,6 +177,13 @@ def test_frozen_stream(emulator, robot_factory, wait_until, wait_motion, events_
     scripts = ctl.status()["scripts_received"]
     time.sleep(1.0)
     assert ctl.status()["scripts_received"] == scripts
+    # the control interface of before the freeze ended with its process when the stream was
+    # lost: ur_rtde's own reconnect of it (two receive threads on one socket, which
+    # segfaulted the driver's process) never ran; the controller sees the driver's receive
+    # and control sessions only
+    assert not _alive(old_pid) and robot._c.pid != old_pid
+    assert robot.stats["control_processes_ended"] >= 1
+    assert ctl.status()["sessions"].get("rtde", 0) == 2
 
 
 def test_program_stopped(emulator, robot, wait_until, wait_motion, events_until):
@@ -234,6 +242,14 @@ def test_variable_rejected_after_a_reconnect(emulator, robot, wait_motion, event
     _works(robot, wait_motion)
 
 
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
 def _hold_input_registers(host: str, names: str) -> socket.socket:
     """An RTDE session that claims input registers and then stays silent: what the controller
     keeps of a control interface stuck inside ur_rtde's own reconnect (drivers/ur/client.py),
@@ -274,25 +290,19 @@ def test_input_registers_held_by_another_session_the_control_takes_the_other_ran
         robot.disconnect()
 
 
-def test_after_a_reconnect_the_other_range_waits_for_the_sweep(emulator, robot_factory):
-    """With interfaces of its own disposed of (one may be about to take the registers back),
-    the driver takes the other range only once they have been refused for
-    ``registers_switch_after_s``."""
-    robot = robot_factory(emulator, registers_switch_after_s=1.5)  # on the lower registers
-    robot.disconnect()  # its interfaces disposed of; then someone claims the registers
+def test_after_a_reconnect_registers_held_by_someone_else_the_other_range(
+        emulator, robot_factory):
+    """The driver's own disposed control interfaces end with their processes (nothing of
+    ours can take the registers back), so registers refused on a reconnect are someone
+    else's: the other range at the first refusal."""
+    robot = robot_factory(emulator)  # on the lower registers
+    pid = robot._c.pid
+    robot.disconnect()
+    assert not _alive(pid)
     held = _hold_input_registers(emulator.host, "input_int_register_0")
-    refused: list[float] = []
     try:
-        for _ in range(50):  # attempts, each refused at once while the registers are held
-            try:
-                robot.connect()
-                break
-            except URConnectionError as e:
-                assert "in use" in str(e)
-                refused.append(time.monotonic())
-                time.sleep(0.1)
+        robot.connect()
         assert robot.control_ready and robot.stats["register_range_switches"] == 1
-        assert len(refused) >= 2 and refused[-1] - refused[0] >= 1.0  # not at the first one
     finally:
         held.close()
         robot.disconnect()

@@ -1,0 +1,245 @@
+"""ur_rtde's control and IO interfaces in a process of their own, one process per interface.
+
+Why. ``RTDEControlInterface`` (ur_rtde 1.6.5) reconnects by itself, from its receive thread,
+when its stream stops: after a frozen stream its reconnect returns into the old receive loop
+while the thread it started runs the same loop on the same connection, the two race on the
+socket, and the next reconnect replaces the socket under the other: a segfault in
+``RTDE::isDataAvailable`` (seen in tests/ur/test_faults.py::test_frozen_stream, in about one
+run in eight on a quiet machine, more under load; the core dump showed one thread of the
+control library in ``reconnect()`` and the other in ``isDataAvailable``). ``disconnect()`` cannot
+stop it (it joins the newest thread only, and the reconnect restarts the loop), and in our
+process the crash takes the cell down with it. Here a disposed interface is ended with its
+process: every thread of it stops, and the operating system closes its connections, which is
+what the controller sees when a cell PC unplugs. Constructors also no longer hold the
+controller's GIL: a constructor that does not return is bounded and its process killed.
+
+The receive interface stays in the driver's process (its reader polls it every 0.4 ms).
+
+Protocol: the parent writes length-prefixed pickles of (method, args) to the child's stdin;
+the child answers on a copy of its stdout (its own stdout, where ur_rtde prints, goes to
+stderr). ``disconnect()`` ends the process (no graceful ur_rtde disconnect: it can block as
+long as the controller is frozen, and it changes nothing the controller sees).
+"""
+
+from __future__ import annotations
+
+import os
+import pickle
+import select
+import signal
+import struct
+import subprocess
+import sys
+import threading
+import time
+
+__all__ = ["RemoteInterface", "RemoteInterfaceError"]
+
+_HEADER = struct.Struct("<I")
+
+
+class RemoteInterfaceError(RuntimeError):
+    """The interface's process ended (killed, disposed of, or crashed) or did not answer."""
+
+
+class AsyncStatus:
+    """What the driver reads of ``getAsyncOperationProgressEx()``, picklable."""
+
+    __slots__ = ("_op", "_running")
+
+    def __init__(self, op: int, running: bool) -> None:
+        self._op, self._running = op, running
+
+    def operationId(self) -> int:  # noqa: N802 - ur_rtde's name
+        return self._op
+
+    def isAsyncOperationRunning(self) -> bool:  # noqa: N802 - ur_rtde's name
+        return self._running
+
+
+_ASYNC = "__async_status__"
+
+
+def _plain(value):
+    """A result the parent can unpickle without ur_rtde's classes."""
+    if value is None or isinstance(value, (bool, int, float, str, bytes)):
+        return value
+    if hasattr(value, "operationId") and hasattr(value, "isAsyncOperationRunning"):
+        return {_ASYNC: (int(value.operationId()), bool(value.isAsyncOperationRunning()))}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def _write(fd: int, obj) -> None:
+    data = pickle.dumps(obj, protocol=pickle.HIGHEST_PROTOCOL)
+    view = memoryview(_HEADER.pack(len(data)) + data)
+    while view:
+        n = os.write(fd, view)
+        view = view[n:]
+
+
+def _read_exact(fd: int, n: int, deadline: float | None) -> bytes:
+    buf = bytearray()
+    while len(buf) < n:
+        if deadline is not None:
+            left = deadline - time.monotonic()
+            if left <= 0:
+                raise TimeoutError
+            ready, _, _ = select.select([fd], [], [], left)
+            if not ready:
+                raise TimeoutError
+        chunk = os.read(fd, n - len(buf))
+        if not chunk:
+            raise EOFError
+        buf += chunk
+    return bytes(buf)
+
+
+def _read(fd: int, deadline: float | None = None):
+    (n,) = _HEADER.unpack(_read_exact(fd, _HEADER.size, deadline))
+    return pickle.loads(_read_exact(fd, n, deadline))
+
+
+_BUILTIN_ERRORS = {"RuntimeError": RuntimeError, "ValueError": ValueError,
+                   "TypeError": TypeError, "OverflowError": OverflowError,
+                   "IndexError": IndexError}
+
+
+def _raise(kind: str, text: str) -> None:
+    raise _BUILTIN_ERRORS.get(kind, RuntimeError)(text)
+
+
+class RemoteInterface:
+    """A ur_rtde interface (``module.cls(*args)``) living in its own process; its methods are
+    called as on the interface itself (one call at a time; ``disconnect()`` ends the process,
+    also while a call is under way, which then raises :class:`RemoteInterfaceError`).
+
+    Raises what the constructor raised (the same built-in type and text, so the driver's error
+    mapping reads it as before), or ``RuntimeError("timeout connecting ...")`` when it did not
+    return within ``timeout_s``."""
+
+    def __init__(self, module: str, cls: str, args: tuple, timeout_s: float) -> None:
+        self.what = f"{cls}{args[:1]}"
+        self._lock = threading.Lock()
+        self._ended = False
+        self._proc = subprocess.Popen(
+            [sys.executable, "-I", os.path.abspath(__file__)], stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE, close_fds=True)
+        self._out, self._in = self._proc.stdin.fileno(), self._proc.stdout.fileno()
+        try:
+            _write(self._out, (module, cls, tuple(args)))
+            reply = _read(self._in, time.monotonic() + timeout_s)
+        except TimeoutError:
+            self.disconnect()
+            raise RuntimeError(f"timeout connecting: {cls} did not connect within "
+                               f"{timeout_s:g} s (its process was ended)") from None
+        except (EOFError, OSError) as e:
+            code = self._end()
+            raise RemoteInterfaceError(f"{cls}: its process ended while connecting "
+                                       f"(exit code {code}, {type(e).__name__})") from None
+        if reply[0] != "ok":
+            self.disconnect()
+            _raise(reply[1], reply[2])
+
+    @property
+    def pid(self) -> int:
+        return self._proc.pid
+
+    @property
+    def alive(self) -> bool:
+        return not self._ended and self._proc.poll() is None
+
+    def call(self, name: str, *args):
+        """``name(*args)`` on the interface, in its process; waits for the answer."""
+        with self._lock:
+            if self._ended:
+                raise RemoteInterfaceError(f"{self.what}: disposed of")
+            try:
+                _write(self._out, (name, args))
+                reply = _read(self._in)
+            except (EOFError, OSError, ValueError):
+                code = self._end()
+                raise RemoteInterfaceError(
+                    f"{self.what}.{name}(): its process ended (exit code {code})") from None
+        if reply[0] == "ok":
+            res = reply[1]
+            if isinstance(res, dict) and _ASYNC in res:
+                return AsyncStatus(*res[_ASYNC])
+            return res
+        _raise(reply[1], reply[2])
+
+    def __getattr__(self, name: str):
+        if name.startswith("_"):
+            raise AttributeError(name)
+        return lambda *args: self.call(name, *args)
+
+    def isConnected(self) -> bool:  # noqa: N802 - ur_rtde's name
+        return self.alive and bool(self.call("isConnected"))
+
+    def disconnect(self) -> bool:
+        """End the interface's process (its connections close with it). Never blocks long."""
+        self._end()
+        return True
+
+    def _end(self) -> int | None:
+        self._ended = True
+        p = self._proc
+        if p.poll() is None:
+            try:
+                p.send_signal(signal.SIGKILL)
+            except ProcessLookupError:  # pragma: no cover - ended just now
+                pass
+        try:
+            code = p.wait(5.0)
+        except subprocess.TimeoutExpired:  # pragma: no cover - a kernel that does not kill
+            code = None
+        for f in (p.stdin, p.stdout):
+            try:
+                f.close()
+            except OSError:
+                pass
+        return code
+
+    def __del__(self) -> None:
+        try:
+            if not self._ended:
+                self._end()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
+
+def _child_main() -> None:  # pragma: no cover - runs in the interface's process
+    import importlib
+
+    fd_in = sys.stdin.fileno()
+    fd_out = os.dup(1)
+    os.dup2(2, 1)  # ur_rtde prints on stdout: keep it off the answers
+    sys.stdout = sys.stderr  # unbuffered here: nothing lost when the process is ended
+    try:
+        module, cls, args = _read(fd_in)
+    except (EOFError, OSError):
+        os._exit(0)
+    try:
+        obj = getattr(importlib.import_module(module), cls)(*args)
+    except Exception as e:  # noqa: BLE001 - handed to the parent
+        _write(fd_out, ("err", type(e).__name__, str(e)))
+        os._exit(0)
+    _write(fd_out, ("ok", None))
+    while True:
+        try:
+            name, call_args = _read(fd_in)
+        except (EOFError, OSError):
+            os._exit(0)  # the parent is gone: no destructor (it can block), just end
+        try:
+            res = ("ok", _plain(getattr(obj, name)(*call_args)))
+        except Exception as e:  # noqa: BLE001 - handed to the parent
+            res = ("err", type(e).__name__, str(e))
+        try:
+            _write(fd_out, res)
+        except OSError:
+            os._exit(0)
+
+
+if __name__ == "__main__":  # pragma: no cover
+    _child_main()
