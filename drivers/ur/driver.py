@@ -463,10 +463,9 @@ class _Worker(threading.Thread):
                     self.busy_since = None
             if self.c is not None and not self.stop_flag.is_set():
                 try:
-                    st = self.c.getAsyncOperationProgressEx()
+                    st, conn = self.c.status()  # one round trip to its process
                     robot._async = _async_update(robot._async, int(st.operationId()),
                                                  bool(st.isAsyncOperationRunning()))
-                    conn = bool(self.c.isConnected())
                 except Exception:  # noqa: BLE001
                     conn = False
                 now = time.monotonic()

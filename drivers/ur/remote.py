@@ -58,6 +58,7 @@ class AsyncStatus:
 
 
 _ASYNC = "__async_status__"
+_STATUS = "__status__"
 
 
 def _plain(value):
@@ -177,6 +178,12 @@ class RemoteInterface:
     def isConnected(self) -> bool:  # noqa: N802 - ur_rtde's name
         return self.alive and bool(self.call("isConnected"))
 
+    def status(self) -> tuple[AsyncStatus, bool]:
+        """``getAsyncOperationProgressEx()`` and ``isConnected()`` in one round trip (the
+        driver's worker asks for both every few milliseconds)."""
+        op, running, connected = self.call(_STATUS)
+        return AsyncStatus(op, running), bool(connected)
+
     def disconnect(self) -> bool:
         """End the interface's process (its connections close with it). Never blocks long."""
         self._end()
@@ -232,7 +239,12 @@ def _child_main() -> None:  # pragma: no cover - runs in the interface's process
         except (EOFError, OSError):
             os._exit(0)  # the parent is gone: no destructor (it can block), just end
         try:
-            res = ("ok", _plain(getattr(obj, name)(*call_args)))
+            if name == _STATUS:
+                st = obj.getAsyncOperationProgressEx()
+                res = ("ok", (int(st.operationId()), bool(st.isAsyncOperationRunning()),
+                              bool(obj.isConnected())))
+            else:
+                res = ("ok", _plain(getattr(obj, name)(*call_args)))
         except Exception as e:  # noqa: BLE001 - handed to the parent
             res = ("err", type(e).__name__, str(e))
         try:
