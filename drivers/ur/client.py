@@ -1,11 +1,10 @@
-"""ur_rtde's C++ client as the driver (drivers/ur/driver.py) uses it: calls bounded in time,
-interfaces retired instead of destroyed, its errors mapped to the driver's, and the control
+"""ur_rtde's C++ client as the driver (drivers/ur/driver.py) uses it: each interface in a
+process of its own (drivers/ur/remote.py), its errors mapped to the driver's, and the control
 interface opened on whichever range of RTDE input registers is free.
 
-The control and IO interfaces live in processes of their own (drivers/ur/remote.py): a
-disposed one is ended with its process, so that ur_rtde's own reconnect (its receive thread
-reconnects an interface that lost its connection, which has segfaulted and hung the driver's
-process) never runs behind the driver's back.
+A disposed interface is ended with its process, so that ur_rtde's own reconnect (its receive
+thread reconnects a control interface that lost its connection, which has segfaulted and hung
+the driver's process) never runs behind the driver's back.
 
 Why the register ranges: before that, an interface the driver had disposed of could be inside
 ur_rtde's own reconnect when the driver disconnected it; ur_rtde 1.6.5 then waited forever, and
@@ -20,11 +19,8 @@ that range), and the driver keeps the range that worked.
 
 from __future__ import annotations
 
-import ctypes
 import logging
 import re
-import threading
-from collections.abc import Callable
 
 from drivers.ur.errors import (
     URConnectionError,
@@ -37,55 +33,11 @@ from drivers.ur.remote import RemoteInterface
 
 log = logging.getLogger("drivers.ur.driver")
 
-_RETIRED: list = []
-
-
 def _retire(obj) -> None:
-    """Keep a ur_rtde interface alive forever: its C++ destructor calls disconnect(), which
-    sleeps 0.5 s and can block, all with the GIL held. An interface in its own process
-    (:mod:`drivers.ur.remote`) is ended with its process instead."""
-    if obj is None:
-        return
-    if isinstance(obj, RemoteInterface):
+    """End an interface: its process (drivers/ur/remote.py), every ur_rtde thread in it, and
+    its connections."""
+    if obj is not None:
         obj.disconnect()
-        return
-    _RETIRED.append(obj)
-    try:
-        ctypes.pythonapi.Py_IncRef(ctypes.py_object(obj))
-    except (AttributeError, OSError):  # pragma: no cover - non-CPython
-        pass
-
-
-def _bounded(fn: Callable, timeout_s: float, name: str,
-             on_late: Callable[[object], None] | None = None
-             ) -> tuple[bool, object, BaseException | None]:
-    """Run ``fn`` in a daemon thread; (finished, result, exception). An unfinished call is left
-    behind (it cannot be cancelled); if it returns later, ``on_late(result)`` runs in its
-    thread (to close what it opened)."""
-    box: dict = {}
-    lock = threading.Lock()
-
-    def run() -> None:
-        try:
-            box["result"] = fn()
-        except BaseException as e:  # noqa: BLE001 - reported to the caller
-            box["exc"] = e
-        with lock:
-            late = box.get("abandoned", False)
-        if late and on_late is not None and "exc" not in box:
-            try:
-                on_late(box.get("result"))
-            except Exception:  # noqa: BLE001
-                log.exception("cleanup after a late %s", name)
-
-    th = threading.Thread(target=run, name=f"ur-{name}", daemon=True)
-    th.start()
-    th.join(timeout_s)
-    with lock:
-        if th.is_alive():
-            box["abandoned"] = True
-            return False, None, None
-    return True, box.get("result"), box.get("exc")
 
 
 def _import_ur_rtde():
@@ -122,13 +74,6 @@ def _map_rtde_error(host: str, e: BaseException, what: str) -> URError:
         return URConnectionError(host, f"{what}: {text} (another client, a fieldbus adapter "
                                        "or a URCap writes the same RTDE inputs)")
     return URConnectionError(host, f"{what}: {text}")
-
-
-def _retire_after_disconnect(obj, timeout_s: float = 3.0) -> bool:
-    """disconnect() in a bounded thread, then keep the object alive forever (see _retire)."""
-    done, _, _ = _bounded(obj.disconnect, timeout_s, "disconnect")
-    _retire(obj)
-    return done
 
 
 def registers_in_use(e: BaseException) -> bool:

@@ -70,7 +70,6 @@ import dataclasses
 import enum
 import logging
 import math
-import os
 import threading
 import time
 import weakref
@@ -82,11 +81,9 @@ import numpy as np
 from drivers.base import DeviceNotConnectedError, MotionState, MotionStatus, Robot, RobotState
 from drivers.ur import wire
 from drivers.ur.client import (
-    _bounded,
     _import_ur_rtde,
     _map_rtde_error,
     _retire,
-    _retire_after_disconnect,
     open_control_interface,
     open_io_interface,
 )
@@ -103,6 +100,7 @@ from drivers.ur.errors import (
     URStaleDataError,
 )
 from drivers.ur.kinematics import DH_PARAMETERS, URKinematics, matrix_to_pose
+from drivers.ur.remote import RemoteReceiver
 
 __all__ = [
     "ConnectionState",
@@ -161,8 +159,10 @@ class URRobotConfig:
     connect_timeout_s: float = 5.0
     reconnect: bool = True
     reconnect_interval_s: float = 0.5
-    reconnect_timeout_s: float = 5.0  # a reconnect()/disconnect() call longer than this is
-    # abandoned (the interface is replaced)
+    # building one ur_rtde interface (its constructor, in a process of its own: connect, and
+    # for the control interface the script's upload and start) longer than this is abandoned,
+    # its process ended; on connect and on every reconnect
+    reconnect_timeout_s: float = 10.0
     probe_timeout_s: float = 1.0
     command_timeout_s: float = 3.0  # a command the controller does not acknowledge in time
     program_start_timeout_s: float = 5.0
@@ -350,68 +350,35 @@ def _async_update(prev: _AsyncStatus | None, op_id: int, running: bool) -> _Asyn
 
 
 class _Reader(threading.Thread):
-    """Polls rtde_receive; publishes each new package as one RobotState."""
+    """Publishes each package the receiver process (drivers/ur/remote.py) sends as one
+    RobotState; waits on its pipe (the 500 Hz polling is in that process)."""
 
-    def __init__(self, robot: URRobot, r) -> None:
+    def __init__(self, robot: URRobot, r: RemoteReceiver) -> None:
         super().__init__(name="ur-reader", daemon=True)
         self.robot_ref = weakref.ref(robot)
         self.r = r
-        self.poll_s = robot.cfg.poll_interval_s
         self.stop_flag = threading.Event()
-        self.connected = True
-        self.last_ts: float | None = None
-
-    def read_package(self):
-        r = self.r
-        for _ in range(4):
-            ts = r.getTimestamp()
-            vals = (r.getActualQ(), r.getActualTCPPose(), r.getSpeedScaling(),
-                    r.getTargetSpeedFraction(), r.getRobotMode(), r.getSafetyMode(),
-                    r.getRobotStatus(), r.getSafetyStatusBits(), r.getRuntimeState(),
-                    r.getActualDigitalInputBits())
-            if r.getTimestamp() == ts:
-                return ts, vals
-        return ts, vals  # still changing after 4 tries: the newest, possibly mixed
-
-    def set_priority(self) -> None:
-        robot = self.robot_ref()
-        nice = 0 if robot is None else robot.cfg.reader_nice
-        if not nice:
-            return
-        try:  # on Linux a thread's nice value is its own (the thread id as the "process")
-            os.setpriority(os.PRIO_PROCESS, threading.get_native_id(), nice)
-        except OSError as e:
-            robot._emit("warning", f"reader_nice {nice} refused ({e.strerror}): reading at the "
-                                   "process's priority (needs CAP_SYS_NICE below 0)")
+        self.connected = bool(r.info.get("connected", True))
 
     def run(self) -> None:
         r = self.r
-        n = 0
-        self.set_priority()
         while not self.stop_flag.is_set():
+            try:
+                msg = r.next_message(0.1)
+            except EOFError:  # the process ended: no more data (the watchdog sees it)
+                self.connected = False
+                return
+            if msg is None:
+                continue
             robot = self.robot_ref()
             if robot is None:
                 return
-            try:
-                ts = r.getTimestamp()
-                # ts 0: the client's empty state (no package since it (re)connected; its
-                # getters then return zeros), never a reading
-                if ts != self.last_ts and ts > 0.0:
-                    t_obs = time.monotonic()
-                    ts, vals = self.read_package()
-                    combined = r.getSpeedScalingCombined()
-                    if ts > 0.0:
-                        self.last_ts = ts
-                        robot._publish(ts, vals, combined, t_obs)
-                n += 1
-                if n % 64 == 0:
-                    self.connected = bool(r.isConnected())
-            except Exception as e:  # noqa: BLE001 - a dead client: reported by the watchdog
-                log.debug("reader: %s", e)
-                self.connected = False
-                time.sleep(0.01)
+            if msg[0] == "pkgs":
+                for ts, vals, combined, t_obs in msg[1]:
+                    robot._publish(ts, vals, combined, t_obs)
+            elif msg[0] == "conn":
+                self.connected = bool(msg[1])
             del robot
-            time.sleep(self.poll_s)
 
 
 class _Worker(threading.Thread):
@@ -543,15 +510,16 @@ class URRobot(Robot):
         self.controller_version: tuple[int, ...] | None = None
         self.stats = {"packages": 0, "reconnects": 0, "reconnect_failures": 0,
                       "abandoned_calls": 0, "commands": 0, "last_command_roundtrip_s": None,
-                      "control_processes_ended": 0, "register_range_switches": 0}
+                      "control_processes_ended": 0, "receiver_processes_ended": 0,
+                      "register_range_switches": 0}
         self._upper_registers = False  # the control interface's RTDE input registers: 24-47
         _LIVE.add(self)
 
     # ------------------------------------------------------------------ properties
     @property
     def _construct_timeout_s(self) -> float:
-        """Bound on a control or IO interface's constructor (connect, upload, script start)."""
-        return self.cfg.connect_timeout_s + self.cfg.program_start_timeout_s
+        """Bound on an interface's constructor (``reconnect_timeout_s``)."""
+        return self.cfg.reconnect_timeout_s
 
     @property
     def is_connected(self) -> bool:
@@ -699,7 +667,7 @@ class URRobot(Robot):
 
     def _connect(self) -> None:
         cfg, host = self.cfg, self.host
-        rtde_receive, _, _ = _import_ur_rtde()
+        _import_ur_rtde()
         probe = wire.probe_rtde(host, cfg.connect_timeout_s)
         if probe.result is wire.ProbeResult.UNREACHABLE:
             raise URConnectionError(host, f"cannot reach the controller: {probe.detail} (is it "
@@ -715,11 +683,7 @@ class URRobot(Robot):
         self.controller_version = report.polyscope_version or probe.version
         if not cfg.read_only:
             self._check_report(report)
-        freq = cfg.frequency_hz or -1.0
-        try:
-            r = rtde_receive.RTDEReceiveInterface(host, freq, list(RECIPE))
-        except RuntimeError as e:
-            raise _map_rtde_error(host, e, "RTDE receive interface") from None
+        r = self._new_receiver()
         self._r = r
         major = (probe.version or (5,))[0]
         self.frequency_hz = cfg.frequency_hz or (500.0 if major > 3 else 125.0)
@@ -773,21 +737,38 @@ class URRobot(Robot):
                 f"(tolerance {self.cfg.tcp_check_tolerance_m * 1e3:.1f} mm): set it to the TCP "
                 "configured on the teach pendant (Installation > General > TCP)")
 
-    def _start_reader(self, r) -> None:
+    def _new_receiver(self) -> RemoteReceiver:
+        """A receive interface in its own process (drivers/ur/remote.py), at ``reader_nice``."""
+        cfg = self.cfg
+        try:
+            r = RemoteReceiver(self.host, cfg.frequency_hz or -1.0, list(RECIPE),
+                               poll_s=cfg.poll_interval_s, nice=cfg.reader_nice,
+                               timeout_s=self._construct_timeout_s)
+        except RuntimeError as e:
+            raise _map_rtde_error(self.host, e, "RTDE receive interface") from None
+        if r.info.get("nice_error"):
+            self._emit("warning", f"reader_nice {cfg.reader_nice} refused "
+                                  f"({r.info['nice_error']}): reading at the process's "
+                                  "priority (needs CAP_SYS_NICE below 0)")
+        return r
+
+    def _start_reader(self, r: RemoteReceiver) -> None:
         self._reader = _Reader(self, r)
         self._reader.start()
 
-    def _stop_reader(self) -> bool:
-        rd = self._reader
-        if rd is None:
-            return True
-        rd.stop_flag.set()
-        rd.join(0.5)
-        self._reader = None
-        if rd.is_alive():
-            self.stats["abandoned_calls"] += 1
-            return False
-        return True
+    def _stop_reader(self) -> None:
+        """Stop the reader thread and end the receiver's process."""
+        rd, self._reader = self._reader, None
+        r, self._r = self._r, None
+        if rd is not None:
+            rd.stop_flag.set()
+        if r is not None:
+            _retire(r)
+            self.stats["receiver_processes_ended"] += 1
+        if rd is not None:
+            rd.join(0.5)
+            if rd.is_alive():  # descheduled on a loaded machine; it ends on its own
+                self.stats["abandoned_calls"] += 1
 
     def _open_control(self) -> URError | None:
         """Create the control (and IO) interfaces; returns the error instead of raising."""
@@ -814,7 +795,7 @@ class URRobot(Robot):
             try:
                 io = open_io_interface(host, upper, self._construct_timeout_s)
             except RuntimeError as e:
-                _retire_after_disconnect(c)
+                _retire(c)
                 err = _map_rtde_error(host, e, "RTDE IO interface")
                 self._control_ready, self._control_reason = False, str(err)
                 return err
@@ -891,7 +872,9 @@ class URRobot(Robot):
         self._wd_stop.set()
         wd = self._watchdog
         if wd is not None and wd is not threading.current_thread():
-            wd.join(self.cfg.reconnect_timeout_s + self.cfg.probe_timeout_s + 2.0)
+            cfg = self.cfg  # an attempt's bounded steps: the probe, two interfaces, two waits
+            wd.join(2 * cfg.reconnect_timeout_s + cfg.probe_timeout_s + cfg.connect_timeout_s
+                    + cfg.program_start_timeout_s + 2.0)
         self._watchdog = None
         self._teardown()
         self._state = ConnectionState.DISCONNECTED
@@ -900,18 +883,8 @@ class URRobot(Robot):
 
     def _teardown(self) -> None:
         self._fail_motion("driver disconnected")
-        r, self._r = self._r, None
-        closer = None
-        if r is not None and not self._stop_reader():
-            _retire(r)  # its reader still runs: never disconnected under it (_restore_receive)
-            r = None
-        if r is not None:
-            closer = threading.Thread(target=_retire_after_disconnect,
-                                      args=(r, self.cfg.reconnect_timeout_s), daemon=True)
-            closer.start()
+        self._stop_reader()
         self._dispose_control()
-        if closer is not None:
-            closer.join(self.cfg.reconnect_timeout_s + 0.5)
         self._control_ready, self._control_reason = False, "not connected"
 
     def _dispose_control(self) -> None:
@@ -944,6 +917,8 @@ class URRobot(Robot):
                 self._watch_once()
             except Exception:  # noqa: BLE001 - the watchdog must survive anything
                 log.exception("UR watchdog")
+        if self._state is ConnectionState.DISCONNECTED:
+            self._teardown()  # disconnect() stopped waiting for it: end what it built since
 
     def _watch_once(self) -> None:
         cfg = self.cfg
@@ -1029,59 +1004,23 @@ class URRobot(Robot):
         self._emit("reconnect_failed", detail)
 
     def _restore_receive(self) -> None:
-        cfg = self.cfg
+        """A new receiver process, unless the stream came back by itself. Never reconnects an
+        interface: ur_rtde's reconnect() can block forever against a controller that
+        handshakes and sends nothing; a constructor that does not return is bounded."""
         r, rd = self._r, self._reader
         fresh = self._last_new_t is not None and \
-            time.monotonic() - self._last_new_t <= cfg.stale_after_s
+            time.monotonic() - self._last_new_t <= self.cfg.stale_after_s
         if r is not None and rd is not None and rd.connected and fresh:
             return  # the stream came back by itself
-        if not self._stop_reader() and r is not None:
-            # the reader thread did not stop (descheduled on a loaded machine): it may still
-            # be inside one of r's getters, and a disconnect or reconnect of r under it is a
-            # race in the C++ client (a segfault seen in CI). r stays with that thread; the
-            # receiver is a new interface.
-            self._abandon_receive("reader stop")
-            r = None
-        if r is not None:
-            try:
-                connected = bool(r.isConnected())
-            except Exception:  # noqa: BLE001
-                connected = False
-            if connected:
-                done, _, _ = _bounded(r.disconnect, cfg.reconnect_timeout_s, "r.disconnect")
-                if not done:
-                    self._abandon_receive("disconnect()")
-                    r = None
-            if r is not None:
-                late_r = r
-                done, ok, exc = _bounded(r.reconnect, cfg.reconnect_timeout_s, "r.reconnect",
-                                         on_late=lambda _res: late_r.disconnect())
-                if done and exc is None and ok:
-                    self._start_reader(r)
-                    return
-                if not done:
-                    self._abandon_receive("reconnect()")
-                else:
-                    _retire_after_disconnect(r, cfg.reconnect_timeout_s)
-                    self._r = None
-        rtde_receive, _, _ = _import_ur_rtde()
-        try:
-            r = rtde_receive.RTDEReceiveInterface(self.host, cfg.frequency_hz or -1.0,
-                                                  list(RECIPE))
-        except RuntimeError as e:
-            raise _map_rtde_error(self.host, e, "RTDE receive interface") from None
-        self._r = r
-        if not r.isConnected():  # the constructor gave up waiting for data (after ~2.5 s)
+        self._stop_reader()
+        r = self._new_receiver()
+        if not r.info.get("connected", True):
+            _retire(r)  # the constructor gave up waiting for data (after ~2.5 s)
+            self.stats["receiver_processes_ended"] += 1
             raise URConnectionError(self.host, "a new RTDE receive interface connected but got "
                                                "no data")
+        self._r = r
         self._start_reader(r)
-
-    def _abandon_receive(self, what: str) -> None:
-        self.stats["abandoned_calls"] += 1
-        _retire(self._r)
-        self._r = None
-        log.warning("UR %s: rtde_receive %s did not return within %g s; interface abandoned",
-                    self.host, what, self.cfg.reconnect_timeout_s)
 
     @staticmethod
     def _observed(st: RobotState) -> dict:

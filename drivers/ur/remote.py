@@ -1,4 +1,4 @@
-"""ur_rtde's control and IO interfaces in a process of their own, one process per interface.
+"""ur_rtde's interfaces in processes of their own, one process per interface.
 
 Why. ``RTDEControlInterface`` (ur_rtde 1.6.5) reconnects by itself, from its receive thread,
 when its stream stops: after a frozen stream its reconnect returns into the old receive loop
@@ -13,12 +13,19 @@ process: every thread of it stops, and the operating system closes its connectio
 what the controller sees when a cell PC unplugs. Constructors also no longer hold the
 controller's GIL: a constructor that does not return is bounded and its process killed.
 
-The receive interface stays in the driver's process (its reader polls it every 0.4 ms).
+The receive interface lives in one too (:class:`RemoteReceiver`): that process polls it every
+``poll_s`` (0.4 ms) and sends each new package, with the time it was first seen, in small
+batches; the driver's reader thread only waits on the pipe. The 500 Hz polling is then off the
+driver's GIL (a reader that waited for it longer than 2 ms missed packages), and ur_rtde's own
+receive thread runs at the receiver's nice value (``reader_nice``). A receiver is never
+reconnected: a new connection is a new process, so ``reconnect()`` (which can block forever
+against a controller that handshakes and sends nothing) is never called.
 
-Protocol: the parent writes length-prefixed pickles of (method, args) to the child's stdin;
-the child answers on a copy of its stdout (its own stdout, where ur_rtde prints, goes to
-stderr). ``disconnect()`` ends the process (no graceful ur_rtde disconnect: it can block as
-long as the controller is frozen, and it changes nothing the controller sees).
+Protocol: the parent writes length-prefixed pickles to the child's stdin, first what to build,
+then (interfaces) ``(method, args)``; the child answers on a copy of its stdout (its own stdout,
+where ur_rtde prints, goes to stderr). ``disconnect()`` ends the process (no graceful ur_rtde
+disconnect: it can block as long as the controller is frozen, and it changes nothing the
+controller sees). A child whose parent is gone ends itself.
 """
 
 from __future__ import annotations
@@ -33,7 +40,7 @@ import sys
 import threading
 import time
 
-__all__ = ["RemoteInterface", "RemoteInterfaceError"]
+__all__ = ["RemoteInterface", "RemoteInterfaceError", "RemoteReceiver"]
 
 _HEADER = struct.Struct("<I")
 
@@ -111,7 +118,75 @@ def _raise(kind: str, text: str) -> None:
     raise _BUILTIN_ERRORS.get(kind, RuntimeError)(text)
 
 
-class RemoteInterface:
+class _Child:
+    """A child process running this file, built by its first message; ended by ``_end``."""
+
+    def __init__(self, spec: dict, timeout_s: float) -> None:
+        self.what = f"{spec.get('cls', 'RTDEReceiveInterface')}({spec.get('host', '')})"
+        self._lock = threading.Lock()
+        self._ended = False
+        self._proc = subprocess.Popen(
+            [sys.executable, "-I", os.path.abspath(__file__)], stdin=subprocess.PIPE,
+            stdout=subprocess.PIPE, close_fds=True)
+        self._out, self._in = self._proc.stdin.fileno(), self._proc.stdout.fileno()
+        name = spec.get("cls", "RTDEReceiveInterface")
+        try:
+            _write(self._out, spec)
+            reply = _read(self._in, time.monotonic() + timeout_s)
+        except TimeoutError:
+            self._end()
+            raise RuntimeError(f"timeout connecting: {name} did not connect within "
+                               f"{timeout_s:g} s (its process was ended)") from None
+        except (EOFError, OSError) as e:
+            code = self._end()
+            raise RemoteInterfaceError(f"{name}: its process ended while connecting "
+                                       f"(exit code {code}, {type(e).__name__})") from None
+        if reply[0] != "ok":
+            self._end()
+            _raise(reply[1], reply[2])
+        self.info = reply[1] or {}
+
+    @property
+    def pid(self) -> int:
+        return self._proc.pid
+
+    @property
+    def alive(self) -> bool:
+        return not self._ended and self._proc.poll() is None
+
+    def disconnect(self) -> bool:
+        """End the process (its connections close with it). Never blocks long."""
+        self._end()
+        return True
+
+    def _end(self) -> int | None:
+        self._ended = True
+        p = self._proc
+        if p.poll() is None:
+            try:
+                p.send_signal(signal.SIGKILL)
+            except ProcessLookupError:  # pragma: no cover - ended just now
+                pass
+        try:
+            code = p.wait(5.0)
+        except subprocess.TimeoutExpired:  # pragma: no cover - a kernel that does not kill
+            code = None
+        for f in (p.stdin, p.stdout):
+            try:
+                f.close()
+            except OSError:
+                pass
+        return code
+
+    def __del__(self) -> None:
+        try:
+            if not self._ended:
+                self._end()
+        except Exception:  # noqa: BLE001 - interpreter shutdown
+            pass
+
+
+class RemoteInterface(_Child):
     """A ur_rtde interface (``module.cls(*args)``) living in its own process; its methods are
     called as on the interface itself (one call at a time; ``disconnect()`` ends the process,
     also while a call is under way, which then raises :class:`RemoteInterfaceError`).
@@ -121,35 +196,8 @@ class RemoteInterface:
     return within ``timeout_s``."""
 
     def __init__(self, module: str, cls: str, args: tuple, timeout_s: float) -> None:
-        self.what = f"{cls}{args[:1]}"
-        self._lock = threading.Lock()
-        self._ended = False
-        self._proc = subprocess.Popen(
-            [sys.executable, "-I", os.path.abspath(__file__)], stdin=subprocess.PIPE,
-            stdout=subprocess.PIPE, close_fds=True)
-        self._out, self._in = self._proc.stdin.fileno(), self._proc.stdout.fileno()
-        try:
-            _write(self._out, (module, cls, tuple(args)))
-            reply = _read(self._in, time.monotonic() + timeout_s)
-        except TimeoutError:
-            self.disconnect()
-            raise RuntimeError(f"timeout connecting: {cls} did not connect within "
-                               f"{timeout_s:g} s (its process was ended)") from None
-        except (EOFError, OSError) as e:
-            code = self._end()
-            raise RemoteInterfaceError(f"{cls}: its process ended while connecting "
-                                       f"(exit code {code}, {type(e).__name__})") from None
-        if reply[0] != "ok":
-            self.disconnect()
-            _raise(reply[1], reply[2])
-
-    @property
-    def pid(self) -> int:
-        return self._proc.pid
-
-    @property
-    def alive(self) -> bool:
-        return not self._ended and self._proc.poll() is None
+        super().__init__({"kind": "interface", "module": module, "cls": cls,
+                          "args": tuple(args), "host": args[0] if args else ""}, timeout_s)
 
     def call(self, name: str, *args):
         """``name(*args)`` on the interface, in its process; waits for the answer."""
@@ -184,36 +232,103 @@ class RemoteInterface:
         op, running, connected = self.call(_STATUS)
         return AsyncStatus(op, running), bool(connected)
 
-    def disconnect(self) -> bool:
-        """End the interface's process (its connections close with it). Never blocks long."""
-        self._end()
-        return True
 
-    def _end(self) -> int | None:
-        self._ended = True
-        p = self._proc
-        if p.poll() is None:
-            try:
-                p.send_signal(signal.SIGKILL)
-            except ProcessLookupError:  # pragma: no cover - ended just now
-                pass
+class RemoteReceiver(_Child):
+    """``RTDEReceiveInterface(host, frequency_hz, recipe)`` in its own process, polled there
+    every ``poll_s``; :meth:`next_message` returns what it sent: ``("pkgs", [(controller
+    timestamp, values, speed_scaling_combined, monotonic time first seen), ...])`` or
+    ``("conn", connected)``. ``nice``: the process's nice value (0: the parent's); refused,
+    ``info["nice_error"]`` says why and it runs at the parent's. ``info["connected"]``: the
+    interface's isConnected() after its constructor (False: it got no data)."""
+
+    def __init__(self, host: str, frequency_hz: float, recipe: list[str], *, poll_s: float,
+                 nice: int, timeout_s: float, flush_s: float = 0.004) -> None:
+        super().__init__({"kind": "receiver", "host": host, "frequency_hz": frequency_hz,
+                          "recipe": list(recipe), "poll_s": poll_s, "nice": nice,
+                          "flush_s": flush_s}, timeout_s)
+
+    def next_message(self, timeout_s: float):
+        """The next message, None after ``timeout_s`` without one; EOFError once ended."""
+        if self._ended:
+            raise EOFError
         try:
-            code = p.wait(5.0)
-        except subprocess.TimeoutExpired:  # pragma: no cover - a kernel that does not kill
-            code = None
-        for f in (p.stdin, p.stdout):
+            ready, _, _ = select.select([self._in], [], [], timeout_s)
+        except (OSError, ValueError):
+            raise EOFError from None
+        if not ready:
+            return None
+        try:
+            return _read(self._in)
+        except (OSError, ValueError):
+            raise EOFError from None
+
+
+# ----------------------------------------------------------------------------- the child
+_FIELDS = ("getActualQ", "getActualTCPPose", "getSpeedScaling", "getTargetSpeedFraction",
+           "getRobotMode", "getSafetyMode", "getRobotStatus", "getSafetyStatusBits",
+           "getRuntimeState", "getActualDigitalInputBits")
+
+
+def _receive_loop(fd_out: int, spec: dict) -> None:  # pragma: no cover - in the child
+    import rtde_receive
+
+    nice_error = None
+    if spec["nice"]:
+        try:  # before the interface: ur_rtde's own receive thread inherits it
+            os.setpriority(os.PRIO_PROCESS, 0, spec["nice"])
+        except OSError as e:
+            nice_error = e.strerror
+    try:
+        r = rtde_receive.RTDEReceiveInterface(spec["host"], spec["frequency_hz"],
+                                              spec["recipe"])
+    except Exception as e:  # noqa: BLE001 - handed to the parent
+        _write(fd_out, ("err", type(e).__name__, str(e)))
+        os._exit(0)
+    connected = bool(r.isConnected())
+    _write(fd_out, ("ok", {"connected": connected, "nice_error": nice_error}))
+    getters = [getattr(r, name) for name in _FIELDS]
+    poll_s, flush_s, parent = spec["poll_s"], spec["flush_s"], os.getppid()
+    last_ts, batch, n = None, [], 0
+    while True:
+        try:
+            ts = r.getTimestamp()
+            # ts 0: the client's empty state (no package since it connected), never a reading
+            if ts != last_ts and ts > 0.0:
+                t_obs = time.monotonic()
+                for _ in range(4):  # one consistent package: the timestamp before and after
+                    ts = r.getTimestamp()
+                    vals = tuple(g() for g in getters)
+                    if r.getTimestamp() == ts:
+                        break
+                combined = r.getSpeedScalingCombined()
+                if ts > 0.0:
+                    last_ts = ts
+                    batch.append((ts, vals, combined, t_obs))
+            n += 1
+            if n % 64 == 0:
+                now_conn = bool(r.isConnected())
+                if now_conn != connected:
+                    connected = now_conn
+                    _write(fd_out, ("conn", connected))
+                if os.getppid() != parent:
+                    os._exit(0)  # the driver's process is gone
+        except OSError:
+            os._exit(0)  # the pipe: the parent is gone
+        except Exception:  # noqa: BLE001 - a dead client: the parent's watchdog sees no data
+            if connected:
+                connected = False
+                try:
+                    _write(fd_out, ("conn", False))
+                except OSError:
+                    os._exit(0)
+            time.sleep(0.01)
+        if batch and time.monotonic() - batch[0][3] >= flush_s:
             try:
-                f.close()
+                _write(fd_out, ("pkgs", batch))
             except OSError:
-                pass
-        return code
-
-    def __del__(self) -> None:
-        try:
-            if not self._ended:
-                self._end()
-        except Exception:  # noqa: BLE001 - interpreter shutdown
-            pass
+                os._exit(0)
+            batch = []
+        time.sleep(poll_s)
 
 
 def _child_main() -> None:  # pragma: no cover - runs in the interface's process
@@ -224,11 +339,14 @@ def _child_main() -> None:  # pragma: no cover - runs in the interface's process
     os.dup2(2, 1)  # ur_rtde prints on stdout: keep it off the answers
     sys.stdout = sys.stderr  # unbuffered here: nothing lost when the process is ended
     try:
-        module, cls, args = _read(fd_in)
+        spec = _read(fd_in)
     except (EOFError, OSError):
         os._exit(0)
+    if spec["kind"] == "receiver":
+        _receive_loop(fd_out, spec)
+        os._exit(0)
     try:
-        obj = getattr(importlib.import_module(module), cls)(*args)
+        obj = getattr(importlib.import_module(spec["module"]), spec["cls"])(*spec["args"])
     except Exception as e:  # noqa: BLE001 - handed to the parent
         _write(fd_out, ("err", type(e).__name__, str(e)))
         os._exit(0)

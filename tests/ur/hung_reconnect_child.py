@@ -1,10 +1,10 @@
 """Child process of tests/ur/test_faults.py::test_reconnect_that_never_returns_is_abandoned.
 
-ur_rtde's reconnect() against a controller that handshakes but never sends data blocks
-forever and cannot be cancelled; the driver abandons it. A call abandoned inside the C++
-library can crash the process later (seen: a segfault when it resumed), so the scenario runs
-here, in a process of its own, and reports what the driver did as JSON lines on stdout. It
-leaves with os._exit so that no destructor of the abandoned ur_rtde objects runs.
+A controller that handshakes but never sends data: ur_rtde's reconnect() blocks forever
+against it (the driver no longer calls it: each reconnect is a new receiver process, bounded).
+The scenario runs in a process of its own (when the driver still abandoned calls inside the
+C++ library, one crashed the process when it resumed) and reports what the driver did as JSON
+lines on stdout. It leaves with os._exit so that no destructor runs.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ from sim_backends.ur_emulator.process import EmulatorProcess  # noqa: E402
 def main(host: str) -> None:
     emu = EmulatorProcess(host, scenario="paper-real-calm").start()
     robot = URRobot(URRobotConfig(host=host, reconnect_interval_s=0.2, probe_timeout_s=0.5,
-                                  reconnect_timeout_s=2.0, connect_timeout_s=2.0))
+                                  reconnect_timeout_s=5.0, connect_timeout_s=2.0))
     robot.connect()
     emu.control.freeze_new(unless_recipe=["timestamp"])
     emu.control.drop()
@@ -54,6 +54,8 @@ def main(host: str) -> None:
     print("RESULT " + json.dumps({
         "events": [e.kind for e in seen],
         "abandoned_calls": robot.stats["abandoned_calls"],
+        "failures": [e.message for e in seen if e.kind == "reconnect_failed"],
+        "receiver_processes_ended": robot.stats["receiver_processes_ended"],
         "lost": lost,
         "control_ready": robot.control_ready, "moved": moved,
         "register_range_switches": robot.stats["register_range_switches"],

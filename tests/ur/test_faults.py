@@ -323,8 +323,9 @@ def test_disconnect_during_a_frozen_stream_does_not_hang(emulator, robot, events
 @pytest.mark.slow  # ~10 s: ur_rtde's own 2.5 s timeouts, and the abandoned call's bound
 def test_reconnect_that_never_returns_is_abandoned(free_host):
     """After a drop the controller answers the watchdog's small probe recipe but hangs half-way
-    (handshake, no data) for the driver's full recipe: ur_rtde's reconnect() blocks forever.
-    The driver must not hang: it abandons the call, reports reconnect_failed and stays LOST.
+    (handshake, no data) for the driver's full recipe: ur_rtde's reconnect() would block
+    forever. The driver must not hang: each attempt's new receiver process gets no data and is
+    ended, it reports reconnect_failed and stays LOST.
 
     Once the controller answers again, the driver reconnects and moves (an abandoned control
     connection that kept the RTDE input registers would send it to the other range:
@@ -340,6 +341,10 @@ def test_reconnect_that_never_returns_is_abandoned(free_host):
     assert lines, f"no report from the child: {out.stdout[-2000:]} {out.stderr[-2000:]}"
     report = json.loads(lines[-1][len("RESULT "):])
     assert "reconnect_failed" in report["events"]
-    assert report["abandoned_calls"] >= 1  # the hung reconnect() was left behind
+    # each attempt's new receiver got no data (its constructor gave up, or it was bounded),
+    # and was ended with its process
+    assert any("no data" in m or "timeout connecting" in m for m in report["failures"]), \
+        report["failures"]
+    assert report["receiver_processes_ended"] >= 2
     assert report["lost"]
     assert report["control_ready"] and report["moved"]  # recovered once the controller answers
