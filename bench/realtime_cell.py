@@ -201,6 +201,14 @@ def classify(pids: dict[str, int | None]) -> dict[str, list[int]]:
             and p not in set(_descendants(pids.get("emulator") or -1))]
     named["chromium"] = rest
     named["bench"] = [me]
+    # the controller's other child processes: the ur_rtde interfaces (receiver, control;
+    # drivers/ur/remote.py) and a retraining when one runs. A reconnect replaces the
+    # interfaces' processes: the CPU of one that ended before the window's end is not counted
+    hrc = pids.get("hrc_cell")
+    if hrc:
+        perception = set(_descendants(pids.get("perception") or -1))
+        named["hrc_cell_children"] = [p for p in _descendants(hrc)
+                                      if p != hrc and p not in perception]
     return named
 
 
