@@ -173,7 +173,8 @@ class URRobotConfig:
     default_accel_mps2: float = 1.2
     default_joint_speed_radps: float = 1.05
     default_joint_accel_radps2: float = 1.4
-    poll_interval_s: float = 0.0004  # reader thread period (must be well below 2 ms)
+    poll_interval_s: float = 0.0004  # the receiver process polls ur_rtde this often (well
+    # below 2 ms; half a package period after each package)
     # the reader thread's nice value (0: the process's; -20..19, lower runs first): on a
     # loaded cell PC a reader descheduled for more than 2 ms misses packages. Below 0 needs
     # CAP_SYS_NICE (root, or systemd's Nice= / AmbientCapabilities); refused, the driver
@@ -412,7 +413,7 @@ class _Worker(threading.Thread):
         while not self.stop_flag.is_set():
             with self.cond:
                 if not self.queue:
-                    self.cond.wait(0.004)
+                    self.cond.wait(0.01)  # a command wakes it at once
                 item = self.queue.popleft() if self.queue else None
             robot = self.robot_ref()
             if robot is None:

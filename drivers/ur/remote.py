@@ -288,8 +288,13 @@ def _receive_loop(fd_out: int, spec: dict) -> None:  # pragma: no cover - in the
     _write(fd_out, ("ok", {"connected": connected, "nice_error": nice_error}))
     getters = [getattr(r, name) for name in _FIELDS]
     poll_s, flush_s, parent = spec["poll_s"], spec["flush_s"], os.getppid()
+    # after a package the next is one period away: half a period's sleep, then poll_s polls
+    # (fewer wake-ups, still well inside the window before the next package replaces it)
+    hz = spec["frequency_hz"] if spec["frequency_hz"] > 0 else 500.0
+    after_package_s = max(poll_s, 0.5 / hz)
     last_ts, batch, n = None, [], 0
     while True:
+        pause = poll_s
         try:
             ts = r.getTimestamp()
             # ts 0: the client's empty state (no package since it connected), never a reading
@@ -304,6 +309,7 @@ def _receive_loop(fd_out: int, spec: dict) -> None:  # pragma: no cover - in the
                 if ts > 0.0:
                     last_ts = ts
                     batch.append((ts, vals, combined, t_obs))
+                    pause = after_package_s
             n += 1
             if n % 64 == 0:
                 now_conn = bool(r.isConnected())
@@ -328,7 +334,7 @@ def _receive_loop(fd_out: int, spec: dict) -> None:  # pragma: no cover - in the
             except OSError:
                 os._exit(0)
             batch = []
-        time.sleep(poll_s)
+        time.sleep(pause)
 
 
 def _child_main() -> None:  # pragma: no cover - runs in the interface's process
