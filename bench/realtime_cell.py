@@ -615,7 +615,7 @@ def main() -> int:
     ap.add_argument("--phase-lock-wait-s", type=float, default=0.015,
                     help="how long a phase-locked tick waits at most for its frame's estimate")
     ap.add_argument("--reader-nice", type=int, default=0,
-                    help="[robot] reader_nice: the RTDE reader thread's nice value (below 0 "
+                    help="[robot] reader_nice: the RTDE receiver process's nice value (below 0 "
                     "needs root or CAP_SYS_NICE)")
     ap.add_argument("--model", help="greedy's model (default: trained here, cached)")
     ap.add_argument("--out", help="keep the run's files here (default: a temporary directory)")

@@ -11,9 +11,10 @@ Usage::
     robot.disconnect()
 
 Readings. ``rtde_receive`` with a recipe of only what the runtime needs (``RECIPE``) at the
-controller's rate (500 Hz on e-Series). A reader thread polls the client and keeps each new
-package (new controller timestamp) as one consistent :class:`RobotState`: the timestamp is
-read before and after the fields, and a package that changed underneath is read again. x_r is
+controller's rate (500 Hz on e-Series), in a process of its own (:mod:`drivers.ur.remote`)
+that polls the client and sends each new package (new controller timestamp, read before and
+after the fields; a package that changed underneath is read again) with the time it was first
+seen; the driver's reader thread keeps each as one consistent :class:`RobotState`. x_r is
 the forward kinematics of the measured joints with the nominal DH table and the configured
 TCP offset; when an offset is configured it is checked against the controller's TCP pose at
 connect (and watched afterwards).
@@ -175,8 +176,9 @@ class URRobotConfig:
     default_joint_accel_radps2: float = 1.4
     poll_interval_s: float = 0.0004  # the receiver process polls ur_rtde this often (well
     # below 2 ms; half a package period after each package)
-    # the reader thread's nice value (0: the process's; -20..19, lower runs first): on a
-    # loaded cell PC a reader descheduled for more than 2 ms misses packages. Below 0 needs
+    # the receiver process's nice value, ur_rtde's receive thread in it included (0: the
+    # driver's; -20..19, lower runs first): on a loaded cell PC a receiver descheduled for
+    # more than 2 ms misses packages. Below 0 needs
     # CAP_SYS_NICE (root, or systemd's Nice= / AmbientCapabilities); refused, the driver
     # says so (a "warning" event) and reads at the process's priority. A scheduling
     # priority, not a safety function: the controller's own safety never depends on it.
