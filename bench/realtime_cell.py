@@ -201,19 +201,34 @@ def classify(pids: dict[str, int | None]) -> dict[str, list[int]]:
             and p not in set(_descendants(pids.get("emulator") or -1))]
     named["chromium"] = rest
     named["bench"] = [me]
-    # the controller's other child processes: the ur_rtde interfaces (receiver, control;
-    # drivers/ur/remote.py) and a retraining when one runs. A reconnect replaces the
-    # interfaces' processes: the CPU of one that ended before the window's end is not counted
-    hrc = pids.get("hrc_cell")
-    if hrc:
-        perception = set(_descendants(pids.get("perception") or -1))
-        named["hrc_cell_children"] = [p for p in _descendants(hrc)
-                                      if p != hrc and p not in perception]
     return named
 
 
-def cpu_of(groups: dict[str, list[int]]) -> dict[str, float]:
-    return {k: sum(c for c in (cpu_s(p) for p in v) if c is not None) for k, v in groups.items()}
+def children_cpu_s(pids: dict[str, int | None]) -> float | None:
+    """CPU seconds of the controller's other child processes: the ur_rtde interfaces
+    (receiver, control; drivers/ur/remote.py) and a retraining when one runs. A reconnect
+    replaces the interfaces' processes: the ended ones count through the controller's
+    cutime/cstime (the driver waits for them), the live ones through their own."""
+    hrc = pids.get("hrc_cell")
+    if not hrc:
+        return None
+    try:
+        with open(f"/proc/{hrc}/stat") as f:
+            v = f.read().rsplit(")", 1)[1].split()
+        reaped = (int(v[13]) + int(v[14])) / os.sysconf("SC_CLK_TCK")
+    except (OSError, ValueError):
+        return None
+    perception = set(_descendants(pids.get("perception") or -1))
+    live = [p for p in _descendants(hrc) if p != hrc and p not in perception]
+    return reaped + sum(c for c in (cpu_s(p) for p in live) if c is not None)
+
+
+def cpu_of(groups: dict[str, list[int]], pids: dict[str, int | None]) -> dict[str, float]:
+    out = {k: sum(c for c in (cpu_s(p) for p in v) if c is not None) for k, v in groups.items()}
+    kids = children_cpu_s(pids)
+    if kids is not None:
+        out["hrc_cell_children"] = kids
+    return out
 
 
 # --------------------------------------------------------------------------- the run
@@ -437,7 +452,7 @@ class Run:
                     "perception": (self.status.get("timing") or {}).get("perception_pid")}
             groups = classify(pids)
             t1 = time.monotonic()
-            cpu1 = cpu_of(groups)
+            cpu1 = cpu_of(groups, pids)
             st1 = self.get_status()["timing"]
             emu1 = emu.control.status()["stats"]
             if a.soak:
@@ -460,7 +475,7 @@ class Run:
             if page is not None:
                 page_state = page.inner_text("#state")
             t2 = time.monotonic()
-            cpu2 = cpu_of(groups)
+            cpu2 = cpu_of(groups, pids)
             st2 = self.get_status()["timing"]
             emu2 = emu.control.status()["stats"]
             rss_end = {k: rss_mb(v) for k, v in pids.items() if v}

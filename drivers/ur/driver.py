@@ -931,7 +931,9 @@ class URRobot(Robot):
         if self._state in (ConnectionState.CONNECTED, ConnectionState.STALE):
             reason = None
             rd, w = self._reader, self._worker
-            if rd is None or not rd.connected:
+            if rd is not None and not rd.r.alive:
+                reason = f"the RTDE receiver process ended ({rd.r.exit_text()})"
+            elif rd is None or not rd.connected:
                 reason = "the controller closed the RTDE connection"
             elif age > cfg.lost_after_s:
                 reason = f"no RTDE data for {age:.1f} s"
@@ -942,6 +944,9 @@ class URRobot(Robot):
             elif w is not None and w.c is not None and w.c_disconnected_since is not None and \
                     now - w.c_disconnected_since > 0.1:
                 reason = "the control interface lost its connection"
+                alive = getattr(w.c, "alive", True)
+                if not alive:
+                    reason = f"the control interface's process ended ({w.c.exit_text()})"
             if reason is not None:
                 self._set_lost(reason)
             elif age > cfg.stale_after_s and self._state is ConnectionState.CONNECTED:

@@ -154,6 +154,13 @@ class _Child:
     def alive(self) -> bool:
         return not self._ended and self._proc.poll() is None
 
+    def exit_text(self) -> str:
+        """How the process ended, for messages: "killed by signal 9", "exit code 1"."""
+        code = self._proc.poll()
+        if code is None:
+            return "ended by the driver" if self._ended else "running"
+        return f"killed by signal {-code}" if code < 0 else f"exit code {code}"
+
     def disconnect(self) -> bool:
         """End the process (its connections close with it). Never blocks long."""
         self._end()

@@ -186,6 +186,25 @@ def test_frozen_stream(emulator, robot_factory, wait_until, wait_motion, events_
     assert ctl.status()["sessions"].get("rtde", 0) == 2
 
 
+@pytest.mark.parametrize("which", ["receiver", "control"])
+def test_an_interface_process_that_dies_is_a_lost_connection_and_comes_back(
+        emulator, robot, wait_until, wait_motion, events_until, which):
+    """A ur_rtde interface's process killed under the driver (out of memory, a crash inside
+    ur_rtde): the connection is lost with the cause named, the motion fails, and the driver
+    reconnects with new processes by itself."""
+    robot.poll_events()
+    _moving(robot, wait_until)
+    pid = robot._r.pid if which == "receiver" else robot._c.pid
+    os.kill(pid, 9)
+    seen = events_until(robot, "disconnected", timeout_s=20)
+    lost = next(e.message for e in seen if e.kind == "disconnected")
+    assert "process ended (killed by signal 9)" in lost, lost
+    _fails_with(robot, wait_until, "connection lost")
+    events_until(robot, "reconnected", timeout_s=30, seen=seen)
+    assert robot._r.pid != pid and robot._c.pid != pid
+    _works(robot, wait_motion)
+
+
 def test_program_stopped(emulator, robot, wait_until, wait_motion, events_until):
     robot.poll_events()
     _moving(robot, wait_until)
