@@ -35,17 +35,17 @@ constructors hold the GIL (a hung one freezes every Python thread), ``reconnect(
 forever against a controller that handshakes and sends nothing, and after a dropped
 connection ``RTDEControlInterface`` loops on its own reconnect forever, restarting the control
 script each time (after a frozen stream two of its threads then race on one socket: a
-segfault), while ``disconnect()`` blocks as long as the controller is frozen. So the control
-and IO interfaces live in processes of their own (:mod:`drivers.ur.remote`): disposing of one
-ends its process, at once and whatever ur_rtde is doing in it, and a constructor that does not
-return is bounded. The watchdog thread: detects loss (closed connection, no data for
-``lost_after_s``, a command not acknowledged within ``command_timeout_s``), fails the current
-motion, ends the control interface, and then, every ``reconnect_interval_s``, probes the
-controller with a bounded pure-Python RTDE handshake (:mod:`drivers.ur.wire`). Only when the
-controller streams again (or refuses connections) does it reconnect the receiver (bounded; an
-interface whose call does not return is abandoned and replaced) and build a new control
-interface. Receive interfaces that were disconnected are kept alive forever (their C++
-destructor would sleep or block with the GIL held). Every change is an event: connected,
+segfault), while ``disconnect()`` blocks as long as the controller is frozen. So every
+interface (receive, control, IO) lives in a process of its own (:mod:`drivers.ur.remote`):
+disposing of one ends its process, at once and whatever ur_rtde is doing in it; a constructor
+that does not return within ``reconnect_timeout_s`` is ended the same way; ``reconnect()`` is
+never called (a new connection is a new process). The watchdog thread: detects loss (closed
+connection, no data for ``lost_after_s``, a command not acknowledged within
+``command_timeout_s``, an interface's process that died), fails the current motion, ends the
+control interface, and then, every ``reconnect_interval_s``, probes the controller with a
+bounded pure-Python RTDE handshake (:mod:`drivers.ur.wire`). Only when the controller streams
+again (or refuses connections) does it start a new receiver and a new control interface.
+Every change is an event: connected,
 stale, fresh, disconnected, reconnecting, reconnect_failed, reconnected, control_unavailable,
 protective_stop(_cleared), emergency_stop(_cleared), program_stopped, program_running,
 robot_mode, tcp_mismatch, closed.
