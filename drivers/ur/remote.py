@@ -382,6 +382,10 @@ def _child_main() -> None:  # pragma: no cover - runs in the interface's process
             _write(fd_out, res)
         except OSError:
             os._exit(0)
+        except Exception:  # noqa: BLE001 - an answer pickle cannot carry: say so
+            _write(fd_out, ("err", "TypeError", f"{name}() returned a "
+                                                f"{type(res[1]).__name__}, which cannot be "
+                                                "sent to the driver's process"))
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -44,6 +44,16 @@ def test_errors_keep_their_builtin_type_and_text():
         r.disconnect()
 
 
+def test_an_answer_that_cannot_be_sent_is_an_error_not_a_dead_child():
+    r = RemoteInterface("re", "compile", ("a",), timeout_s=20)
+    try:
+        with pytest.raises(TypeError, match="cannot be sent"):
+            r.finditer("aaa")  # an iterator: not picklable
+        assert r.sub("b", "aa") == "bb"
+    finally:
+        r.disconnect()
+
+
 def test_a_constructor_that_does_not_return_is_bounded_and_its_process_ended(monkeypatch):
     pids: list[int] = []
     orig = RemoteInterface.__init__
