@@ -28,6 +28,21 @@ def next_address() -> str:
     return free_loopback_host(_SECOND_OCTET, itertools.islice(_counter, 500))
 
 
+def _pid_alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    return True
+
+
+@pytest.fixture
+def pid_alive():
+    """``pid_alive(pid)``: whether process ``pid`` still exists (an interface's process,
+    drivers/ur/remote.py, once the driver has ended it: False)."""
+    return _pid_alive
+
+
 @pytest.fixture
 def free_host() -> str:
     """A loopback address where nothing listens (a controller that is not there)."""

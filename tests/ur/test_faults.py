@@ -154,7 +154,8 @@ def test_connection_down_for_a_while(emulator, robot, wait_until, wait_motion, e
     _works(robot, wait_motion)
 
 
-def test_frozen_stream(emulator, robot_factory, wait_until, wait_motion, events_until):
+def test_frozen_stream(emulator, robot_factory, wait_until, wait_motion, events_until,
+                       pid_alive):
     ctl = emulator.control
     # stale after 0.25 s (the default), lost after 2 s: a watchdog that a loaded machine holds
     # up for a few hundred ms still sees the stale state on its way to lost
@@ -181,7 +182,7 @@ def test_frozen_stream(emulator, robot_factory, wait_until, wait_motion, events_
     # lost: ur_rtde's own reconnect of it (two receive threads on one socket, which
     # segfaulted the driver's process) never ran; the controller sees the driver's receive
     # and control sessions only
-    assert not _alive(old_pid) and robot._c.pid != old_pid
+    assert not pid_alive(old_pid) and robot._c.pid != old_pid
     assert robot.stats["control_processes_ended"] >= 1
     assert ctl.status()["sessions"].get("rtde", 0) == 2
 
@@ -261,14 +262,6 @@ def test_variable_rejected_after_a_reconnect(emulator, robot, wait_motion, event
     _works(robot, wait_motion)
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
-
-
 def _hold_input_registers(host: str, names: str) -> socket.socket:
     """An RTDE session that claims input registers and then stays silent: what the controller
     keeps of a control interface stuck inside ur_rtde's own reconnect (drivers/ur/client.py),
@@ -310,14 +303,14 @@ def test_input_registers_held_by_another_session_the_control_takes_the_other_ran
 
 
 def test_after_a_reconnect_registers_held_by_someone_else_the_other_range(
-        emulator, robot_factory):
+        emulator, robot_factory, pid_alive):
     """The driver's own disposed control interfaces end with their processes (nothing of
     ours can take the registers back), so registers refused on a reconnect are someone
     else's: the other range at the first refusal."""
     robot = robot_factory(emulator)  # on the lower registers
     pid = robot._c.pid
     robot.disconnect()
-    assert not _alive(pid)
+    assert not pid_alive(pid)
     held = _hold_input_registers(emulator.host, "input_int_register_0")
     try:
         robot.connect()

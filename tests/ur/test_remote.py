@@ -13,15 +13,7 @@ from drivers.ur.remote import RemoteInterface, RemoteInterfaceError
 pytestmark = pytest.mark.timeout(60)
 
 
-def _alive(pid: int) -> bool:
-    try:
-        os.kill(pid, 0)
-    except ProcessLookupError:
-        return False
-    return True
-
-
-def test_calls_run_in_the_child_and_answer():
+def test_calls_run_in_the_child_and_answer(pid_alive):
     r = RemoteInterface("collections", "Counter", ("abracadabra",), timeout_s=20)
     try:
         assert r.pid != os.getpid() and r.alive
@@ -29,7 +21,7 @@ def test_calls_run_in_the_child_and_answer():
         assert r.total() == 11
     finally:
         r.disconnect()
-    assert not r.alive and not _alive(r.pid)
+    assert not r.alive and not pid_alive(r.pid)
 
 
 def test_errors_keep_their_builtin_type_and_text():
@@ -54,7 +46,8 @@ def test_an_answer_that_cannot_be_sent_is_an_error_not_a_dead_child():
         r.disconnect()
 
 
-def test_a_constructor_that_does_not_return_is_bounded_and_its_process_ended(monkeypatch):
+def test_a_constructor_that_does_not_return_is_bounded_and_its_process_ended(monkeypatch,
+                                                                            pid_alive):
     pids: list[int] = []
     orig = RemoteInterface.__init__
 
@@ -67,7 +60,7 @@ def test_a_constructor_that_does_not_return_is_bounded_and_its_process_ended(mon
     monkeypatch.setattr(RemoteInterface, "__init__", spy)
     with pytest.raises(RuntimeError, match="timeout connecting"):
         RemoteInterface("time", "sleep", (60,), timeout_s=0.5)
-    assert pids and not _alive(pids[0])
+    assert pids and not pid_alive(pids[0])
 
 
 def test_disconnect_ends_a_call_under_way():
