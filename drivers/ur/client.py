@@ -33,7 +33,7 @@ from drivers.ur.remote import RemoteInterface
 
 log = logging.getLogger("drivers.ur.driver")
 
-def _retire(obj) -> None:
+def end_interface(obj) -> None:
     """End an interface: its process (drivers/ur/remote.py), every ur_rtde thread in it, and
     its connections."""
     if obj is not None:
@@ -82,11 +82,10 @@ def registers_in_use(e: BaseException) -> bool:
 
 
 def open_control_interface(rtde_control, host: str, frequency_hz: float, *, upper: bool,
-                           other_range: bool = True, timeout_s: float = 10.0):
-    """A control interface on the ``upper`` (24-47) or lower (0-23) input registers, or, with
-    ``other_range``, on the other range when those are in use (module doc). Returns (interface,
-    upper range used). Raises what ur_rtde raised when the registers are refused (both ranges,
-    or the one without ``other_range``) or on any other error.
+                           timeout_s: float = 10.0):
+    """A control interface on the ``upper`` (24-47) or lower (0-23) input registers, or on the
+    other range when those are in use (module doc). Returns (interface, upper range used).
+    Raises what ur_rtde raised when both ranges are refused, or on any other error.
 
     The interface lives in its own process (:mod:`drivers.ur.remote`); its constructor is
     bounded by ``timeout_s`` (then ``RuntimeError("timeout connecting ...")``)."""
@@ -101,7 +100,7 @@ def open_control_interface(rtde_control, host: str, frequency_hz: float, *, uppe
     try:
         return new(base | (up if upper else 0)), upper
     except RuntimeError as e:
-        if not (other_range and registers_in_use(e)):
+        if not registers_in_use(e):
             raise
         log.warning("UR %s: RTDE input registers %s in use (%s): trying %s", host,
                     "24-47" if upper else "0-23", e, "0-23" if upper else "24-47")

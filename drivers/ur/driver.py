@@ -84,7 +84,7 @@ from drivers.ur import wire
 from drivers.ur.client import (
     _import_ur_rtde,
     _map_rtde_error,
-    _retire,
+    end_interface,
     open_control_interface,
     open_io_interface,
 )
@@ -766,7 +766,7 @@ class URRobot(Robot):
         if rd is not None:
             rd.stop_flag.set()
         if r is not None:
-            _retire(r)
+            end_interface(r)
             self.stats["receiver_processes_ended"] += 1
         if rd is not None:
             rd.join(0.5)
@@ -798,7 +798,7 @@ class URRobot(Robot):
             try:
                 io = open_io_interface(host, upper, self._construct_timeout_s)
             except RuntimeError as e:
-                _retire(c)
+                end_interface(c)
                 err = _map_rtde_error(host, e, "RTDE IO interface")
                 self._control_ready, self._control_reason = False, str(err)
                 return err
@@ -903,7 +903,7 @@ class URRobot(Robot):
                 w.cond.notify()
         for o in (self._c, self._io):
             if o is not None:
-                _retire(o)
+                end_interface(o)
                 self.stats["control_processes_ended"] += 1
         self._c = self._io = None
         if w is not None:
@@ -1023,7 +1023,7 @@ class URRobot(Robot):
         self._stop_reader()
         r = self._new_receiver()
         if not r.info.get("connected", True):
-            _retire(r)  # the constructor gave up waiting for data (after ~2.5 s)
+            end_interface(r)  # the constructor gave up waiting for data (after ~2.5 s)
             self.stats["receiver_processes_ended"] += 1
             raise URConnectionError(self.host, "a new RTDE receive interface connected but got "
                                                "no data")

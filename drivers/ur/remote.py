@@ -50,7 +50,8 @@ class RemoteInterfaceError(RuntimeError):
 
 
 class AsyncStatus:
-    """What the driver reads of ``getAsyncOperationProgressEx()``, picklable."""
+    """What the driver reads of ``getAsyncOperationProgressEx()``, rebuilt in the driver's
+    process from the child's plain answer."""
 
     __slots__ = ("_op", "_running")
 
@@ -122,14 +123,14 @@ class _Child:
     """A child process running this file, built by its first message; ended by ``_end``."""
 
     def __init__(self, spec: dict, timeout_s: float) -> None:
-        self.what = f"{spec.get('cls', 'RTDEReceiveInterface')}({spec.get('host', '')})"
+        name = spec.get("cls", "RTDEReceiveInterface")
+        self.what = f"{name}({spec.get('host', '')})"
         self._lock = threading.Lock()
         self._ended = False
         self._proc = subprocess.Popen(
             [sys.executable, "-I", os.path.abspath(__file__)], stdin=subprocess.PIPE,
             stdout=subprocess.PIPE, close_fds=True)
         self._out, self._in = self._proc.stdin.fileno(), self._proc.stdout.fileno()
-        name = spec.get("cls", "RTDEReceiveInterface")
         try:
             _write(self._out, spec)
             reply = _read(self._in, time.monotonic() + timeout_s)
