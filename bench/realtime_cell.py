@@ -555,6 +555,9 @@ class Run:
             "phase_lock_figures": tm.get("phase_lock"),
             "overload_warnings": sum(1 for e in events if e["kind"] == "warning"
                                      and str(e.get("warning", "")).startswith("overload")),
+            # the cell's own CPU watch (runtime/controller/cpuwatch.py, what the operator
+            # sees): per process the most it waited for a core in any 2 s interval
+            "cpu_watch_max_wait_pct": (summary.get("cpu") or {}).get("max_wait_pct"),
             "page_state": page_state,
             "fault": summary.get("fault"),
             "cpu_cores": os.cpu_count(),

@@ -234,6 +234,8 @@ def cmd_run(args) -> int:
         "timing": ctl.timing.summary(ctl),
         **({"streams": str(streams.path)} if streams is not None else {}),
         **({"learning": session.learner.status()} if session.learner is not None else {}),
+        # which process of the cell waited for a core (runtime/controller/cpuwatch.py)
+        **({"cpu": session.cpu.summary()} if session.cpu is not None else {}),
     }
     if args.summary_json:
         with open(args.summary_json, "w") as f:

@@ -546,6 +546,13 @@ class URRobot(Robot):
         """Distinct RTDE packages seen by the reader since connect()."""
         return self._packages
 
+    def process_ids(self) -> dict[str, int | None]:
+        """The interface processes (drivers/ur/remote.py) by name, None where there is none
+        now: for the CPU watch (runtime/controller/cpuwatch.py)."""
+        return {f"rtde {name}": (getattr(obj, "pid", None) if obj is not None else None)
+                for name, obj in (("receiver", self._r), ("control", self._c),
+                                  ("io", self._io))}
+
     @property
     def status_bits(self) -> dict[str, int]:
         """``robot_status_bits`` and ``safety_status_bits`` of the newest reading (RobotState

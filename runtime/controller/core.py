@@ -269,6 +269,7 @@ class CellController(LinkPhase, OperatorPhase, FitCheckPhase):
         self._rec_tick = 0
         self.ticks = 0
         self.timing = TickTiming(bool(backend.realtime), cfg.scheduler.stale_human_s)
+        self.cpu_watch: Any = None  # runtime.controller.cpuwatch.CpuWatch (real-time session)
         # bounded views for the HMI
         self.history: deque[tuple[float, float]] = deque(maxlen=history_len)
         self.human_track = HumanHistory(0.1)  # the recorded 10 Hz x_h (velocity feature)

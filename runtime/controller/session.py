@@ -64,6 +64,7 @@ class Session:
     seed: int = 0
     mc_budget_s: float | None = None
     learner: Any = None  # runtime.learning.learner.ContinuousLearner, with a registry
+    cpu: Any = None  # runtime.controller.cpuwatch.CpuWatch, in a real-time session
     closed: bool = field(default=False)
 
     def run(self, *, pace: float = 0.0, max_time_s: float | None = None, should_stop=None,
@@ -133,6 +134,8 @@ class Session:
             return
         self.closed = True
         try:
+            if self.cpu is not None:
+                self.cpu.close()
             if self.learner is not None:
                 self.learner.close()
             if self.foxglove is not None:
@@ -274,6 +277,11 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
         except BaseException:
             session.close()
             raise
+    if be.realtime and not (be.streams is not None and be.streams.replaying):
+        from runtime.controller.cpuwatch import CpuWatch, cell_processes
+
+        # which process is short of CPU, for the status (never an event: a replay runs the same)
+        session.cpu = ctl.cpu_watch = CpuWatch(cell_processes(ctl, session.learner)).start()
     return session
 
 

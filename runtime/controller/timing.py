@@ -195,6 +195,7 @@ class TickTiming:
                 "perception_pid": p.get("pid"), "frame_index": self._last_fn,
                 "camera_recoveries": p.get("camera_recoveries"),  # reopens that gave frames
                 "rtde_packages": getattr(robot, "packages_received", None),
+                "cpu": None if (w := getattr(ctl, "cpu_watch", None)) is None else w.status(),
                 "phase_lock": self.phase_lock is not None,
                 "phase_offset_ms": (None if self.phase_lock is None
                                     else round(self.phase_lock.offset_s * 1000.0, 2))}

@@ -10,6 +10,8 @@ start, pause, resume/ack, finish, stop, boxes replaced. A policy/model form send
 ``POST /api/policy``. With a model registry (runtime/learning/learner.py) a card shows the
 running model, the candidate in training with its progress, and the last decision (promoted,
 rejected, failed) and why; its buttons send ``POST /api/retrain`` and ``POST /api/rollback``.
+In a real-time session a line under the warnings gives each process's CPU use and time waited
+for a core, and names the one short of CPU (runtime/controller/cpuwatch.py).
 A token given in the page address (``/?token=...``) is sent with every request as the
 ``X-HRC-Token`` header.
 """
@@ -31,7 +33,8 @@ PAGE = """<!doctype html>
  button#btn-stop { background: #fcc; } button#btn-pause { background: #ffe2b0; }
  table { border-collapse: collapse; } td, th { padding: .2em .6em; text-align: right; }
  tr.chosen td { font-weight: bold; background: #e6ffe6; }
- #warnings div { color: #a40; } #fault { color: #c00; white-space: pre-wrap; }
+ #warnings div, #cpu.warning { color: #a40; } #cpu { font-size: .85em; color: #555; }
+ #fault { color: #c00; white-space: pre-wrap; }
  #message { min-height: 1.2em; color: #555; }
  canvas { background: #fff; border: 1px solid #ccc; }
  #topview { background: #fafafa; border: 1px solid #ccc; }
@@ -51,6 +54,7 @@ PAGE = """<!doctype html>
   <div id="reasons"></div>
   <div id="fault"></div>
   <div id="warnings"></div>
+  <div id="cpu" title="per process: CPU use (% of a core) and time waited for a core"></div>
  </div>
  <div class="card">
   <div>Operations (press when you start one):</div>
@@ -277,6 +281,7 @@ function render(st) {
     const d = document.createElement("div"); d.className = "warning"; d.dataset.key = k;
     d.textContent = v; w.appendChild(d);
   }
+  renderCpu((st.timing || {}).cpu, st.warnings || {});
   if (!opsBuilt && st.operations) buildOps(st.operations);
   document.querySelectorAll("button.op").forEach(
     b => b.classList.toggle("current", b.textContent === st.h_op_name));
@@ -296,6 +301,17 @@ function render(st) {
   plot(st.history);
   renderLearning(st.learning, st.exploration, st.model_trial);
   renderTopView(st);
+}
+function renderCpu(c, warnings) {  // runtime/controller/cpuwatch.py
+  const el = document.getElementById("cpu");
+  if (!c) { el.textContent = ""; return; }
+  const overload = Object.keys(warnings).some(k => k.startsWith("overload"));
+  const per = Object.entries(c.processes).map(([n, p]) => n + " " + p.cpu_pct.toFixed(0) + " %"
+    + (p.wait_pct === null ? "" : " (waits " + p.wait_pct.toFixed(0) + " %)")).join(", ");
+  el.textContent = (overload || c.short ? c.text + ". " : "") + "CPU: " + per
+    + (c.busy_pct === null ? "" : "; PC " + c.busy_pct.toFixed(0) + " % busy");
+  el.className = overload || c.short ? "warning" : "";
+  el.dataset.short = c.short || "";
 }
 async function poll() {
   try {

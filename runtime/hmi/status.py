@@ -5,9 +5,10 @@ box, tasks done, with a model registry the running model, a retraining under way
 decision (``model=``, ``retrain=``, ``last=``, runtime/learning/learner.py), a swap trial under
 way (``trial=12/30``, runtime/learning/trial.py), the model's recent
 error over its test MSE (``fit=``, see runtime/learning/monitor.py), and any pause reason,
-fault or warning. On a terminal it is rewritten in place (at most ``period_s`` apart); on a
-pipe or a log file a new line is written whenever the state, the task or a warning changes, so
-a log stays readable.
+fault or warning; beside an overload warning, which process is short of CPU
+(``CPU:``, runtime/controller/cpuwatch.py). On a terminal it is rewritten in place (at
+most ``period_s`` apart); on a pipe or a log file a new line is written whenever the state,
+the task or a warning changes, so a log stays readable.
 """
 
 from __future__ import annotations
@@ -56,8 +57,12 @@ def format_status(snap: dict, width: int = 160) -> str:
         parts.append("PAUSED:" + ",".join(snap["pause_reasons"]))
     if snap.get("fault"):
         parts.append("FAULT: " + snap["fault"].splitlines()[0])
-    for w in (snap.get("warnings") or {}).values():
+    warnings = snap.get("warnings") or {}
+    for w in warnings.values():
         parts.append("WARN: " + w)
+    cpu = (snap.get("timing") or {}).get("cpu")
+    if cpu and any(k.startswith("overload") for k in warnings):  # why the PC cannot keep up
+        parts.append("CPU: " + cpu["text"])
     line = " ".join(parts)
     return line if len(line) <= width else line[: width - 1] + "…"
 

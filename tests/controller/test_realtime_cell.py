@@ -12,6 +12,7 @@ status line and the web page and is recorded as an event."""
 
 from __future__ import annotations
 
+import os
 import threading
 import time
 from pathlib import Path
@@ -130,6 +131,18 @@ def test_the_cell_in_real_time_wiring(emulator, round_recording, model, browser,
         perf = ctl.timing.summary(ctl)["perception"]
         assert perf["estimate_ms_p50"] >= perf["pose_ms_p50"] > 0
         assert perf["estimate_ms_p99"] >= perf["estimate_ms_p50"]
+        # which process uses and waits for CPU: the cell's own processes, by their pids
+        # (runtime/controller/cpuwatch.py; figures are the bench's, the names are wiring)
+        wait_until(lambda: ((ctl.snapshot(history=False)["timing"]["cpu"] or {})
+                            .get("processes", {}).keys() >= {"controller", "perception",
+                                                             "rtde receiver", "rtde control"}),
+                   30, "the CPU watch's figures for the cell's processes")
+        cpu = ctl.snapshot(history=False)["timing"]["cpu"]
+        assert cpu["processes"]["perception"]["pid"] == st["timing"]["perception_pid"]
+        assert cpu["processes"]["controller"]["pid"] == os.getpid()
+        assert cpu["processes"]["rtde receiver"]["pid"] != os.getpid()
+        page.wait_for_function("document.getElementById('cpu').textContent"
+                               ".includes('perception')", timeout=30_000)
     finally:
         ctl.command("stop", "test")
         th.join(30)
@@ -174,6 +187,16 @@ def test_a_slow_tracker_raises_the_overload_warning(emulator, round_recording, b
         page.wait_for_function(
             "document.querySelector('#warnings .warning[data-key=\"overload_perception\"]')"
             " !== null", timeout=10_000)
+        # beside the warning: the CPU per process (here the tracker sleeps: it is short of
+        # time, not of CPU, and the line says what each process used and waited)
+        wait_until(lambda: ctl.snapshot(history=False)["timing"]["cpu"] is not None, 30,
+                   "the CPU watch's figures")
+        snap = ctl.snapshot(history=False)
+        assert "overload_perception" in snap["warnings"]  # the tracker stays slow
+        line = format_status(snap, width=1000)
+        assert "CPU: " + snap["timing"]["cpu"]["text"] in line
+        page.wait_for_function("document.getElementById('cpu').textContent"
+                               ".includes('controller')", timeout=10_000)
     finally:
         ctl.command("stop", "test")
         th.join(30)
