@@ -41,9 +41,9 @@ from typing import Any
 INTERVAL_S = 2.0
 _CLK_TCK = os.sysconf("SC_CLK_TCK")
 # a process is short of CPU when the PC is this busy and its threads waited for a core this
-# share of the interval: below, the waits are each wake-up's latency (a process that wakes
-# 2,500 times a second, as the RTDE interfaces do, waits 30-50 % of the time at 50 % busy on
-# 2 cores, 0.1 ms each time), not a want of cores
+# share of the interval: below, the waits are each wake-up's latency (the RTDE interfaces'
+# threads, run 6,000-7,500 times a second, wait 30-50 % of the time at 50 % busy on 2 cores,
+# 0.05 ms each time), not a want of cores
 SHORT_BUSY_PCT = 85.0
 SHORT_WAIT_PCT = 25.0
 
