@@ -31,7 +31,7 @@ from drivers.ur.errors import (
 )
 from drivers.ur.remote import RemoteInterface
 
-log = logging.getLogger("drivers.ur.driver")
+log = logging.getLogger("hrc.ur")
 
 def end_interface(obj) -> None:
     """End an interface: its process (drivers/ur/remote.py), every ur_rtde thread in it, and
