@@ -5,7 +5,9 @@ file, or `hrc-cell run --foxglove` live), with the Foxglove SDK's layout builder
   the operator with the safety distances, the chosen box);
 - s and the speed slider over time (/cell/state), the state machine's states (/cell/state);
 - the decisions with every box's score (/cell/decision) and the model check, predicted
-  against realized s (/cell/model_check).
+  against realized s (/cell/model_check);
+- in a real-time session, the time the cell's processes waited for a core and the PC's load
+  (/cell/cpu: which process was short of CPU).
 
     .venv/bin/python scripts/make_foxglove_layout.py        (tests check the file is current)
 """
@@ -38,9 +40,14 @@ def layout() -> dict:
     check = fl.PlotPanel(title="model check", config=fl.PlotConfig(paths=[
         fl.PlotSeries(value="/cell/model_check.predicted", label="predicted s"),
         fl.PlotSeries(value="/cell/model_check.realized", label="realized s")]))
+    cpu = fl.PlotPanel(title="CPU: waited for a core (% of the time)", config=fl.PlotConfig(
+        paths=[fl.PlotSeries(value=f"/cell/cpu.processes.{p}.wait_pct", label=p)
+               for p in ("controller", "perception", "rtde_receiver", "rtde_control")]
+        + [fl.PlotSeries(value="/cell/cpu.busy_pct", label="PC busy")]))
     right = fl.SplitContainer(direction="column", items=[
         fl.SplitItem(content=s_plot), fl.SplitItem(content=states),
-        fl.SplitItem(content=decisions), fl.SplitItem(content=check)])
+        fl.SplitItem(content=decisions), fl.SplitItem(content=check),
+        fl.SplitItem(content=cpu)])
     root = fl.Layout(content=fl.SplitContainer(direction="row", items=[
         fl.SplitItem(proportion=3, content=three_d), fl.SplitItem(proportion=2,
                                                                   content=right)]))

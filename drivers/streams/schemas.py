@@ -79,6 +79,20 @@ STATE = {"title": "hrc-cell cell state", **_obj({
     "warnings": {"type": "object", "additionalProperties": _STR},
     "warning_count": _INT}, required=("t_s", "state"))}
 
+_OPT_NUM = {"type": ["number", "null"]}
+CPU = {"title": "hrc-cell CPU per process", **_obj({
+    "t_s": _OPT_NUM, "sample": _INT, "interval_s": _NUM,
+    "busy_pct": {**_OPT_NUM, "description": "the PC, all cores: 100 = every core busy"},
+    "cores": _INT, "short": {"type": ["string", "null"],
+                             "description": "the process short of CPU, if one is"},
+    "text": _STR,
+    "processes": {"type": "object", "additionalProperties": _obj({
+        "pid": _INT, "cpu_pct": {**_NUM, "description": "CPU used, % of one core"},
+        "wait_pct": {**_OPT_NUM, "description": "its threads' time waiting for a core, % of "
+                                                "the interval (summed over threads)"},
+        "wait_ms_per_run": _OPT_NUM}, required=("pid", "cpu_pct"))}},
+    required=("sample", "processes"))}
+
 DECISION = {"title": "hrc-cell decision", **_obj({
     "t_s": _NUM, "task": _INT, "box": _INT, "box_name": _STR, "policy": _STR,
     "prediction_kind": {"enum": ["mean_s", "value"]},

@@ -1,6 +1,7 @@
 """The channels people look at, derived from what the controller shows: ``/cell/scene``
 (:mod:`.scene`), ``/cell/state`` (:mod:`.state`), ``/cell/decision`` and
-``/cell/model_check`` (:mod:`.decision`). :class:`ViewChannels` turns a status snapshot (and
+``/cell/model_check`` (:mod:`.decision`), ``/cell/cpu`` (:mod:`.cpu`, a new sample of the
+CPU watch in a real-time session). :class:`ViewChannels` turns a status snapshot (and
 the decision / model check events of the tick) into encoded messages, at most ``rate_hz`` of
 cell time for the scene and the state; the session writer (on its thread) and the live
 Foxglove server use it alike. Nothing here imports ``runtime``."""
@@ -10,14 +11,15 @@ from __future__ import annotations
 import json
 from collections.abc import Callable
 
+from drivers.streams import cpu as _cpu
 from drivers.streams import decision as _decision
 from drivers.streams import scene as _scene
 from drivers.streams import state as _state
 from drivers.streams.mcapfile import ChannelSpec
-from drivers.streams.schemas import DECISION, MODEL_CHECK, STATE, encoded
+from drivers.streams.schemas import CPU, DECISION, MODEL_CHECK, STATE, encoded
 
 VIEW_TOPICS = (_scene.TOPIC, _state.TOPIC, _decision.DECISION_TOPIC,
-               _decision.MODEL_CHECK_TOPIC)
+               _decision.MODEL_CHECK_TOPIC, _cpu.TOPIC)
 FULL_SCENE_EVERY_S = 2.0  # the base, pick point and boxes: when they change, and this often
 
 
@@ -30,6 +32,7 @@ def view_specs() -> dict[str, ChannelSpec]:
                                               encoded(DECISION), "json"),
         _decision.MODEL_CHECK_TOPIC: ChannelSpec("hrc_cell.ModelCheck", "jsonschema",
                                                  encoded(MODEL_CHECK), "json"),
+        _cpu.TOPIC: ChannelSpec("hrc_cell.Cpu", "jsonschema", encoded(CPU), "json"),
     }
 
 
@@ -49,6 +52,7 @@ class ViewChannels:
         self._next_t: float | None = None
         self._boxes_key: tuple | None = None
         self._full_at = -1e18
+        self._cpu_sample: int | None = None
 
     def messages(self, item: tuple[dict, list[dict]],
                  stamp: Callable[[float], int]) -> list[tuple[str, bytes, float]]:
@@ -63,6 +67,10 @@ class ViewChannels:
             elif ev.get("kind") == "model_check":
                 out.append((_decision.MODEL_CHECK_TOPIC,
                             _dumps(_decision.model_check_message(ev)), ts))
+        cpu = (snapshot.get("timing") or {}).get("cpu")
+        if cpu and cpu.get("sample") != self._cpu_sample:  # each sample once
+            self._cpu_sample = cpu.get("sample")
+            out.append((_cpu.TOPIC, _dumps(_cpu.cpu_message(snapshot.get("t_s"), cpu)), t))
         if not self.every and self._next_t is not None and t < self._next_t - 1e-6:
             return out
         self._next_t = t + self.period_s

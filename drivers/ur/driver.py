@@ -216,7 +216,7 @@ class URRobot(_Connection, _Readings, _MotionCommands, Robot):
     def process_ids(self) -> dict[str, int | None]:
         """The interface processes (drivers/ur/remote.py) by name, None where there is none
         now: for the CPU watch (runtime/controller/cpuwatch.py)."""
-        return {f"rtde {name}": (getattr(obj, "pid", None) if obj is not None else None)
+        return {f"rtde_{name}": (getattr(obj, "pid", None) if obj is not None else None)
                 for name, obj in (("receiver", self._r), ("control", self._c),
                                   ("io", self._io))}
 

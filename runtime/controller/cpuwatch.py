@@ -120,6 +120,7 @@ class CpuWatch:
         self._prev_machine: tuple[float, float] | None = None
         self._status: dict | None = None
         self._max_wait: dict[str, float] = {}
+        self.samples = 0  # intervals measured
         self._lock = threading.Lock()
         self._stop = threading.Event()
         self._thread: threading.Thread | None = None
@@ -168,7 +169,9 @@ class CpuWatch:
         if short is not None and (waits[short] < SHORT_WAIT_PCT or busy is None
                                   or busy < SHORT_BUSY_PCT):
             short = None
-        st = {"interval_s": round(dt, 2), "processes": procs, "busy_pct": busy,
+        self.samples += 1
+        st = {"sample": self.samples, "interval_s": round(dt, 2), "processes": procs,
+              "busy_pct": busy,
               "cores": self.cores, "short": short,
               "text": describe(procs, busy, self.cores, short)}
         with self._lock:

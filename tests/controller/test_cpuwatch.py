@@ -59,7 +59,7 @@ def fake(tmp_path):
 
 def test_use_and_waiting_per_process_over_the_interval(fake):
     t = [0.0]
-    pids = {"controller": 10, "perception": 20, "rtde receiver": 30}
+    pids = {"controller": 10, "perception": 20, "rtde_receiver": 30}
     w = CpuWatch(lambda: dict(pids), proc=fake.root, clock=lambda: t[0])
     fake.process(10, 5.0, {10: 1.0})
     fake.process(20, 9.0, {20: 2.0, 21: 0.5})
@@ -78,7 +78,7 @@ def test_use_and_waiting_per_process_over_the_interval(fake):
                                "wait_ms_per_run": 0.1}
     assert p["perception"] == {"pid": 20, "cpu_pct": 85.0, "wait_pct": 45.0,
                                "wait_ms_per_run": 0.1}
-    assert p["rtde receiver"] == {"pid": 30, "cpu_pct": 5.0, "wait_pct": 0.0,
+    assert p["rtde_receiver"] == {"pid": 30, "cpu_pct": 5.0, "wait_pct": 0.0,
                                   "wait_ms_per_run": None}  # not run at all
     assert st["busy_pct"] == 95.0 and st["interval_s"] == 2.0
     assert st["short"] == "perception"
@@ -90,14 +90,14 @@ def test_use_and_waiting_per_process_over_the_interval(fake):
     # a process that ended is left out; a thread that ended takes its waiting with it, not
     # its CPU (the process's own count keeps it)
     t[0] = 4.0
-    pids["rtde receiver"] = 31
+    pids["rtde_receiver"] = 31
     fake.process(31, 0.01, {31: 0.0})
     fake.gone(20, 21)
     fake.process(20, 10.8, {20: 2.6, 22: 0.1})
     fake.process(10, 5.45, {10: 1.1})
     fake.machine(10, 190)
     st = w.sample()
-    assert "rtde receiver" not in st["processes"]
+    assert "rtde_receiver" not in st["processes"]
     assert st["processes"]["perception"]["cpu_pct"] == 5.0
     assert st["processes"]["perception"]["wait_pct"] == 0.0
     assert st["short"] is None  # nobody waited
@@ -107,7 +107,7 @@ def test_use_and_waiting_per_process_over_the_interval(fake):
     fake.gone(10)
     fake.machine(100, 100)  # half busy: waiting 30 % is each wake-up's latency, not short
     st = w.sample()
-    assert st["processes"]["rtde receiver"] == {"pid": 31, "cpu_pct": 10.0, "wait_pct": 30.0,
+    assert st["processes"]["rtde_receiver"] == {"pid": 31, "cpu_pct": 10.0, "wait_pct": 30.0,
                                                 "wait_ms_per_run": 0.1}
     assert "controller" not in st["processes"]
     assert st["busy_pct"] == 50.0 and st["short"] is None

@@ -12,6 +12,7 @@ status line and the web page and is recorded as an event."""
 
 from __future__ import annotations
 
+import json
 import os
 import threading
 import time
@@ -135,12 +136,12 @@ def test_the_cell_in_real_time_wiring(emulator, round_recording, model, browser,
         # (runtime/controller/cpuwatch.py; figures are the bench's, the names are wiring)
         wait_until(lambda: ((ctl.snapshot(history=False)["timing"]["cpu"] or {})
                             .get("processes", {}).keys() >= {"controller", "perception",
-                                                             "rtde receiver", "rtde control"}),
+                                                             "rtde_receiver", "rtde_control"}),
                    30, "the CPU watch's figures for the cell's processes")
         cpu = ctl.snapshot(history=False)["timing"]["cpu"]
         assert cpu["processes"]["perception"]["pid"] == st["timing"]["perception_pid"]
         assert cpu["processes"]["controller"]["pid"] == os.getpid()
-        assert cpu["processes"]["rtde receiver"]["pid"] != os.getpid()
+        assert cpu["processes"]["rtde_receiver"]["pid"] != os.getpid()
         page.wait_for_function("document.getElementById('cpu').textContent"
                                ".includes('perception')", timeout=30_000)
     finally:
@@ -158,6 +159,17 @@ def test_the_cell_in_real_time_wiring(emulator, round_recording, model, browser,
     assert np.isfinite(ds.x_h[:, 0]).sum() > 10  # the camera's estimates reached the samples
     assert any(e["kind"] == "decision" and e["policy"] == "greedy" for e in ev)
     assert (tmp_path / "streams" / "session.mcap").stat().st_size > 0
+    # the session file holds the CPU watch's samples (/cell/cpu), each once, as the status
+    # showed them: the same processes, named
+    from mcap.reader import make_reader
+
+    with open(tmp_path / "streams" / "session.mcap", "rb") as f:
+        cpu_msgs = [json.loads(m.data) for _, _, m in make_reader(f).iter_messages(
+            topics=["/cell/cpu"])]
+    assert cpu_msgs, "no /cell/cpu message in the session file"
+    assert len({m["sample"] for m in cpu_msgs}) == len(cpu_msgs)
+    assert any({"controller", "perception", "rtde_receiver"} <= m["processes"].keys()
+               for m in cpu_msgs)
 
 
 def test_a_slow_tracker_raises_the_overload_warning(emulator, round_recording, browser,

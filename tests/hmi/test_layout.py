@@ -9,6 +9,7 @@ import json
 import re
 from pathlib import Path
 
+from drivers.streams.cpu import cpu_message
 from drivers.streams.decision import model_check_message
 from drivers.streams.state import state_message
 from drivers.streams.views import view_specs
@@ -27,8 +28,10 @@ def test_the_layout_is_current_and_names_real_channels_and_fields():
     topics = set(view_specs())
     assert '"/cell/scene"' in text
     fields = {"/cell/state": set(state_message({})),
-              "/cell/model_check": set(model_check_message({}))}
+              "/cell/model_check": set(model_check_message({})),
+              "/cell/cpu": set(cpu_message(0.0, {}))}
     for topic, field in re.findall(r'"(/cell/\w+)\.(\w+)"', text):
         assert topic in topics and field in fields[topic], (topic, field)
-    assert {"/cell/scene", "/cell/state", "/cell/decision", "/cell/model_check"} <= set(
+    assert {"/cell/scene", "/cell/state", "/cell/decision", "/cell/model_check",
+            "/cell/cpu"} <= set(
         re.findall(r'"(/cell/\w+)', text))
