@@ -401,7 +401,8 @@ class Run:
             f'convert_on_read = {str(perc["convert_on_read"]).lower()}\n\n'
             f'[buttons]\nkeyboard = false\n\n[hmi]\nport = {port}\n\n'
             f'[controller]\nphase_lock = {str(a.phase_lock == "on").lower()}\n'
-            f'phase_lock_wait_s = {a.phase_lock_wait_s}\n')
+            f'phase_lock_wait_s = {a.phase_lock_wait_s}\n'
+            f'phase_lock_quantile = {a.phase_lock_quantile}\n')
         load0 = os.getloadavg()
         emu = EmulatorProcess(host, scenario="paper-real", log_path=out / "emulator.log",
                               extra_args=["--human", "fed"])
@@ -523,6 +524,7 @@ class Run:
             "perception_mode": self.args.perception,
             "phase_lock": self.args.phase_lock,
             "phase_lock_wait_s": self.args.phase_lock_wait_s,
+            "phase_lock_quantile": self.args.phase_lock_quantile,
             "reader_nice": self.args.reader_nice,
             "tick_overrun_ms_p99": over99,
             "tick_ms_p99": tm["tick_ms"]["p99"],
@@ -632,6 +634,9 @@ def main() -> int:
                     "[controller] phase_lock; runtime/controller/phase.py)")
     ap.add_argument("--phase-lock-wait-s", type=float, default=0.015,
                     help="how long a phase-locked tick waits at most for its frame's estimate")
+    ap.add_argument("--phase-lock-quantile", type=float, default=0.9,
+                    help="the quantile of the estimates' latency a phase-locked tick is planned "
+                    "at (the rest it waits for)")
     ap.add_argument("--reader-nice", type=int, default=0,
                     help="[robot] reader_nice: the RTDE receiver process's nice value (below 0 "
                     "needs root or CAP_SYS_NICE)")

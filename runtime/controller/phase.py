@@ -34,7 +34,7 @@ Only the real-time loop uses it, and only with a tracker that offers ``frame_tim
 (``time.monotonic``, the real backend's clock), never the controller's clock, so a recorded
 session holds the same calls with or without it; a replay (whose tracker has none of those)
 and the simulator run without it, unchanged. Station: ``[controller] phase_lock = true``
-(default), ``phase_lock_wait_s = 0.015``.
+(default), ``phase_lock_wait_s = 0.015``, ``phase_lock_quantile = 0.9``.
 """
 
 from __future__ import annotations
@@ -174,8 +174,9 @@ class PhaseLock:
         if not all(callable(getattr(tracker, m, None))
                    for m in ("frame_timing", "plan_read", "wait_estimate")):
             return None
-        wait = getattr(st, "phase_lock_wait_s", None)
-        cfg = PhaseLockConfig() if wait is None else PhaseLockConfig(wait_s=float(wait))
+        d = PhaseLockConfig()
+        cfg = PhaseLockConfig(wait_s=float(getattr(st, "phase_lock_wait_s", d.wait_s)),
+                              quantile=float(getattr(st, "phase_lock_quantile", d.quantile)))
         return PhaseLock(tracker, cfg)
 
     def plan(self, grid_s: float, now_s: float | None = None) -> TickPlan:

@@ -29,7 +29,8 @@ default, so a station file lists only what differs::
     phase_lock = true            # real time with the perception worker: each tick starts just
                                  #   after the estimate of the newest camera frame is ready
                                  #   (runtime/controller/phase.py); false: the plain schedule
-    phase_lock_wait_s = 0.015    #   a tick waits at most this long for that estimate
+    phase_lock_wait_s = 0.015    #   a tick waits at most this long for that estimate,
+    phase_lock_quantile = 0.9    #   planned at this quantile of the estimates' latency
 
     [hmi]
     web = true
@@ -114,6 +115,7 @@ class ControllerSettings:
     # runtime/controller/phase.py: the real-time tick phase-locked to the camera's frames
     phase_lock: bool = True
     phase_lock_wait_s: float = 0.015
+    phase_lock_quantile: float = 0.9
 
 
 @dataclass(frozen=True)
@@ -217,7 +219,7 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
                     "model_check_window", "model_check_ratio", "model_check_operations",
                     "model_check_operations_window", "model_check_operations_limit",
                     "phase_lock",
-                    "phase_lock_wait_s"})
+                    "phase_lock_wait_s", "phase_lock_quantile"})
     d = ControllerSettings()
     tick = None
     if c.has("tick_s"):
@@ -252,6 +254,8 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
         phase_lock=c.bool("phase_lock", default=d.phase_lock),
         phase_lock_wait_s=c.float("phase_lock_wait_s", default=d.phase_lock_wait_s, min=0.0,
                                   max=0.05),
+        phase_lock_quantile=c.float("phase_lock_quantile", default=d.phase_lock_quantile,
+                                    min=0.0, max=1.0, strict_min=True, strict_max=True),
     )
     h = root.sub("hmi", required=False)
     h.unknown_keys({"web", "host", "port", "token", "status_line", "foxglove_host",

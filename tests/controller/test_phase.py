@@ -177,6 +177,8 @@ def test_the_lock_is_used_only_in_real_time_with_a_tracker_that_supports_it() ->
         is None
     lock = PhaseLock.for_controller(controller(t, phase_lock_wait_s=0.0))
     assert lock is not None and lock.cfg.wait_s == 0.0
+    lock = PhaseLock.for_controller(controller(t, phase_lock_quantile=0.5))
+    assert lock.cfg.quantile == 0.5 and lock.cfg.wait_s == 0.015  # the station's, and default
 
 
 def test_the_lock_tells_the_tracker_its_frame_and_waits_for_it() -> None:
