@@ -8,8 +8,9 @@ runs the simulated cell in virtual time and the hardware in real time; what diff
 the backend (``runtime.backends``): its clock, and whether blocking device calls (reconnect,
 a Monte Carlo decision) go to a worker thread.
 
-One tick, in order (phases 1 and 3 in their own modules, mixins of :class:`CellController`:
-``runtime/controller/link.py`` and ``runtime/controller/operator.py``):
+One tick, in order (phases 1, 3, 4 and 5 in their own modules, mixins of
+:class:`CellController`: ``runtime/controller/link.py``, ``runtime/controller/operator.py``,
+``runtime/controller/activities.py`` and ``runtime/controller/report.py``):
 
 1. read the robot; watch the link (lost: pause, reconnect, resume only after ``fresh_s`` of
    fresh, advancing readings) and the safety state (protective or emergency stop, program not
@@ -59,49 +60,26 @@ import numpy as np
 from statemachine.exceptions import TransitionNotAllowed
 
 from drivers.base import DeviceError, RobotState
-from drivers.streams.errors import StreamDivergence, StreamEnd
+from runtime.controller.activities import ActivityPhase, TaskSummary, _Watch
 from runtime.controller.fitcheck import FitCheckPhase
 from runtime.controller.link import LinkPhase
-from runtime.controller.machine import (
-    ACTIVE_STATES,
-    MOTION_STATES,
-    RECORDING_STATES,
-    CellMachine,
-)
+from runtime.controller.machine import ACTIVE_STATES, MOTION_STATES, RECORDING_STATES, CellMachine
 from runtime.controller.operator import OperatorPhase
 from runtime.controller.planner import DecisionRunner
+from runtime.controller.report import ReportPhase
 from runtime.controller.settings import COMMAND_BUTTONS, ControllerSettings
 from runtime.controller.timing import TickTiming
 from runtime.learning.features import HumanHistory
 from runtime.scheduling.base import BoxState, Decision, DecisionContext, GoalTable, Policy
-from runtime.tasks import CellGeometry, MotionFailed, Sequencer, Step, StepKind
+from runtime.tasks import CellGeometry, Sequencer, Step, StepKind
 
 log = logging.getLogger("hrc_cell.controller")
 
 SAMPLE_PERIOD_S = 0.1  # the learning dataset is sampled at 10 Hz
-#: why the UR driver refuses a motion when the link is the problem (drivers/ur/driver.py
-#: URRobot._motion_blocker): such a failed motion is a lost connection, not a fault
-LINK_REFUSALS = ("readings are stale", "connection lost", "not connected")
 
 
 class ControllerError(RuntimeError):
     """A programming or configuration error of the controller (not a cell fault)."""
-
-
-@dataclass
-class TaskSummary:
-    task: int
-    box: int
-    start_s: float
-    end_s: float
-    pick_s: float
-    scaling_mean: float
-    policy: str
-    fallback: str = ""
-
-    @property
-    def exec_time_s(self) -> float:
-        return self.end_s - self.start_s
 
 
 @dataclass
@@ -123,15 +101,6 @@ def _spec(st: _Staged) -> dict:
     if st.trial:
         spec["trial"] = dict(st.trial)
     return spec
-
-
-@dataclass
-class _Watch:
-    key: tuple[int, int]
-    label: str
-    started_s: float
-    nominal_s: float
-    progress_s: float = 0.0
 
 
 class FallbackPolicy:
@@ -172,7 +141,7 @@ def furthest_from_goal(ctx: DecisionContext, goal_mu: np.ndarray) -> Decision:
     return Decision(avail[int(np.argmax(score))])
 
 
-class CellController(LinkPhase, OperatorPhase, FitCheckPhase):
+class CellController(LinkPhase, OperatorPhase, ActivityPhase, ReportPhase, FitCheckPhase):
     """Runs the cell. ``backend`` is a :class:`runtime.backends.Backend` (robot, tracker,
     buttons, clock, ``realtime``); ``policy`` a :class:`runtime.scheduling.base.Policy`;
     ``recorder`` a :class:`runtime.dataset.DatasetWriter` or None.
@@ -588,189 +557,6 @@ class CellController(LinkPhase, OperatorPhase, FitCheckPhase):
         elif st == "paused" and self.pause_cleared():
             self._send("resume", self._clear_cause or "cleared")
 
-    # ------------------------------------------------------------------ state activities
-    def _run_state(self, now: float) -> None:
-        for _ in range(8):  # zero-time steps chained in one tick
-            st = self.state
-            if st in MOTION_STATES:
-                progressed = self._run_motion(st, now)
-            elif st == "selecting":
-                progressed = self._run_selecting()
-            elif st == "waiting_for_boxes":
-                progressed = self._run_box_wait(now)
-            elif st == "idle" and self._autostart:
-                self._autostart = False
-                progressed = self._send("start", "autostart")
-                if not progressed:
-                    self._event("command_refused", command="start (autostart)",
-                                reason=self._not_ready_reason())
-            else:
-                progressed = False
-            if not progressed:
-                return
-
-    def _fault(self, reason: str) -> None:
-        self.fault_reason = reason
-        self._event("fault", reason=reason, state=self.state, task=self.task)
-        self._send("fault", reason)
-
-    def _robot_problem(self, err: Exception | None = None) -> bool:
-        """Re-read the robot after a refused or failed motion: a stop or a lost link explains
-        it, and is a pause, not a fault."""
-        try:
-            rs = self.robot.read_latest()
-        except DeviceError:
-            rs = None
-        # a frozen stream: the driver refuses motions on stale readings before its watchdog
-        # calls the connection lost (and, on a loaded PC, until its watchdog has seen the
-        # readings fresh again), so an old reading, or a motion refused for the link's sake,
-        # is a link problem here too: a pause that clears after fresh readings, not a fault
-        stale = self.now_s - rs.t_s > min(self.settings.robot_stale_s, 2 * self.tick_s) \
-            if rs is not None else True
-        stale = stale or any(w in str(err or "") for w in LINK_REFUSALS)
-        if rs is None or not rs.connected or stale:
-            if "connection_lost" not in self.pause_reasons:
-                self._event("connection_lost", connected=None if rs is None else rs.connected,
-                            reading_age_s=None if rs is None else round(self.now_s - rs.t_s, 3))
-            self.pause_reasons.add("connection_lost")
-            self.link_ok = False
-            self._fresh_since = None
-            return True
-        if rs.protective_stop or rs.emergency_stop or not rs.program_running:
-            self._watch_safety(rs)
-            return True
-        return False
-
-    def _run_motion(self, st: str, now: float) -> bool:
-        if not self._watchdog(now):
-            return False
-        try:
-            done = self.seq.tick(now)
-        except (MotionFailed, DeviceError) as e:
-            if self._robot_problem(e):
-                self._update_pause()
-            else:
-                self._fault(f"motion failed: {e}")
-            return False
-        if not done:
-            goal = self.seq.goal_m
-            if goal and goal is not self._goal_src:
-                self._goal_src = goal
-                self.g_r = np.array(goal, dtype=float)
-            return False
-        if st == "homing":
-            return self._send("homed", "home reached")
-        if st == "picking":
-            return self._send("picked", "item gripped")
-        cause = f"placed in {self.box_names[self.decision.action]}"
-        self._finish_task(now)
-        return self._send("placed", cause)
-
-    def _watchdog(self, now: float) -> bool:
-        step = self.seq.current
-        if step is None or step.kind is not StepKind.MOVE or self.rs is None:
-            self._watch = None
-            return True
-        key = (self._seq_gen, self.seq.index)
-        w = self._watch
-        if w is None or w.key != key:
-            rc = self.cfg.robot
-            dist = float(np.linalg.norm(np.asarray(step.pose[:3]) - self.rs.x_r_m))
-            nominal = dist / rc.speed_mps + 2.0 * rc.speed_mps / rc.accel_mps2
-            self._watch = _Watch(key, step.label, now, nominal)
-            return True
-        st = self.settings
-        w.progress_s += self.tick_s * min(1.0, max(0.0, self.rs.speed_scaling_combined))
-        limit = st.motion_timeout_factor * w.nominal_s + st.motion_timeout_margin_s
-        if w.progress_s > limit:
-            self._fault(f"motion timeout: {w.label} not done after {w.progress_s:.1f} s of "
-                        f"progress time (nominal {w.nominal_s:.1f} s, limit {limit:.1f} s)")
-            return False
-        if now - w.started_s > st.motion_timeout_max_s:
-            self._fault(f"motion timeout: {w.label} not done after {now - w.started_s:.0f} s "
-                        f"(motion_timeout_max_s {st.motion_timeout_max_s:.0f} s)")
-            return False
-        return True
-
-    def _run_selecting(self) -> bool:
-        if self.decision is None:
-            try:
-                d = self._poll_decision()
-            except (StreamDivergence, StreamEnd):  # a replay's, not the policy's
-                raise
-            except Exception as e:
-                self._fault(f"policy {self._wrapped.name} failed: {type(e).__name__}: {e}\n"
-                            + "".join(traceback.format_exception_only(e)).strip())
-                return False
-            if d is None:
-                if not self.planner.pending:
-                    self._start_decision()
-                return False
-            if d.action not in self.boxes.available():
-                self._fault(f"policy {self._wrapped.name} chose box {d.action}, which cannot "
-                            "take an item")
-                return False
-            if self.explore is not None:  # the bounded exploration share
-                d = self.explore.apply(d, self.boxes.available(), self.now_s)
-            self.decision = self.last_decision = d
-            scores = None if d.scores is None else [
-                None if not np.isfinite(v) else round(float(v), 4) for v in d.scores]
-            self._event("decision", task=self.task, box=int(d.action),
-                        box_name=self.box_names[d.action], policy=self._wrapped.name,
-                        scores=scores, human_fresh=self.x_h is not None, h_op=self.h_op,
-                        context_t_s=round(self.planner.last_context_t_s, 3),
-                        policy_wall_s=round(self.planner.last_wall_s, 4),
-                        **{k: v for k, v in d.info.items() if isinstance(v, str | int | float)})
-        return self._send("selected", f"{self._wrapped.name} chose "
-                          f"{self.box_names[self.decision.action]}")
-
-    def _run_box_wait(self, now: float) -> bool:
-        if self._boxes_replaced_pressed or now + 1e-9 >= self._box_wait_until:
-            cause = ("operator: boxes replaced" if self._boxes_replaced_pressed
-                     else "box replacement time elapsed")
-            self.boxes.replace_all()
-            self._box_wait_until = math.inf
-            self._boxes_replaced_pressed = False
-            self._event("boxes_replaced", cause=cause)
-            return self._send("boxes_replaced", cause)
-        return False
-
-    def _finish_task(self, now: float) -> None:
-        d = self.decision
-        assert d is not None
-        self.boxes.place(d.action)
-        self.tasks_done += 1
-        mean_s = self._task_s_sum / self._task_s_n if self._task_s_n else 1.0
-        t = TaskSummary(self.task, int(d.action), self._task_t0, now, self._pick_s, mean_s,
-                        self._wrapped.name, str(d.info.get("fallback", "")))
-        self.recent_tasks.append(t)
-        self.exec_time_sum_s += t.exec_time_s
-        self.scaling_sum += mean_s
-        self._event("task_end", task=t.task, box=t.box, exec_time_s=round(t.exec_time_s, 3),
-                    pick_s=round(t.pick_s, 3), scaling_mean=round(mean_s, 4), policy=t.policy,
-                    fallback=t.fallback)
-        if self.fit is not None:
-            self._check_fit(place_end_s=now)
-        self.decision = None
-
-    # ------------------------------------------------------------------ recording
-    def _record(self, now: float) -> None:
-        if self.state not in RECORDING_STATES or self.rs is None:
-            return
-        s = float(self.rs.speed_scaling)
-        self._task_s_sum += s
-        self._task_s_n += 1
-        if self._rec_tick % self.sample_every == 0:
-            if self.recorder is not None:
-                self.recorder.sample(now, self.rs.x_r_m, self.x_h, self.g_r,
-                                     -1 if self.h_op is None else self.h_op, s)
-            self.human_track.push(now, self.x_h)
-            self.samples += 1
-            self.history.append((now, s))
-            if self.fit is not None:
-                self._check_fit(s)
-        self._rec_tick += 1
-
     # ------------------------------------------------------------------ crash
     def input_ended(self, reason: str) -> None:
         """Called by the loop when a replayed recording has no more input: nothing to stop,
@@ -790,66 +576,3 @@ class CellController(LinkPhase, OperatorPhase, FitCheckPhase):
                 self._send("fault", self.fault_reason)
             except Exception:  # the machine itself may be what failed
                 pass
-
-    # ------------------------------------------------------------------ status for the HMI
-    def snapshot(self, history: bool = True) -> dict:
-        """The status the terminal line and the web page show (any thread, JSON-ready)."""
-        with self._lock:
-            rs = self.rs
-            d = self.last_decision
-            preds = None
-            if d is not None and d.scores is not None:
-                preds = {n: (None if not np.isfinite(v) else round(float(v), 4))
-                         for n, v in zip(self.box_names, d.scores, strict=False)}
-            g_h = None
-            if self.h_op is not None and self.h_op < len(self.goal_table.mu):
-                g_h = [round(float(v), 4) for v in self.goal_table.mu[self.h_op]]
-            cur_box = None
-            if self.decision is not None:
-                cur_box = self.box_names[self.decision.action]
-            out = {
-                "t_s": round(self.now_s, 3),
-                "cell": self.cfg.name,
-                "state": self.state,
-                "mode": self.mode,
-                "policy": self._wrapped.name,
-                "backend": getattr(self.backend, "name", "?"),
-                "pause_reasons": sorted(self.pause_reasons),
-                "fault": self.fault_reason,
-                "warnings": dict(self.warnings),
-                "s": None if rs is None else round(float(rs.speed_scaling), 4),
-                "slider": None if rs is None else round(float(rs.speed_slider), 4),
-                "x_r_m": None if rs is None else [round(float(v), 4) for v in rs.x_r_m],
-                "x_h_m": None if self.x_h is None else [round(float(v), 4) for v in self.x_h],
-                "h_op": self.h_op,
-                "h_op_name": None if self.h_op is None else self.op_names[self.h_op],
-                "g_h_m": g_h,
-                "task": self.task,
-                "tasks_done": self.tasks_done,
-                "max_tasks": self.max_tasks,
-                "box": cur_box,
-                "last_box": None if d is None else self.box_names[d.action],
-                "predictions": preds,
-                # greedy: the predicted mean s per box; Monte Carlo: its value per first box
-                "prediction_kind": ("value" if self._wrapped.decide_at == "start_of_pick"
-                                    else "mean_s"),
-                "boxes": [{"name": n, "fill": int(f), "capacity": int(c)} for n, f, c in
-                          zip(self.box_names, self.boxes.fill, self.boxes.capacity,
-                              strict=True)],
-                "samples": self.samples,
-                "model_fit": None if self.fit is None else self.fit.status(),
-                "model_trial": None if self.trial is None else self.trial.status(),
-                "learning": None if self.learning is None else self.learning.status(),
-                "exploration": None if self.explore is None else self.explore.status(),
-                "staged_policy": None if self._staged is None else self._staged.label,
-                "operations": [{"name": a.name, "button": a.button}
-                               for a in self.cfg.human.areas],
-                "transitions": list(self.transitions)[-10:],
-                "mean_exec_time_s": (round(self.exec_time_sum_s / self.tasks_done, 3)
-                                     if self.tasks_done else None),
-                "timing": self.timing.status(self),
-            }
-            if history:
-                out["history"] = {"t_s": [round(t, 2) for t, _ in self.history],
-                                  "s": [round(v, 4) for _, v in self.history]}
-            return out
