@@ -398,7 +398,8 @@ class Run:
             f'recording = "{rec}"\nrecording_loop = true\nworker = "{perc["worker"]}"\n'
             f'schedule = "{perc["schedule"]}"\n'
             f'depth_alignment = "{perc["depth_alignment"]}"\n'
-            f'convert_on_read = {str(perc["convert_on_read"]).lower()}\n\n'
+            f'convert_on_read = {str(perc["convert_on_read"]).lower()}\n'
+            f'nice = {a.perception_nice}\n\n'
             f'[buttons]\nkeyboard = false\n\n[hmi]\nport = {port}\n\n'
             f'[controller]\nphase_lock = {str(a.phase_lock == "on").lower()}\n'
             f'phase_lock_wait_s = {a.phase_lock_wait_s}\n'
@@ -526,6 +527,7 @@ class Run:
             "phase_lock_wait_s": self.args.phase_lock_wait_s,
             "phase_lock_quantile": self.args.phase_lock_quantile,
             "reader_nice": self.args.reader_nice,
+            "perception_nice": self.args.perception_nice,
             "tick_overrun_ms_p99": over99,
             "tick_ms_p99": tm["tick_ms"]["p99"],
             "x_h_age_ms_p50": tm["x_h_age_ms"]["p50"],
@@ -640,6 +642,9 @@ def main() -> int:
     ap.add_argument("--reader-nice", type=int, default=0,
                     help="[robot] reader_nice: the RTDE receiver process's nice value (below 0 "
                     "needs root or CAP_SYS_NICE)")
+    ap.add_argument("--perception-nice", type=int, default=0,
+                    help="[perception] nice: the perception worker's nice value (below 0 needs "
+                    "root or CAP_SYS_NICE)")
     ap.add_argument("--model", help="greedy's model (default: trained here, cached)")
     ap.add_argument("--out", help="keep the run's files here (default: a temporary directory)")
     ap.add_argument("--cache", default=str(CACHE))

@@ -201,7 +201,7 @@ def _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce,
                                          is None else str(camera_record_to), **how))
     tracker = make_tracker_from_config(TrackerConfig(
         camera=camera, extrinsics_path=pc.calibration, time_base="host", threaded=True,
-        worker=pc.worker, schedule=pc.schedule))
+        worker=pc.worker, schedule=pc.schedule, nice=pc.nice))
     extra, web_src, kb = _extra_sources(cfg, station, clock, robot, use_web, keyboard,
                                         keyboard_stream, ur_di=station.buttons.ur_di is not False)
     buttons = CombinedButtons(extra, debounce)

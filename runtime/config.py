@@ -246,12 +246,14 @@ class _Reader:
         return v
 
     def int(self, name: str, default: Any = None, *, min: int | None = None,
-            choices: tuple[int, ...] = ()) -> int:
+            max: int | None = None, choices: tuple[int, ...] = ()) -> int:
         v = self._get(name, _REQUIRED if default is None else default)
         if isinstance(v, bool) or not isinstance(v, int):
             raise self.fail(name, f"expected an integer, got {v!r}")
         if min is not None and v < min:
             raise self.fail(name, f"expected an integer >= {min}, got {v}")
+        if max is not None and v > max:
+            raise self.fail(name, f"expected an integer <= {max}, got {v}")
         if choices and v not in choices:
             raise self.fail(name, f"expected one of {choices}, got {v}")
         return v

@@ -103,6 +103,11 @@ class TrackerConfig:
     # worker "process": "consumer" processes one frame per read of the consumer, ready just
     # before it; "max_rate" frames back to back (drivers.perception.worker)
     schedule: str = "consumer"
+    # worker "process": its nice value (0: the parent's; -20..19, lower runs first), set before
+    # MediaPipe starts its threads so that they have it too; below 0 needs CAP_SYS_NICE,
+    # refused it says so (``nice_error``) and runs at the parent's. A scheduling priority,
+    # not a safety function
+    nice: int = 0
     # a failed camera is reopened after 0.25 s, doubling up to every this many seconds, until
     # it delivers again (module docstring); 0: a camera failure is final
     reopen_interval_s: float = 2.0

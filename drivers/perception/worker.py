@@ -123,6 +123,12 @@ def _worker_main(cfg: Any, conn: Any) -> None:  # pragma: no cover - runs in the
         stop.set()
         new_due.set()
 
+    nice_error = None
+    if cfg.nice:  # before MediaPipe's threads start: they inherit it
+        try:
+            os.setpriority(os.PRIO_PROCESS, 0, int(cfg.nice))
+        except OSError as e:
+            nice_error = f"nice {cfg.nice} refused ({e.strerror}): at the parent's priority"
     try:
         tracker = make_tracker_from_config(dataclasses.replace(cfg, worker="thread",
                                                                threaded=False))
@@ -130,7 +136,7 @@ def _worker_main(cfg: Any, conn: Any) -> None:  # pragma: no cover - runs in the
     except BaseException as e:  # noqa: BLE001 - handed to the parent's connect()
         conn.send(("error", f"{e}"))
         return
-    conn.send(("ready", tracker.camera.serial))
+    conn.send(("ready", tracker.camera.serial, nice_error))
     threading.Thread(target=watch_parent, daemon=True).start()
     cam = tracker.camera
     last_n = -1
@@ -206,6 +212,7 @@ class ProcessHumanTracker(HumanTracker):
         self._latest_host_t = 0.0
         self._last_ok: HumanEstimate | None = None
         self._last_given_fn: int | None = None
+        self.nice_error: str | None = None  # [perception] nice refused by the OS
         self.finished = False
         self.error: str | None = None
         self.serial = ""
@@ -245,7 +252,7 @@ class ProcessHumanTracker(HumanTracker):
             raise DeviceError(f"{self.name}: the perception worker did not start within "
                               f"{_START_TIMEOUT_S:.0f} s")
         try:
-            kind, text = parent.recv()
+            kind, text, *more = parent.recv()
         except EOFError:
             proc.join(5)
             raise DeviceError(f"{self.name}: the perception worker exited at start-up (exit "
@@ -254,6 +261,9 @@ class ProcessHumanTracker(HumanTracker):
             proc.join(5)
             raise DeviceError(text)
         self.serial = text
+        self.nice_error = more[0] if more else None  # [perception] nice refused
+        if self.nice_error:
+            log.warning("%s: %s", self.name, self.nice_error)
         self._proc, self._conn = proc, parent
         self.finished, self.error = False, None
         self._latest = self._last_ok = None
@@ -410,4 +420,5 @@ class ProcessHumanTracker(HumanTracker):
                 "frames_arrived": self.frames_arrived,
                 "pose_ms_p50": float(np.median(pose)) if pose else None, **lat,
                 "cpu_ms_per_frame": per_frame, "cpu_s": cpu,
-                "camera_recoveries": self.camera_recoveries}
+                "camera_recoveries": self.camera_recoveries, "nice": self.cfg.nice,
+                "nice_error": self.nice_error}

@@ -159,6 +159,7 @@ class PerceptionSettings:
     depth_alignment: str = "patches"  # "patches": align only what is read; "frame": rs.align
     convert_on_read: bool = True  # False: convert (align, copy) every frame as it arrives
     schedule: str = "consumer"  # worker: one frame per tick, just in time ("max_rate": all)
+    nice: int = 0  # worker process's nice value (below 0 needs CAP_SYS_NICE); not safety
 
 
 @dataclass(frozen=True)
@@ -330,7 +331,7 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
     control_port = em.int("control_port", default=30100, min=1)
     p = root.sub("perception", required=False)
     p.unknown_keys({"calibration", "serial", "recording", "recording_loop", "worker",
-                    "depth_alignment", "convert_on_read", "schedule"})
+                    "depth_alignment", "convert_on_read", "schedule", "nice"})
     dp = PerceptionSettings()
     perception = PerceptionSettings(
         calibration=p.str("calibration", default=""),
@@ -342,7 +343,10 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
                               choices=("patches", "frame")),
         convert_on_read=p.bool("convert_on_read", default=dp.convert_on_read),
         schedule=p.str("schedule", default=dp.schedule, choices=("consumer", "max_rate")),
+        nice=p.int("nice", default=dp.nice, min=-20, max=19),
     )
+    if perception.nice and perception.worker != "process":
+        raise p.fail("nice", 'the nice value is the worker process\'s: set worker = "process"')
     learning = parse_learning(root.sub("learning", required=False))
     return StationConfig(source, controller, hmi, buttons, robot, perception, control_port,
                          learning)

@@ -47,6 +47,11 @@ def test_real_backend_needs_its_calibration_and_robot_address():
     with pytest.raises(ConfigError, match=r"st: robot\.host: .*address"):
         make_backend("real", cfg, parse_station({"perception": {"calibration": "c.json"}},
                                                 "st", cfg))
+    for bad, why in ((20, "an integer <= 19"), (-21, "an integer >= -20"), (1.5, "an integer")):
+        with pytest.raises(ConfigError, match=rf"st: perception\.nice: expected {why}"):
+            parse_station({"perception": {"nice": bad}}, "st", cfg)
+    with pytest.raises(ConfigError, match=r"st: perception\.nice: .*worker process"):
+        parse_station({"perception": {"nice": 5, "worker": "thread"}}, "st", cfg)
 
 
 def test_real_backend_runs_tasks_with_the_camera_and_a_di_button(emulator, recording, tmp_path,

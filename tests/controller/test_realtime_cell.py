@@ -78,12 +78,12 @@ def browser():
         b.close()
 
 
-def _session(emulator, rec, cal, tmp_path, worker: str, model=None):
+def _session(emulator, rec, cal, tmp_path, worker: str, model=None, **perception):
     cfg = load_config(CELL)
     station = parse_station({
         "robot": {"host": emulator.host, "reconnect_interval_s": 0.2, "connect_timeout_s": 3.0},
         "perception": {"calibration": str(cal), "recording": str(rec), "recording_loop": True,
-                       "worker": worker},
+                       "worker": worker, **perception},
         "buttons": {"keyboard": False},
         "hmi": {"port": 0},
     }, "test-station", cfg)
@@ -95,9 +95,10 @@ def _session(emulator, rec, cal, tmp_path, worker: str, model=None):
 
 
 def test_the_cell_in_real_time_wiring(emulator, round_recording, model, browser, tmp_path,
-                                      wait_until):
+                                      wait_until, thread_nices):
     rec, cal, rnd = round_recording
-    s = _session(emulator, rec, cal, tmp_path, "process", model)
+    # the worker at nice 3 ([perception] nice; raising it needs no privilege)
+    s = _session(emulator, rec, cal, tmp_path, "process", model, nice=3)
     ctl = s.controller
     th = threading.Thread(target=s.run, daemon=True)
     try:
@@ -123,6 +124,10 @@ def test_the_cell_in_real_time_wiring(emulator, round_recording, model, browser,
         st = ctl.snapshot(history=False)
         assert st["timing"]["frames_processed"] > 0 and st["timing"]["rtde_packages"] > 0
         assert st["timing"]["perception_pid"] is not None  # the tracker's worker process
+        # every thread of the worker at its nice value, MediaPipe's too (started after it)
+        nices = thread_nices(st["timing"]["perception_pid"])
+        assert len(nices) >= 3 and set(nices) == {3}
+        assert ctl.timing.perception(ctl)["nice_error"] is None
         # the tick is phase-locked to the camera's frames: it planned reads from the worker's
         # estimates (counts only: whether each estimate was in time is the bench's figure)
         assert st["timing"]["phase_lock"] is True

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import math
 import time
-from pathlib import Path
 
 import numpy as np
 import pytest
@@ -338,24 +337,15 @@ def test_config_errors_name_the_field():
     assert URRobot("h", stale_after_s=0.3).cfg.stale_after_s == 0.3
 
 
-def _thread_nice_values(pid: int) -> list[int]:
-    """The nice value of every thread of process ``pid`` (Linux: /proc/PID/task/TID/stat)."""
-    out = []
-    for stat in Path(f"/proc/{pid}/task").glob("*/stat"):
-        fields = stat.read_text().rsplit(")", 1)[1].split()
-        out.append(int(fields[16]))  # field 19 of stat: nice
-    return out
-
-
 def test_the_receiver_process_runs_at_its_configured_nice_value(emulator, robot_factory,
-                                                                 wait_until):
+                                                                 wait_until, thread_nices):
     import os
 
     robot = robot_factory(emulator, reader_nice=7)  # raising a nice value needs no privilege
     pid = robot._r.pid
     assert pid != os.getpid()  # the receive interface is polled in a process of its own
     # every thread of it, ur_rtde's own receive thread too (created after the nice value)
-    nices = _thread_nice_values(pid)
+    nices = thread_nices(pid)
     assert len(nices) >= 2 and set(nices) == {7}
     n = robot.packages_received
     wait_until(lambda: robot.packages_received > n + 50, 20, "readings at nice 7")
@@ -363,7 +353,7 @@ def test_the_receiver_process_runs_at_its_configured_nice_value(emulator, robot_
     assert robot.stats["receiver_processes_ended"] >= 1
     # the default leaves the receiver at the driver's own priority
     plain = robot_factory(emulator)
-    assert set(_thread_nice_values(plain._r.pid)) == {os.getpriority(os.PRIO_PROCESS, 0)}
+    assert set(thread_nices(plain._r.pid)) == {os.getpriority(os.PRIO_PROCESS, 0)}
     for bad in (25, -21, 1.5, True):
         with pytest.raises(URConfigError, match="reader_nice"):
             URRobotConfig(host="127.0.0.2", reader_nice=bad)
