@@ -157,10 +157,9 @@ def _spin(cpu: int, seconds: float, ready, go, done) -> None:
     time.sleep(30)  # stay for the watch's second sample (killed then)
 
 
-@pytest.mark.skipif(not hasattr(os, "sched_setaffinity"), reason="Linux scheduler affinity")
 def test_two_processes_on_one_core_wait_for_it():
-    if not Path(f"/proc/{os.getpid()}/task/{threading.get_native_id()}/schedstat").exists():
-        pytest.skip("this kernel has no schedstat")  # then wait_pct is None (test above)
+    # Linux with schedstat, as the cell PC (without it wait_pct is None: the made-up /proc
+    # test above)
     ctx = mp.get_context("fork")
     cpu = min(os.sched_getaffinity(0))
     go = ctx.Event()
