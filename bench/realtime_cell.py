@@ -74,6 +74,7 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from runtime.config import load_scenario  # noqa: E402
+from runtime.controller.cpuwatch import read_process  # noqa: E402
 from sim_backends.ur_emulator.process import EmulatorProcess, free_loopback_host  # noqa: E402
 
 PY = sys.executable
@@ -172,12 +173,9 @@ def _descendants(pid: int) -> list[int]:
 
 
 def cpu_s(pid: int) -> float | None:
-    try:
-        with open(f"/proc/{pid}/stat") as f:
-            v = f.read().rsplit(")", 1)[1].split()
-        return (int(v[11]) + int(v[12])) / os.sysconf("SC_CLK_TCK")
-    except (OSError, ValueError):
-        return None
+    """CPU seconds of a process since it started (the cell's CPU watch reads them)."""
+    got = read_process(pid)
+    return None if got is None else got[0]
 
 
 def rss_mb(pid: int) -> float | None:
