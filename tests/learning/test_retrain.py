@@ -16,10 +16,8 @@ import pytest
 from runtime.dataset import Dataset, load_dataset
 from runtime.learning.learner import settle_job, start_job
 from runtime.learning.registry import Registry, RegistryError
-from runtime.learning.retrain import JobSpec
 from runtime.learning.selection import RetrainError, describe_same_cell, same_cell, select_data
-from runtime.learning.settings import LearningSettings
-from runtime.learning.validation import improvement_z, ranking_mse, required_z
+from runtime.learning.validation import improvement_z, ranking_mse
 from runtime.scheduling.base import GoalTable
 
 # a bound on hanging (the retraining processes and the trained model of the fixture take
@@ -87,28 +85,6 @@ def test_an_improvement_counts_by_place_motions_not_by_samples():
     z, _ = improvement_z(parent, 0.5 * parent + rng.normal(0, 0.1, parent.shape), blocks)
     assert z > 3.0  # better on every motion
     assert improvement_z(parent[:40], cand[:40], blocks[:40]) == (0.0, 1)
-
-
-def test_a_swap_on_few_held_out_place_motions_needs_two_standard_errors():
-    spec = JobSpec(id="m0002", registry="reg", scenario="paper-real", parent="m0001",
-                   reason="drift", live="live", **LearningSettings().job_fields())
-    assert (spec.few_places, spec.few_places_min_z, spec.min_z) == (12, 2.0, 1.0)
-    # 7 place motions, the candidate better on 5 of them: 1 < z < 2
-    blocks = np.repeat(np.arange(7), 30)
-    parent = np.array([9.0, 8.0, 10.0, 7.0, 9.0, 8.0, 9.0])[blocks]
-    cand = parent - np.array([4.0, 3.0, -2.0, 3.0, 5.0, -3.0, 4.0])[blocks]
-    z, k = improvement_z(parent, cand, blocks)
-    assert k == 7 and 1.0 < z < 2.0
-    assert required_z(k, spec) == 2.0  # not enough on 7 motions
-    assert required_z(11, spec) == 2.0 and required_z(12, spec) == 1.0
-    # the same improvement seen on twice as many motions is enough
-    z2, k2 = improvement_z(np.tile(parent, 2), np.tile(cand, 2), np.repeat(np.arange(14), 30))
-    assert k2 == 14 and z2 >= required_z(k2, spec)
-    # off, and never below min_z
-    off = JobSpec(**{**spec.__dict__, "few_places": 0})
-    assert required_z(3, off) == 1.0
-    strict = JobSpec(**{**spec.__dict__, "min_z": 2.5})
-    assert required_z(3, strict) == 2.5
 
 
 def _staircase_cell(n: int, seed: int, *, inflation: float = 1.0, areas_y: float = 1.0

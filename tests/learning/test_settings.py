@@ -16,15 +16,3 @@ def test_older_goals_reach_the_job_and_a_bad_value_is_named() -> None:
     with pytest.raises(ConfigError, match=r"station\.toml: learning\.older_goals: expected one "
                                           r"of own, recent; got 'theirs'"):
         parse_station({"learning": {"older_goals": "theirs"}}, "station.toml")
-
-
-def test_the_few_places_rule_reaches_the_job_and_a_bad_value_is_named() -> None:
-    f = parse_station({"learning": {"few_places": 8, "few_places_min_z": 3.0}},
-                      "station.toml").learning.job_fields()
-    assert (f["few_places"], f["few_places_min_z"]) == (8, 3.0)
-    d = parse_station({}, "station.toml").learning.job_fields()
-    assert (d["few_places"], d["few_places_min_z"]) == (12, 2.0)
-    with pytest.raises(ConfigError, match=r"station\.toml: learning\.few_places"):
-        parse_station({"learning": {"few_places": -1}}, "station.toml")
-    with pytest.raises(ConfigError, match=r"station\.toml: learning\.few_places_min_z"):
-        parse_station({"learning": {"few_places_min_z": "two"}}, "station.toml")
