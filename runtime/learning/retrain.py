@@ -69,10 +69,6 @@ class JobSpec:
     block_min: float = 5.0
     margin: float = 0.1
     min_z: float = 1.0
-    # on fewer held-out place motions than few_places, the improvement must be at least
-    # few_places_min_z standard errors (validation.py)
-    few_places: int = 0
-    few_places_min_z: float = 1.0
     min_recent_min: float = 2.0
     # after a drift alarm: the older share when the cell is the same cell (same_cell below),
     # None: always ``older_share``

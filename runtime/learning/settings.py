@@ -37,9 +37,7 @@ registry is given, exploration off unless asked for)::
     margin = 0.1                  # swap only when the candidate's held-out MSE and ranking
                                   #   error are at most (1 - margin) x the running model's
     min_z = 1.0                   #   and its improvement is this many standard errors over
-                                  #   the held-out place motions (runtime/learning/validation.py),
-    few_places = 12               #   on fewer held-out place motions than this
-    few_places_min_z = 2.0        #   this many (a few minutes' motions: one or two operations)
+                                  #   the held-out place motions (runtime/learning/validation.py)
     trial_places = 30             # after a swap, the model swapped out predicts beside the new
     trial_margin = 0.1            #   one for this many place motions (0: no trial); the new
     trial_min_z = 2.0             #   one is rolled back when its squared error is above
@@ -84,8 +82,6 @@ class LearningSettings:
     block_min: float = 5.0
     margin: float = 0.1
     min_z: float = 1.0
-    few_places: int = 12
-    few_places_min_z: float = 2.0
     min_recent_min: float = 2.0
     trial_places: int = 30
     trial_margin: float = 0.1
@@ -117,7 +113,6 @@ class LearningSettings:
         return {"recent_min": max(self.min_recent_min, w - hold), "holdout_min": hold,
                 "older_share": self.older_share, "block_min": self.block_min,
                 "margin": self.margin, "min_z": self.min_z,
-                "few_places": self.few_places, "few_places_min_z": self.few_places_min_z,
                 "min_recent_min": self.min_recent_min, "older_goals": self.older_goals,
                 "parent_network": self.parent_network, "train_init": self.train_init}
 
@@ -126,7 +121,7 @@ KEYS = {"registry", "retrain_on_drift", "schedule_min", "followups", "followup_m
         "recent_min", "holdout_share", "holdout_min", "holdout_max_min", "older_share",
         "drift_older_share", "drift_older_share_same_cell", "same_safety_tol",
         "same_areas_m", "older_goals", "parent_network", "train_init", "block_min", "margin",
-        "min_z", "few_places", "few_places_min_z",
+        "min_z",
         "min_recent_min", "older_data", "trial_places", "trial_margin", "trial_min_z",
         "explore_epsilon", "explore_drift_epsilon", "explore_drift_min", "explore_max_fraction"}
 
@@ -160,8 +155,6 @@ def parse_learning(r) -> LearningSettings:
         block_min=r.float("block_min", default=d.block_min, min=0.0, strict_min=True),
         margin=r.float("margin", default=d.margin, min=0.0, max=1.0, strict_max=True),
         min_z=r.float("min_z", default=d.min_z, min=0.0),
-        few_places=r.int("few_places", default=d.few_places, min=0),
-        few_places_min_z=r.float("few_places_min_z", default=d.few_places_min_z, min=0.0),
         min_recent_min=r.float("min_recent_min", default=d.min_recent_min, min=0.0,
                                strict_min=True),
         trial_places=r.int("trial_places", default=d.trial_places, min=0),

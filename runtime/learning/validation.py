@@ -93,14 +93,6 @@ def improvement_z(parent_err_sq: np.ndarray, cand_err_sq: np.ndarray, blocks: np
     return m / se, k
 
 
-def required_z(places: int, spec: JobSpec) -> float:
-    """The improvement, in standard errors, a swap needs on ``places`` held-out place motions:
-    ``min_z``, or ``few_places_min_z`` (the larger) on fewer than ``few_places`` (module)."""
-    if places < spec.few_places:
-        return max(spec.min_z, spec.few_places_min_z)
-    return spec.min_z
-
-
 def validate(cand, pp: np.ndarray, y: np.ndarray, blocks: np.ndarray, sel: Selection,
               spec: JobSpec, pick_m) -> dict:
     """The candidate against the running model on the held-out place motions (``pp``, ``y``,
@@ -112,11 +104,10 @@ def validate(cand, pp: np.ndarray, y: np.ndarray, blocks: np.ndarray, sel: Selec
     cand_mse, parent_mse = float(np.mean((pc - y) ** 2)), float(np.mean((pp - y) ** 2))
     cand_rank, parent_rank = ranking_mse(pc, y), ranking_mse(pp, y)
     z, places = improvement_z((pp - y) ** 2, (pc - y) ** 2, blocks)
-    need_z = required_z(places, spec)
     ratio = cand_mse / parent_mse if parent_mse > 0 else float("inf")
     rank_ratio = cand_rank / parent_rank if parent_rank > 0 else float("inf")
     keep = 1.0 - spec.margin
-    better = ratio <= keep and rank_ratio <= keep and z >= need_z
+    better = ratio <= keep and rank_ratio <= keep and z >= spec.min_z
     return {**sel.lineage["holdout"], "scored": len(y),
             "scored_what": "place motions (g_r at a box)",
             "candidate_mse": round(cand_mse, 6), "parent_mse": round(parent_mse, 6),
@@ -125,12 +116,10 @@ def validate(cand, pp: np.ndarray, y: np.ndarray, blocks: np.ndarray, sel: Selec
             "parent_ranking_mse": round(parent_rank, 6),
             "ranking_ratio": round(rank_ratio, 4), "margin": spec.margin,
             "places": places, "improvement_z": round(z, 3),
-            "min_z": need_z,
+            "min_z": spec.min_z,
             "rule": f"better when candidate_mse <= {keep:g} x parent_mse, "
                     f"candidate_ranking_mse <= {keep:g} x parent_ranking_mse and "
-                    f"improvement_z >= {spec.min_z:g}"
-                    + (f" ({spec.few_places_min_z:g} on fewer than {spec.few_places} "
-                       f"place motions)" if spec.few_places > 0 else ""),
+                    f"improvement_z >= {spec.min_z:g}",
             "verdict": "better" if better else "worse"}
 
 
