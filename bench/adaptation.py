@@ -55,6 +55,10 @@ def main() -> None:
     ap.add_argument("--out", default="out/bench-adaptation")
     ap.add_argument("--no-change-min", type=float, help="minutes of the shift without change "
                     "(default 240, quick 60)")
+    ap.add_argument("--informed", type=int, default=0, metavar="K",
+                    help="also run the informed oracle with K futures per box (knows the "
+                    "changed cell, not the future: the floor of any retraining; ~K times the "
+                    "oracle's time; default 0: not run)")
     args = ap.parse_args()
     cfg = load_scenario(args.scenario)
     out = Path(args.out) / cfg.name
@@ -72,7 +76,8 @@ def main() -> None:
     for kind in kinds:
         log(f"change {kind}: {minutes:g} min, changed at {at:g}")
         doc = adapt(cfg, kind, at, minutes, out, model_dir=model, seed=args.seed,
-                    learning=BENCH_LEARNING, reference_minutes=data_min, log=log)
+                    learning=BENCH_LEARNING, reference_minutes=data_min,
+                    informed_futures=args.informed, log=log)
         s = doc["summary"]
         a = doc["arms"]["adapting"]
         changes[kind] = {
@@ -85,6 +90,11 @@ def main() -> None:
             # greedy with a model trained offline on data of the changed cell: the floor
             "retrained_offline_penalty_pct": s.get("reference_penalty_pct"),
             "retrained_offline_excess_pct": s.get("reference_excess_pct"),
+            # with --informed: the informed oracle (knows the cell, not the future) against
+            # the oracle, and the others against it
+            **{k: s[k] for k in ("informed_penalty_pct", "frozen_vs_informed_pct",
+                                 "adapted_vs_informed_pct", "reference_vs_informed_pct")
+               if k in s},
             "drift_alarms_min": a["drift_alarms_min"],
             "drift_alarms_by": a.get("drift_alarms_by", []), "swaps_min": a["swaps_min"],
             # the learner's history also holds its other decisions (a trial's rollback, a

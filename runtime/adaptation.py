@@ -174,23 +174,40 @@ class ArmResult:
                 "wall_s": round(self.wall_s, 1)}
 
 
-def _oracle(session):
+def _oracle(session, futures: int = 0, seed: int = 0):
     """The one-step oracle on the session's simulated cell: each box's place action tried on
-    a fork of the world, with the controller's current layout."""
+    a fork of the world, with the controller's current layout. ``futures = 0``: the fork's own
+    future (random states included: the operator's coming motion is known, a clairvoyant
+    reference). ``futures = K``: the informed oracle, which knows the cell (the true safety
+    function, the operator's model and current state, the change included) but not the
+    future: each box tried on ``K`` forks whose operator draws a new future (seeded by
+    ``seed``, the decision's tick and the fork; the same ``K`` futures for every box), the
+    mean place time taken. No scheduler that cannot see the future does better on average
+    one step ahead: what no retraining can get below."""
     from runtime.scheduling.baselines import OraclePolicy
     from runtime.tasks import Sequencer
 
     sim, ctl = session.backend.sim, session.controller
     rc = session.cfg.robot
 
-    def simulate(box: int) -> float:
-        world = sim.fork()
+    def place_s(world, box: int) -> float:
         seq = Sequencer(world.robot, rc.speed_mps, rc.accel_mps2)
         t0 = world.t_s
         seq.start(ctl.geo.place_steps(box), t0)
         while not seq.tick(world.t_s):
             world.step()
         return world.t_s - t0
+
+    def simulate(box: int) -> float:
+        if futures <= 0:
+            return place_s(sim.fork(), box)
+        times = []
+        for k in range(futures):
+            world = sim.fork()
+            rng = np.random.default_rng(np.random.SeedSequence([seed, sim.tick, k]))
+            world.human_rng = world.human.rng = rng
+            times.append(place_s(world, box))
+        return float(np.mean(times))
 
     p = OraclePolicy(simulate)
     p.decide_at = "end_of_pick"
@@ -200,7 +217,7 @@ def _oracle(session):
 def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: float,
             seed: int, change: str | None, change_at_min: float,
             learning: LearningSettings | None = None, reference_model: Path | None = None,
-            log=print) -> ArmResult:
+            informed_futures: int = 8, log=print) -> ArmResult:
     """One shift of ``minutes`` cell minutes (module doc); files under ``out``."""
     from dataclasses import replace as dc_replace
 
@@ -223,11 +240,14 @@ def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: f
         kw = {}
     be = make_backend("sim", cfg, station, seed=seed, web=False, keyboard=False)
     s = open_session(cfg, station, backend=be, mode="execute",
-                     policy="reactive" if arm == "oracle" else "greedy", out=out / "data",
+                     policy="reactive" if arm in ("oracle", "informed") else "greedy",
+                     out=out / "data",
                      seed=seed, web=False, keyboard=False, autostart=True, **kw)
     ctl, learner = s.controller, s.learner
     if arm == "oracle":
         ctl.stage_policy(_oracle(s), None, "execute", "oracle")
+    if arm == "informed":
+        ctl.stage_policy(_oracle(s, informed_futures, seed), None, "execute", "informed")
     new = changed_config(cfg, change) if change else None
     change_s = change_at_min * 60.0
     if arm == "reference":
@@ -272,7 +292,7 @@ def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: f
     res.drift_t_s = [e["t_s"] for e in ev if e["kind"] == "model_drift"]
     res.drift_by = [e.get("drift_by") or "errors" for e in ev if e["kind"] == "model_drift"]
     res.swaps_t_s = [e["t_s"] for e in ev if e["kind"] == "policy_switched"
-                     and e["label"] not in ("oracle", "reference")]
+                     and e["label"] not in ("oracle", "informed", "reference")]
     res.explored = sum(1 for e in ev if e["kind"] == "decision" and e.get("explore"))
     res.wall_s = time.perf_counter() - t_wall
     if learner is not None:
@@ -337,7 +357,7 @@ def summarize(res: dict[str, ArmResult], change_at_min: float, minutes: float,
         roll[name] = rolling(r.tasks, grid, rolling_min * 60.0)
         series[name] = [None if not np.isfinite(v) else round(float(v), 3) for v in roll[name]]
     out["series"] = series
-    for name in [n for n in ("frozen", "adapting", "reference") if n in res]:
+    for name in [n for n in ("frozen", "adapting", "reference", "informed") if n in res]:
         r = res[name]
         pre = _mean_between(r.tasks, 0.0, c) / _mean_between(o.tasks, 0.0, c)
         post = _mean_between(r.tasks, c, post_end) / _mean_between(o.tasks, c, post_end)
@@ -353,9 +373,20 @@ def summarize(res: dict[str, ArmResult], change_at_min: float, minutes: float,
     if "reference" in res:
         out["reference_penalty_pct"] = round(
             100 * (out["reference"]["post_hour_ratio_to_oracle"] - 1), 2)
+    if "informed" in res:
+        # the informed oracle's own penalty (what not knowing the future costs) and the
+        # others' against it (what not knowing the cell costs)
+        inf = out["informed"]["post_hour_ratio_to_oracle"]
+        out["informed_penalty_pct"] = round(100 * (inf - 1), 2)
+        for name, key in (("frozen", "frozen_vs_informed_pct"),
+                          ("adapting", "adapted_vs_informed_pct"),
+                          ("reference", "reference_vs_informed_pct")):
+            if name in out:
+                out[key] = round(100 * (out[name]["post_hour_ratio_to_oracle"] / inf - 1), 2)
     # what the change costs each: the penalty over its own pre-change one
     for name, key in (("frozen", "frozen_excess_pct"), ("adapting", "adapted_excess_pct"),
-                      ("reference", "reference_excess_pct")):
+                      ("reference", "reference_excess_pct"),
+                      ("informed", "informed_excess_pct")):
         if name not in out:
             continue
         r = out[name]
@@ -402,11 +433,12 @@ def plot_png(doc: dict, res: dict[str, ArmResult], path: Path) -> None:
     t = np.array(s["t_min"])
     fig, ax = plt.subplots(figsize=(9, 4), dpi=120)
     colors = {"frozen": "tab:red", "adapting": "tab:blue", "oracle": "tab:gray",
-              "reference": "tab:purple"}
+              "reference": "tab:purple", "informed": "tab:brown"}
+    labels = {"reference": "retrained offline", "informed": "informed oracle (no future)"}
     for name in res:
         y = np.array([np.nan if v is None else v for v in s[name]], dtype=float)
-        ax.plot(t, y, label="retrained offline" if name == "reference" else name,
-                color=colors.get(name), lw=1.6, ls="--" if name == "reference" else "-")
+        ax.plot(t, y, label=labels.get(name, name), color=colors.get(name), lw=1.6,
+                ls="--" if name in labels else "-")
     if doc["change"] != "none":
         ax.axvline(doc["change_at_min"], color="k", ls="--", lw=1.2,
                    label=f"change: {doc['change']}")
@@ -462,7 +494,8 @@ def initial_model(cfg: CellConfig, out: Path, data_minutes: float, data_seed: in
 def adapt(cfg: CellConfig, change: str, change_at_min: float, minutes: float, out: Path, *,
           model_dir: Path, seed: int = 1, rolling_min: float = 10.0,
           learning: LearningSettings | None = None, arms: tuple[str, ...] = ARMS,
-          reference_minutes: float | None = None, log=print) -> dict:
+          reference_minutes: float | None = None, informed_futures: int = 0,
+          log=print) -> dict:
     """The experiment (module doc); writes ``out/adapt-CHANGE.json`` and ``.png``. With
     ``reference_minutes``, a fourth run, **reference**: greedy swapped at the change to a model
     trained on that many minutes of random-policy data of the changed cell (collected and
@@ -480,6 +513,8 @@ def adapt(cfg: CellConfig, change: str, change_at_min: float, minutes: float, ou
         ref_model = reference_model(cfg, change, out / f"reference-{change}-{reference_minutes:g}",
                                     reference_minutes, log=log)
         arms = (*arms, "reference")
+    if informed_futures > 0 and change != "none":
+        arms = (*arms, "informed")
     res = {}
     for arm in arms:
         # the frozen and oracle runs do not depend on the learning settings: reused when the
@@ -492,6 +527,8 @@ def adapt(cfg: CellConfig, change: str, change_at_min: float, minutes: float, ou
                .get("data", {}).get("fingerprint"),
                "reference": None if arm != "reference" else json.loads(
                    (ref_model / "model.json").read_text())["data"]["fingerprint"]}
+        if arm == "informed":
+            key["futures"] = informed_futures
         cache = out / f"{change}-{arm}.json"
         cached = ArmResult.load(cache, key) if arm != "adapting" else None
         if cached is not None:
@@ -502,7 +539,8 @@ def adapt(cfg: CellConfig, change: str, change_at_min: float, minutes: float, ou
                            minutes=minutes, seed=seed,
                            change=None if change == "none" else change,
                            change_at_min=change_at_min, learning=learning,
-                           reference_model=ref_model, log=log)
+                           reference_model=ref_model,
+                           informed_futures=informed_futures or 8, log=log)
         res[arm].save(cache, key)
         log(f"adapt: {arm}: {res[arm].to_json()['exec_time_s_mean']} s per task, "
             f"{len(res[arm].drift_t_s)} drift alarms, {len(res[arm].swaps_t_s)} swaps, "

@@ -117,6 +117,11 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--reference-min", type=POS_FLOAT, help="also run greedy swapped at the "
                    "change to a model trained on this many minutes of data of the changed cell "
                    "(what a full retraining gets)")
+    p.add_argument("--informed", type=int, default=0, metavar="K",
+                   help="also run the informed oracle: each box tried on K forks of the world "
+                   "with new futures of the operator, the mean taken (knows the cell, not the "
+                   "future: the floor of any scheduler that cannot see the future; default 0: "
+                   "not run)")
     p.add_argument("--out", default="out/adapt")
     p.set_defaults(func=cmd_adapt)
 
@@ -306,7 +311,7 @@ def cmd_adapt(args) -> int:
                        explore_max_fraction=args.explore_max)
     doc = adapt(cfg, args.change, args.change_at_min, args.minutes, out, model_dir=model,
                 seed=args.seed, rolling_min=args.rolling_min, learning=learning,
-                reference_minutes=args.reference_min, log=log)
+                reference_minutes=args.reference_min, informed_futures=args.informed, log=log)
     s = doc["summary"]
     brief = {k: v for k, v in s.items() if k != "series"}
     if args.change == "none":
