@@ -93,3 +93,37 @@ def test_the_adapt_command_on_a_short_shift(tmp_path, cell_model, capsys):
     assert main(["adapt", "--change", "bogus", "--model", str(model),
                  "--out", str(tmp_path)]) == 2
     assert "unknown change 'bogus'" in capsys.readouterr().err
+
+
+def test_the_informed_oracle_knows_the_cell_not_the_future():
+    """`adapt --informed K`: each box tried on K forks whose operator draws a new future; the
+    clairvoyant oracle on the fork's own future. Neither touches the live world."""
+    from types import SimpleNamespace
+
+    from runtime.adaptation import _oracle
+    from runtime.tasks import CellGeometry
+    from sim_backends.cell import SimCell
+
+    cfg = load_scenario("paper-real")
+    sim = SimCell(cfg, seed=3, joint_model=False)
+    session = SimpleNamespace(backend=SimpleNamespace(sim=sim), cfg=cfg,
+                              controller=SimpleNamespace(geo=CellGeometry(cfg.robot)))
+    seer, one_a, one_b = (_oracle(session).simulate, _oracle(session, 1, 11).simulate,
+                          _oracle(session, 1, 12).simulate)
+    informed = _oracle(session, 3, 11).simulate
+    boxes = range(len(cfg.robot.boxes))
+    differ = 0
+    for _ in range(12):
+        for _ in range(150):  # 3 s of the operator between decisions
+            sim.step()
+        t, pos, state = sim.t_s, sim.human.pos.copy(), sim.human_rng.bit_generator.state
+        for b in boxes:
+            assert seer(b) == seer(b)  # the fork's own future, every time
+            assert one_a(b) == one_a(b)  # seeded: the same futures for the same decision
+            differ += one_a(b) != one_b(b)  # another operator's future, another time
+        x = [informed(b) for b in boxes]
+        assert all(v > 0 for v in x)
+        # the live world is where it was: forks only
+        assert sim.t_s == t and np.array_equal(sim.human.pos, pos)
+        assert sim.human_rng.bit_generator.state == state
+    assert differ > 0  # the futures drawn are not the fork's own
