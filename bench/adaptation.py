@@ -22,8 +22,11 @@ Progress on stderr; the last line of stdout:
 
 ``*_penalty_pct``: execution time per task over the hour after the change against the
 oracle's, in percent; ``*_excess_pct``: the same minus the run's own pre-change penalty (what
-the change costs). Targets (issue 17): recovery under 30 cell minutes for every kind, adapted
-penalty at most half the frozen one, 0 swaps and 0 alarms on the shift without change.
+the change costs); with ``--informed K``, ``informed_penalty_pct`` (the oracle that knows the
+changed cell but not the operator's future, against the oracle that sees it: what no
+retraining can remove) and ``*_vs_informed_pct`` (the penalties against it). Targets (issue
+17): recovery under 30 cell minutes for every kind, adapted penalty at most half the frozen
+one, 0 swaps and 0 alarms on the shift without change.
 """
 
 from __future__ import annotations
@@ -125,6 +128,9 @@ def main() -> None:
                 v["adapted_excess_pct"] <= 0.5 * v["frozen_excess_pct"]
                 for v in changes.values()),
             "no_false_swaps_or_alarms": quiet["false_swaps"] == 0 and quiet["false_alarms"] == 0,
+            **({"adapted_at_most_half_frozen_vs_informed": all(
+                v["adapted_vs_informed_pct"] <= 0.5 * v["frozen_vs_informed_pct"]
+                for v in changes.values())} if args.informed else {}),
         },
         "cpus": os.cpu_count(), "load_avg_1min": round(os.getloadavg()[0], 2),
         "total_s": round(time.perf_counter() - t0, 1),

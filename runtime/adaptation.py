@@ -1,7 +1,8 @@
 """`hrc-cell adapt`: the cell changes mid-shift; does the cell that keeps learning recover?
 
     hrc-cell adapt --scenario NAME --change KIND --change-at-min M --minutes T [--seed S]
-                   [--model DIR | --data-minutes 240] [--reference-min 240] --out DIR
+                   [--model DIR | --data-minutes 240] [--reference-min 240] [--informed K]
+                   --out DIR
 
 A seeded shift of ``T`` cell minutes on the simulated cell (virtual time) in which the cell
 changes at minute ``M`` (:data:`CHANGES`, derived from the scenario, so any scenario works):
@@ -34,7 +35,15 @@ runs it:
   to a model trained on that many minutes of random-policy data of the changed cell, what a
   full retraining gets: the floor of what the adapting cell can reach. The frozen, oracle and
   reference runs do not depend on the learning settings and are reused from ``OUT`` when the
-  same shift (scenario, change, seed, times, model) was run there before.
+  same shift (scenario, change, seed, times, model) was run there before;
+- with ``--informed K``, **informed**: the one-step oracle that knows the cell but not the
+  future: each box tried on ``K`` forks whose operator draws a new future from its true model
+  and current state (the change included), the mean place time taken. The oracle above sees
+  the operator's coming motion; no scheduler can, so its penalty is not all the model's: the
+  informed oracle's own penalty against it is what not seeing the future costs, and the
+  others' against the informed oracle (``*_vs_informed_pct``) what not knowing the cell
+  costs, the part retraining can remove. About ``K`` times the oracle's time (K = 8: ~35 min
+  for 150 cell minutes beside three more).
 
 Report (``OUT/adapt-KIND.json`` and ``.png``): the execution time per task, rolling over
 ``rolling_min`` cell minutes, of each run over time, with the change, the drift alarms and
