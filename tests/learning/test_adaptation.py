@@ -66,6 +66,15 @@ def test_recovery_is_when_the_ratio_to_the_oracle_is_back_and_stays():
     steady = ArmResult("adapting", [(x, 11.0) for x in t])  # the change costs it nothing
     same = summarize({"frozen": frozen, "adapting": steady, "oracle": oracle}, 60.0, 150.0, 10.0)
     assert same["recovery_min"] == 0.0 and same["adapted_excess_pct"] == pytest.approx(0.0)
+    # the informed oracle (knows the cell, not the future) at 10.5 s from the change on: its
+    # own penalty, and the others' against it
+    informed = ArmResult("informed", [(x, 10.5 if x > 3600 else 10.0) for x in t])
+    inf = summarize({"frozen": frozen, "adapting": steady, "oracle": oracle,
+                     "informed": informed}, 60.0, 150.0, 10.0)
+    assert inf["informed_penalty_pct"] == pytest.approx(5.0)
+    assert inf["frozen_vs_informed_pct"] == pytest.approx(100 * (20.0 / 10.5 - 1), abs=0.01)
+    assert inf["adapted_vs_informed_pct"] == pytest.approx(100 * (11.0 / 10.5 - 1), abs=0.01)
+    assert inf["frozen_penalty_pct"] == s["frozen_penalty_pct"]  # the oracle's figures stay
 
 
 def test_the_adapt_command_on_a_short_shift(tmp_path, cell_model, capsys):
