@@ -42,7 +42,11 @@ class FitCheckPhase:
             return
         self.trial = SwapTrial(self.fit, parent_model, label=label,
                                places=int(spec["places"]), margin=float(spec["margin"]),
-                               min_z=float(spec["min_z"]))
+                               min_z=float(spec["min_z"]),
+                               # absent from the switches of sessions recorded before the
+                               # early verdict: off, so that they replay as they ran
+                               early_places=int(spec.get("early_places", 0)),
+                               early_min_z=float(spec.get("early_min_z", 3.0)))
         self._event("model_trial", verdict="started", model=label, places=self.trial.places)
 
     def _fit_decision(self, box: int, v_h, t_op_s) -> None:

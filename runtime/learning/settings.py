@@ -43,6 +43,8 @@ registry is given, exploration off unless asked for)::
     trial_min_z = 2.0             #   one is rolled back when its squared error is above
                                   #   (1 + trial_margin) x the parent's by trial_min_z standard
                                   #   errors of the pairs (runtime/learning/trial.py)
+    trial_early_places = 10       #   and failed early, from this many pairs on, when it is
+    trial_early_min_z = 3.0       #   worse by this many standard errors (0: not early)
     older_data = []               # older datasets (default: those the running model was
                                   #   trained on)
     explore_epsilon = 0.0         # exploration share (runtime/scheduling/explore.py): off
@@ -86,6 +88,8 @@ class LearningSettings:
     trial_places: int = 30
     trial_margin: float = 0.1
     trial_min_z: float = 2.0
+    trial_early_places: int = 10
+    trial_early_min_z: float = 3.0
     older_data: tuple[str, ...] = field(default_factory=tuple)
     explore_epsilon: float = 0.0
     explore_drift_epsilon: float = 0.0
@@ -102,7 +106,9 @@ class LearningSettings:
         if self.trial_places <= 0:
             return None
         return {"places": self.trial_places, "margin": self.trial_margin,
-                "min_z": self.trial_min_z}
+                "min_z": self.trial_min_z,
+                "early_places": min(self.trial_early_places, self.trial_places),
+                "early_min_z": self.trial_early_min_z}
 
     def job_fields(self, window_min: float | None = None) -> dict:
         """The fields a retraining job takes from here (runtime.learning.retrain.JobSpec), for
@@ -123,6 +129,7 @@ KEYS = {"registry", "retrain_on_drift", "schedule_min", "followups", "followup_m
         "same_areas_m", "older_goals", "parent_network", "train_init", "block_min", "margin",
         "min_z",
         "min_recent_min", "older_data", "trial_places", "trial_margin", "trial_min_z",
+        "trial_early_places", "trial_early_min_z",
         "explore_epsilon", "explore_drift_epsilon", "explore_drift_min", "explore_max_fraction"}
 
 
@@ -160,6 +167,8 @@ def parse_learning(r) -> LearningSettings:
         trial_places=r.int("trial_places", default=d.trial_places, min=0),
         trial_margin=r.float("trial_margin", default=d.trial_margin, min=0.0),
         trial_min_z=r.float("trial_min_z", default=d.trial_min_z, min=0.0),
+        trial_early_places=r.int("trial_early_places", default=d.trial_early_places, min=0),
+        trial_early_min_z=r.float("trial_early_min_z", default=d.trial_early_min_z, min=0.0),
         older_data=tuple(older),
         explore_epsilon=r.float("explore_epsilon", default=d.explore_epsilon, min=0.0, max=1.0),
         explore_drift_epsilon=r.float("explore_drift_epsilon", default=d.explore_drift_epsilon,
@@ -170,4 +179,7 @@ def parse_learning(r) -> LearningSettings:
     )
     if s.trial_places == 1:
         raise r.fail("trial_places", "expected 0 (no trial) or at least 2 place motions, got 1")
+    if s.trial_early_places == 1:
+        raise r.fail("trial_early_places", "expected 0 (never early) or at least 2 place "
+                     "motions, got 1")
     return s

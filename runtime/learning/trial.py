@@ -14,6 +14,13 @@ After ``places`` pairs the trial decides: the new model **failed** when its mean
 is above ``(1 + margin)`` times the parent's and the difference is at least ``min_z``
 standard errors of the paired differences (a new model that is only as good as its parent,
 or better, stays; so does one that is worse by less than the noise of ``places`` pairs).
+A new model far worse than its parent need not run all ``places``: from ``early_places``
+(10) pairs on, the trial fails it as soon as the same rule holds at ``early_min_z`` (3.0)
+standard errors (it can fail early, never pass early). bench/adaptation.py (README): the
+candidates that were swapped in on 2-3 minutes of held-out data and then fitted the cell 2.6-
+4.7x worse than their parent ran until a follow-up replaced them, 6-7 minutes; failed early,
+about 10 place motions. Checked at each pair from ``early_places`` to ``places``, the
+stricter ``early_min_z`` keeps the chance of failing a model as good as its parent small.
 A failed trial is a ``model_trial`` event with ``verdict`` "failed"; the learner
 (runtime/learning/learner.py) then rolls the registry back to the parent, which the cell
 swaps in at its next task boundary. Nothing of this runs the policy: the parent only predicts
@@ -70,6 +77,22 @@ def decide(new_sq: np.ndarray, parent_sq: np.ndarray, *, margin: float,
     return TrialResult("failed" if worse else "passed", n, m_new, m_par, z)
 
 
+def judge(pairs: list[tuple[float, float]], *, places: int, margin: float, min_z: float,
+          early_places: int = 0, early_min_z: float = 3.0) -> TrialResult | None:
+    """The verdict on the (new, parent) squared errors so far, or None while there is none:
+    after ``places`` pairs :func:`decide` at ``min_z``; before, from ``early_places`` pairs on
+    (0: never), a failure at ``early_min_z`` only (see the module)."""
+    n = len(pairs)
+    if n < places:
+        if not early_places or n < early_places:
+            return None
+        a = np.array(pairs, dtype=float)
+        early = decide(a[:, 0], a[:, 1], margin=margin, min_z=early_min_z)
+        return early if early.verdict == "failed" else None  # never passed early
+    a = np.array(pairs[:places], dtype=float)
+    return decide(a[:, 0], a[:, 1], margin=margin, min_z=min_z)
+
+
 class SwapTrial:
     """The trial of ``new`` (the controller's monitor of the model swapped in) against the
     ``parent`` model, over ``places`` place motions (see the module). Fed on the tick by the
@@ -77,11 +100,15 @@ class SwapTrial:
     :meth:`place_done` with the checks the new monitor just completed."""
 
     def __init__(self, new: ModelFitMonitor, parent, *, label: str, places: int = 30,
-                 margin: float = 0.1, min_z: float = 2.0) -> None:
+                 margin: float = 0.1, min_z: float = 2.0, early_places: int = 0,
+                 early_min_z: float = 3.0) -> None:
         if places < 2:
             raise ValueError("a trial needs at least 2 place motions")
+        if early_places and not 2 <= early_places <= places:
+            raise ValueError(f"early_places {early_places}: expected 0 (off) or 2..{places}")
         self.label = label
         self.places, self.margin, self.min_z = places, margin, min_z
+        self.early_places, self.early_min_z = early_places, early_min_z
         self.new = new
         self.shadow = ModelFitMonitor(parent, window=places, ratio=1e9, operations=False)
         self.clip_sq = max(new.clip_sq, self.shadow.clip_sq)
@@ -123,13 +150,12 @@ class SwapTrial:
             if p is None:  # the parent had nothing to predict there (no estimate, no operation)
                 continue
             self.pairs.append((min(c.error_sq, self.clip_sq), min(p.error_sq, self.clip_sq)))
-        if len(self.pairs) < self.places:
-            return None
-        a = np.array(self.pairs[:self.places])
-        self.result = decide(a[:, 0], a[:, 1], margin=self.margin, min_z=self.min_z)
+        self.result = judge(self.pairs, places=self.places, margin=self.margin,
+                            min_z=self.min_z, early_places=self.early_places,
+                            early_min_z=self.early_min_z)
         return self.result
 
     def status(self) -> dict:
         return {"model": self.label, "places": min(len(self.pairs), self.places),
-                "of": self.places,
+                "of": self.places, "early_places": self.early_places,
                 "result": None if self.result is None else self.result.as_dict()}

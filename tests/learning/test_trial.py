@@ -9,7 +9,7 @@ import pytest
 from runtime.adaptation import changed_config
 from runtime.config import ConfigError
 from runtime.dataset import read_events
-from runtime.learning.trial import decide
+from runtime.learning.trial import decide, judge
 
 pytestmark = pytest.mark.timeout(1200)  # a bound on hanging (training the models), not a speed
 
@@ -30,6 +30,29 @@ def test_the_verdict_needs_a_clear_and_large_enough_difference():
     one[0] += 30.0 * float(np.mean(parent))
     noisy = decide(one, parent, margin=0.1, min_z=2.0)
     assert noisy.ratio > 1.5 and noisy.z < 2.0 and noisy.verdict == "passed"
+
+
+def test_a_far_worse_model_fails_early_and_none_passes_early():
+    rng = np.random.default_rng(1)
+    parent = rng.exponential(1.0, 30)
+    far = np.column_stack((parent * 4.0 + 1.0, parent)).tolist()  # 5x worse on every motion
+    kw = {"places": 30, "margin": 0.1, "min_z": 2.0, "early_places": 10, "early_min_z": 3.0}
+    # the first verdict: a failure, before the 30th pair, never before the 10th
+    first = next(n for n in range(1, 31) if judge(far[:n], **kw) is not None)
+    early = judge(far[:first], **kw)
+    assert 10 <= first < 30 and early.verdict == "failed" and early.z >= 3.0
+    assert early.places == first
+    assert judge(far[:29], **{**kw, "early_places": 0}) is None  # off: all 30 first
+    # as good, or better: no verdict until the 30th pair, then passed
+    same = np.column_stack((parent * rng.uniform(0.9, 1.1, 30), parent)).tolist()
+    assert all(judge(same[:n], **kw) is None for n in range(1, 30))
+    assert judge(same, **kw).verdict == "passed"
+    # worse by 2-3 standard errors: not enough to fail early, enough at the end
+    mild = np.column_stack((parent + np.random.default_rng(5).normal(0.35, 0.6, 30),
+                            parent)).tolist()
+    assert all(judge(mild[:n], **kw) is None for n in range(1, 30))
+    full = judge(mild, **kw)
+    assert full.verdict == "failed" and 2.0 <= full.z
 
 
 @pytest.fixture(scope="module")
@@ -142,3 +165,12 @@ def test_trial_settings_are_validated(tmp_path):
     p.write_text("[learning]\ntrial_margin = -0.1\n")
     with pytest.raises(ConfigError, match="trial_margin"):
         load_station(p)
+    p.write_text("[learning]\ntrial_early_places = 1\n")
+    with pytest.raises(ConfigError, match="trial_early_places") as e:
+        load_station(p)
+    assert str(p) in str(e.value)
+    p.write_text("[learning]\ntrial_places = 6\ntrial_early_places = 0\n")
+    assert load_station(p).learning.trial() == {"places": 6, "margin": 0.1, "min_z": 2.0,
+                                                "early_places": 0, "early_min_z": 3.0}
+    p.write_text("[learning]\ntrial_places = 6\n")  # early_places 10 > 6: the whole trial
+    assert load_station(p).learning.trial()["early_places"] == 6
