@@ -116,7 +116,8 @@ def test_a_model_that_fits_worse_than_its_parent_is_rolled_back_after_its_trial(
                                                          mirrored_model, cell_model[2], 20)
     assert [e["verdict"] for e in trials] == ["started", "failed"], trials
     done = trials[-1]
-    assert done["places"] == 20 and done["ratio"] > 1.1 and done["z"] >= 2.0
+    # far worse: failed early, at the 10th of the 20 place motions (3 standard errors)
+    assert done["places"] == 10 and done["ratio"] > 1.1 and done["z"] >= 3.0
     assert done["model"].startswith("m0002")
     # the registry went back to the parent, by the trial, with the figures recorded
     log = reg.log()
