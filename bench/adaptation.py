@@ -60,8 +60,8 @@ def main() -> None:
                     "(default 240, quick 60)")
     ap.add_argument("--informed", type=int, default=0, metavar="K",
                     help="also run the informed oracle with K futures per box (knows the "
-                    "changed cell, not the future: the floor of any retraining; ~K times the "
-                    "oracle's time; default 0: not run)")
+                    "changed cell, not the future: the floor of any retraining; K = 8: ~4 min "
+                    "per change beside three more seeds; default 0: not run)")
     args = ap.parse_args()
     cfg = load_scenario(args.scenario)
     out = Path(args.out) / cfg.name

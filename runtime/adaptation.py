@@ -42,8 +42,8 @@ runs it:
   the operator's coming motion; no scheduler can, so its penalty is not all the model's: the
   informed oracle's own penalty against it is what not seeing the future costs, and the
   others' against the informed oracle (``*_vs_informed_pct``) what not knowing the cell
-  costs, the part retraining can remove. About ``K`` times the oracle's time (K = 8: ~35 min
-  for 150 cell minutes beside three more).
+  costs, the part retraining can remove. K = 8: 3.5-4 min per 150 cell minutes, four runs at
+  once on 2 cores (the oracle: ~1 min).
 
 Report (``OUT/adapt-KIND.json`` and ``.png``): the execution time per task, rolling over
 ``rolling_min`` cell minutes, of each run over time, with the change, the drift alarms and
@@ -548,8 +548,8 @@ def adapt(cfg: CellConfig, change: str, change_at_min: float, minutes: float, ou
                            minutes=minutes, seed=seed,
                            change=None if change == "none" else change,
                            change_at_min=change_at_min, learning=learning,
-                           reference_model=ref_model,
-                           informed_futures=informed_futures or 8, log=log)
+                           reference_model=ref_model, informed_futures=informed_futures,
+                           log=log)
         res[arm].save(cache, key)
         log(f"adapt: {arm}: {res[arm].to_json()['exec_time_s_mean']} s per task, "
             f"{len(res[arm].drift_t_s)} drift alarms, {len(res[arm].swaps_t_s)} swaps, "

@@ -16,11 +16,12 @@ standard errors of the paired differences (a new model that is only as good as i
 or better, stays; so does one that is worse by less than the noise of ``places`` pairs).
 A new model far worse than its parent need not run all ``places``: from ``early_places``
 (10) pairs on, the trial fails it as soon as the same rule holds at ``early_min_z`` (3.0)
-standard errors (it can fail early, never pass early). bench/adaptation.py (README): the
-candidates that were swapped in on 2-3 minutes of held-out data and then fitted the cell 2.6-
-4.7x worse than their parent ran until a follow-up replaced them, 6-7 minutes; failed early,
-about 10 place motions. Checked at each pair from ``early_places`` to ``places``, the
-stricter ``early_min_z`` keeps the chance of failing a model as good as its parent small.
+standard errors (it can fail early, never pass early). Checked at each pair from
+``early_places`` on, the stricter ``early_min_z`` keeps the false failures of a model as good
+as its parent low: with the two models' squared errors drawn from one distribution
+(exponential, log-normal), 0.9-1.4 % of trials fail early and 1.8-2.2 % at the end (4,000
+trials each). On bench/adaptation.py (README) it fired once in 12 shifts with a change: a
+candidate 2.8x worse than its parent, rolled back after 15 place motions instead of 30.
 A failed trial is a ``model_trial`` event with ``verdict`` "failed"; the learner
 (runtime/learning/learner.py) then rolls the registry back to the parent, which the cell
 swaps in at its next task boundary. Nothing of this runs the policy: the parent only predicts
