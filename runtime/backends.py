@@ -188,7 +188,8 @@ def _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce,
     if not station.perception.calibration:
         raise ConfigError(station.source, "perception.calibration",
                           "the real backend needs the camera-to-robot calibration file")
-    from drivers.perception.tracker import TrackerConfig, make_tracker_from_config
+    from drivers.perception.factory import make_tracker_from_config
+    from drivers.perception.tracker import TrackerConfig
     from drivers.realsense.camera import PlaybackCameraConfig, RealSenseCameraConfig
 
     clock = WallClock()

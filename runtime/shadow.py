@@ -200,7 +200,8 @@ def shadow_replay(session: str | Path, policy: str, model_dir: str | Path | None
 def recompute_x_h(rp, meta: dict, out: Path, max_frames: int | None = None) -> dict:
     """Run the perception again, frame by frame, on the session's camera recording, and
     compare with the recorded estimates of the same frames."""
-    from drivers.perception.tracker import TrackerConfig, make_tracker_from_config
+    from drivers.perception.factory import make_tracker_from_config
+    from drivers.perception.tracker import TrackerConfig
     from drivers.realsense.camera import PlaybackCameraConfig
 
     cal = meta.get("calibration") or {}

@@ -484,23 +484,21 @@ class CameraHumanTracker(HumanTracker):
         return est
 
 
-def make_tracker_from_config(cfg: TrackerConfig) -> HumanTracker:
-    """Camera, MediaPipe pose and the transform file from ``cfg`` (heavy imports happen here);
-    with ``worker = "process"`` all of it in a worker process
-    (:class:`drivers.perception.worker.ProcessHumanTracker`)."""
+def check_tracker_config(cfg: TrackerConfig) -> None:
+    """The choices of ``cfg`` that name a mode (``worker``, ``schedule``) are known ones."""
     if cfg.worker not in ("thread", "process"):
         raise DeviceError(f"tracker.worker: expected 'thread' or 'process', got {cfg.worker!r}")
     if cfg.schedule not in ("consumer", "max_rate"):
         raise DeviceError(f"tracker.schedule: expected 'consumer' or 'max_rate', got "
                           f"{cfg.schedule!r}")
-    if cfg.worker == "process":
-        from drivers.perception.worker import ProcessHumanTracker
 
-        if not cfg.extrinsics_path:
-            raise DeviceError("tracker.extrinsics_path: no camera-to-robot transform file "
-                              "given")
-        CameraExtrinsics.load(cfg.extrinsics_path)  # a bad file fails here, not in the worker
-        return ProcessHumanTracker(cfg)
+
+def make_camera_tracker(cfg: TrackerConfig) -> CameraHumanTracker:
+    """Camera, MediaPipe pose and the transform file from ``cfg``, in this process (heavy
+    imports happen here), whatever ``cfg.worker`` says; the worker process builds its tracker
+    with it. :func:`drivers.perception.factory.make_tracker_from_config` is what a user calls
+    (it honours ``worker``)."""
+    check_tracker_config(cfg)
     from drivers.perception.pose import MediaPipePoseEstimator
     from drivers.realsense.camera import make_camera_from_config
 

@@ -98,7 +98,7 @@ def _unpack(t: tuple) -> HumanEstimate:
 
 def _worker_main(cfg: Any, conn: Any) -> None:  # pragma: no cover - runs in the child
     """The child: build the tracker, then process the newest frame, again and again."""
-    from drivers.perception.tracker import make_tracker_from_config
+    from drivers.perception.tracker import make_camera_tracker
 
     stop = threading.Event()
     # when the consumer reads next, and the arrival time after which it wants its frame (None:
@@ -130,8 +130,7 @@ def _worker_main(cfg: Any, conn: Any) -> None:  # pragma: no cover - runs in the
         except OSError as e:
             nice_error = f"nice {cfg.nice} refused ({e.strerror}): at the parent's priority"
     try:
-        tracker = make_tracker_from_config(dataclasses.replace(cfg, worker="thread",
-                                                               threaded=False))
+        tracker = make_camera_tracker(dataclasses.replace(cfg, worker="thread", threaded=False))
         tracker.connect()
     except BaseException as e:  # noqa: BLE001 - handed to the parent's connect()
         conn.send(("error", f"{e}"))

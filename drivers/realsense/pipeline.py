@@ -34,7 +34,7 @@ import numpy as np
 import pyrealsense2 as rs
 
 from drivers.perception.extrinsics import CameraIntrinsics
-from drivers.realsense.camera import (
+from drivers.realsense.base import (
     Camera,
     CameraError,
     EndOfRecording,

@@ -18,7 +18,7 @@ import sqlite3
 from dataclasses import dataclass
 from pathlib import Path
 
-from drivers.realsense.camera import RecordingError
+from drivers.realsense.base import RecordingError
 
 BAG_MAGIC = b"#ROSBAG V2.0\n"
 _FRAME_NUMBER = re.compile(rb"Frame number=(\d+)")

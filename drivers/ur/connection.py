@@ -14,7 +14,6 @@ import threading
 import time
 import weakref
 from collections.abc import Callable
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -37,12 +36,9 @@ from drivers.ur.errors import (
     URProtectiveStopError,
     URRobotNotReadyError,
 )
-from drivers.ur.motion import _async_update
+from drivers.ur.parts import HoldsAsyncStatus, _async_update
 from drivers.ur.readings import RECIPE, ROBOT_MODE_RUNNING, ROBOT_MODES, ConnectionState, _Reader
 from drivers.ur.remote import RemoteReceiver
-
-if TYPE_CHECKING:
-    from drivers.ur.driver import URRobot
 
 log = logging.getLogger("hrc.ur")
 
@@ -51,7 +47,7 @@ class _Worker(threading.Thread):
     """The only thread that calls rtde_control / rtde_io: runs queued commands, and when idle
     refreshes the asynchronous-operation status and the connection flag."""
 
-    def __init__(self, robot: URRobot, c, io) -> None:
+    def __init__(self, robot: HoldsAsyncStatus, c, io) -> None:
         super().__init__(name="ur-worker", daemon=True)
         self.robot_ref = weakref.ref(robot)
         self.c, self.io = c, io

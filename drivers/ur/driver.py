@@ -82,7 +82,8 @@ from drivers.base import Robot, RobotState
 from drivers.ur.config import URRobotConfig, named_poses_from_robot_config
 from drivers.ur.connection import _Connection, _Worker
 from drivers.ur.kinematics import URKinematics
-from drivers.ur.motion import _AsyncStatus, _Motion, _MotionCommands
+from drivers.ur.motion import _Motion, _MotionCommands
+from drivers.ur.parts import _AsyncStatus
 from drivers.ur.readings import RECIPE, ConnectionState, _Reader, _Readings
 
 __all__ = [

@@ -9,7 +9,6 @@ import math
 import time
 from collections.abc import Sequence
 from dataclasses import dataclass
-from typing import TYPE_CHECKING
 
 import numpy as np
 
@@ -23,10 +22,8 @@ from drivers.ur.errors import (
     URProgramNotRunningError,
     URProtectiveStopError,
 )
+from drivers.ur.parts import CommandQueue, _async_update
 from drivers.ur.readings import ConnectionState
-
-if TYPE_CHECKING:
-    from drivers.ur.connection import _Worker
 
 
 @dataclass
@@ -45,21 +42,6 @@ class _Motion:
     stop_requested: bool = False
     progress: float = 0.0
     roundtrip_s: float | None = None
-
-
-@dataclass(frozen=True)
-class _AsyncStatus:
-    op_id: int
-    running: bool
-    t_s: float  # when it was read
-    changed_t: float  # when (op_id, running) last changed
-
-
-def _async_update(prev: _AsyncStatus | None, op_id: int, running: bool) -> _AsyncStatus:
-    now = time.monotonic()
-    if prev is not None and prev.op_id == op_id and prev.running == running:
-        return _AsyncStatus(op_id, running, now, prev.changed_t)
-    return _AsyncStatus(op_id, running, now, now)
 
 
 class _MotionCommands:
@@ -370,7 +352,7 @@ class _MotionCommands:
             if m is not None and m.state is not MotionState.MOVING:
                 self._motion = None
 
-    def _control_sees_program(self, w: _Worker, deadline: float) -> bool:
+    def _control_sees_program(self, w: CommandQueue, deadline: float) -> bool:
         """Poll the control interface's own isProgramRunning() until true or ``deadline``."""
         while True:
             fut = w.submit("isProgramRunning", lambda c, io: bool(c.isProgramRunning()),

@@ -10,17 +10,14 @@ import enum
 import threading
 import time
 import weakref
-from typing import TYPE_CHECKING
 
 import numpy as np
 
 from drivers.base import DeviceNotConnectedError, RobotState
 from drivers.ur.errors import URConfigError, URStaleDataError
 from drivers.ur.kinematics import matrix_to_pose
+from drivers.ur.parts import ReadingsSink
 from drivers.ur.remote import RemoteReceiver
-
-if TYPE_CHECKING:
-    from drivers.ur.driver import URRobot
 
 # The RTDE output recipe: only what RobotState needs.
 RECIPE: tuple[str, ...] = (
@@ -49,7 +46,7 @@ class _Reader(threading.Thread):
     """Publishes each package the receiver process (drivers/ur/remote.py) sends as one
     RobotState; waits on its pipe (the 500 Hz polling is in that process)."""
 
-    def __init__(self, robot: URRobot, r: RemoteReceiver) -> None:
+    def __init__(self, robot: ReadingsSink, r: RemoteReceiver) -> None:
         super().__init__(name="ur-reader", daemon=True)
         self.robot_ref = weakref.ref(robot)
         self.r = r

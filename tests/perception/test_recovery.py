@@ -235,7 +235,7 @@ def test_worker_process_protocol_reports_then_recovers(monkeypatch: pytest.Monke
 
     cam = _ScriptedCamera(before=5, bad_reopens=1, after=None, pace_s=0.005)
     inner, _ = _tracker(cam, threaded=False)
-    monkeypatch.setattr(tracker_mod, "make_tracker_from_config", lambda cfg: inner)
+    monkeypatch.setattr(tracker_mod, "make_camera_tracker", lambda cfg: inner)
     cfg = TrackerConfig(worker="process", schedule="max_rate", stale_after_s=0.5)
     parent_end, child_end = mp.Pipe(duplex=True)
     proc = _InThread(worker._worker_main, (cfg, child_end))

@@ -10,8 +10,9 @@ import pytest
 
 from drivers.base import DeviceError, TrackStatus
 from drivers.perception.extrinsics import CameraExtrinsics
+from drivers.perception.factory import make_tracker_from_config
 from drivers.perception.pose import MediaPipePoseEstimator
-from drivers.perception.tracker import CameraHumanTracker, TrackerConfig, make_tracker_from_config
+from drivers.perception.tracker import CameraHumanTracker, TrackerConfig
 from drivers.realsense.camera import PlaybackCameraConfig, playback
 from sim_backends.synthetic_camera import (
     FrameSpec,
