@@ -15,7 +15,7 @@ import time
 
 import numpy as np
 
-from runtime.learning.features import decision_features, model_inputs
+from runtime.learning.features import future_inputs, model_inputs
 from runtime.scheduling.base import Decision, DecisionContext, require_available
 from runtime.scheduling.baselines import RoundRobinPolicy
 
@@ -192,19 +192,13 @@ class MonteCarloPolicy:
         xh = np.repeat(mu[:, None, :], P, axis=1)
         xh[..., :2] += (rng.normal(0.0, 1.0, (J, P, 2))
                         * gt.sigma[:, None, None]).astype(np.float32)
-        # a future task's operator is working at the goal: standing, and (motion features) the
-        # time in the operation its training mean
-        extra = [] if getattr(self.model, "feature_set", "paper") == "paper" else [
-            0.0, 0.0, self.model.t_op_default_s]
-        F = 12 + len(extra)
-        X = np.empty((J, P, n, F), dtype=np.float32)
-        X[..., 0:3] = x_start
-        X[..., 3:6] = xh[:, :, None, :]
-        X[..., 6:9] = goals[None, None, :, :]
-        X[..., 9:12] = mu[:, None, None, :]
-        if extra:
-            X[..., 12:] = np.asarray(extra, dtype=np.float32)
-        return _score(self.model, self.model.predict(X.reshape(-1, F))).reshape(J, P, n)
+        # a future task's operator is working at the goal (features.future_inputs)
+        shape = (J, P, n, 3)
+        X = future_inputs(self.model, x_start,
+                          np.broadcast_to(xh[:, :, None, :], shape).reshape(-1, 3),
+                          np.broadcast_to(goals[None, None, :, :], shape).reshape(-1, 3),
+                          np.broadcast_to(mu[:, None, None, :], shape).reshape(-1, 3))
+        return _score(self.model, self.model.predict(X)).reshape(J, P, n)
 
     def _rollouts(self, rng: np.random.Generator, avail: list[int], ctx: DecisionContext,
                   table: np.ndarray) -> np.ndarray:
@@ -255,7 +249,10 @@ class MonteCarloPolicy:
 
 class ReferenceMonteCarlo:
     """A straightforward implementation of the paper's Alg. 2-4, for the benchmark only: one
-    thread per action, one torch predict call per rollout step.
+    thread per action, one torch predict call per rollout step. Its inputs are the product's
+    (``features.model_inputs`` at the root, ``features.future_inputs`` in the rollouts, for
+    whatever feature set the model has) and so are its scores (a place-time model's: minus the
+    predicted seconds); a worker thread's error is raised by :meth:`select`.
 
     Anytime within ``budget_s`` (the benchmark's way), or, with ``max_rollouts``, exactly that
     many rollouts per first action and no time limit (``budget_s=None``): a result that does
@@ -286,12 +283,20 @@ class ReferenceMonteCarlo:
             x_h = g_h = gt.mu[0]
         goals = np.asarray(ctx.action_goals, dtype=np.float32)
         results: dict[int, tuple[float, int]] = {}
+        errors: list[BaseException] = []
         deadline = math.inf if self.budget_s is None else time.perf_counter() + self.budget_s
         limit = math.inf if self.max_rollouts is None else self.max_rollouts
+        model = self.model
+
+        def reward(x: np.ndarray) -> float:
+            return float(_score(model, model.predict_torch(x))[0])
 
         def evaluate(a: int, seed: int) -> None:
             rng = np.random.default_rng(seed)
-            r0 = float(self.model.predict_torch(decision_features(ctx.x_r, x_h, goals[a], g_h))[0])
+            # the inputs the product feeds this model (features.model_inputs): any feature set
+            x0, _ = model_inputs(model, ctx.x_r, x_h, goals[a], g_h, ctx.v_h,
+                                 ctx.h_op_elapsed_s)
+            r0 = reward(x0)
             boxes = ctx.boxes.copy()
             boxes.place(a)
             total, n = 0.0, 0
@@ -307,19 +312,27 @@ class ReferenceMonteCarlo:
                     xh = gt.mu[j].copy()
                     xh[:2] += rng.normal(0.0, gt.sigma[j], 2)
                     gamma *= self.discount
-                    x = decision_features(ctx.pick_m, xh, goals[act], gt.mu[j])
-                    ret += gamma * float(self.model.predict_torch(x)[0])
+                    ret += gamma * reward(future_inputs(model, ctx.pick_m, xh, goals[act],
+                                                        gt.mu[j]))
                     b.place(act)
                 total += ret
                 n += 1
             results[a] = (r0 + total / max(n, 1), n)
 
-        threads = [threading.Thread(target=evaluate, args=(a, self.seed + i))
+        def run(a: int, seed: int) -> None:
+            try:
+                evaluate(a, seed)
+            except BaseException as e:  # noqa: BLE001 - re-raised in the caller's thread
+                errors.append(e)
+
+        threads = [threading.Thread(target=run, args=(a, self.seed + i))
                    for i, a in enumerate(avail)]
         for t in threads:
             t.start()
         for t in threads:
             t.join()
+        if errors:  # a worker's failure is the decision's, not a silent NaN score
+            raise errors[0]
         self.last_rollouts = sum(n for _, n in results.values())
         scores = np.full(len(goals), np.nan)
         for a, (v, _) in results.items():

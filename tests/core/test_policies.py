@@ -166,3 +166,48 @@ def test_learned_policies_need_a_model():
             make_policy(name, cfg)
     with pytest.raises(ValueError, match="unknown policy"):
         make_policy("psychic", cfg)
+
+
+class MotionPlaceModel(DistanceModel):
+    """The stand-in with the motion feature set (15 inputs) and the place_s target: the
+    predicted place time [s] shrinks with the box's distance from the human and grows with
+    the operator's speed towards nothing in particular (so the extra inputs matter)."""
+
+    feature_set = "motion"
+    target = "place_s"
+    t_op_default_s = 7.0
+
+    def predict(self, X):
+        assert X.shape[1] == 15, X.shape
+        d = np.linalg.norm(X[:, 6:9] - X[:, 3:6], axis=1)
+        return 10.0 - 3.0 * np.clip(d, 0, 2) + np.linalg.norm(X[:, 12:14], axis=1) \
+            + 0.01 * X[:, 14]
+
+    predict_torch = predict
+
+    def score(self, pred):
+        return -pred
+
+
+def test_reference_monte_carlo_feeds_the_models_own_inputs_and_scores():
+    """A 15-input place-time model: the reference builds the inputs the product does
+    (model_inputs / future_inputs) and maximizes minus the time, as the fast planner does;
+    they agree on the values and on the box (the one furthest from the operator)."""
+    m = MotionPlaceModel()
+    c = ctx(fill=(1, 0, 2, 0))
+    c.v_h, c.h_op_elapsed_s = np.array([0.3, -0.1]), 4.0
+    fast = MonteCarloPolicy(m, budget_s=math.inf, max_rollouts=40000, seed=1).select(c)
+    ref = ReferenceMonteCarlo(m, budget_s=None, max_rollouts=1000, seed=1).select(c)
+    ok = ~np.isnan(fast.scores)
+    np.testing.assert_allclose(fast.scores[ok], ref.scores[ok], atol=0.1)
+    assert ref.action == fast.action == 2  # the box furthest from x_h = (0.2, 1.0)
+    assert np.all(ref.scores[ok] < 0)  # minus seconds
+
+
+def test_reference_monte_carlo_raises_a_workers_error():
+    class Broken(DistanceModel):
+        def predict_torch(self, X):
+            raise RuntimeError("the network is gone")
+
+    with pytest.raises(RuntimeError, match="the network is gone"):
+        ReferenceMonteCarlo(Broken(), budget_s=None, max_rollouts=3, seed=1).select(ctx())
