@@ -1,6 +1,6 @@
 """From recorded samples to the network's inputs and targets (paper Sec. IV-A).
 
-Two feature sets (``FEATURE_SETS``, chosen by ``learning.features`` / ``train --features``):
+Three feature sets (``FEATURE_SETS``, chosen by ``learning.features`` / ``train --features``):
 
 - ``"paper"``, the paper's 12 inputs in this order: x_r (3), x_h (3), g_r (3), g_h.mu (3).
 - ``"motion"``: the same 12, then what says where the operator is *going*, which the paper's
@@ -20,6 +20,25 @@ Two feature sets (``FEATURE_SETS``, chosen by ``learning.features`` / ``train --
   The live side computes both from the same 10 Hz samples it records (:class:`HumanHistory`,
   and the controller's time since the last button), so training and decisions see the same
   definition.
+
+- ``"ops"``: the motion set's 15, then what the operations model (runtime/learning/opmodel.py,
+  learned from the button presses of the training data and stored in model.json) forecasts
+  from the current operation and the time already spent in it (:func:`ops_forecast`):
+
+  - ``f_h_x, f_h_y``: where the operator's goal is expected to be when the place action that
+    starts now ends, ``OPS_AHEAD_TASKS`` robot tasks (the model's ``task_s``) ahead: the
+    current goal's mu weighted by the probability that the operation lasts that long given
+    the time already spent in it (from the learned durations), the next goals' mu weighted by
+    the transition row for the rest.
+  - ``t_left_s``: the expected time left in the current operation [s]: the mean of the learned
+    durations longer than the time spent, minus it (0 when none is longer), capped at
+    ``T_OP_CAP_S``.
+
+  They change whenever the operations model does (a retraining on the changed cell's button
+  presses), so new habits reach the network's inputs without new weights. A recording uses
+  h_op and the time in the operation as the motion set does, with the operations model
+  learned from that recording; a decision uses the model's stored one with the same operation
+  and time (``model_inputs``): the same numbers for the same state.
 
 Two targets (``TARGETS``, ``learning.target`` / ``train --target``):
 
@@ -47,12 +66,16 @@ from runtime.scheduling.base import GoalTable
 PAPER_FEATURES = ("x_r_x", "x_r_y", "x_r_z", "x_h_x", "x_h_y", "x_h_z",
                   "g_r_x", "g_r_y", "g_r_z", "g_h_x", "g_h_y", "g_h_z")
 MOTION_EXTRA = ("v_h_x", "v_h_y", "t_op_s")
-FEATURE_SETS = {"paper": PAPER_FEATURES, "motion": PAPER_FEATURES + MOTION_EXTRA}
+OPS_EXTRA = ("f_h_x", "f_h_y", "t_left_s")
+FEATURE_SETS = {"paper": PAPER_FEATURES, "motion": PAPER_FEATURES + MOTION_EXTRA,
+                "ops": PAPER_FEATURES + MOTION_EXTRA + OPS_EXTRA}
 FEATURES = PAPER_FEATURES  # the paper's inputs (models without a feature_set have these)
 TARGETS = ("mean_s", "place_s")
 PLACE_END_TOL_M = 0.02  # the place action ends when the TCP is back this close to its start
 VELOCITY_LAG = 5  # samples: the velocity is taken over 0.5 s at 10 Hz
 T_OP_CAP_S = 120.0
+OPS_AHEAD_TASKS = 0.5  # the ops set's goal forecast: half a robot task ahead (a place's end)
+OPS_TIE_S = 0.05  # a duration counts as longer than the time spent when by more than this
 
 
 def goal_table_from_dataset(ds: Dataset, sigma_m: float = 0.1) -> GoalTable:
@@ -134,6 +157,37 @@ def op_elapsed(ds: Dataset, cap_s: float = T_OP_CAP_S) -> np.ndarray:
     return out
 
 
+def ops_forecast(operations, mu: np.ndarray, op, elapsed_s) -> np.ndarray:
+    """(n, 3) the ops set's inputs f_h_x, f_h_y, t_left_s (see the module docstring) for
+    operators in operations ``op`` ((n,) ints, or one) for ``elapsed_s`` ((n,) seconds, capped
+    as the motion set's t_op_s) already; ``operations`` an OperationModel, ``mu`` (J, 3) the
+    goal table's means. The same function on a recording and for a decision."""
+    op = np.atleast_1d(np.asarray(op, dtype=np.int64))
+    e = np.broadcast_to(np.atleast_1d(np.asarray(elapsed_s, dtype=float)), op.shape)
+    mu = np.asarray(mu, dtype=float)
+    task_s = float(operations.task_s)
+    ahead = OPS_AHEAD_TASKS * task_s if np.isfinite(task_s) and task_s > 0 else 0.0
+    p_stay = np.zeros(len(op))
+    t_left = np.zeros(len(op))
+    for j in np.unique(op):
+        m = op == j
+        d = np.asarray(operations.durations_s[j], dtype=float)  # sorted
+        if len(d) == 0:
+            continue
+        tail = np.concatenate([np.cumsum(d[::-1])[::-1], [0.0]])  # tail[i] = sum(d[i:])
+        # the durations longer than e: by more than half a sample, so that the float noise
+        # of times on the 10 Hz grid (durations and elapsed times both on it) decides nothing
+        i0 = np.searchsorted(d, e[m] + OPS_TIE_S, side="right")
+        longer = len(d) - i0
+        i1 = np.searchsorted(d, e[m] + ahead + OPS_TIE_S, side="right")
+        with np.errstate(invalid="ignore", divide="ignore"):
+            p_stay[m] = np.where(longer > 0, (len(d) - i1) / np.maximum(longer, 1), 0.0)
+            t_left[m] = np.where(longer > 0, tail[i0] / np.maximum(longer, 1) - e[m], 0.0)
+    nxt = np.asarray(operations.transitions, dtype=float)[op] @ mu[:, :2]
+    f = p_stay[:, None] * mu[op, :2] + (1.0 - p_stay[:, None]) * nxt
+    return np.concatenate([f, np.clip(t_left, 0.0, T_OP_CAP_S)[:, None]], axis=1)
+
+
 def at_box(g_r: np.ndarray, pick_m) -> np.ndarray:
     """(n,) bool: the robot's goal g_r is a box, not the pick point (a place motion)."""
     return np.linalg.norm(np.asarray(g_r) - np.asarray(pick_m, dtype=float), axis=1) > 1e-3
@@ -163,14 +217,18 @@ def place_time_remaining(ds: Dataset, pick_m, tol_m: float = PLACE_END_TOL_M) ->
 
 def build_features(ds: Dataset, goals: GoalTable, horizon_s: float,
                    feature_set: str = "paper", target: str = "mean_s",
-                   pick_m=None) -> Windowed:
+                   pick_m=None, operations=None) -> Windowed:
     """Inputs and targets of every usable sample (see the module docstring); ``pick_m`` (the
-    cell's pick point) is needed for the ``place_s`` target."""
+    cell's pick point) is needed for the ``place_s`` target, ``operations`` (the
+    OperationModel learned from the training data, or a model's stored one) for the ``ops``
+    inputs."""
     if feature_set not in FEATURE_SETS:
         raise ValueError(f"feature set must be one of {', '.join(FEATURE_SETS)}, not "
                          f"{feature_set!r}")
     if target not in TARGETS:
         raise ValueError(f"target must be one of {', '.join(TARGETS)}, not {target!r}")
+    if feature_set == "ops" and operations is None:
+        raise ValueError("the ops inputs need the operations model (learned from the buttons)")
     n_ahead = max(1, round(horizon_s / ds.dt_s))
     if target == "place_s":
         if pick_m is None:
@@ -185,9 +243,14 @@ def build_features(ds: Dataset, goals: GoalTable, horizon_s: float,
     if ds.g_h is not None:
         use &= ~np.isnan(ds.g_h).any(axis=1)
     extra = None
-    if feature_set == "motion":
+    if feature_set in ("motion", "ops"):
         extra = np.concatenate([human_velocity(ds), op_elapsed(ds)[:, None]], axis=1)
         use &= ~np.isnan(extra).any(axis=1)
+        if feature_set == "ops":
+            fc = np.full((len(ds), len(OPS_EXTRA)), np.nan)
+            ok = use & (ds.h_op >= 0)
+            fc[ok] = ops_forecast(operations, goals.mu, ds.h_op[ok], extra[ok, 2])
+            extra = np.concatenate([extra, fc], axis=1)
     idx = np.flatnonzero(use)
     if idx.size == 0:
         raise DatasetError(ds.path, "samples",
@@ -218,10 +281,12 @@ def decision_features(x_r: np.ndarray, x_h: np.ndarray, g_r: np.ndarray,
 
 def model_inputs(model, x_r: np.ndarray, x_h: np.ndarray, g_r: np.ndarray, g_h: np.ndarray,
                  v_h: np.ndarray | None = None,
-                 t_op_s: float | None = None) -> tuple[np.ndarray, list[str]]:
+                 t_op_s: float | None = None, h_op=None) -> tuple[np.ndarray, list[str]]:
     """The inputs ``model`` was trained on, for candidates ``g_r`` ((n, 3)), and the
     substitutes used (sentences; empty when every input was observed). A model of the paper's
-    set ignores ``v_h`` and ``t_op_s``."""
+    set ignores ``v_h`` and ``t_op_s``. The ops set forecasts from the model's stored
+    operations model for operation ``h_op`` (an int, or (n,) ints; None: the operation whose
+    goal mu is ``g_h``, which is how every caller forms g_h)."""
     if getattr(model, "feature_set", "paper") == "paper":
         return decision_features(x_r, x_h, g_r, g_h), []
     notes = []
@@ -231,7 +296,16 @@ def model_inputs(model, x_r: np.ndarray, x_h: np.ndarray, g_r: np.ndarray, g_h: 
     if t_op_s is None:
         t_op_s = model.t_op_default_s
         notes.append("time in the operation unknown: the training mean used")
-    extra = np.array([v_h[0], v_h[1], min(float(t_op_s), T_OP_CAP_S)], dtype=np.float32)
+    t_op = min(float(t_op_s), T_OP_CAP_S)
+    extra = np.array([v_h[0], v_h[1], t_op], dtype=np.float32)
+    if model.feature_set == "ops":
+        mu = np.asarray(model.goal_table.mu, dtype=float)
+        if h_op is None:  # g_h is mu[h_op]: the goal nearest to it
+            gh = np.atleast_2d(np.asarray(g_h, dtype=float))
+            h_op = np.argmin(((gh[:, None, :] - mu[None, :, :]) ** 2).sum(axis=2), axis=1)
+        op = np.atleast_1d(np.asarray(h_op, dtype=np.int64))
+        fc = ops_forecast(model.operations, mu, op, np.full(len(op), t_op))
+        extra = np.concatenate([np.broadcast_to(extra, (len(op), 3)), fc], axis=1)
     return decision_features(x_r, x_h, g_r, g_h, extra), notes
 
 

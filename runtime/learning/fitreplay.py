@@ -112,7 +112,7 @@ def place_starts(model, ds: Dataset, pick_m) -> tuple[np.ndarray, np.ndarray, np
     inputs (the realized place duration to a sample, 0.1 s)."""
     w = build_features(ds, model.goal_table, model.horizon_s,
                        getattr(model, "feature_set", "paper"), getattr(model, "target", "mean_s"),
-                       pick_m)
+                       pick_m, getattr(model, "operations", None))
     new = at_box(ds.g_r, pick_m)
     new[1:] &= ((np.abs(np.diff(ds.g_r, axis=0)).sum(axis=1) > 1e-9)
                 | (np.diff(ds.run) != 0))
