@@ -1,0 +1,208 @@
+"""The field trial's error rates, measured on the simulated cell (runtime/fieldtrial/sim.py:
+the same schedule and sequential test as `hrc-cell run --trial A,B`, on the episode loop).
+
+    nice -n 10 .venv/bin/python bench/field_trial.py [--aa 200] [--ab 200] [--tie 100]
+        [--workers 2] [--out out/bench-field-trial] [--smoke]
+
+- A/A: the same policy in both arms (greedy on even seeds, reactive on odd ones) on the busy
+  paper-real: a winner is a wrong verdict (target <= 5 % over >= 200 trials);
+- A/B: greedy against reactive on the busy paper-real (greedy ~4.9 s per task faster in the
+  evaluation): the right verdict is "A" (target >= 95 %), and the median number of tasks to it
+  (target under 200);
+- tie: greedy against reactive on paper-real-calm (16.49 s against 16.50 s in the
+  evaluation): "equivalent" or no verdict is right, a winner is wrong (target: wrong <= 5 %);
+- carry-over: on runs whose arm is drawn task by task, whether a task after the other arm is
+  slower than after its own (greedy / reactive, busy paper-real), and the lag-1 correlation of
+  exec times; the block length's evidence (runtime/fieldtrial/schedule.py).
+
+Each trial runs with the station's defaults (runtime/fieldtrial/settings.py: margin 1 s,
+alpha 0.05, task limit 200, blocks of 2) on its own operator seed. The greedy models are
+trained here on 180 min of random data (seed 0) with runtime.jobs into ``--out`` (reused when
+there). ``--smoke``: a few short trials (a check that it runs, not the figures). The last line
+of stdout is the JSON object; collect_cost_pct and collect_model_gain_vs_random_data_pct
+(issue 27 item 1) are not measured here yet.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import multiprocessing as mp
+import os
+import statistics
+import sys
+import time
+from dataclasses import replace
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+
+from runtime.config import load_scenario  # noqa: E402
+from runtime.fieldtrial.settings import TrialSettings  # noqa: E402
+from runtime.fieldtrial.sim import carryover, run_trial  # noqa: E402
+from runtime.jobs import CELL_MODEL, ensure_dataset, ensure_models  # noqa: E402
+
+_MODELS: dict = {}
+_CFG: dict = {}
+
+
+def log(msg: str) -> None:
+    print(msg, file=sys.stderr, flush=True)
+
+
+def _cfg(name: str):
+    if name not in _CFG:
+        _CFG[name] = load_scenario(name)
+    return _CFG[name]
+
+
+def _model(scenario: str, path: str):
+    if path not in _MODELS:
+        from runtime.learning.model import SlowdownModel
+
+        _MODELS[path] = SlowdownModel.load(path, _cfg(scenario))
+    return _MODELS[path]
+
+
+class _Maker:
+    """Builds the arm's policy (picklable: a job for a worker process)."""
+
+    def __init__(self, scenario: str, arms: tuple[str, str], model: str | None) -> None:
+        self.scenario, self.arms, self.model = scenario, arms, model
+
+    def __call__(self, cfg, er, arm: str, seed: int):
+        from runtime.scheduling import make_policy
+
+        name = self.arms[0] if arm == "A" else self.arms[1]
+        model = _model(self.scenario, self.model) if name == "greedy" else None
+        return make_policy(name, cfg, model=model, seed=seed + (0 if arm == "A" else 7919),
+                           simulate=er.place_duration_s)
+
+
+def _job(job: tuple) -> tuple:
+    kind, scenario, arms, model, seed, tcfg = job
+    try:
+        import torch
+
+        torch.set_num_threads(1)
+    except ImportError:
+        pass
+    r = run_trial(_cfg(scenario), _Maker(scenario, arms, model), seed, tcfg)
+    return kind, arms, seed, r.verdict, r.tasks, r.diff_s, r.lo_s, r.hi_s
+
+
+def _carry(job: tuple) -> dict:
+    scenario, arms, model, seeds, tasks = job
+    return carryover(_cfg(scenario), _Maker(scenario, arms, model), seeds, tasks)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser()
+    ap.add_argument("--aa", type=int, default=200)
+    ap.add_argument("--ab", type=int, default=200)
+    ap.add_argument("--tie", type=int, default=100)
+    ap.add_argument("--carry-runs", type=int, default=8)
+    ap.add_argument("--carry-tasks", type=int, default=200)
+    ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
+    ap.add_argument("--out", default="out/bench-field-trial")
+    ap.add_argument("--seed", type=int, default=0, help="offset of the trials' seeds")
+    ap.add_argument("--smoke", action="store_true")
+    a = ap.parse_args()
+    st = TrialSettings()
+    tcfg = st.config()
+    minutes = 180.0
+    if a.smoke:
+        a.aa, a.ab, a.tie, a.carry_runs, a.carry_tasks = 4, 2, 2, 1, 20
+        tcfg = replace(tcfg, max_tasks=40, min_blocks=4)
+        minutes = 5.0
+        a.out = str(Path(a.out) / "smoke")
+    t0 = time.perf_counter()
+    out = Path(a.out)
+    models = {}
+    for name in ("paper-real", "paper-real-calm"):
+        cfg = _cfg(name)
+        data = ensure_dataset(cfg, out / name / "data", minutes, seed=0, log=log)
+        models[name] = str(ensure_models(cfg, data, out / name, [CELL_MODEL], workers=1,
+                                         log=log)[CELL_MODEL.name])
+    jobs = []
+    for i in range(a.aa):
+        pol = "greedy" if i % 2 == 0 else "reactive"
+        jobs.append(("aa", "paper-real", (pol, pol), models["paper-real"], a.seed + 1000 + i,
+                     tcfg))
+    for i in range(a.ab):
+        jobs.append(("ab", "paper-real", ("greedy", "reactive"), models["paper-real"],
+                     a.seed + 2000 + i, tcfg))
+    for i in range(a.tie):
+        jobs.append(("tie", "paper-real-calm", ("greedy", "reactive"),
+                     models["paper-real-calm"], a.seed + 3000 + i, tcfg))
+    carry_jobs = [("paper-real", ("greedy", "reactive"), models["paper-real"], [a.seed + 4000 + r],
+                   a.carry_tasks) for r in range(a.carry_runs)]
+    log(f"{len(jobs)} trials, {len(carry_jobs)} carry-over runs, {a.workers} workers")
+    results = []
+    if a.workers > 1:
+        with mp.get_context("fork").Pool(a.workers) as pool:
+            for k, r in enumerate(pool.imap_unordered(_job, jobs, chunksize=2)):
+                results.append(r)
+                if (k + 1) % 50 == 0:
+                    log(f"{k + 1}/{len(jobs)} trials ({time.perf_counter() - t0:.0f} s)")
+            carries = pool.map(_carry, carry_jobs)
+    else:
+        results = [_job(j) for j in jobs]
+        carries = [_carry(j) for j in carry_jobs]
+    by = {k: [r for r in results if r[0] == k] for k in ("aa", "ab", "tie")}
+
+    def pct(rows, pred) -> float | None:
+        return round(100.0 * sum(1 for r in rows if pred(r)) / len(rows), 2) if rows else None
+
+    ab_done = [r[4] for r in by["ab"] if r[3] == "A"]
+    carry = _merge_carry(carries)
+    doc = {
+        "aa_trials": len(by["aa"]),
+        "aa_wrong_verdict_pct": pct(by["aa"], lambda r: r[3] in ("A", "B")),
+        "aa_equivalent_pct": pct(by["aa"], lambda r: r[3] == "equivalent"),
+        "aa_wrong_verdict_greedy_pct": pct([r for r in by["aa"] if r[1][0] == "greedy"],
+                                           lambda r: r[3] in ("A", "B")),
+        "aa_wrong_verdict_reactive_pct": pct([r for r in by["aa"] if r[1][0] == "reactive"],
+                                             lambda r: r[3] in ("A", "B")),
+        "ab_trials": len(by["ab"]),
+        "ab_correct_verdict_pct": pct(by["ab"], lambda r: r[3] == "A"),
+        "ab_wrong_verdict_pct": pct(by["ab"], lambda r: r[3] == "B"),
+        "ab_tasks_to_verdict_median": (statistics.median(ab_done) if ab_done else None),
+        "ab_diff_s_median": (round(statistics.median(r[5] for r in by["ab"]), 3)
+                             if by["ab"] else None),
+        "tie_trials": len(by["tie"]),
+        "tie_equivalent_pct": pct(by["tie"], lambda r: r[3] == "equivalent"),
+        "tie_undecided_pct": pct(by["tie"], lambda r: r[3] == "undecided"),
+        "tie_wrong_winner_pct": pct(by["tie"], lambda r: r[3] in ("A", "B")),
+        "tie_tasks_median": (statistics.median(r[4] for r in by["tie"]) if by["tie"] else None),
+        "carryover": carry,
+        "settings": {"margin_s": tcfg.margin_s, "alpha": tcfg.alpha,
+                     "max_tasks": tcfg.max_tasks, "block": tcfg.block,
+                     "min_blocks": tcfg.min_blocks, "n_star": tcfg.n_star},
+        "smoke": a.smoke,
+        "wall_s": round(time.perf_counter() - t0, 1),
+    }
+    print(json.dumps(doc))
+
+
+def _merge_carry(carries: list[dict]) -> dict:
+    """Per-run carry-over figures pooled (means; standard errors combined over runs)."""
+    if not carries:
+        return {}
+    out: dict = {"runs": sum(c["runs"] for c in carries),
+                 "tasks_per_run": carries[0]["tasks_per_run"]}
+    for key in carries[0]:
+        if key in ("runs", "tasks_per_run"):
+            continue
+        vals = [c[key] for c in carries if c[key] is not None]
+        if not vals:
+            out[key] = None
+        elif key.endswith("_se_s"):
+            out[key] = round((sum(v * v for v in vals) ** 0.5) / len(vals), 3)
+        else:
+            out[key] = round(sum(vals) / len(vals), 3)
+    return out
+
+
+if __name__ == "__main__":
+    main()
