@@ -278,3 +278,38 @@ def test_held_out_cells_are_valid_too() -> None:
         up = np.array([0.0, 0.0, cfg.robot.approach_height_m])
         assert all(np.linalg.norm(b + up) <= D.REACH_M for b in cfg.action_goals())
         assert math.isclose(float(cfg.human.transitions.sum()), len(cfg.human.areas))
+
+
+def test_the_random_policy_sees_slowdowns_on_most_cells() -> None:
+    """The operator is near the robot's boxes and paths often enough to slow it: the random
+    policy's mean s over 10 tasks is below 0.9 on at least 8 of the first 10 tuning seeds (all
+    of them measured 0.43-0.79 here, bench/cellgen.py), and the cells differ."""
+    from runtime.episode import EpisodeRunner
+    from runtime.scheduling import make_policy
+
+    means, exec_s = [], []
+    for seed in SEEDS[:10]:
+        cfg = generated_config(seed)
+        res = EpisodeRunner(cfg, seed=0, policy_factory=lambda e, c=cfg: make_policy(
+            "random", c, seed=0)).run(10)
+        means.append(float(np.mean(res.s_samples)))
+        exec_s.append(float(np.mean([t.exec_time_s for t in res.tasks])))
+    assert sum(m < 0.9 for m in means) >= 8 and np.median(means) < 0.8
+    assert max(exec_s) - min(exec_s) > 5.0 and max(means) - min(means) > 0.2
+
+
+def test_every_command_taking_a_scenario_takes_a_generated_one(tmp_path, capsys) -> None:
+    from runtime.cellgen import GENERATED_PREFIX
+    from runtime.cli import main
+    from runtime.config import GENERATED_PREFIX as CONFIG_PREFIX
+
+    assert GENERATED_PREFIX == CONFIG_PREFIX == "gen:"
+    assert main(["collect", "--scenario", "gen:10003", "--minutes", "0.2", "--out",
+                 str(tmp_path / "d")]) == 0
+    assert read_meta(tmp_path / "d")["cell"]["path"] == "gen:10003"
+    assert main(["evaluate", "--scenario", "gen:10003", "--policies", "random,reactive",
+                 "--runs", "1", "--tasks", "2"]) == 0
+    assert "gen-10003" in capsys.readouterr().out
+    assert main(["collect", "--scenario", "gen:ten", "--minutes", "0.2", "--out",
+                 str(tmp_path / "e")]) == 2
+    assert "gen:ten" in capsys.readouterr().err
