@@ -30,7 +30,7 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from runtime.backends import make_backend  # noqa: E402
-from runtime.commands import collect  # noqa: E402
+from runtime.collect import collect  # noqa: E402
 from runtime.config import load_scenario  # noqa: E402
 from runtime.controller.session import open_session  # noqa: E402
 from runtime.learning.train import train_from_dataset  # noqa: E402

@@ -1,7 +1,9 @@
 """Scheduler speed and Monte Carlo convergence.
 
-    .venv/bin/python bench/scheduling.py [--model MODEL_DIR] [--decisions N]
-Without --model it collects 30 min of paper-real data and trains a model first.
+    .venv/bin/python bench/scheduling.py [--model MODEL_DIR] [--decisions N] [--smoke]
+Without --model it collects 30 min of paper-real data and trains a model first (the scenario's
+model: motion inputs, place_s). ``--smoke`` (tests/bench: the code path, not the figures): 5 min
+of data, 3 epochs, 3 decisions, budgets 0.05 s (rates) and 0.02 / 0.2 s (agreement).
 Last line of stdout: {"greedy_decision_ms": ..., "mc_rollouts_per_s": ...,
 "mc_reference_rollouts_per_s": ..., "mc_speedup": ..., "mc_decision_agreement": ...}
 - greedy_decision_ms: median time of one greedy decision over 4 boxes (one batched forward).
@@ -20,15 +22,16 @@ import json
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from runtime.commands import collect  # noqa: E402
 from runtime.config import load_scenario  # noqa: E402
 from runtime.episode import EpisodeRunner  # noqa: E402
+from runtime.jobs import ensure_dataset  # noqa: E402
 from runtime.learning.model import SlowdownModel  # noqa: E402
 from runtime.learning.train import train_from_dataset  # noqa: E402
 from runtime.scheduling import make_policy  # noqa: E402
@@ -37,6 +40,9 @@ from runtime.scheduling.learned import (  # noqa: E402
     MonteCarloPolicy,
     ReferenceMonteCarlo,
 )
+
+SMOKE_KEYS = ("greedy_decision_ms", "mc_rollouts_per_s", "mc_reference_rollouts_per_s",
+              "mc_speedup", "mc_ops_rollouts_per_s", "mc_decision_agreement", "mc_budget_s")
 
 
 def decision_states(cfg, n: int, seed: int = 0) -> list:
@@ -66,14 +72,21 @@ def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--model")
     ap.add_argument("--decisions", type=int, default=30)
+    ap.add_argument("--smoke", action="store_true",
+                    help="5 min of data, 3 epochs, 3 decisions, short budgets")
     args = ap.parse_args()
     cfg = load_scenario("paper-real").with_variant(2)
+    minutes, reps, budget, agree_budgets = 30.0, 20, 1.0, (0.1, 4.0)
+    if args.smoke:
+        minutes, reps, budget, agree_budgets = 5.0, 2, 0.05, (0.02, 0.2)
+        args.decisions = 3
+        cfg = replace(cfg, learning=replace(cfg.learning, max_epochs=3))
     tmp = None
     if args.model:
         model = SlowdownModel.load(args.model, cfg)
     else:
         tmp = tempfile.TemporaryDirectory()
-        collect(cfg, 30.0, Path(tmp.name) / "data", seed=5, progress=False)
+        ensure_dataset(cfg, Path(tmp.name) / "data", minutes, seed=5)
         train_from_dataset(Path(tmp.name) / "data", cfg, Path(tmp.name) / "model",
                            horizon_s=cfg.learning.mc_horizon_s)
         model = SlowdownModel.load(Path(tmp.name) / "model", cfg)
@@ -82,14 +95,13 @@ def main() -> None:
     greedy = GreedyPolicy(model)
     full = [c for c in states if len(c.available) == 4] or states
     times = []
-    for _ in range(20):
+    for _ in range(reps):
         for c in full:
             t0 = time.perf_counter()
             greedy.select(c)
             times.append(time.perf_counter() - t0)
     greedy_ms = float(np.median(times) * 1e3)
 
-    budget = 1.0
     fast = MonteCarloPolicy(model, budget_s=budget, seed=1)
     ref = ReferenceMonteCarlo(model, budget_s=budget, seed=1)
     fast.select(states[0])
@@ -104,8 +116,8 @@ def main() -> None:
 
     agree = 0
     for i, c in enumerate(states):
-        a = MonteCarloPolicy(model, budget_s=0.1, seed=100 + i).select(c).action
-        b = MonteCarloPolicy(model, budget_s=4.0, seed=200 + i).select(c).action
+        a = MonteCarloPolicy(model, budget_s=agree_budgets[0], seed=100 + i).select(c).action
+        b = MonteCarloPolicy(model, budget_s=agree_budgets[1], seed=200 + i).select(c).action
         agree += a == b
     if tmp is not None:
         tmp.cleanup()
@@ -118,6 +130,7 @@ def main() -> None:
         "mc_decision_agreement": round(agree / len(states), 3),
         "decisions": len(states),
         "mc_budget_s": budget,
+        "mc_agreement_budgets_s": list(agree_budgets),
     }))
 
 

@@ -487,7 +487,7 @@ def initial_model(cfg: CellConfig, out: Path, data_minutes: float, data_seed: in
                   log=print) -> Path:
     """A model trained on ``data_minutes`` of random-policy data of the unchanged cell (as
     `hrc-cell collect` and `hrc-cell train` make it), reused when already under ``out``."""
-    from runtime.commands import collect
+    from runtime.collect import collect
     from runtime.learning.train import train_from_dataset
 
     data, model = out / "data", out / "model"

@@ -65,19 +65,36 @@ def _user_errors(name: str):
     return wrap
 
 
+DEFAULT_EVAL_POLICIES = ("random,round-robin,reactive,greedy,monte-carlo,monte-carlo-fresh,"
+                         "monte-carlo-ops,oracle")
+
+
 def register(sub: argparse._SubParsersAction) -> None:
     from runtime.config import FEATURE_SET_NAMES, TARGET_NAMES, TRAIN_SPLITS
 
-    p = sub.add_parser("scenarios", help="list the packaged scenarios")
+    p = sub.add_parser("scenarios", help="list the packaged scenarios (or generate a cell)")
     p.set_defaults(func=cmd_scenarios)
+    g = p.add_subparsers(dest="action", metavar="ACTION").add_parser(
+        "generate", help="write a random but plausible cell drawn from a seed (--scenario "
+        "gen:SEED loads the same cell without a file; runtime/cellgen)")
+    g.add_argument("--seed", type=int, required=True, help="the cell's seed (tuning: 1-999, "
+                   "held out: 10000-10999, report only)")
+    g.add_argument("--out", help="the TOML file to write (default: stdout)")
 
     p = sub.add_parser("collect", help="collect training data on the simulated cell (random "
-                       "policy)")
+                       "policy, or a heuristic with an exploration share), each decision "
+                       "recorded with its probability")
     p.add_argument("--scenario", default="paper-real", help="packaged name or a TOML file")
     p.add_argument("--minutes", type=POS_FLOAT, required=True, help="minutes of cell time")
     p.add_argument("--out", required=True, help="dataset directory (appended to if it exists)")
     p.add_argument("--variant", type=int, choices=(1, 2))
     p.add_argument("--seed", type=int, default=0)
+    p.add_argument("--policy", default="random", help="collect policy: random, round-robin, "
+                   "reactive, nearest-reactive (or a learned one with --model)")
+    p.add_argument("--explore", type=float, default=0.0, help="exploration share in [0, 1]: "
+                   "the policy's box replaced by another one drawn uniformly "
+                   "(runtime/collect.py)")
+    p.add_argument("--model", help="model directory, for a learned collect policy")
     p.set_defaults(func=cmd_collect)
 
     p = sub.add_parser("train", help="train the slowdown predictor on a dataset")
@@ -113,14 +130,19 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--seed", type=int, default=0)
     p.set_defaults(func=cmd_train)
 
-    p = sub.add_parser("evaluate", help="compare policies on the simulated cell")
-    p.add_argument("--scenario", default="paper-real")
+    p = sub.add_parser("evaluate", help="compare policies on the simulated cell, or (--data) "
+                       "estimate them from a recorded collection (off-policy, runtime/ope.py)")
+    p.add_argument("--scenario", help="packaged name or a TOML file (default paper-real; with "
+                   "--data the data set's cell)")
+    p.add_argument("--data", help="estimate the policies from this collection's decision "
+                   "records instead of simulating (no simulator: what a real cell has)")
+    p.add_argument("--method", choices=("dr", "ips"), default="dr", help="with --data: doubly "
+                   "robust with the model as control variate, or inverse propensity")
     p.add_argument("--variant", type=int, choices=(1, 2))
     p.add_argument("--model", help="model directory (greedy; monte-carlo too without "
                    "--mc-model)")
     p.add_argument("--mc-model", help="model for monte-carlo (trained with its longer horizon)")
-    p.add_argument("--policies", default="random,round-robin,reactive,greedy,monte-carlo,"
-                   "monte-carlo-fresh,monte-carlo-ops,oracle")
+    p.add_argument("--policies", default=DEFAULT_EVAL_POLICIES)
     p.add_argument("--runs", type=POS_INT, default=20)
     p.add_argument("--tasks", type=POS_INT, help="tasks per run (default: the scenario's)")
     p.add_argument("--seed", type=int, default=1000)
@@ -185,60 +207,43 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_paper)
 
 
+@_user_errors("scenarios")
 def cmd_scenarios(args) -> int:
     from runtime.config import load_scenario, scenario_names
 
+    if getattr(args, "action", None) == "generate":
+        from runtime.cellgen import generate_cell_toml
+
+        text = generate_cell_toml(args.seed)
+        if args.out is None:
+            sys.stdout.write(text)
+        else:
+            Path(args.out).write_text(text, encoding="utf-8")
+            print(f"wrote gen-{args.seed} to {args.out} (--scenario gen:{args.seed} is the same "
+                  "cell)")
+        return 0
     for n in scenario_names():
         c = load_scenario(n)
         print(f"{n:<16} {c.description}")
     return 0
 
 
-def collect(cfg, minutes: float, out: str | Path, seed: int = 0, progress: bool = True) -> int:
-    """Random-policy runs on the simulated cell until ``minutes`` of cell time are recorded
-    (the last run stops at the first task boundary past that). Returns the samples written."""
-    from runtime.config import cell_origin
-    from runtime.dataset import DatasetWriter
-    from runtime.episode import EpisodeRunner
-    from runtime.scheduling import make_policy
-
-    target = int(minutes * 60 / 0.1)
-    w = DatasetWriter(out, cfg.name, cfg.dt_s, [a.button for a in cfg.human.areas],
-                      [b.name for b in cfg.robot.boxes], cell=cell_origin(cfg))
-    bar = None
-    if progress:
-        from runtime.progress import progress_bar
-
-        bar = progress_bar(target, f"collect {cfg.name}", "sample")
-    try:
-        while w.rows < target:
-            run = w.new_run()
-            run_seed = seed * 100_000 + run
-            w.event(0.0, "run_start", scenario=cfg.name, seed=run_seed, variant=cfg.variant)
-            before = w.rows
-            er = EpisodeRunner(cfg, seed=run_seed,
-                               policy_factory=lambda e, s=run_seed: make_policy("random", cfg,
-                                                                                seed=s),
-                               sink=w.sample)
-            er.run(cfg.tasks_per_run, stop=lambda: w.rows >= target)
-            if bar is not None:
-                bar.update(w.rows - before)
-    finally:
-        w.close()
-        if bar is not None:
-            bar.close()
-    return w.rows
-
-
 @_user_errors("collect")
 def cmd_collect(args) -> int:
+    from runtime.collect import collect
     from runtime.config import load_scenario
 
     cfg = load_scenario(args.scenario)
     if args.variant:
         cfg = cfg.with_variant(args.variant)
+    model = None
+    if args.model:
+        from runtime.learning.model import SlowdownModel
+
+        model = SlowdownModel.load(args.model, cfg)
     t0 = time.perf_counter()
-    n = collect(cfg, args.minutes, args.out, args.seed)
+    n = collect(cfg, args.minutes, args.out, args.seed, policy=args.policy,
+                explore=args.explore, model=model)
     print(f"collected {n} samples ({n * 0.1 / 60:.1f} min of cell time) into {args.out} in "
           f"{time.perf_counter() - t0:.1f} s")
     return 0
@@ -248,16 +253,16 @@ def cmd_collect(args) -> int:
 def cmd_train(args) -> int:
     from runtime.config import load_scenario
     from runtime.dataset import dataset_cell
-    from runtime.learning.train import train_from_dataset
+    from runtime.learning.choice import train_for_cell
 
     cfg = load_scenario(args.scenario) if args.scenario else dataset_cell(
         args.data, note=lambda m: print(f"hrc-cell train: {m}", file=sys.stderr))
-    res = train_from_dataset(args.data, cfg, args.out, horizon_s=args.horizon_s, seed=args.seed,
-                             progress=True, k=args.k, hidden_layers=args.hidden_layers,
-                             goal_sigma_m=args.goal_sigma_m, ensemble=args.ensemble,
-                             split=args.split, layer_grid=args.layer_grid,
-                             ema_decay=args.ema_decay, feature_set=args.features,
-                             target=args.target)
+    res = train_for_cell(args.data, cfg, args.out, horizon_s=args.horizon_s, seed=args.seed,
+                         progress=True, k=args.k, hidden_layers=args.hidden_layers,
+                         ensemble=args.ensemble, split=args.split, layer_grid=args.layer_grid,
+                         ema_decay=args.ema_decay, feature_set=args.features,
+                         target=args.target, goal_sigma_m=args.goal_sigma_m,
+                         log=lambda m: print(f"hrc-cell train: {m}", file=sys.stderr))
     print(json.dumps({"model": str(args.out), "k": res.k, "horizon_s": res.model.horizon_s,
                       "ensemble": res.model.meta["ensemble"],
                       "split": res.model.meta["split"]["kind"],
@@ -266,6 +271,8 @@ def cmd_train(args) -> int:
                       "features": res.model.feature_set, "target": res.model.target,
                       **({"layer_search": res.model.meta["layer_search"]}
                          if "layer_search" in res.model.meta else {}),
+                      **({"choice": res.model.meta["choice"]["why"]}
+                         if "choice" in res.model.meta else {}),
                       "test_mse": round(res.test_mse, 6), "epochs": res.epochs,
                       "train_s": round(res.train_s, 1), "n_train": res.n_train,
                       "n_test": res.n_test}))
@@ -317,10 +324,18 @@ def run_evaluation(cfg, policies: list[str], model: str | None, mc_model: str | 
 def cmd_evaluate(args) -> int:
     from runtime.config import load_scenario
 
-    cfg = load_scenario(args.scenario)
+    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
+    if args.data:
+        from runtime.ope import evaluate_log
+
+        _, text = evaluate_log(args.data, policies, args.model, args.method, args.json,
+                               scenario=args.scenario, variant=args.variant,
+                               policies_given=args.policies != DEFAULT_EVAL_POLICIES)
+        print(text)
+        return 0
+    cfg = load_scenario(args.scenario or "paper-real")
     if args.variant:
         cfg = cfg.with_variant(args.variant)
-    policies = [p.strip() for p in args.policies.split(",") if p.strip()]
     _, table = run_evaluation(cfg, policies, args.model, args.mc_model, args.runs, args.seed,
                               args.tasks, args.mc_budget_s, args.workers, args.json, args.plot)
     print(table)

@@ -11,7 +11,7 @@ from dataclasses import dataclass, field
 import numpy as np
 
 from runtime.learning.features import HumanHistory
-from runtime.scheduling.base import BoxState, DecisionContext, Policy
+from runtime.scheduling.base import BoxState, Decision, DecisionContext, Policy
 from runtime.tasks import CellGeometry, Sequencer
 from sim_backends.cell import SimCell
 
@@ -49,11 +49,19 @@ class EpisodeRunner:
     with the state then) or "start_of_pick" (Monte Carlo: plan during the pick, as the paper);
     by default the policy's own ``decide_at``.
     ``sink(t, x_r, x_h, g_r, h_op, s)`` receives every 10 Hz sample (the collect recorder).
+    ``explore`` (:class:`runtime.scheduling.explore.Exploration`) is applied to each decision
+    after the policy took it; ``on_decision(task, ctx, decision, probabilities, epsilon)``
+    receives each decision taken with the state it was taken in, the probability of each
+    available box under the policy with its exploration, and the exploration probability in
+    force; ``on_task_end(record)`` each finished :class:`TaskRecord` (the collect recorder's
+    decision log, runtime/collect.py).
     """
 
     def __init__(self, cfg, seed: int, policy_factory: Callable[[EpisodeRunner], Policy],
                  decide_at: str | None = None, sink: SampleSink | None = None,
-                 tracker_noise_m: float = 0.0) -> None:
+                 tracker_noise_m: float = 0.0, explore=None,
+                 on_decision: Callable[..., None] | None = None,
+                 on_task_end: Callable[[TaskRecord], None] | None = None) -> None:
         self.cfg = cfg
         self.cell = SimCell(cfg, seed=seed, tracker_noise_m=tracker_noise_m, joint_model=False)
         for dev in (self.cell.robot, self.cell.tracker, self.cell.buttons):
@@ -64,6 +72,9 @@ class EpisodeRunner:
         self.h_op_since_s: float | None = None  # the run starts part-way through an operation
         self.button_ops = {a.button: j for j, a in enumerate(cfg.human.areas)}
         self.sink = sink
+        self.explore = explore
+        self.on_decision = on_decision
+        self.on_task_end = on_task_end
         self.g_r = np.array(cfg.robot.pick_position_m, dtype=float)
         self.sample_every = max(1, round(0.1 / cfg.dt_s))
         self.human_track = HumanHistory(0.1)  # the 10 Hz samples of x_h (velocity feature)
@@ -122,6 +133,23 @@ class EpisodeRunner:
         return world.t_s - t0
 
     # ------------------------------------------------------------------ the run
+    def _take(self, task: int, ctx: DecisionContext, d: Decision) -> Decision:
+        """The decision taken: the policy's, explored; reported to ``on_decision``."""
+        if self.explore is None and self.on_decision is None:
+            return d
+        from runtime.scheduling.explore import mixed_probabilities, policy_probabilities
+
+        avail = ctx.available
+        eps = 0.0 if self.explore is None else self.explore.epsilon_in_force(avail, ctx.t_s)
+        probs = None
+        if self.on_decision is not None:
+            probs = mixed_probabilities(policy_probabilities(self.policy, avail, d), eps)
+        if self.explore is not None:
+            d = self.explore.apply(d, avail, ctx.t_s)
+        if self.on_decision is not None:
+            self.on_decision(task, ctx, d, probs, eps)
+        return d
+
     def run(self, n_tasks: int, stop: Callable[[], bool] | None = None) -> EpisodeResult:
         """Run ``n_tasks`` tasks, or fewer when ``stop()`` turns true (checked after each)."""
         res = EpisodeResult()
@@ -131,14 +159,17 @@ class EpisodeRunner:
         for k in range(n_tasks):
             n0 = len(res.s_samples)
             t0 = c.t_s
-            decision = None
+            decision = ctx = None
             if self.decide_at == "start_of_pick":
-                decision = self.policy.select(self.context())
+                ctx = self.context()
+                decision = self.policy.select(ctx)
             seq.start(self.geo.pick_steps(), c.t_s)
             self._run_steps(seq, res)
             t_pick = c.t_s - t0
             if decision is None:
-                decision = self.policy.select(self.context())
+                ctx = self.context()
+                decision = self.policy.select(ctx)
+            decision = self._take(k, ctx, decision)
             box = decision.action
             seq.start(self.geo.place_steps(box), c.t_s)
             self._run_steps(seq, res)
@@ -148,6 +179,8 @@ class EpisodeRunner:
                 k, box, t0, c.t_s, t_pick, float(np.mean(s_task)) if s_task else 1.0,
                 None if decision.scores is None else [float(v) for v in decision.scores],
                 decision.info.get("fallback")))
+            if self.on_task_end is not None:
+                self.on_task_end(res.tasks[-1])
             if self.cfg.variant == 2 and self.boxes.all_full:
                 t_end = c.t_s + self.cfg.box_replace_s
                 while c.t_s + 1e-9 < t_end:

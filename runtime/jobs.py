@@ -45,7 +45,7 @@ def ensure_dataset(cfg: CellConfig, directory: Path, minutes: float, seed: int,
                    log: Callable[[str], None] | None = None) -> Path:
     """Collect ``minutes`` of random-policy data into ``directory`` unless its samples are
     already there."""
-    from runtime.commands import collect
+    from runtime.collect import collect
 
     if not (directory / "samples.csv").exists():
         if log:
@@ -57,16 +57,21 @@ def ensure_dataset(cfg: CellConfig, directory: Path, minutes: float, seed: int,
 
 def _train_job(job: tuple) -> tuple[str, float]:
     cfg, data, out, options = job
+    from runtime.learning.choice import train_choice
     from runtime.learning.train import train_from_dataset
 
     o = dict(options)
-    res = train_from_dataset(data, cfg, out, horizon_s=o.pop("horizon_s"),
-                             feature_set=o.pop("features"), target=o.pop("target"), **o)
+    if "choice" in o:  # the model chosen from the data (runtime/learning/choice.py)
+        res = train_choice(data, cfg, o["choice"], out, max_epochs=o.get("max_epochs"))
+    else:
+        res = train_from_dataset(data, cfg, out, horizon_s=o.pop("horizon_s"),
+                                 feature_set=o.pop("features"), target=o.pop("target"), **o)
     return str(out), float(res.test_mse)
 
 
 def check_reusable(model_dir: Path, cfg: CellConfig, fingerprint: str, options: dict) -> None:
     """A model on disk must have been trained on this data set with these options."""
+    from runtime.learning.choice import is_auto
     from runtime.learning.model import META, ModelError, SlowdownModel
 
     m = SlowdownModel.load(model_dir, cfg)
@@ -74,6 +79,11 @@ def check_reusable(model_dir: Path, cfg: CellConfig, fingerprint: str, options: 
         raise ModelError(model_dir / META, "data.fingerprint",
                          f"trained on other data; delete {model_dir} to retrain")
     have = {"features": m.feature_set, "target": m.target, "horizon_s": m.horizon_s}
+    if is_auto(cfg, options.get("features"), options.get("target")):
+        if "choice" not in m.meta:  # chosen from the data: what it chose is in the choice
+            raise ModelError(model_dir / META, "choice", "missing: this model was not chosen "
+                             f"from the data, as asked for; delete {model_dir} to retrain")
+        return
     for k, want in options.items():
         if k in have and have[k] != want:
             raise ModelError(model_dir / META, k, f"{have[k]!r}, where {want!r} is asked for; "
@@ -85,9 +95,11 @@ def ensure_models(cfg: CellConfig, data: Path, out: Path, specs: list[ModelSpec]
     """Train the models of ``specs`` on ``data`` under ``out`` (those not already there, in up
     to ``workers`` processes, one thread each); returns name -> directory."""
     from runtime.dataset import load_dataset
+    from runtime.learning.choice import candidates_for, choose, is_auto
     from runtime.learning.model import META
 
-    fp = load_dataset(data).fingerprint()
+    ds = load_dataset(data)
+    fp = ds.fingerprint()
     dirs, jobs = {}, []
     for spec in specs:
         d = out / spec.name
@@ -95,6 +107,12 @@ def ensure_models(cfg: CellConfig, data: Path, out: Path, specs: list[ModelSpec]
         opts = spec.resolved(cfg)
         if (d / META).exists():
             check_reusable(d, cfg, fp, opts)
+        elif is_auto(cfg, opts["features"], opts["target"]):
+            # the candidates train here, up to `workers` at a time; the winner on all the data
+            # then trains beside the other models
+            ch = choose(ds, cfg, candidates_for(cfg, opts["features"], opts["target"]),
+                        workers=workers, max_epochs=opts.get("max_epochs"), log=log)
+            jobs.append((cfg, data, d, {"choice": ch, **opts}))
         else:
             jobs.append((cfg, data, d, opts))
     if jobs and log:

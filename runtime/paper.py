@@ -24,7 +24,8 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.commands import collect, run_evaluation
+from runtime.collect import collect
+from runtime.commands import run_evaluation
 from runtime.config import CellConfig, load_scenario
 from runtime.evaluation import PAPER_LAYERS, PAPER_MSE_E3, PAPER_REAL, PAPER_SIM
 

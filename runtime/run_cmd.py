@@ -63,7 +63,9 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--foxglove-port", type=int, help="the Foxglove server's port (0: any free "
                    "one; default the station's)")
     p.add_argument("--mode", choices=("collect", "execute"),
-                   help="collect (default): random policy, for training data; execute: "
+                   help="collect (default): random policy, or the station's [learning] "
+                   "collect_policy / --policy (a heuristic: with explore_epsilon, each "
+                   "decision's probability recorded), for training data; execute: "
                    "--policy with --model (replay: default the recorded run's)")
     p.add_argument("--policy", help="execute mode: random, round-robin, reactive, greedy, "
                    "monte-carlo, monte-carlo-fresh, monte-carlo-ops (default: the cell's "
@@ -73,6 +75,10 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--registry", help="a model registry (`hrc-cell models`): run its current "
                    "model and keep learning (retrain on drift, validated swap at a task "
                    "boundary; station [learning], runtime/learning/learner.py)")
+    p.add_argument("--trial", metavar="A,B", help="a field trial of two policies (e.g. "
+                   "greedy,reactive): interleaved by task, a sequential test after every task, "
+                   "then the winner runs (station [trial]; runtime/fieldtrial/); resumed from "
+                   "--out's record after a restart")
     p.add_argument("--out", help="dataset directory to record into "
                    "(default: runs/<cell>-<UTC time>)")
     p.add_argument("--tasks", type=int, help="stop after this many tasks "
@@ -148,7 +154,7 @@ def cmd_run(args) -> int:
         if rec and args.mode is None and args.policy is None and args.model is None:
             args.mode, args.policy, args.model = rec.get("mode"), rec.get("policy"), rec.get(
                 "model")  # the recorded run, unless another policy or model is asked for
-        args.mode = args.mode or "collect"
+        args.mode = args.mode or ("execute" if args.trial else "collect")
         args.seed = args.seed if args.seed is not None else rec.get("seed", 0)
         max_tasks = args.tasks if args.tasks is not None else (
             rec["max_tasks"] if "max_tasks" in rec else
@@ -160,7 +166,7 @@ def cmd_run(args) -> int:
                                mc_budget_s=args.mc_budget_s, keyboard=False if replay else None,
                                record_streams=args.record_streams, streams=args.streams,
                                registry=None if replay else args.registry,
-                               scenario=args.config)
+                               scenario=args.config, trial=None if replay else args.trial)
     except (ConfigError, SessionError, ValueError, OSError, DeviceError, BackendError,
             StreamError) as e:
         print(f"hrc-cell run: {e}", file=sys.stderr)
@@ -196,6 +202,8 @@ def cmd_run(args) -> int:
     try:
         print(f"recording into {session.out} ({args.backend}, {args.mode}, "
               f"policy {ctl.policy.name})", file=sys.stderr)
+        if getattr(ctl, "field_trial", None) is not None:
+            print(f"field trial: {ctl.field_trial.describe()}", file=sys.stderr)
         if session.learner is not None:
             print(f"model {session.learner.running_id} of {session.learner.registry.root}: "
                   "retraining on drift", file=sys.stderr)
@@ -234,6 +242,8 @@ def cmd_run(args) -> int:
         "timing": ctl.timing.summary(ctl),
         **({"streams": str(streams.path)} if streams is not None else {}),
         **({"learning": session.learner.status()} if session.learner is not None else {}),
+        **({"field_trial": ctl.field_trial.status()}
+           if getattr(ctl, "field_trial", None) is not None else {}),
         # which process of the cell waited for a core (runtime/controller/cpuwatch.py)
         **({"cpu": session.cpu.summary()} if session.cpu is not None else {}),
     }

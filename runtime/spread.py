@@ -22,7 +22,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from runtime.commands import collect
+from runtime.collect import collect
 from runtime.config import CellConfig
 
 #: the paper's margin of greedy over random (Table III: 18.6 / 24.7 and 20.2 / 24.9, rounded as

@@ -19,7 +19,9 @@ import numpy as np
 
 from drivers.base import DeviceError
 from drivers.streams.errors import StreamDivergence, StreamEnd
+from runtime.collect import decision_record
 from runtime.controller.machine import MOTION_STATES
+from runtime.scheduling.explore import mixed_probabilities, policy_probabilities
 from runtime.tasks import MotionFailed, StepKind
 
 #: why the UR driver refuses a motion when the link is the problem (drivers/ur/motion.py
@@ -177,17 +179,25 @@ class ActivityPhase:
                 self._fault(f"policy {self._wrapped.name} chose box {d.action}, which cannot "
                             "take an item")
                 return False
+            avail = self.boxes.available()
+            # the probability of each box under the policy and its exploration share in force
+            # (runtime/collect.py decision_record: the log off-policy evaluation reads)
+            eps = 0.0 if self.explore is None else self.explore.epsilon_in_force(avail,
+                                                                                 self.now_s)
+            probs = mixed_probabilities(policy_probabilities(self._wrapped, avail, d), eps)
             if self.explore is not None:  # the bounded exploration share
-                d = self.explore.apply(d, self.boxes.available(), self.now_s)
+                d = self.explore.apply(d, avail, self.now_s)
             self.decision = self.last_decision = d
             scores = None if d.scores is None else [
                 None if not np.isfinite(v) else round(float(v), 4) for v in d.scores]
-            self._event("decision", task=self.task, box=int(d.action),
-                        box_name=self.box_names[d.action], policy=self._wrapped.name,
+            ctx = self._decision_ctx
+            if ctx is None or ctx.available != avail:  # the boxes' state when it is taken
+                ctx = self.context()
+            self._event("decision", task=self.task, box_name=self.box_names[d.action],
                         scores=scores, human_fresh=self.x_h is not None, h_op=self.h_op,
                         context_t_s=round(self.planner.last_context_t_s, 3),
                         policy_wall_s=round(self.planner.last_wall_s, 4),
-                        **{k: v for k, v in d.info.items() if isinstance(v, str | int | float)})
+                        **decision_record(ctx, d, probs, self._wrapped.name, eps))
         return self._send("selected", f"{self._wrapped.name} chose "
                           f"{self.box_names[self.decision.action]}")
 
@@ -214,8 +224,8 @@ class ActivityPhase:
         self.exec_time_sum_s += t.exec_time_s
         self.scaling_sum += mean_s
         self._event("task_end", task=t.task, box=t.box, exec_time_s=round(t.exec_time_s, 3),
-                    pick_s=round(t.pick_s, 3), scaling_mean=round(mean_s, 4), policy=t.policy,
-                    fallback=t.fallback)
+                    pick_s=round(t.pick_s, 3), place_s=round(t.exec_time_s - t.pick_s, 3),
+                    scaling_mean=round(mean_s, 4), policy=t.policy, fallback=t.fallback)
         if self.fit is not None:
             self._check_fit(place_end_s=now)
         self.decision = None

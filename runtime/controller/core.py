@@ -190,6 +190,7 @@ class CellController(LinkPhase, OperatorPhase, ActivityPhase, ReportPhase, FitCh
         # event_listeners): the exploration share applied to each decision taken, and the
         # learner whose status the HMI shows
         self.explore = explore  # runtime.scheduling.explore.Exploration or None
+        self._decision_ctx: DecisionContext | None = None  # the last decision's state
         self.learning: Any = None
         # builds (policy, model) from a switch as data (see _spec): set by the session, used
         # when a replay meets a policy switch in its recording
@@ -476,6 +477,7 @@ class CellController(LinkPhase, OperatorPhase, ActivityPhase, ReportPhase, FitCh
     def _start_decision(self) -> None:
         ctx = self.context()
         streams = getattr(self.backend, "streams", None)  # a replay sets the rollout budget
+        self._decision_ctx = ctx  # the state the decision record keeps
         self.planner.start(self._wrapped, ctx if streams is None
                            else streams.decision_context(ctx))
 

@@ -165,7 +165,7 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
                  mc_budget_s: float | None = None, tracker_noise_m: float = 0.0,
                  keyboard_stream=None, record_streams: str | Path | None = None,
                  streams: str | Path | None = None, registry: str | Path | None = None,
-                 scenario: str | None = None) -> Session:
+                 scenario: str | None = None, trial: str | None = None) -> Session:
     """Set up a run; the backend is connected, the web page not yet started.
     ``record_streams``: also record the session into that directory's session file
     (:mod:`drivers.streams`); ``streams``: the session the ``replay`` backend plays.
@@ -198,17 +198,37 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
 
         explore = list(read_meta(streams).get("session", {}).get("explore")
                        or [0.0, 0.0, 0.0, 30.0])
-    if mode == "collect":
-        if policy not in (None, "random"):
-            raise SessionError(f"collect mode records with the random policy (got --policy "
-                               f"{policy}); use --mode execute for another policy")
-        policy = "random"
+    if mode == "collect":  # random, or a heuristic with the exploration share
+        from runtime.collect import COLLECT_POLICIES
+
+        policy = policy or lset.collect_policy
+        if policy not in COLLECT_POLICIES:
+            raise SessionError(f"collect mode records with a policy that needs no model, "
+                               f"{', '.join(COLLECT_POLICIES)} (station [learning] "
+                               f"collect_policy), not {policy}; use --mode execute for "
+                               "another policy")
     elif mode == "execute":
         policy = policy or cfg.scheduler.policy
     else:
         raise SessionError(f"mode must be collect or execute, got {mode!r}")
+    ftrial = None  # the field trial (runtime/fieldtrial/live.py); a replay runs the recorded one
+    tmeta = (read_meta(streams).get("session", {}).get("trial") if streams is not None
+             else None)
+    if trial is not None or tmeta:
+        from runtime.fieldtrial.live import FieldTrialError, open_trial
+
+        try:
+            ftrial = open_trial(tmeta["arms"] if tmeta else trial, station.trial, seed, out=out,
+                                streams_meta=tmeta, source=station.source)
+        except FieldTrialError as e:
+            raise SessionError(str(e)) from None
+        if mode != "execute":
+            raise SessionError("--trial runs the two policies in execute mode (--mode execute)")
+        policy = ftrial.policy_of("A")
     model = load_model(model_dir, cfg) if model_dir else None
     pol = build_policy(policy, cfg, model, seed, mc_budget_s)
+    arms = None if ftrial is None else {
+        a: build_policy(ftrial.policy_of(a), cfg, model, seed, mc_budget_s) for a in "AB"}
     live_camera = (record_streams is not None and backend == "real"
                    and not station.perception.recording)
     be = backend if isinstance(backend, Backend) else make_backend(
@@ -221,7 +241,8 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
         record_streams_into(be, record_streams, cfg.name, session={
             "mode": mode, "policy": policy, "model": None if model_dir is None
             else str(model_dir), "seed": seed, "max_tasks": max_tasks, "variant": cfg.variant,
-            **({"explore": list(explore)} if max(explore[0], explore[2]) > 0 else {})},
+            **({"explore": list(explore)} if max(explore[0], explore[2]) > 0 else {}),
+            **({"trial": ftrial.meta()} if ftrial is not None else {})},
             manifest=session_manifest(cfg, station, model_dir=model_dir))
     recorder = None
     out_path = None
@@ -267,6 +288,8 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
     session = Session(cfg, station, be, ctl, recorder, out_path, seed=seed,
                       mc_budget_s=mc_budget_s, feed=feed)
     ctl.policy_loader = session.load_staged
+    if ftrial is not None:
+        ftrial.attach(ctl, arms, model)
     if reg is not None:
         from runtime.learning.learner import ContinuousLearner
 

@@ -51,6 +51,10 @@ registry is given, exploration off unless asked for)::
     explore_drift_epsilon = 0.0   #   after a drift alarm, for explore_drift_min cell minutes
     explore_drift_min = 30.0
     explore_max_fraction = 0.1    #   at most this share of any 50 consecutive decisions
+    collect_policy = "random"     # what `run --mode collect` runs: random, round-robin,
+                                  #   reactive or nearest-reactive (with explore_epsilon: a
+                                  #   heuristic that produces while it collects; each
+                                  #   decision's probability recorded, runtime/collect.py)
 
 See runtime/learning/selection.py for the data selection, runtime/learning/validation.py for
 the validation, runtime/learning/retrain.py for the retraining process, and
@@ -95,6 +99,7 @@ class LearningSettings:
     explore_drift_epsilon: float = 0.0
     explore_drift_min: float = 30.0
     explore_max_fraction: float = 0.1
+    collect_policy: str = "random"
 
     def exploration(self) -> list[float]:
         """[epsilon, max_fraction, drift_epsilon, drift_min] (as a session records them)."""
@@ -130,7 +135,8 @@ KEYS = {"registry", "retrain_on_drift", "schedule_min", "followups", "followup_m
         "min_z",
         "min_recent_min", "older_data", "trial_places", "trial_margin", "trial_min_z",
         "trial_early_places", "trial_early_min_z",
-        "explore_epsilon", "explore_drift_epsilon", "explore_drift_min", "explore_max_fraction"}
+        "explore_epsilon", "explore_drift_epsilon", "explore_drift_min", "explore_max_fraction",
+        "collect_policy"}
 
 
 def parse_learning(r) -> LearningSettings:
@@ -176,6 +182,8 @@ def parse_learning(r) -> LearningSettings:
         explore_drift_min=r.float("explore_drift_min", default=d.explore_drift_min, min=0.0),
         explore_max_fraction=r.float("explore_max_fraction", default=d.explore_max_fraction,
                                      min=0.0, max=1.0),
+        collect_policy=r.str("collect_policy", default=d.collect_policy,
+                             choices=("random", "round-robin", "reactive", "nearest-reactive")),
     )
     if s.trial_places == 1:
         raise r.fail("trial_places", "expected 0 (no trial) or at least 2 place motions, got 1")

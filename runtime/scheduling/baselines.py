@@ -21,6 +21,10 @@ class RandomPolicy:
         avail = require_available(ctx)
         return Decision(int(self.rng.choice(avail)))
 
+    def probabilities(self, available: list[int]) -> list[float]:
+        """Uniform over the available boxes (for the decision records)."""
+        return [1.0 / len(available)] * len(available)
+
 
 class RoundRobinPolicy:
     """Boxes in order, first to last, full ones skipped."""

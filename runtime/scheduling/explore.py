@@ -69,6 +69,19 @@ class Exploration:
         if rec["kind"] == "model_drift" and self.drift_epsilon > 0.0:
             self.boosted_until_s = rec["t_s"] + 60.0 * self.drift_min
 
+    def epsilon_in_force(self, available: list[int], t_s: float | None = None) -> float:
+        """The probability that the next :meth:`apply` explores (replaces the policy's box),
+        without drawing anything: 0 where the window's bound is reached or only one box is
+        available. What a decision record logs (runtime/collect.py), for off-policy
+        evaluation: the probability actually in force at that decision."""
+        boosted = t_s is not None and t_s <= self.boosted_until_s
+        eps = max(self.epsilon, self.drift_epsilon) if boosted else self.epsilon
+        if eps <= 0.0 or len(available) < 2:
+            return 0.0
+        if sum(self._recent) + 1 > self.max_fraction * self.window:
+            return 0.0
+        return float(eps)
+
     def apply(self, d: Decision, available: list[int], t_s: float | None = None) -> Decision:
         """The decision to take at cell time ``t_s``: ``d``, or another box of
         ``available`` (module doc)."""
@@ -97,3 +110,29 @@ class Exploration:
                 "decisions": self.decisions, "explored": self.explored,
                 "share": round(self.share, 4), "boosted_until_s": (
                     None if self.boosted_until_s < 0 else round(self.boosted_until_s, 1))}
+
+
+def mixed_probabilities(base: list[float], epsilon: float) -> list[float]:
+    """The probability of each available box when a policy that chooses them with ``base``
+    (aligned with the available boxes, summing to 1) is explored with probability ``epsilon``
+    (its box replaced by one of the others, drawn uniformly)."""
+    p = np.asarray(base, dtype=float)
+    n = len(p)
+    if n < 2 or epsilon <= 0.0:
+        return [float(v) for v in p]
+    q = p * (1.0 - epsilon) + (1.0 - p) * epsilon / (n - 1)
+    return [float(v) for v in q / q.sum()]
+
+
+def policy_probabilities(policy, available: list[int], d: Decision, ctx=None) -> list[float]:
+    """The probability of each of ``available`` under ``policy`` at the decision ``d`` it took:
+    a stochastic policy says it (``probabilities(ctx)``, e.g. random: uniform); a deterministic
+    one chose ``d.action`` with probability 1. A controller's wrapper (``.policy``) is looked
+    through unless it fell back to its own rule (``d.info["fallback"]``)."""
+    inner = policy
+    if getattr(policy, "policy", None) is not None and "fallback" not in d.info:
+        inner = policy.policy
+    f = getattr(inner, "probabilities", None)
+    if f is not None and "fallback" not in d.info:
+        return [float(v) for v in f(available)]
+    return [1.0 if a == d.action else 0.0 for a in available]

@@ -205,7 +205,7 @@ def test_real_time_monte_carlo_decisions_replay_at_their_tick_with_their_rollout
     from dataclasses import replace
 
     from drivers.streams import StreamReplay
-    from runtime.commands import collect
+    from runtime.collect import collect
     from runtime.learning.train import train_from_dataset
 
     cfg = load_config(CELL)

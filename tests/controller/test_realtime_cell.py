@@ -58,7 +58,7 @@ def round_recording(tmp_path_factory):
 
 @pytest.fixture(scope="module")
 def model(tmp_path_factory):
-    from runtime.commands import collect
+    from runtime.collect import collect
     from runtime.learning.train import train_from_dataset
 
     cfg = load_config(CELL)

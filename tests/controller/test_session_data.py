@@ -62,7 +62,7 @@ def test_the_recorded_session_replays_to_its_samples_and_decisions(tmp_path):
 def test_a_shadow_replay_with_another_model_reports_every_decision(tmp_path):
     from dataclasses import replace
 
-    from runtime.commands import collect
+    from runtime.collect import collect
     from runtime.learning.train import train_from_dataset
     from runtime.shadow import shadow_replay
 

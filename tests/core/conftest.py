@@ -4,7 +4,7 @@ import pytest
 @pytest.fixture(scope="session")
 def trained_model(tmp_path_factory):
     """A model trained on 60 minutes of simulated paper-real data (seeded)."""
-    from runtime.commands import collect
+    from runtime.collect import collect
     from runtime.config import load_scenario
     from runtime.learning.train import train_from_dataset
 
@@ -19,7 +19,7 @@ def trained_model(tmp_path_factory):
 def busy_model(tmp_path_factory):
     """The busy paper-real's own model (motion inputs, place-time target) on 60 minutes of
     simulated data (seeded)."""
-    from runtime.commands import collect
+    from runtime.collect import collect
     from runtime.config import load_scenario
     from runtime.learning.train import train_from_dataset
 

@@ -61,7 +61,7 @@ def test_evaluate_refuses_a_model_for_another_scenario(trained_model):
 def test_the_method_does_not_need_a_staircase(tmp_path):
     """The same pipeline on a cell whose safety logic is a continuous speed-and-separation
     function: K comes out small, and greedy still beats random."""
-    from runtime.commands import collect
+    from runtime.collect import collect
     from runtime.learning.train import train_from_dataset
 
     cfg = load_scenario("paper-real-calm").with_safety(kind="ssm", d_stop_m=0.5, d_full_m=1.6,

@@ -195,7 +195,7 @@ def test_a_motion_place_time_model_trains_saves_loads_and_schedules(tmp_path):
     """The whole path on a little simulated data: the motion inputs and the place_s target in
     model.json, predictions in seconds, greedy taking the shortest predicted place, the model
     check completing on the place's end."""
-    from runtime.commands import collect
+    from runtime.collect import collect
     from runtime.config import load_scenario
     from runtime.learning.model import SlowdownModel
     from runtime.learning.monitor import ModelFitMonitor

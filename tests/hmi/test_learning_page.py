@@ -16,7 +16,7 @@ pytestmark = pytest.mark.timeout(300)
 
 @pytest.fixture(scope="module")
 def small_registry(tmp_path_factory):
-    from runtime.commands import collect
+    from runtime.collect import collect
     from runtime.config import load_scenario
     from runtime.learning.registry import Registry
     from runtime.learning.train import train_from_dataset
@@ -33,6 +33,7 @@ def small_registry(tmp_path_factory):
 def _post(s, path: str, body: dict):
     conn = http.client.HTTPConnection("127.0.0.1", s.hmi.port, timeout=10)
     conn.request("POST", path, json.dumps(body), {"Host": f"127.0.0.1:{s.hmi.port}",
+                                                  "Origin": f"http://127.0.0.1:{s.hmi.port}",
                                                   "Content-Type": "application/json"})
     r = conn.getresponse()
     out = r.status, json.loads(r.read())
@@ -77,3 +78,19 @@ def test_retrain_and_rollback_buttons(live, browser, small_registry, wait_until)
                            "'m0002 failed: refused')", timeout=10_000)
     assert page.inner_text("#model-running") == "m0001"
     assert small_registry.current() == "m0001"
+    # a rollback that succeeds: a second model promoted (as `hrc-cell models promote` does,
+    # from another process's side of the registry) is swapped in; the page's button goes back
+    m3 = small_registry.add(small_registry.model_dir("m0001"), by="test")
+    small_registry.promote(m3, by="test")
+    wait_until(lambda: ln.running_id == m3, 120, "the promoted model to be swapped in")
+    page.wait_for_function(f"document.getElementById('model-running').textContent === "
+                           f"'{m3}'", timeout=30_000)
+    page.click("#btn-rollback")
+    page.wait_for_function("document.getElementById('message').textContent.includes("
+                           "'rolling back to m0001')", timeout=30_000)
+    assert small_registry.current() == "m0001"
+    rb = [e for e in small_registry.log() if e["event"] == "rollback"]
+    assert [(e["model"], e["from"], e["by"]) for e in rb] == [("m0001", m3, "operator (web page)")]
+    wait_until(lambda: ln.running_id == "m0001", 120, "the rollback at a task boundary")
+    page.wait_for_function("document.getElementById('model-running').textContent === "
+                           "'m0001'", timeout=30_000)

@@ -25,7 +25,7 @@ LEARNER_TIMEOUT_S = 600.0  # a bound on waiting for a retraining process, not a 
 def cell_model(tmp_path_factory):
     """(model dir, data dir, cfg): 60 min of random-policy paper-real data (seed 3), and the
     model `hrc-cell train` makes of them."""
-    from runtime.commands import collect
+    from runtime.collect import collect
     from runtime.learning.train import train_from_dataset
 
     cfg = load_scenario("paper-real")

@@ -333,7 +333,7 @@ def test_a_crashed_retraining_changes_nothing_and_is_reported(registry, learning
 
 
 def test_a_candidate_on_another_cells_data_is_refused(registry, tmp_path, cell_model, lh):
-    from runtime.commands import collect
+    from runtime.collect import collect
     from runtime.config import load_scenario
 
     model, _, cfg = cell_model

@@ -59,7 +59,7 @@ def test_a_far_worse_model_fails_early_and_none_passes_early():
 def mirrored_model(cell_model, tmp_path_factory):
     """A model of the cell with the operator's areas mirrored (30 min of random-policy data):
     for the unchanged cell, a model that fits it badly."""
-    from runtime.commands import collect
+    from runtime.collect import collect
     from runtime.learning.train import train_from_dataset
 
     _, _, cfg = cell_model
