@@ -10,7 +10,6 @@ from __future__ import annotations
 
 import json
 import math
-import multiprocessing as mp
 import os
 import time
 from collections.abc import Callable
@@ -106,21 +105,18 @@ def _run_one(job: tuple) -> tuple:
             time.perf_counter() - t0, run_seed)
 
 
-def evaluate(cfg, policies: list[str], models: dict[str, str], runs: int = 20, seed: int = 0,
-             tasks_per_run: int | None = None, mc_budget_s: float = 0.1,
-             workers: int | None = None, model_for: dict[str, str] | None = None,
-             aliases: dict[str, str] | None = None,
-             progress: bool = False,
-             log: Callable[[str], None] | None = None) -> dict[str, PolicyStats]:
-    """Evaluate policies. ``policies`` are labels, each a policy name or, through ``aliases``,
-    another label for one (to run greedy with several models). ``models`` maps a key to a model
-    directory; ``model_for`` maps a label to the model key it uses (default: "mc" for
-    monte-carlo when given, else "main"). ``progress``: a progress bar over the runs (a line
-    every 10 s when stderr is not a terminal); ``log``: called with a line as each policy's
-    last run is done (its exec time per task so far is final then)."""
-    tasks = tasks_per_run or cfg.tasks_per_run
-    model_for = dict(model_for or {})
-    aliases = dict(aliases or {})
+def _run_batch(jobs: list[tuple]) -> list[tuple]:
+    """A unit of work of the sweep engine: some runs of one policy, in order."""
+    return [_run_one(j) for j in jobs]
+
+
+#: runs per unit of work when the evaluation goes through the sweep engine
+RUNS_PER_TASK = 5
+
+
+def _jobs(cfg, policies: list[str], models: dict[str, str], runs: int, seed: int,
+          tasks: int, mc_budget_s: float, model_for: dict[str, str],
+          aliases: dict[str, str]) -> list[tuple]:
     jobs = []
     for label in policies:
         policy = aliases.get(label, label)
@@ -132,39 +128,95 @@ def evaluate(cfg, policies: list[str], models: dict[str, str], runs: int = 20, s
                 if policy != "reactive":
                     raise ValueError(f"policy {label!r} needs a model (--model DIR)")
                 key = None
+        # a run loads only the model it uses (a batch of random's runs needs none)
+        specs = {key: models[key]} if key in models else {}
         for r in range(runs):
-            jobs.append((cfg, label, policy, key, seed + r, tasks, mc_budget_s, models))
-    _load_models(cfg, models)  # a model that does not fit fails here, before any run
+            jobs.append((cfg, label, policy, key, seed + r, tasks, mc_budget_s, specs))
+    return jobs
+
+
+def evaluation_tasks(cfg, policies: list[str], models: dict[str, str], runs: int = 20,
+                     seed: int = 0, tasks_per_run: int | None = None, mc_budget_s: float = 0.1,
+                     model_for: dict[str, str] | None = None,
+                     aliases: dict[str, str] | None = None, prefix: str | None = None,
+                     after: dict[str, tuple[str, ...]] | None = None,
+                     runs_per_task: int = RUNS_PER_TASK) -> list:
+    """The evaluation as units of work for :func:`runtime.sweep.run_tasks`: per policy label,
+    batches of ``runs_per_task`` runs, keyed ``PREFIX/evaluate/LABEL/runs-FIRST-LAST`` (prefix:
+    the cell's name). ``after``: model key -> the keys of the tasks that write that model
+    (a batch runs after them). :func:`evaluation_stats` gathers the results."""
+    from runtime.sweep import Task
+
+    tasks = tasks_per_run or cfg.tasks_per_run
+    jobs = _jobs(cfg, policies, models, runs, seed, tasks, mc_budget_s, dict(model_for or {}),
+                 dict(aliases or {}))
+    prefix = prefix or cfg.name
+    out = []
+    for label in dict.fromkeys(policies):
+        mine = [j for j in jobs if j[1] == label]
+        for i in range(0, len(mine), runs_per_task):
+            b = mine[i:i + runs_per_task]
+            key, specs = b[0][3], b[0][7]
+            out.append(Task(f"{prefix}/evaluate/{label}/runs-{b[0][4]}-{b[-1][4]}", _run_batch,
+                            (b,), after=tuple((after or {}).get(key, ())) if key else (),
+                            inputs=tuple(str(Path(p) / "model.json") for p in specs.values())))
+    return out
+
+
+def evaluation_stats(policies: list[str], results: list[list[tuple]]) -> dict[str, PolicyStats]:
+    """The PolicyStats of the batches' results, gathered in the runs' order (the same sums
+    wherever and in whatever order the batches ran)."""
     stats = {p: PolicyStats(p) for p in policies}
-    workers = workers or min(2, os.cpu_count() or 1)
-    bar = None
-    if progress:
-        from runtime.progress import progress_bar
-
-        bar = progress_bar(len(jobs), "evaluate", "run")
-    left = {p: runs for p in policies}
-
-    def take(out: tuple) -> None:
-        _accumulate(stats, out)
-        if bar is not None:
-            bar.update(1)
-        left[out[0]] -= 1
-        if left[out[0]] == 0 and log is not None:
-            j = stats[out[0]].to_json()
-            log(f"evaluate: {out[0]}: {runs} runs x {tasks} tasks done, exec time per task "
-                f"{j['exec_time_s_mean']:.1f} s, mean s {j['scaling_mean']:.2f}")
-
-    if workers > 1 and len(jobs) > 1:
-        ctx = mp.get_context("fork")
-        with ctx.Pool(workers) as pool:
-            for out in pool.imap_unordered(_run_one, jobs):
-                take(out)
-    else:
-        for job in jobs:
-            take(_run_one(job))
-    if bar is not None:
-        bar.close()
+    outs = [o for batch in results for o in batch]
+    outs.sort(key=lambda o: (policies.index(o[0]), o[8]))
+    for o in outs:
+        _accumulate(stats, o)
     return stats
+
+
+def evaluate(cfg, policies: list[str], models: dict[str, str], runs: int = 20, seed: int = 0,
+             tasks_per_run: int | None = None, mc_budget_s: float = 0.1,
+             workers: int | None = None, model_for: dict[str, str] | None = None,
+             aliases: dict[str, str] | None = None,
+             progress: bool = False,
+             log: Callable[[str], None] | None = None,
+             cluster: str = "local") -> dict[str, PolicyStats]:
+    """Evaluate policies. ``policies`` are labels, each a policy name or, through ``aliases``,
+    another label for one (to run greedy with several models). ``models`` maps a key to a model
+    directory; ``model_for`` maps a label to the model key it uses (default: "mc" for
+    monte-carlo when given, else "main"). ``progress``: a progress bar over the runs (a line
+    every 10 s when stderr is not a terminal); ``log``: called with a line as each policy's
+    last run is done (its exec time per task so far is final then). ``cluster``: where the
+    runs go, in batches of runs (runtime/sweep.py: "local", the default, ``workers`` worker
+    processes of this PC; or a Ray cluster); the results are the same either way."""
+    tasks = tasks_per_run or cfg.tasks_per_run
+    model_for = dict(model_for or {})
+    aliases = dict(aliases or {})
+    _load_models(cfg, models)  # a model that does not fit fails here, before any run
+    workers = workers or min(2, os.cpu_count() or 1)
+    from runtime.sweep import run_tasks
+
+    ts = evaluation_tasks(cfg, policies, models, runs, seed, tasks_per_run, mc_budget_s,
+                          model_for, aliases)
+    left = {p: sum(t.key.split("/")[-2] == p for t in ts) for p in policies}
+    got: dict[str, list] = {p: [] for p in policies}
+
+    def done(key: str, out: list) -> None:
+        label = key.split("/")[-2]
+        got[label].append(out)
+        left[label] -= 1
+        if left[label] == 0 and log is not None:
+            _log_policy(log, evaluation_stats([label], got[label])[label], runs, tasks)
+
+    res = run_tasks(ts, cluster=cluster, workers=workers, label=f"evaluate {cfg.name}",
+                    progress=progress, on_done=done)
+    return evaluation_stats(policies, list(res.values()))
+
+
+def _log_policy(log: Callable[[str], None], st: PolicyStats, runs: int, tasks: int) -> None:
+    j = st.to_json()
+    log(f"evaluate: {st.name}: {runs} runs x {tasks} tasks done, exec time per task "
+        f"{j['exec_time_s_mean']:.1f} s, mean s {j['scaling_mean']:.2f}")
 
 
 def _accumulate(stats: dict[str, PolicyStats], out: tuple) -> None:

@@ -59,18 +59,64 @@ def summarize(stats: dict) -> dict:
             "recommendation": recommend(stats)}
 
 
+def _model_task(cfg, data: Path, base: Path, spec) -> str:
+    """A unit of work: one model of a cell trained unless it is already there (then checked
+    against the data set and the options: runtime/jobs.py)."""
+    return str(ensure_models(cfg, data, base, [spec], workers=1)[spec.name])
+
+
+def suite_tasks(cfgs: list, shared: Path, minutes: float, runs: int, seed: int,
+                variants: tuple[int, ...], tasks: int | None, data_seed: int,
+                mc_budget_s: float, policies: tuple[str, ...]) -> list:
+    """The suite as units of work (runtime/sweep.py): per cell its collection (unless its
+    data set is there), its two models after it, and per variant and policy batches of
+    evaluation runs after the model they use; data sets and models under ``shared``."""
+    from runtime.evaluation import evaluation_tasks
+    from runtime.sweep import Task
+
+    out = []
+    for cfg in cfgs:
+        base = shared / cfg.name
+        data = base / "data"
+        after: tuple[str, ...] = ()
+        if not (data / "samples.csv").exists():
+            out.append(Task(f"{cfg.name}/collect", ensure_dataset,
+                            (cfg, data, minutes, data_seed)))
+            after = (out[-1].key,)
+        trained = {}
+        for key, spec in (("main", CELL_MODEL), ("paper", PAPER_MODEL)):
+            out.append(Task(f"{cfg.name}/train/{spec.name}", _model_task,
+                            (cfg, data, base, spec), after=after,
+                            inputs=(str(data / "samples.csv"),)))
+            trained[key] = (out[-1].key,)
+        models = {"main": str(base / CELL_MODEL.name), "paper": str(base / PAPER_MODEL.name)}
+        for v in variants:
+            out += evaluation_tasks(cfg.with_variant(v), list(policies), models, runs=runs,
+                                    seed=seed, tasks_per_run=tasks, mc_budget_s=mc_budget_s,
+                                    model_for=MODEL_FOR, aliases=ALIASES,
+                                    prefix=f"{cfg.name}/v{v}", after=trained)
+    return out
+
+
 def run_suite(out: Path, scenarios: list[str] | None = None, minutes: float = 180.0,
               runs: int = 20, seed: int = 1000, variants: tuple[int, ...] = (1, 2),
               tasks: int | None = None, data_seed: int = 0, mc_budget_s: float = 0.05,
               workers: int | None = None, policies: tuple[str, ...] = POLICIES,
               max_epochs: int | None = None,
-              log: Callable[[str], None] = print) -> dict:
+              log: Callable[[str], None] = print, cluster: str = "local",
+              shared_dir: Path | None = None) -> dict:
     """Collect, train and evaluate each scenario (see the module); returns the JSON document,
     also written to ``out/suite.json``. ``max_epochs`` caps the trainings (a quick look; the
-    scenarios' own ``learning.max_epochs`` otherwise)."""
+    scenarios' own ``learning.max_epochs`` otherwise). Every collection, training and batch
+    of evaluation runs is a task of one sweep (runtime/sweep.py) on ``cluster`` ("local": up
+    to ``workers`` processes of this PC; or a Ray cluster), the cells side by side; data sets
+    and models under ``shared_dir`` (default ``out``: on a cluster, a directory every node
+    sees at the same path). Where each task ran and how long it took: ``out/suite-tasks.json``.
+    """
     from dataclasses import replace
 
-    from runtime.evaluation import evaluate
+    from runtime.evaluation import evaluation_stats
+    from runtime.sweep import run_tasks
 
     t0 = time.perf_counter()
     names = list(scenarios or SUITE)
@@ -78,28 +124,46 @@ def run_suite(out: Path, scenarios: list[str] | None = None, minutes: float = 18
     if max_epochs is not None:
         cfgs = [replace(c, learning=replace(c.learning, max_epochs=max_epochs)) for c in cfgs]
     out.mkdir(parents=True, exist_ok=True)
+    shared = Path(shared_dir) if shared_dir is not None else out
     doc: dict = {"scenarios": {}, "minutes": minutes, "runs": runs, "seed": seed,
                  "data_seed": data_seed, "variants": list(variants), "policies": list(policies)}
+    ts = suite_tasks(cfgs, shared, minutes, runs, seed, variants, tasks, data_seed, mc_budget_s,
+                     policies)
     for i, cfg in enumerate(cfgs):
-        base = out / cfg.name
         log(f"suite [{i + 1}/{len(cfgs)}] {cfg.name}: {cfg.description}")
-        data = ensure_dataset(cfg, base / "data", minutes, data_seed, log=log)
-        dirs = ensure_models(cfg, data, base, [CELL_MODEL, PAPER_MODEL], log=log)
-        models = {"main": str(dirs[CELL_MODEL.name]), "paper": str(dirs[PAPER_MODEL.name])}
+    log(f"suite: {len(ts)} tasks on {cluster}")
+    left = {}
+    for t in ts:
+        left[t.key.rsplit("/evaluate/", 1)[0]] = left.get(t.key.rsplit("/evaluate/", 1)[0],
+                                                          0) + 1
+    got: dict[str, list] = {}
+
+    def done(key: str, result) -> None:
+        group = key.rsplit("/evaluate/", 1)[0]
+        if "/evaluate/" not in key:
+            log(f"{key}: done ({result})")
+            return
+        got.setdefault(group, []).append(result)
+        left[group] -= 1
+        if left[group] == 0:
+            name, v = group.rsplit("/v", 1)
+            rec = summarize(evaluation_stats(list(policies), got[group]))["recommendation"]
+            log(f"{name} v{v}: {rec['text']}")
+
+    res = run_tasks(ts, cluster=cluster, workers=workers, label="suite", shared_dir=shared,
+                    on_done=done, log=log)
+    for cfg in cfgs:
         entry = {"description": cfg.description, "source": cfg.source,
                  "features": cfg.learning.features, "target": cfg.learning.target}
         for v in variants:
-            ev = cfg.with_variant(v)
-            stats = evaluate(ev, list(policies), models, runs=runs, seed=seed,
-                             tasks_per_run=tasks, mc_budget_s=mc_budget_s, workers=workers,
-                             model_for=MODEL_FOR, aliases=ALIASES, progress=True,
-                             log=lambda m, n=cfg.name, v=v: log(f"{n} v{v}: {m}"))
+            prefix = f"{cfg.name}/v{v}/evaluate/"
+            stats = evaluation_stats(list(policies),
+                                     [r for k, r in res.items() if k.startswith(prefix)])
             entry[f"v{v}"] = summarize(stats)
-            log(f"{cfg.name} v{v}: {entry[f'v{v}']['recommendation']['text']}")
         doc["scenarios"][cfg.name] = entry
-        (out / "suite.json").write_text(json.dumps(doc, indent=2) + "\n")  # progress on disk
     doc["elapsed_s"] = round(time.perf_counter() - t0, 1)
     (out / "suite.json").write_text(json.dumps(doc, indent=2) + "\n")
+    (out / "suite-tasks.json").write_text(json.dumps(res.to_json(), indent=2) + "\n")
     return doc
 
 
