@@ -21,6 +21,7 @@ from calibration.detect import BoardDetector, Detection
 from calibration.geometry import pose_to_T
 from calibration.session import SessionData, SessionError, load_session, now_iso, read_image
 from calibration.solver import CalibrationError, Observation, Solution, SolveOptions, solve
+from drivers.durable import replace_file
 from drivers.perception.extrinsics import (
     CalibrationResiduals,
     CameraExtrinsics,
@@ -129,9 +130,7 @@ def solve_session(path: str | os.PathLike[str], options: SolveOptions | None = N
     doc = sol.to_dict()
     doc["created"] = now_iso()
     doc["excluded"] = {str(k): v for k, v in sorted(col.excluded.items())}
-    tmp = sol_path.with_suffix(".json.tmp")
-    tmp.write_text(json.dumps(_finite(doc), indent=1) + "\n", encoding="utf-8")
-    os.replace(tmp, sol_path)
+    replace_file(sol_path, json.dumps(_finite(doc), indent=1) + "\n")
     result_path = Path(output) if output is not None else data.path / RESULT_NAME
     ext.save(result_path)
     return SolveReport(sol, col, result_path, sol_path, ext)

@@ -496,10 +496,18 @@ def read_toml(path: str | Path,
         raise error(str(path), "(file)", "no such file") from None
     except OSError as e:
         raise error(str(path), "(file)", f"cannot read: {e.strerror}") from None
+    except UnicodeDecodeError as e:
+        raise error(str(path), "(file)", f"not UTF-8 text: byte 0x{e.object[e.start]:02x} at "
+                    f"offset {e.start} ({_line_col(e.object, e.start)})") from None
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as e:
         raise error(str(path), "(syntax)", str(e)) from None
+
+
+def _line_col(raw: bytes, offset: int) -> str:
+    nl = b"\n"
+    return f"line {raw.count(nl, 0, offset) + 1}, column {offset - raw.rfind(nl, 0, offset)}"
 
 
 def load_config(path: str | Path) -> CellConfig:

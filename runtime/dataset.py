@@ -24,7 +24,12 @@ Columns of ``samples.csv``:
 
 Rows are written with a flush after each, so a crash loses at most the row being written; the
 reader accepts a final partial row (it warns and drops it) and names the file and line of any
-other malformed row.
+other malformed row. Re-opening after a crash sets a cut last row (or a cut header) aside in
+``samples.partial`` (``events.partial``) before appending. On a power cut, what the OS had not
+written is at risk: the writer fsyncs the files every ``sync_s`` on a thread of its own
+(:class:`drivers.durable.Syncer`; the station's ``[recording] at_risk_s``: by default at most
+1 s of samples). ``meta.json`` and ``cell.toml`` are replaced whole (temporary file, fsync,
+rename).
 """
 
 from __future__ import annotations
@@ -38,7 +43,8 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.jsonl import InvalidLine, read_jsonl
+from drivers.durable import replace_file, set_aside_partial_tail
+from runtime.jsonl import InvalidLine, read_json, read_jsonl
 
 FORMAT = "hrc-cell/dataset"
 VERSION = 1
@@ -48,6 +54,9 @@ SAMPLES = "samples.csv"
 META = "meta.json"
 EVENTS = "events.jsonl"
 CELL_COPY = "cell.toml"
+#: the rows are fsynced this often by default: at most 2 x 0.5 s = 1 s of them at risk on a
+#: power cut (the station's ``[recording] at_risk_s``; a process crash loses at most one row)
+DEFAULT_SYNC_S = 0.5
 
 
 class DatasetError(ValueError):
@@ -72,7 +81,8 @@ class DatasetWriter:
     the cell without being told (:func:`dataset_cell`)."""
 
     def __init__(self, directory: str | Path, scenario: str, dt_s: float, ops: list[str],
-                 actions: list[str], cell: dict | None = None) -> None:
+                 actions: list[str], cell: dict | None = None,
+                 sync_s: float | None = DEFAULT_SYNC_S) -> None:
         self.dir = Path(directory)
         self.dir.mkdir(parents=True, exist_ok=True)
         meta = {"format": FORMAT, "version": VERSION, "scenario": scenario, "dt_s": dt_s,
@@ -99,19 +109,31 @@ class DatasetWriter:
                 self.next_run = _last_run(samples_path) + 1
         else:
             if cell is not None:
-                copy = self.dir / CELL_COPY
-                copy.write_bytes(Path(cell["path"]).read_bytes())
-            tmp = meta_path.with_suffix(".tmp")
-            tmp.write_text(json.dumps(meta, indent=2) + "\n")
-            tmp.replace(meta_path)
+                replace_file(self.dir / CELL_COPY, Path(cell["path"]).read_bytes())
+            replace_file(meta_path, json.dumps(meta, indent=2) + "\n")
+        # a crash while the header was written leaves a part of it: set aside like a cut row,
+        # and only then is it known whether the file still needs its header
+        if samples_path.exists():
+            set_aside_partial_tail(samples_path)
+        events_path = self.dir / EVENTS
+        if events_path.exists():
+            set_aside_partial_tail(events_path)
         new = not samples_path.exists() or samples_path.stat().st_size == 0
-        if not new:
-            _repair_tail(samples_path)
         self._f = open(samples_path, "a", newline="", buffering=1)
         if new:
             self._f.write(",".join(COLUMNS) + "\n")
             self._f.flush()
-        self._ev = open(self.dir / EVENTS, "a", buffering=1)
+        self._ev = open(events_path, "a", buffering=1)
+        # a power cut: the rows are flushed to the OS at once and fsynced by the syncer's
+        # thread every sync_s (None: never, as before; the station's [recording] at_risk_s)
+        self._sync = None
+        if sync_s is not None:
+            from drivers.durable import Syncer
+
+            self._sync = Syncer(sync_s, name="dataset-sync")
+            self._sync.add(self._f)
+            self._sync.add(self._ev)
+            self._sync.wrote()  # the header, a new file's directory entry
         self.rows = 0
         self.run = self.next_run
 
@@ -128,17 +150,30 @@ class DatasetWriter:
                   str(int(h_op)), f"{s:.4f}"]
         self._f.write(",".join(fields) + "\n")
         self._f.flush()
+        if self._sync is not None:
+            self._sync.wrote()
         self.rows += 1
 
     def event(self, t_s: float, kind: str, **data) -> None:
         self._ev.write(json.dumps({"t_s": round(t_s, 3), "run": self.run, "kind": kind, **data})
                        + "\n")
         self._ev.flush()
+        if self._sync is not None:
+            self._sync.wrote()
+
+    @property
+    def syncer(self):
+        """The :class:`drivers.durable.Syncer` (its figures), or None."""
+        return self._sync
 
     def close(self) -> None:
         for f in (self._f, self._ev):
             if not f.closed:
                 f.flush()
+        if self._sync is not None:
+            self._sync.close()  # the last fsync, before the files are closed
+        for f in (self._f, self._ev):
+            if not f.closed:
                 f.close()
 
     def __enter__(self) -> DatasetWriter:
@@ -159,34 +194,11 @@ def _last_run(path: Path) -> int:
     return last
 
 
-def _repair_tail(path: Path) -> None:
-    """If the file ends in a partial row (a crash mid-write), move that fragment, byte for
-    byte, to ``samples.partial`` beside it and cut the file at its last complete row, so that
-    new rows start on their own line and the CSV stays valid."""
-    with open(path, "rb+") as r:
-        r.seek(0, 2)
-        size = r.tell()
-        if size == 0:
-            return
-        r.seek(max(0, size - 65536))
-        tail = r.read()
-        if tail.endswith(b"\n"):
-            return
-        cut = tail.rfind(b"\n")
-        keep = size - len(tail) + cut + 1 if cut >= 0 else 0
-        with open(path.with_name(path.stem + ".partial"), "ab") as side:
-            side.write(tail[cut + 1:] + b"\n")
-        r.truncate(keep)
-
-
 def read_meta(directory: str | Path) -> dict:
     p = Path(directory) / META
     if not p.exists():
         raise DatasetError(p, "(file)", "missing: not a dataset directory")
-    try:
-        meta = json.loads(p.read_text())
-    except json.JSONDecodeError as e:
-        raise DatasetError(p, f"line {e.lineno}", f"invalid JSON: {e.msg}") from None
+    meta = read_json(p, DatasetError)
     if not isinstance(meta, dict):
         raise DatasetError(p, "(root)", "expected a JSON object")
     for k, typ in (("format", str), ("version", int), ("scenario", str), ("dt_s", float | int),
@@ -308,6 +320,9 @@ def load_dataset(directory: str | Path) -> Dataset:
     if not lines or not lines[0]:
         raise DatasetError(p, "line 1", "empty file (no header)")
     header = lines[0].split(",")
+    if len(lines) == 1 and ",".join(COLUMNS).startswith(lines[0]):
+        raise DatasetError(p, "line 1", "cut header: the recording was interrupted before its "
+                           "first sample (the dataset has no samples)")
     if tuple(header) != COLUMNS:
         raise DatasetError(p, "line 1", f"header {header} does not match {list(COLUMNS)}")
     body = lines[1:]

@@ -202,9 +202,10 @@ def cmd_add(args) -> int:
     reg = Registry.create(args.registry, cfg)
     mid = reg.add(args.model, cfg=cfg, by="operator (hrc-cell models add)")
     msg = f"added {args.model} as {mid}"
-    if not args.no_promote and reg.current() is None:
-        reg.promote(mid, by="operator (hrc-cell models add)", why="the first model")
-        msg += " (current)"
+    with reg.locked():  # no current model checked and the promotion written: one step
+        if not args.no_promote and reg.current() is None:
+            reg.promote(mid, by="operator (hrc-cell models add)", why="the first model")
+            msg += " (current)"
     print(msg)
     return 0
 

@@ -57,12 +57,13 @@ import datetime as _dt
 import json
 import math
 import os
-import tempfile
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from drivers.durable import replace_file
 
 FORMAT = "hrc-cell/camera-to-robot"
 VERSION = 1
@@ -244,19 +245,7 @@ class CameraExtrinsics:
         # Round-trip through the loader's checks so an invalid object is never written.
         _from_dict(str(path), json.loads(json.dumps(d)))
         path.parent.mkdir(parents=True, exist_ok=True)
-        fd, tmp = tempfile.mkstemp(prefix=path.name + ".", suffix=".tmp", dir=path.parent)
-        try:
-            with os.fdopen(fd, "w", encoding="utf-8") as f:
-                json.dump(d, f, indent=2)
-                f.write("\n")
-                f.flush()
-                os.fsync(f.fileno())
-            os.replace(tmp, path)
-        except BaseException:
-            if os.path.exists(tmp):
-                os.unlink(tmp)
-            raise
-        return path
+        return replace_file(path, json.dumps(d, indent=2) + "\n")  # temporary, fsync, rename
 
     @classmethod
     def load(cls, path: str | os.PathLike[str]) -> CameraExtrinsics:
@@ -267,8 +256,11 @@ class CameraExtrinsics:
             text = Path(path).read_text(encoding="utf-8")
         except FileNotFoundError:
             raise ExtrinsicsError(src, "<file>", "no such file") from None
-        except (OSError, UnicodeDecodeError) as e:
+        except OSError as e:
             raise ExtrinsicsError(src, "<file>", f"cannot read: {e}") from None
+        except UnicodeDecodeError as e:
+            raise ExtrinsicsError(src, "<file>", f"not UTF-8 text: byte "
+                                  f"0x{e.object[e.start]:02x} at offset {e.start}") from None
         try:
             data = json.loads(text)
         except json.JSONDecodeError as e:

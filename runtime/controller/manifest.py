@@ -61,7 +61,7 @@ def _json_file(path: str | Path) -> Any:
 def _text(path: str) -> str | None:
     try:
         return Path(path).read_text(encoding="utf-8")
-    except OSError:
+    except (OSError, ValueError):  # not there, not UTF-8
         return None
 
 

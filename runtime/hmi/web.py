@@ -16,9 +16,10 @@
 Off the network by default: it binds 127.0.0.1. Bound to any other address it refuses to start
 without a token (>= 16 characters); with a token every request must carry it (``X-HRC-Token``
 header or ``?token=``), compared in constant time. Without a token the server only answers
-requests whose Host header names a loopback address (against DNS rebinding). POSTs must be
-``application/json`` and, when the browser sends an Origin, from the page's own origin, so
-another site cannot press the cell's buttons from the operator's browser.
+requests whose Host header names a loopback address (against DNS rebinding), whatever the
+method. POSTs must be ``application/json`` and carry the page's own origin (scheme ``http``,
+the Host's host and port; a missing or ``null`` Origin is refused: browsers send it on every
+POST), so another site cannot press the cell's buttons from the operator's browser.
 """
 
 from __future__ import annotations
@@ -114,6 +115,7 @@ def _make_handler(hmi: HmiServer):
             self._reply(code, json.dumps(obj).encode(), "application/json")
 
         def _authorised(self) -> bool:
+            """Every method: the token when there is one, else a loopback Host header."""
             if hmi.token:
                 given = self.headers.get("X-HRC-Token", "")
                 if not given:
@@ -122,18 +124,23 @@ def _make_handler(hmi: HmiServer):
                     return True
                 self._json(401, {"error": "token required (open the page with ?token=...)"})
                 return False
-            host = (self.headers.get("Host") or "").rsplit(":", 1)[0].strip("[]")
+            host = _host_name(self.headers.get("Host") or "")
             if not is_loopback(host):
                 self._json(403, {"error": f"Host {host!r} is not a loopback address"})
                 return False
             return True
 
         def _same_origin(self) -> bool:
+            """A POST must say where it comes from (browsers send Origin on every POST) and
+            come from the page's own origin: this plain-HTTP server's scheme, the Host it was
+            asked for, and the port (a missing port is the scheme's default)."""
             origin = self.headers.get("Origin")
-            if origin is None:  # not a browser, or a same-origin GET-like request
-                return True
-            if urlsplit(origin).netloc != self.headers.get("Host", ""):
-                self._json(403, {"error": "cross-origin request refused"})
+            if origin is None or origin.strip() == "null":
+                self._json(403, {"error": "a POST needs the page's Origin header (missing or "
+                                 "null: refused)"})
+                return False
+            if not _same_origin(origin, self.headers.get("Host") or ""):
+                self._json(403, {"error": f"cross-origin request refused (Origin {origin!r})"})
                 return False
             return True
 
@@ -158,6 +165,12 @@ def _make_handler(hmi: HmiServer):
                 self._json(400, {"error": "expected a JSON object"})
                 return None
             return data
+
+        def _refuse_method(self) -> None:
+            if self._authorised():  # the Host check (or the token) on every method
+                self._json(405, {"error": f"method {self.command} not allowed"})
+
+        do_HEAD = do_PUT = do_DELETE = do_PATCH = do_OPTIONS = _refuse_method  # noqa: N815
 
         # -------------------------------------------------------------- routes
         def do_GET(self) -> None:  # noqa: N802 (http.server's naming)
@@ -225,3 +238,32 @@ def _make_handler(hmi: HmiServer):
                 self._json(404, {"error": f"no such endpoint {path!r}"})
 
     return Handler
+
+
+def _host_name(host_header: str) -> str:
+    """The host of a Host header (``127.0.0.1:8765``, ``[::1]:8765``, ``localhost``)."""
+    h = host_header.strip()
+    if h.startswith("["):
+        return h[1:].split("]", 1)[0]
+    return h.rsplit(":", 1)[0] if h.count(":") == 1 else h
+
+
+def _split_origin(value: str, default_scheme: str | None = None) -> tuple[str, str, int] | None:
+    """(scheme, host, port) of an origin or a Host header, or None when it is not one."""
+    try:
+        u = urlsplit(value if default_scheme is None else f"{default_scheme}://{value}")
+        port = u.port
+    except ValueError:
+        return None
+    if u.scheme not in ("http", "https") or not u.hostname:
+        return None
+    if default_scheme is None and (u.path not in ("", "/") or u.query or u.username):
+        return None
+    return u.scheme, u.hostname.lower(), port or (443 if u.scheme == "https" else 80)
+
+
+def _same_origin(origin: str, host_header: str) -> bool:
+    """``origin`` is this plain-HTTP server's own origin as the browser was asked for it:
+    scheme ``http``, the Host header's host and port."""
+    o, h = _split_origin(origin.strip()), _split_origin(host_header.strip(), "http")
+    return o is not None and h is not None and o == h

@@ -318,10 +318,11 @@ class ContinuousLearner:
             return
         self.counts["trials_failed"] += 1
         why = f"trial: {rec.get('why', '')}"
-        if self.registry.current() != mid or self.registry.previous() is None:
+        try:  # the current model checked and rolled back under the registry's lock: one step
+            back = self.registry.rollback(by="trial", why=why, expect_current=mid)
+        except RegistryError:  # promoted over or rolled back since, or nothing before it
             self._decided("trial_failed", mid, why + " (not the current model any more: kept)")
             return
-        back = self.registry.rollback(by="trial", why=why)
         self._decided("trial_failed", mid, f"{why}; back to {back['model']} at the next task "
                       "boundary")
 
@@ -470,14 +471,15 @@ def settle_job(registry: Registry, job: RetrainProcess, info: dict,
     if lineage.get("data", {}).get("same_cell"):
         figures += "; " + describe_same_cell(lineage["data"]["same_cell"])
     done["validation"] = val
-    try:
-        registry.commit(mid, verdict=val["verdict"], by=info.get("by", "cell"),
-                        wall_s=done["wall_s"], t_s=t)
-    except RegistryError as e:  # a candidate for another cell: refused
-        registry.record("retrain_failed", job=mid, error=f"refused: {e}", exit=rc, t_s=t)
-        return {"verdict": "failed", "why": f"refused: {e}", "done": done}
-    if val["verdict"] == "better":
-        registry.promote(mid, by="cell", why=f"{info['reason']}: {figures}", trial=trial)
-        return {"verdict": "promoted", "why": figures, "done": done}
-    registry.reject(mid, why=figures)
-    return {"verdict": "rejected", "why": figures, "done": done}
+    with registry.locked():  # added and promoted (or rejected) in one step
+        try:
+            registry.commit(mid, verdict=val["verdict"], by=info.get("by", "cell"),
+                            wall_s=done["wall_s"], t_s=t)
+        except RegistryError as e:  # a candidate for another cell: refused
+            registry.record("retrain_failed", job=mid, error=f"refused: {e}", exit=rc, t_s=t)
+            return {"verdict": "failed", "why": f"refused: {e}", "done": done}
+        if val["verdict"] == "better":
+            registry.promote(mid, by="cell", why=f"{info['reason']}: {figures}", trial=trial)
+            return {"verdict": "promoted", "why": figures, "done": done}
+        registry.reject(mid, why=figures)
+        return {"verdict": "rejected", "why": figures, "done": done}

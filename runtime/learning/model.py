@@ -18,11 +18,14 @@ the background and swap it in at a task boundary.
 from __future__ import annotations
 
 import json
+import os
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
+from drivers.durable import replace_file
+from runtime.jsonl import read_json
 from runtime.learning.features import FEATURE_SETS, MOTION_EXTRA, PAPER_FEATURES, TARGETS
 from runtime.learning.opmodel import OperationModel
 from runtime.scheduling.base import GoalTable
@@ -101,12 +104,16 @@ class SlowdownModel:
         d = Path(directory)
         d.mkdir(parents=True, exist_ok=True)
         state = {k: v.detach().contiguous() for k, v in self.net.state_dict().items()}
-        save_file(state, str(d / WEIGHTS))
+        # the weights first, whole (temporary file, fsync, rename), then model.json the same
+        # way: a directory with a model.json has its weights, whenever the writer is killed
+        tmp = d / (WEIGHTS + ".tmp")
+        save_file(state, str(tmp))
+        with open(tmp, "rb") as f:
+            os.fsync(f.fileno())
+        os.replace(tmp, d / WEIGHTS)
         meta = dict(self.meta)
         meta["goal_table"] = self.goal_table.to_json()
-        tmp = d / (META + ".tmp")
-        tmp.write_text(json.dumps(meta, indent=2) + "\n")
-        tmp.replace(d / META)
+        replace_file(d / META, json.dumps(meta, indent=2) + "\n")
         self.path = d
         return d
 
@@ -123,10 +130,7 @@ class SlowdownModel:
         mp = d / META
         if not mp.exists():
             raise ModelError(mp, "(file)", "missing: not a model directory")
-        try:
-            meta = json.loads(mp.read_text())
-        except json.JSONDecodeError as e:
-            raise ModelError(mp, f"line {e.lineno}", f"invalid JSON: {e.msg}") from None
+        meta = read_json(mp, ModelError)
         _check_meta(mp, meta)
         if cfg is not None:
             check_fits(mp, meta, cfg)

@@ -39,10 +39,12 @@ import json
 import os
 import re
 import shutil
+import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-from runtime.jsonl import InvalidLine, read_jsonl
+from drivers.durable import fsync_dir, replace_file, set_aside_partial_tail
+from runtime.jsonl import InvalidLine, read_json, read_jsonl
 
 FORMAT = "hrc-cell/model-registry"
 VERSION = 1
@@ -85,12 +87,16 @@ class ModelEntry:
 def read_model_meta(model_dir: str | Path) -> dict:
     """A model directory's ``model.json``, or a RegistryError naming the file."""
     mp = Path(model_dir) / "model.json"
-    try:
-        return json.loads(mp.read_text())
-    except FileNotFoundError:
-        raise RegistryError(f"{mp}: (file): missing: not a model directory") from None
-    except json.JSONDecodeError as e:
-        raise RegistryError(f"{mp}: line {e.lineno}: invalid JSON: {e.msg}") from None
+    if not mp.exists():
+        raise RegistryError(f"{mp}: (file): missing: not a model directory")
+    meta = read_json(mp, _error)
+    if not isinstance(meta, dict):
+        raise RegistryError(f"{mp}: (root): expected a JSON object")
+    return meta
+
+
+def _error(path: str, where: str, message: str) -> RegistryError:
+    return RegistryError(f"{path}: {where}: {message}")
 
 
 class Registry:
@@ -103,10 +109,9 @@ class Registry:
         if not p.exists():
             raise RegistryError(f"{p}: (file): missing: not a model registry (create one with "
                                 "`hrc-cell models add --registry DIR MODEL`)")
-        try:
-            meta = json.loads(p.read_text())
-        except json.JSONDecodeError as e:
-            raise RegistryError(f"{p}: line {e.lineno}: invalid JSON: {e.msg}") from None
+        meta = read_json(p, _error)
+        if not isinstance(meta, dict):
+            raise RegistryError(f"{p}: (root): expected a JSON object")
         for k, typ in (("format", str), ("version", int), ("cell", str), ("ops", list),
                        ("actions", list)):
             if not isinstance(meta.get(k), typ):
@@ -131,9 +136,7 @@ class Registry:
         for sub in (MODELS, JOBS, INCOMING):
             (root / sub).mkdir(parents=True, exist_ok=True)
         meta = {"format": FORMAT, "version": VERSION, **cell_of(cfg), "created": now_iso()}
-        tmp = root / (META + ".tmp")
-        tmp.write_text(json.dumps(meta, indent=2) + "\n")
-        tmp.replace(root / META)
+        replace_file(root / META, json.dumps(meta, indent=2) + "\n")
         return cls(root)
 
     # ------------------------------------------------------------------ checks
@@ -158,24 +161,27 @@ class Registry:
                                     f"cell {self.meta['cell']!r} ({self.meta[k]})")
 
     # ------------------------------------------------------------------ the log
-    @contextlib.contextmanager
-    def _locked(self):
-        with open(self.root / ".lock", "a") as f:
-            fcntl.flock(f, fcntl.LOCK_EX)
-            try:
-                yield
-            finally:
-                fcntl.flock(f, fcntl.LOCK_UN)
+    def locked(self) -> contextlib.AbstractContextManager:
+        """The registry's lock, across threads and processes (the running cell and
+        ``hrc-cell models``): what is read of the state under it and what is then written
+        is one step. Re-entrant in one thread; ``flock`` on ``REGISTRY/.lock``, so a process
+        killed while holding it lets it go."""
+        return _lock_for(self.root)
+
+    _locked = locked
 
     def record(self, event: str, **data) -> dict:
-        """Append one event to the log (flushed, under the registry's lock)."""
+        """Append one event to the log (flushed and fsynced, under the registry's lock)."""
         rec = {"time": now_iso(), "event": event, **data}
         with self._locked():
             self._append(rec)
         return rec
 
     def _append(self, rec: dict) -> None:
-        with open(self.root / LOG, "a", encoding="utf-8") as f:
+        p = self.root / LOG
+        if p.exists():  # a line cut by a crash is set aside (log.partial), not glued onto
+            set_aside_partial_tail(p)
+        with open(p, "a", encoding="utf-8") as f:
             f.write(json.dumps(rec) + "\n")
             f.flush()
             os.fsync(f.fileno())
@@ -224,11 +230,7 @@ class Registry:
         return self.root / MODELS / model_id
 
     def model_meta(self, model_id: str) -> dict:
-        p = self.model_dir(model_id) / "model.json"
-        try:
-            return json.loads(p.read_text())
-        except (OSError, json.JSONDecodeError) as e:
-            raise RegistryError(f"{p}: (file): unreadable: {e}") from None
+        return read_model_meta(self.model_dir(model_id))
 
     def entries(self) -> list[ModelEntry]:
         log = self.log()
@@ -305,7 +307,7 @@ class Registry:
                                                      "fingerprint"),
                                                  "ranges": "all", "weight": 1.0}],
                                     "fingerprint": meta.get("data", {}).get("fingerprint")}}
-        (inc / "model.json").write_text(json.dumps(meta, indent=2) + "\n")
+        replace_file(inc / "model.json", json.dumps(meta, indent=2) + "\n")
         self.commit(mid, verdict="initial", by=by)
         return mid
 
@@ -314,18 +316,23 @@ class Registry:
         models/) into the registry: files read-only, ``added`` in the log."""
         dst = self.root / MODELS / model_id
         inc = self.incoming_dir(model_id)
-        if not dst.exists():
-            if not (inc / "model.json").exists():
-                raise RegistryError(f"{inc}: no candidate model to add")
-            inc.replace(dst)
-        meta = json.loads((dst / "model.json").read_text())
-        self.check_cell(meta, str(dst / "model.json"))
-        for p in dst.iterdir():
-            if p.is_file():
-                p.chmod(0o444)
-        lin = meta.get("lineage", {})
-        self.record("added", model=model_id, parent=lin.get("parent"),
-                    reason=lin.get("reason"), verdict=verdict, by=by, **data)
+        with self._locked():
+            if model_id in self.ids():
+                raise RegistryError(f"{self.root}: {model_id} is already in the registry")
+            if not dst.exists():
+                if not (inc / "model.json").exists():
+                    raise RegistryError(f"{inc}: no candidate model to add")
+                _fsync_tree(inc)  # whole on disk before it is renamed into models/
+                inc.replace(dst)
+                fsync_dir(dst.parent)
+            meta = read_model_meta(dst)
+            self.check_cell(meta, str(dst / "model.json"))
+            for p in dst.iterdir():
+                if p.is_file():
+                    p.chmod(0o444)
+            lin = meta.get("lineage", {})
+            self.record("added", model=model_id, parent=lin.get("parent"),
+                        reason=lin.get("reason"), verdict=verdict, by=by, **data)
 
     def discard_incoming(self, model_id: str) -> None:
         """Remove what a failed retraining left in .incoming/ (never anything in models/)."""
@@ -338,24 +345,97 @@ class Registry:
         """Make ``model_id`` the current model (the cell swaps it in at its next task
         boundary). ``trial``: on trial against the model it replaces, rolled back when it
         fits the cell clearly worse (runtime/learning/trial.py)."""
-        d = self.model_dir(model_id)
-        meta = self.model_meta(model_id)
-        self.check_cell(meta, str(d / "model.json"))
-        if self.current() == model_id:
-            raise RegistryError(f"{self.root}: {model_id} is already the current model")
-        extra = {"trial": True} if trial else {}
-        return self.record("promoted", model=model_id, by=by, why=why,
-                           replaces=self.current(), **extra)
+        with self._locked():  # the current model read and the promotion written: one step
+            d = self.model_dir(model_id)
+            meta = self.model_meta(model_id)
+            self.check_cell(meta, str(d / "model.json"))
+            cur = self.current()
+            if cur == model_id:
+                raise RegistryError(f"{self.root}: {model_id} is already the current model")
+            extra = {"trial": True} if trial else {}
+            return self.record("promoted", model=model_id, by=by, why=why, replaces=cur,
+                               **extra)
 
     def reject(self, model_id: str, *, why: str, by: str = "validation") -> dict:
-        self.model_dir(model_id)
-        return self.record("rejected", model=model_id, why=why, by=by)
+        with self._locked():
+            self.model_dir(model_id)
+            return self.record("rejected", model=model_id, why=why, by=by)
 
-    def rollback(self, *, by: str = "operator", why: str = "") -> dict:
-        """Return to the model that was current before the current one."""
-        st = self.stack()
-        if len(st) < 2:
-            raise RegistryError(f"{self.root}: nothing to roll back to: "
-                                + ("no current model" if not st else
-                                   f"{st[-1]} is the first model promoted"))
-        return self.record("rollback", model=st[-2], **{"from": st[-1]}, by=by, why=why)
+    def rollback(self, *, by: str = "operator", why: str = "",
+                 expect_current: str | None = None) -> dict:
+        """Return to the model that was current before the current one. ``expect_current``:
+        only if that model is still the current one (else a RegistryError): the swap trial's
+        rollback of the model it tried, never of one promoted since."""
+        with self._locked():  # the stack read and the rollback written: one step
+            st = self.stack()
+            if expect_current is not None and (not st or st[-1] != expect_current):
+                raise RegistryError(f"{self.root}: {expect_current} is not the current model "
+                                    f"any more ({st[-1] if st else 'none'} is)")
+            if len(st) < 2:
+                raise RegistryError(f"{self.root}: nothing to roll back to: "
+                                    + ("no current model" if not st else
+                                       f"{st[-1]} is the first model promoted"))
+            return self.record("rollback", model=st[-2], **{"from": st[-1]}, by=by, why=why)
+
+
+class _RegistryLock:
+    """One registry's lock in this process: a re-entrant thread lock around an exclusive
+    ``flock`` held while any thread of the process is inside (flock locks belong to an open
+    file, so a second open in the same process would wait for itself)."""
+
+    def __init__(self, path: Path) -> None:
+        self.path = path
+        self._rlock = threading.RLock()
+        self._depth = 0
+        self._f = None
+
+    def __enter__(self) -> _RegistryLock:
+        self._rlock.acquire()
+        try:
+            if self._depth == 0:
+                f = open(self.path, "a")  # noqa: SIM115 (closed in __exit__)
+                try:
+                    fcntl.flock(f, fcntl.LOCK_EX)
+                except BaseException:
+                    f.close()
+                    raise
+                self._f = f
+            self._depth += 1
+        except BaseException:
+            self._rlock.release()
+            raise
+        return self
+
+    def __exit__(self, *exc) -> None:
+        try:
+            self._depth -= 1
+            if self._depth == 0 and self._f is not None:
+                f, self._f = self._f, None
+                try:
+                    fcntl.flock(f, fcntl.LOCK_UN)
+                finally:
+                    f.close()
+        finally:
+            self._rlock.release()
+
+
+_LOCKS: dict[str, _RegistryLock] = {}
+_LOCKS_GUARD = threading.Lock()
+
+
+def _lock_for(root: Path) -> _RegistryLock:
+    key = os.path.realpath(root)
+    with _LOCKS_GUARD:
+        lk = _LOCKS.get(key)
+        if lk is None:
+            lk = _LOCKS[key] = _RegistryLock(Path(key) / ".lock")
+        return lk
+
+
+def _fsync_tree(d: Path) -> None:
+    """fsync every file of a model directory and the directory itself."""
+    for p in d.iterdir():
+        if p.is_file():
+            with open(p, "rb") as f:
+                os.fsync(f.fileno())
+    fsync_dir(d)

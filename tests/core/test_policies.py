@@ -89,8 +89,11 @@ def test_round_robin_order_skips_full_boxes():
 
 def test_reactive_takes_the_box_furthest_from_the_human():
     p = make_policy("reactive", load_scenario("paper-real-calm"))
-    assert p.select(ctx(x_h=(0.2, 1.0, 0.25))).action in (2, 3)
-    assert p.select(ctx(x_h=(0.2, -1.0, 0.25))).action in (0, 1)
+    # human at (0.2, 1.0): the boxes are 0.45, 0.66, 1.79 and 1.61 m away; box 2 is furthest
+    assert p.select(ctx(x_h=(0.2, 1.0, 0.25))).action == 2
+    assert p.select(ctx(x_h=(0.2, -1.0, 0.25))).action == 1  # mirrored: box 1 (1.79 m)
+    # box 2 full (variant 2): the furthest of the others, box 3 (1.61 m)
+    assert p.select(ctx(x_h=(0.2, 1.0, 0.25), fill=(0, 0, 3, 0))).action == 3
 
 
 def test_greedy_one_batched_call_and_argmax():

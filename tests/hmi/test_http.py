@@ -12,11 +12,16 @@ from runtime.hmi.web import HmiError, HmiServer
 
 
 def _req(s, method, path, body=None, headers=None):
+    """A request as the page makes it (a POST carries the page's Origin, as browsers send it);
+    ``headers`` change or (value None) remove those."""
     conn = http.client.HTTPConnection("127.0.0.1", s.hmi.port, timeout=10)
     h = {"Host": f"127.0.0.1:{s.hmi.port}"}
+    if method == "POST":
+        h["Origin"] = f"http://127.0.0.1:{s.hmi.port}"
     if body is not None:
         h["Content-Type"] = "application/json"
     h.update(headers or {})
+    h = {k: v for k, v in h.items() if v is not None}
     conn.request(method, path, None if body is None else json.dumps(body), h)
     r = conn.getresponse()
     data = r.read()
@@ -44,21 +49,53 @@ def test_status_and_buttons_over_http(live, wait_until):
     assert code == 404
 
 
-def test_requests_a_browser_should_not_make_are_refused(live):
+def test_requests_a_browser_should_not_make_are_refused(live, wait_until):
     s = live(pace=3.0)
-    # DNS rebinding: a page on another name resolving to 127.0.0.1
-    code, r = _req(s, "GET", "/api/status", headers={"Host": "evil.example:80"})
-    assert code == 403 and "loopback" in r["error"]
+    port = s.hmi.port
+    pressed = []
+    press = s.backend.web_buttons.press
+    s.backend.web_buttons.press = lambda name: pressed.append(name) or press(name)
+    # DNS rebinding: a page on another name resolving to 127.0.0.1, whatever the method
+    for method, body in (("GET", None), ("POST", {"button": "stop"}), ("PUT", None),
+                         ("DELETE", None), ("HEAD", None)):
+        code, r = _req(s, method, "/api/button" if body else "/api/status", body,
+                       headers={"Host": f"evil.example:{port}"})
+        assert code == 403, method
+        if method != "HEAD":
+            assert "loopback" in r["error"]
+    code, r = _req(s, "PUT", "/api/button")
+    assert code == 405 and "PUT not allowed" in r["error"]
     # a form post from another site (text/plain needs no CORS preflight)
     code, r = _req(s, "POST", "/api/button", headers={"Content-Type": "text/plain"})
     assert code == 415
-    code, r = _req(s, "POST", "/api/button", {"button": "stop"},
-                   headers={"Origin": "http://evil.example"})
-    assert code == 403 and "cross-origin" in r["error"]
-    assert s.controller.state != "stopped"
-    code, r = _req(s, "POST", "/api/button", {"button": "pause"},
-                   headers={"Origin": f"http://127.0.0.1:{s.hmi.port}"})
-    assert code == 200
+    # the page's origin is scheme, host and port: each of them wrong is another origin
+    for origin in ("http://evil.example", f"https://127.0.0.1:{port}", "http://127.0.0.1:1",
+                   f"http://localhost:{port}", f"http://127.0.0.2:{port}", "http://127.0.0.1",
+                   f"ftp://127.0.0.1:{port}", f"http://127.0.0.1:{port}/x", "garbage"):
+        code, r = _req(s, "POST", "/api/button", {"button": "stop"},
+                       headers={"Origin": origin})
+        assert code == 403 and "cross-origin" in r["error"], origin
+    # a POST without an Origin (or a sandboxed frame's "null") is refused: browsers send one
+    for origin in (None, "null"):
+        code, r = _req(s, "POST", "/api/button", {"button": "stop"},
+                       headers={"Origin": origin})
+        assert code == 403 and "Origin" in r["error"], origin
+    assert pressed == []  # none of the refused requests reached the buttons
+    wait_until(lambda: s.controller.state in ("picking", "placing"), 30, "the cell to work")
+    code, r = _req(s, "POST", "/api/button", {"button": "pause"})
+    assert code == 200 and pressed == ["pause"]
+    # the buttons are taken in order: had a refused stop gone through, the cell would have
+    # stopped before it paused
+    wait_until(lambda: s.controller.state == "paused", 30, "the pause")
+    code, st = _req(s, "GET", "/api/status")
+    assert st["state"] == "paused"
+    # the default port of the scheme is the port when neither says one
+    from runtime.hmi.web import _same_origin
+
+    assert _same_origin("http://127.0.0.1", "127.0.0.1") and \
+        _same_origin("http://127.0.0.1:80", "127.0.0.1") and \
+        _same_origin("http://[::1]:8765", "[::1]:8765") and \
+        not _same_origin("https://127.0.0.1:443", "127.0.0.1")
 
 
 def test_a_token_is_required_when_set_and_off_loopback(live):

@@ -105,16 +105,23 @@ def test_end_of_recording_is_explicit(short_clip: RecordingTruth) -> None:
             cam.read()
 
 
-def test_real_time_playback_never_blocks(short_clip: RecordingTruth) -> None:
+def test_real_time_playback_never_blocks(short_clip: RecordingTruth, wait_until) -> None:
+    """Real time: the playback goes on whether anyone reads or not, like a live camera (it
+    never waits for its reader); a reader is handed the newest frame, never a queued one."""
     cam = make_camera_from_config(PlaybackCameraConfig(path=short_clip.path, real_time=True))
     with cam:
-        first = cam.read_latest()  # returns at once: None or the newest frame
-        assert first is None or first.frame_number >= 0
-        seen = []
+        wait_until(lambda: cam.frames_arrived >= 8, 30, "frames played with nobody reading")
+        assert cam.frames_delivered == 0  # nobody read, and the playback went on
+        first = cam.read_latest()
+        # the newest: frame numbers start at 1 and grow by at least 1 a frame, so the 8th
+        # frame to arrive (or a later one) has a number of 8 or more; a queue would give 1
+        assert first is not None and first.frame_number >= 8 and cam.frames_delivered == 1
+        seen = [first.frame_number]
         with pytest.raises(EndOfRecording):
             while True:
                 seen.append(cam.read(timeout_s=2.0).frame_number)
-        assert seen == sorted(seen) and len(seen) >= 1
+        assert seen == sorted(set(seen))
+        assert cam.frames_delivered == len(seen) < cam.frames_arrived  # the first: passed over
 
 
 # --------------------------------------------------------------------------- bad files

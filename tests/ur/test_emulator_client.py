@@ -4,8 +4,6 @@ on a controller."""
 
 from __future__ import annotations
 
-import time
-
 import numpy as np
 import pytest
 import rtde_control
@@ -96,8 +94,9 @@ def test_control_interface_moves_stops_and_reports_async_progress(emulator, wait
         wait_until(lambda: r.getActualTCPPose()[1] < 0.0, 20, "async motion under way")
         c.stopL(2.0, False)
         assert c.getAsyncOperationProgress() < 0  # finished
-        y = r.getActualTCPPose()[1]
-        time.sleep(0.05)
+        y, t0 = r.getActualTCPPose()[1], r.getTimestamp()
+        # 25 of the controller's cycles later (its own clock in the stream), it has not moved
+        wait_until(lambda: r.getTimestamp() >= t0 + 0.05, 20, "25 controller cycles")
         assert -0.1 < r.getActualTCPPose()[1] == pytest.approx(y, abs=1e-12)
         q = [float(v) + 0.1 for v in r.getActualQ()]
         assert c.moveJ(q, 1.0, 1.0, False)

@@ -22,7 +22,6 @@ import struct
 import subprocess
 import sys
 import threading
-import time
 from pathlib import Path
 
 import pytest
@@ -124,6 +123,14 @@ def test_emergency_stop(emulator, robot, wait_until, wait_motion, events_until):
     _works(robot, wait_motion)
 
 
+def _controller_runs_on(robot, wait_until, seconds: float) -> None:
+    """Wait until the controller's own clock (its timestamp in the stream) has gone on by
+    ``seconds``: a count of what the other side did, not a sleep of ours."""
+    t0 = robot.read_latest().controller_time_s
+    wait_until(lambda: robot.read_latest().controller_time_s >= t0 + seconds, 60,
+               f"{seconds} s of the controller's clock")
+
+
 def test_connection_drop_reconnects_by_itself(emulator, robot, wait_until, wait_motion,
                                               events_until):
     robot.poll_events()
@@ -136,7 +143,9 @@ def test_connection_drop_reconnects_by_itself(emulator, robot, wait_until, wait_
     assert robot.read_latest().connected
     _works(robot, wait_motion)
     scripts = emulator.control.status()["scripts_received"]
-    time.sleep(1.0)  # no leftover reconnect loop of the old interface restarts the program
+    # no leftover reconnect loop of the old interface restarts the program: over the next
+    # second of the controller's own clock (500 cycles; two reconnect intervals), counted
+    _controller_runs_on(robot, wait_until, 1.0)
     assert emulator.control.status()["scripts_received"] == scripts
 
 
@@ -176,7 +185,7 @@ def test_frozen_stream(emulator, robot_factory, wait_until, wait_motion, events_
     events_until(robot, "reconnected", timeout_s=30, seen=seen)
     _works(robot, wait_motion)
     scripts = ctl.status()["scripts_received"]
-    time.sleep(1.0)
+    _controller_runs_on(robot, wait_until, 1.0)  # 500 of its cycles: no script sent again
     assert ctl.status()["scripts_received"] == scripts
     # the control interface of before the freeze ended with its process when the stream was
     # lost: ur_rtde's own reconnect of it (two receive threads on one socket, which
