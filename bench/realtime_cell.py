@@ -253,7 +253,8 @@ class Run:
     def press(self, button: str) -> None:
         req = urllib.request.Request(self.url + "api/button", method="POST",
                                      data=json.dumps({"button": button}).encode(),
-                                     headers={"Content-Type": "application/json"})
+                                     headers={"Content-Type": "application/json",
+                                              "Origin": self.url.split("/?")[0].rstrip("/")})
         urllib.request.urlopen(req, timeout=5).read()
 
     # the operator: where the recording shows them, and their buttons
