@@ -26,18 +26,20 @@ of stdout is the JSON object; collect_cost_pct and collect_model_gain_vs_random_
 from __future__ import annotations
 
 import argparse
+import hashlib
 import json
 import multiprocessing as mp
 import os
 import statistics
 import sys
 import time
-from dataclasses import replace
+from dataclasses import asdict, replace
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from runtime.config import load_scenario  # noqa: E402
+from runtime.fieldtrial.sequential import TrialConfig  # noqa: E402
 from runtime.fieldtrial.settings import TrialSettings  # noqa: E402
 from runtime.fieldtrial.sim import carryover, run_trial  # noqa: E402
 from runtime.jobs import CELL_MODEL, ensure_dataset, ensure_models  # noqa: E402
@@ -91,6 +93,34 @@ def _job(job: tuple) -> tuple:
     return kind, arms, seed, r.verdict, r.tasks, r.diff_s, r.lo_s, r.hi_s
 
 
+def _keyed_job(job: tuple) -> tuple:
+    return job, list(_job(job))
+
+
+def _key(job: tuple) -> str:
+    """Everything a trial's result depends on (the model by its file's fingerprint)."""
+    parts = []
+    for x in job:
+        if isinstance(x, TrialConfig):
+            x = asdict(x)
+        elif isinstance(x, str) and x.endswith("model") and Path(x, "model.json").exists():
+            x = hashlib.sha256(Path(x, "model.json").read_bytes()).hexdigest()[:16]
+        parts.append(x)
+    return json.dumps(parts, sort_keys=True, default=list)
+
+
+def _read_cache(path: Path) -> dict:
+    cache: dict = {}
+    if path.exists():
+        for line in path.read_text().splitlines():
+            try:
+                row = json.loads(line)
+            except json.JSONDecodeError:  # a line cut by a kill
+                continue
+            cache[row["key"]] = row["r"]
+    return cache
+
+
 def _carry(job: tuple) -> dict:
     scenario, arms, model, seeds, tasks = job
     return carryover(_cfg(scenario), _Maker(scenario, arms, model), seeds, tasks)
@@ -125,30 +155,47 @@ def main() -> None:
         models[name] = str(ensure_models(cfg, data, out / name, [CELL_MODEL], workers=1,
                                          log=log)[CELL_MODEL.name])
     jobs = []
+    for i in range(a.ab):
+        jobs.append(("ab", "paper-real", ("greedy", "reactive"), models["paper-real"],
+                     a.seed + 2000 + i, tcfg))
     for i in range(a.aa):
         pol = "greedy" if i % 2 == 0 else "reactive"
         jobs.append(("aa", "paper-real", (pol, pol), models["paper-real"], a.seed + 1000 + i,
                      tcfg))
-    for i in range(a.ab):
-        jobs.append(("ab", "paper-real", ("greedy", "reactive"), models["paper-real"],
-                     a.seed + 2000 + i, tcfg))
     for i in range(a.tie):
         jobs.append(("tie", "paper-real-calm", ("greedy", "reactive"),
                      models["paper-real-calm"], a.seed + 3000 + i, tcfg))
     carry_jobs = [("paper-real", ("greedy", "reactive"), models["paper-real"], [a.seed + 4000 + r],
                    a.carry_tasks) for r in range(a.carry_runs)]
-    log(f"{len(jobs)} trials, {len(carry_jobs)} carry-over runs, {a.workers} workers")
-    results = []
-    if a.workers > 1:
-        with mp.get_context("fork").Pool(a.workers) as pool:
-            for k, r in enumerate(pool.imap_unordered(_job, jobs, chunksize=2)):
-                results.append(r)
-                if (k + 1) % 50 == 0:
-                    log(f"{k + 1}/{len(jobs)} trials ({time.perf_counter() - t0:.0f} s)")
-            carries = pool.map(_carry, carry_jobs)
-    else:
-        results = [_job(j) for j in jobs]
-        carries = [_carry(j) for j in carry_jobs]
+    # every finished trial is kept in --out (trials.jsonl, keyed by everything it depends on),
+    # so that a run cut short goes on where it was
+    cache_path = out / "trials.jsonl"
+    cache = _read_cache(cache_path)
+    todo = [j for j in jobs if _key(j) not in cache]
+    ctodo = [j for j in carry_jobs if _key(j) not in cache]
+    log(f"{len(jobs)} trials ({len(todo)} to run), {len(carry_jobs)} carry-over runs "
+        f"({len(ctodo)} to run), {a.workers} workers")
+    with open(cache_path, "a") as f:
+        def keep(job, r) -> None:
+            cache[_key(job)] = r
+            f.write(json.dumps({"key": _key(job), "r": r}) + "\n")
+            f.flush()
+
+        if a.workers > 1 and len(todo) + len(ctodo) > 1:
+            with mp.get_context("fork").Pool(a.workers) as pool:
+                for k, (job, r) in enumerate(pool.imap_unordered(_keyed_job, todo)):
+                    keep(job, r)
+                    if (k + 1) % 20 == 0:
+                        log(f"{k + 1}/{len(todo)} trials ({time.perf_counter() - t0:.0f} s)")
+                for job, r in zip(ctodo, pool.map(_carry, ctodo), strict=True):
+                    keep(job, r)
+        else:
+            for job in todo:
+                keep(job, _job(job))
+            for job in ctodo:
+                keep(job, _carry(job))
+    results = [tuple(cache[_key(j)]) for j in jobs]
+    carries = [cache[_key(j)] for j in carry_jobs]
     by = {k: [r for r in results if r[0] == k] for k in ("aa", "ab", "tie")}
 
     def pct(rows, pred) -> float | None:
