@@ -82,6 +82,9 @@ class ReportPhase:
                 "model_trial": None if self.trial is None else self.trial.status(),
                 "learning": None if self.learning is None else self.learning.status(),
                 "exploration": None if self.explore is None else self.explore.status(),
+                # the field trial (runtime/fieldtrial/live.py), when the run has one
+                "field_trial": (None if getattr(self, "field_trial", None) is None
+                                else self.field_trial.status()),
                 "staged_policy": None if self._staged is None else self._staged.label,
                 "operations": [{"name": a.name, "button": a.button}
                                for a in self.cfg.human.areas],

@@ -62,6 +62,9 @@ default, so a station file lists only what differs::
     [learning]                   # continuous learning: runtime/learning/settings.py
     registry = "models"          #   (model registry, retraining, exploration share)
 
+    [trial]                      # `hrc-cell run --trial A,B`: runtime/fieldtrial/settings.py
+    margin_s = 1.0               #   (minimum margin, alpha, task limit, preferred arm, block)
+
     [perception]                 # real backend
     calibration = "camera-to-robot.json"
     serial = ""                  # RealSense serial; "" = the only one connected
@@ -84,6 +87,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 
 from runtime.config import CellConfig, _Reader, read_toml
+from runtime.fieldtrial.settings import TrialSettings, parse_trial
 from runtime.learning.settings import LearningSettings, parse_learning
 
 COMMAND_BUTTONS = ("start", "pause", "resume", "ack", "stop", "finish", "reset", "boxes_replaced")
@@ -173,6 +177,8 @@ class StationConfig:
     emulator_control_port: int = 30100
     # continuous learning: registry, retraining, exploration (runtime/learning/settings.py)
     learning: LearningSettings = field(default_factory=LearningSettings)
+    # the field trial, `hrc-cell run --trial A,B` (runtime/fieldtrial/settings.py)
+    trial: TrialSettings = field(default_factory=TrialSettings)
 
 
 def is_loopback(host: str) -> bool:
@@ -212,7 +218,7 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
     the cell's operations and commands."""
     root = _Reader(source, data)
     root.unknown_keys({"controller", "hmi", "buttons", "robot", "perception", "emulator",
-                       "learning"})
+                       "learning", "trial"})
     c = root.sub("controller", required=False)
     c.unknown_keys({"tick_s", "robot_stale_s", "fresh_s", "reconnect_interval_s",
                     "motion_timeout_factor", "motion_timeout_margin_s", "motion_timeout_max_s",
@@ -348,8 +354,9 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
     if perception.nice and perception.worker != "process":
         raise p.fail("nice", 'the nice value is the worker process\'s: set worker = "process"')
     learning = parse_learning(root.sub("learning", required=False))
+    trial = parse_trial(root.sub("trial", required=False))
     return StationConfig(source, controller, hmi, buttons, robot, perception, control_port,
-                         learning)
+                         learning, trial)
 
 
 def load_station(path: str | Path | None, cfg: CellConfig | None = None) -> StationConfig:
