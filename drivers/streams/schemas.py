@@ -2,7 +2,8 @@
 
 One channel per recorded call kind, ``/calls/<device>.<method>``, whose message is
 ``{"a": [arguments], "r": result}`` or ``{"a": [...], "e": [class, text, "device"|"other"]}``;
-and the channels people look at: ``/cell/state``, ``/cell/decision``, ``/cell/model_check``
+and the channels people look at: ``/cell/state``, ``/cell/decision``, ``/cell/model_check``,
+``/cell/trial``
 (``/cell/scene`` is a Foxglove ``SceneUpdate``, whose schema comes with the Foxglove SDK).
 """
 
@@ -92,6 +93,21 @@ CPU = {"title": "hrc-cell CPU per process", **_obj({
                                                 "the interval (summed over threads)"},
         "wait_ms_per_run": _OPT_NUM}, required=("pid", "cpu_pct"))}},
     required=("sample", "processes"))}
+
+_OPT_STR = {"type": ["string", "null"]}
+TRIAL = {"title": "hrc-cell field trial", **_obj({
+    "t_s": _OPT_NUM, "trial_id": _INT, "arm_a": _STR, "arm_b": _STR,
+    "tasks": {**_INT, "description": "tasks counted so far"},
+    "tasks_a": _INT, "tasks_b": _INT, "blocks": _INT,
+    "mean_a_s": _OPT_NUM, "mean_b_s": _OPT_NUM,
+    "diff_s": {**_OPT_NUM, "description": "the estimate of mean(A) - mean(B), s per task"},
+    "lo_s": {**_OPT_NUM, "description": "its always-valid interval's lower end"},
+    "hi_s": {**_OPT_NUM, "description": "and upper end"},
+    "margin_s": _NUM, "alpha": _NUM, "max_tasks": _INT,
+    "verdict": {"enum": ["A", "B", "equivalent", "undecided", None]},
+    "winner": {"enum": ["A", "B", None]}, "winner_policy": _OPT_STR,
+    "next_arm": {"enum": ["A", "B", None]}, "excluded": _INT, "running": _BOOL, "text": _STR},
+    required=("trial_id", "tasks", "running"))}
 
 DECISION = {"title": "hrc-cell decision", **_obj({
     "t_s": _NUM, "task": _INT, "box": _INT, "box_name": _STR, "policy": _STR,

@@ -1,7 +1,8 @@
 """The channels people look at, derived from what the controller shows: ``/cell/scene``
 (:mod:`.scene`), ``/cell/state`` (:mod:`.state`), ``/cell/decision`` and
 ``/cell/model_check`` (:mod:`.decision`), ``/cell/cpu`` (:mod:`.cpu`, a new sample of the
-CPU watch in a real-time session). :class:`ViewChannels` turns a status snapshot (and
+CPU watch in a real-time session), ``/cell/trial`` (:mod:`.trial`, the field trial after each
+of its tasks). :class:`ViewChannels` turns a status snapshot (and
 the decision / model check events of the tick) into encoded messages, at most ``rate_hz`` of
 cell time for the scene and the state; the session writer (on its thread) and the live
 Foxglove server use it alike. Nothing here imports ``runtime``."""
@@ -15,11 +16,12 @@ from drivers.streams import cpu as _cpu
 from drivers.streams import decision as _decision
 from drivers.streams import scene as _scene
 from drivers.streams import state as _state
+from drivers.streams import trial as _trial
 from drivers.streams.mcapfile import ChannelSpec
-from drivers.streams.schemas import CPU, DECISION, MODEL_CHECK, STATE, encoded
+from drivers.streams.schemas import CPU, DECISION, MODEL_CHECK, STATE, TRIAL, encoded
 
 VIEW_TOPICS = (_scene.TOPIC, _state.TOPIC, _decision.DECISION_TOPIC,
-               _decision.MODEL_CHECK_TOPIC, _cpu.TOPIC)
+               _decision.MODEL_CHECK_TOPIC, _cpu.TOPIC, _trial.TOPIC)
 FULL_SCENE_EVERY_S = 2.0  # the base, pick point and boxes: when they change, and this often
 
 
@@ -33,6 +35,7 @@ def view_specs() -> dict[str, ChannelSpec]:
         _decision.MODEL_CHECK_TOPIC: ChannelSpec("hrc_cell.ModelCheck", "jsonschema",
                                                  encoded(MODEL_CHECK), "json"),
         _cpu.TOPIC: ChannelSpec("hrc_cell.Cpu", "jsonschema", encoded(CPU), "json"),
+        _trial.TOPIC: ChannelSpec("hrc_cell.FieldTrial", "jsonschema", encoded(TRIAL), "json"),
     }
 
 
@@ -53,6 +56,7 @@ class ViewChannels:
         self._boxes_key: tuple | None = None
         self._full_at = -1e18
         self._cpu_sample: int | None = None
+        self._trial_key: tuple | None = None
 
     def messages(self, item: tuple[dict, list[dict]],
                  stamp: Callable[[float], int]) -> list[tuple[str, bytes, float]]:
@@ -71,6 +75,10 @@ class ViewChannels:
         if cpu and cpu.get("sample") != self._cpu_sample:  # each sample once
             self._cpu_sample = cpu.get("sample")
             out.append((_cpu.TOPIC, _dumps(_cpu.cpu_message(snapshot.get("t_s"), cpu)), t))
+        ft = snapshot.get("field_trial")
+        if ft and (self.every or _trial.trial_key(ft) != self._trial_key):  # after each task
+            self._trial_key = _trial.trial_key(ft)
+            out.append((_trial.TOPIC, _dumps(_trial.trial_message(snapshot.get("t_s"), ft)), t))
         if not self.every and self._next_t is not None and t < self._next_t - 1e-6:
             return out
         self._next_t = t + self.period_s

@@ -1,5 +1,6 @@
 """The live Foxglove server (`hrc-cell run --foxglove`): /cell/scene, /cell/state,
-/cell/decision and /cell/model_check over the Foxglove WebSocket protocol
+/cell/decision, /cell/model_check, /cell/cpu and /cell/trial (the field trial) over the
+Foxglove WebSocket protocol
 (``foxglove.websocket.v1``), served by the Foxglove SDK, with the same messages as the
 session file (``drivers.streams.views``) built from the same status snapshot as the web page
 (:class:`runtime.hmi.feed.StatusFeed`), polled 10 times a second on a thread of its own: it
