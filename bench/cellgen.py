@@ -42,7 +42,7 @@ def measure(seed: int, tasks: int, runs: int) -> dict:
             "areas": len(cfg.human.areas),
             "kinds": "/".join(a.kind for a in c.areas),
             "dwell_typical_s": c.tempo, "mix_weight": c.weight, "safety": c.safety,
-            "random_mean_s": round(float(s.mean()), 3),
+            "random_scaling": round(float(s.mean()), 3),
             "slowed_ticks_pct": round(100.0 * float((s < 0.999).mean()), 1),
             "stopped_ticks_pct": round(100.0 * float((s < 0.001).mean()), 1),
             "random_exec_per_task_s": round(float(np.mean(exec_s)), 2)}
@@ -61,15 +61,15 @@ def main(argv: list[str] | None = None) -> int:
     for r in rows:
         print(f"| {r['seed']} | {r['boxes']} ({r['layout']}) | {r['areas']} ({r['kinds']}) | "
               f"{r['dwell_typical_s']} | {r['mix_weight']} | {r['safety']} | "
-              f"{r['random_mean_s']} | {r['slowed_ticks_pct']} | {r['stopped_ticks_pct']} | "
+              f"{r['random_scaling']} | {r['slowed_ticks_pct']} | {r['stopped_ticks_pct']} | "
               f"{r['random_exec_per_task_s']} |")
-    ms = np.array([r["random_mean_s"] for r in rows])
+    ms = np.array([r["random_scaling"] for r in rows])
     ex = np.array([r["random_exec_per_task_s"] for r in rows])
     out = {"cells": len(rows), "tasks_per_run": args.tasks, "runs": args.runs,
-           "random_mean_s_median": round(float(np.median(ms)), 3),
-           "random_mean_s_min": round(float(ms.min()), 3),
-           "random_mean_s_max": round(float(ms.max()), 3),
-           "cells_mean_s_below_0_9_frac": round(float((ms < 0.9).mean()), 3),
+           "random_scaling_median": round(float(np.median(ms)), 3),
+           "random_scaling_min": round(float(ms.min()), 3),
+           "random_scaling_max": round(float(ms.max()), 3),
+           "cells_scaling_below_0_9_frac": round(float((ms < 0.9).mean()), 3),
            "random_exec_per_task_s_min": round(float(ex.min()), 2),
            "random_exec_per_task_s_max": round(float(ex.max()), 2),
            "per_cell": {str(r["seed"]): r for r in rows}}

@@ -33,11 +33,18 @@ from __future__ import annotations
 
 import tomllib
 
-from runtime.cellgen.draw import GENERATED_PREFIX, cell_toml, draw_cell, generated_seed
+from runtime.cellgen.draw import (
+    GENERATED_PREFIX,
+    cell_toml,
+    draw_cell,
+    generated_seed,
+    scenario_of_cell_name,
+)
 from runtime.config import CellConfig, parse_config
 
 __all__ = ["GENERATED_PREFIX", "HELDOUT_SEEDS", "TUNING_SEEDS", "draw_cell",
-           "generate_cell_toml", "generated_config", "generated_seed", "scenario_name"]
+           "generate_cell_toml", "generated_config", "generated_seed", "scenario_name",
+           "scenario_of_cell_name"]
 
 TUNING_SEEDS = range(1, 1000)
 HELDOUT_SEEDS = range(10000, 11000)

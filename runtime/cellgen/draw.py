@@ -329,7 +329,7 @@ def draw_cell(seed: int) -> Cell:
     tempo = round(math.exp(rng.uniform(math.log(TEMPO_S[0]), math.log(TEMPO_S[1]))), 1)
     areas: list[Area] = []
     for j in range(n_areas):
-        kind = _draw_kind(rng, j == 0)
+        kind = drawn_kind = _draw_kind(rng, j == 0)
         for attempt in range(MAX_TRIES):
             if attempt == MAX_TRIES // 2 and kind != "away" and j > 0:
                 kind = "away"  # no room beside the boxes and paths any more
@@ -338,6 +338,9 @@ def draw_cell(seed: int) -> Cell:
                 break
         else:
             raise RuntimeError(f"cell generator seed {seed}: no room for operator area {j + 1}")
+        if kind != drawn_kind:
+            note = (f"{note} (drawn beside a {drawn_kind}, but no place there was clear of the "
+                    f"other areas in {MAX_TRIES // 2} draws)")
         lo = round(float(np.clip(tempo * math.exp(rng.uniform(-DWELL_SPREAD, DWELL_SPREAD)),
                                  *DWELL_LO_S)), 1)
         hi = round(min(DWELL_MAX_S, lo * rng.uniform(*DWELL_RATIO)), 1)
@@ -589,3 +592,12 @@ def generated_cell_text(name: str) -> str:
     if seed is None:
         raise ValueError(f"{name!r} is not a generated cell's name (gen:<seed>)")
     return cell_toml(draw_cell(seed))
+
+
+def scenario_of_cell_name(cell_name: str) -> str | None:
+    """What ``--scenario`` takes for a generated cell's name: ``gen-5`` -> ``gen:5`` (a model or
+    a data set records the cell's name; this finds the cell again without its data set), None
+    for any other name."""
+    s = str(cell_name)
+    tail = s[len("gen-"):] if s.startswith("gen-") else ""
+    return f"{GENERATED_PREFIX}{int(tail)}" if tail.isdigit() else None

@@ -313,3 +313,13 @@ def test_every_command_taking_a_scenario_takes_a_generated_one(tmp_path, capsys)
     assert main(["collect", "--scenario", "gen:ten", "--minutes", "0.2", "--out",
                  str(tmp_path / "e")]) == 2
     assert "gen:ten" in capsys.readouterr().err
+
+
+def test_a_generated_cell_s_name_leads_back_to_it() -> None:
+    from runtime.cellgen import generated_seed, scenario_name, scenario_of_cell_name
+
+    assert scenario_of_cell_name("gen-10003") == scenario_name(10003) == "gen:10003"
+    assert generated_seed("gen:10003") == 10003 and generated_seed("paper-real") is None
+    assert scenario_of_cell_name("paper-real") is None and scenario_of_cell_name("gen-x") is None
+    cfg = load_scenario(scenario_of_cell_name(generated_config(42).name))
+    assert cfg.robot == generated_config(42).robot
