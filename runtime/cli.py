@@ -16,6 +16,7 @@ COMMAND_MODULES: tuple[str, ...] = (
     "runtime.models_cmd",
     "runtime.run_cmd",
     "runtime.replay_cmd",
+    "runtime.trial_cmd",
     "calibration.cli",
     "sim_backends.ur_emulator.cli",
     "drivers.realsense.cli",
