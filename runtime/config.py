@@ -21,8 +21,9 @@ from typing import Any
 import numpy as np
 
 SCENARIO_PACKAGE = "runtime.scenarios"
-FEATURE_SET_NAMES = ("paper", "motion")  # runtime.learning.features.FEATURE_SETS
+FEATURE_SET_NAMES = ("paper", "motion", "ops")  # runtime.learning.features.FEATURE_SETS
 TARGET_NAMES = ("mean_s", "place_s")  # runtime.learning.features.TARGETS
+AUTO = "auto"  # learning.features / learning.target chosen from the data (learning/choice.py)
 
 
 class ConfigError(ValueError):
@@ -125,10 +126,15 @@ class LearningConfig:
     ema_decay: float = 0.0
     # the network's inputs: "paper" (x_r, x_h, g_r, g_h.mu) or "motion" (those, the operator's
     # velocity and the time already spent in the current operation; runtime.learning.features)
-    features: str = "paper"
+    # or "ops" (the motion set and the operations model's forecast: where the operator's goal
+    # will be, the time left in the operation)
+    # "auto" (the default): chosen per cell from its own data with the target, the horizon,
+    # the layers and the ensembling (runtime/learning/choice.py), among the candidates that
+    # have the target asked for when that one is not "auto" too
+    features: str = "auto"
     # what it predicts: "mean_s" (the paper's mean s over horizon_s) or "place_s" (the time to
-    # the end of the running place action; runtime.learning.features)
-    target: str = "mean_s"
+    # the end of the running place action; runtime.learning.features), or "auto"
+    target: str = "auto"
 
 
 @dataclass(frozen=True)
@@ -439,8 +445,8 @@ def _parse_learning(r: _Reader) -> LearningConfig:
         split=r.str("split", default=d.split, choices=TRAIN_SPLITS),
         layer_grid=r.ints("layer_grid", default=list(d.layer_grid), min=1, distinct=True),
         ema_decay=r.float("ema_decay", default=d.ema_decay, min=0.0, max=1.0, strict_max=True),
-        features=r.str("features", default=d.features, choices=FEATURE_SET_NAMES),
-        target=r.str("target", default=d.target, choices=TARGET_NAMES),
+        features=r.str("features", default=d.features, choices=FEATURE_SET_NAMES + (AUTO,)),
+        target=r.str("target", default=d.target, choices=TARGET_NAMES + (AUTO,)),
     )
 
 
@@ -542,7 +548,12 @@ def cell_origin(cfg: CellConfig) -> dict[str, Any] | None:
     "sha256"}`` (``path`` absolute; ``sha256`` of the file's bytes, so that a file changed
     after the recording is noticed), or None for a configuration not read from a file.
     ``packaged`` is True for a scenario of this package. Changes made in memory (another
-    variant, the simulated world's safety function) are not part of the file."""
+    variant, the simulated world's safety function) are not part of the file. A generated
+    cell (source ``gen:<seed>``, :mod:`runtime.cellgen`) has that as its ``path``: it is drawn
+    again from the seed."""
+    if cfg.source.startswith(GENERATED_PREFIX):
+        return {"name": cfg.name, "packaged": False, "path": cfg.source,
+                "sha256": hashlib.sha256(_generated_text(cfg.source).encode()).hexdigest()}
     path = Path(cfg.source).resolve()
     try:
         data = path.read_bytes()
@@ -557,9 +568,25 @@ def file_sha256(path: str | Path) -> str:
     return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
+GENERATED_PREFIX = "gen:"  # runtime.cellgen: a cell drawn from a seed, "gen:<seed>"
+
+
+def _generated_text(name: str) -> str:
+    """A generated cell's TOML text (runtime.cellgen), drawn from the seed in its name."""
+    from runtime.cellgen.draw import generated_cell_text
+
+    try:
+        return generated_cell_text(name)
+    except ValueError as e:
+        raise ConfigError(name, "(scenario)", str(e)) from None
+
+
 def load_scenario(name_or_path: str | Path) -> CellConfig:
-    """Load a packaged scenario by name (``paper-real``) or a TOML file by path."""
+    """Load a packaged scenario by name (``paper-real``), a generated cell (``gen:<seed>``,
+    :mod:`runtime.cellgen`) or a TOML file by path."""
     s = str(name_or_path)
+    if s.startswith(GENERATED_PREFIX):
+        return parse_config(tomllib.loads(_generated_text(s)), s)
     if s.endswith(".toml") or "/" in s:
         return load_config(s)
     return load_config(scenario_path(s))

@@ -61,7 +61,7 @@ class SlowdownModel:
 
     @property
     def feature_set(self) -> str:
-        """"paper" (the 12 inputs of the paper) or "motion" (runtime.learning.features)."""
+        """"paper" (the 12 inputs of the paper), "motion" or "ops" (runtime.learning.features)."""
         return self.meta.get("feature_set", "paper")
 
     @property
@@ -75,7 +75,7 @@ class SlowdownModel:
 
     @property
     def t_op_default_s(self) -> float:
-        """t_op_s to use when it is not known: its training mean (motion feature set)."""
+        """t_op_s to use when it is not known: its training mean (motion and ops sets)."""
         return float(self.meta["x_mean"][len(PAPER_FEATURES) + MOTION_EXTRA.index("t_op_s")])
 
     def predict(self, X: np.ndarray) -> np.ndarray:
@@ -171,6 +171,9 @@ class SlowdownModel:
             if ops.names != goals.names:
                 raise ModelError(mp, "operations.names",
                                  f"{list(ops.names)} differ from goal_table.names")
+        if meta.get("feature_set") == "ops" and ops is None:
+            raise ModelError(mp, "operations", "missing: the ops inputs are forecast by the "
+                             "operations model stored with the network")
         return cls(meta, net, folded, goals, d, ops)
 
 

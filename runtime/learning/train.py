@@ -16,7 +16,7 @@ from pathlib import Path
 
 import numpy as np
 
-from runtime.config import TRAIN_SPLITS
+from runtime.config import AUTO, TRAIN_SPLITS
 from runtime.dataset import Dataset, load_dataset
 from runtime.learning.clusters import estimate_k
 from runtime.learning.features import FEATURE_SETS, build_features, goal_table_from_dataset
@@ -70,7 +70,9 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
     t_start = time.perf_counter()
     torch.set_num_threads(1)  # a small MLP: one thread is fastest and never oversubscribes
     goals = goal_table if goal_table is not None else goal_table_from_dataset(ds, goal_sigma_m)
-    w = build_features(ds, goals, horizon_s, feature_set, target, pick_m)
+    # the ops inputs are forecast with it as stored in model.json (rounded), as live
+    ops = OperationModel.from_json(OperationModel.from_dataset(ds).to_json())
+    w = build_features(ds, goals, horizon_s, feature_set, target, pick_m, ops)
     y_scale = Y_SCALE[target]
     if init_from is not None:
         if int(init_from.meta.get("ensemble", 1)) != 1:
@@ -151,7 +153,6 @@ def train_model(ds: Dataset, *, horizon_s: float, hidden_layers: int = 5, width:
     }
     if len(grid) > 1:
         meta["layer_search"] = search
-    ops = OperationModel.from_dataset(ds)
     meta["operations"] = ops.to_json()
     folded = fold(net, x_mean, x_std)
     model = SlowdownModel(meta, net, folded, goals, None, ops)
@@ -312,6 +313,10 @@ def train_from_dataset(data_dir: str | Path | Dataset, cfg, out_dir: str | Path,
     older data, runtime/learning/retrain.py)."""
     ds = data_dir if isinstance(data_dir, Dataset) else load_dataset(data_dir)
     lc = cfg.learning
+    for what, v in (("features", feature_set or lc.features), ("target", target or lc.target)):
+        if v == AUTO:
+            raise ValueError(f"{cfg.source}: learning.{what}: 'auto' is chosen from the data by "
+                             "runtime.learning.choice.train_for_cell, not here")
     if layer_grid is None:
         layer_grid = () if hidden_layers else lc.layer_grid
     res = train_model(ds, horizon_s=horizon_s or lc.horizon_s,
@@ -325,6 +330,12 @@ def train_from_dataset(data_dir: str | Path | Dataset, cfg, out_dir: str | Path,
                       feature_set=feature_set or lc.features, target=target or lc.target,
                       pick_m=cfg.robot.pick_position_m, goal_table=goal_table,
                       init_from=init_from)
+    finish_model_dir(res, cfg, out_dir)
+    return res
+
+
+def finish_model_dir(res: TrainResult, cfg, out_dir: str | Path) -> Path:
+    """Write a trained model's directory: weights, model.json and the test-set heatmap."""
     out = Path(out_dir)
     res.model.save(out)
     heatmap_png(res.test_actual, res.test_pred, out / "heatmap.png",
@@ -332,4 +343,4 @@ def train_from_dataset(data_dir: str | Path | Dataset, cfg, out_dir: str | Path,
                 + (f"test MSE={res.test_mse * 1e3:.2f}e-3" if res.model.target == "mean_s"
                  else f"target place_s, test MSE={res.test_mse:.2f} s^2"),
                 res.model.target)
-    return res
+    return out
