@@ -14,7 +14,9 @@ outlier check + jackknife). Prints one JSON object as the last line:
   ``uncertainty_translation_mm`` / ``uncertainty_rotation_deg`` (the jackknife estimate of
   the error), ``closed_form_best_error_mm`` (the best closed-form method alone).
 
-    .venv/bin/python bench/calibration.py [--seeds 5]
+    .venv/bin/python bench/calibration.py [--seeds 5] [--poses 20] [--smoke]
+
+``--smoke`` (tests/bench: the code path, not the figures): 1 seed, 8 poses.
 """
 
 from __future__ import annotations
@@ -35,11 +37,16 @@ from calibration.poses import SafeBox, generate_poses  # noqa: E402
 from calibration.solver import Observation, solve  # noqa: E402
 from sim_backends.charuco_render import BoardRenderer, RenderNoise, eye_to_hand_scene  # noqa: E402
 
+SMOKE_KEYS = ("translation_error_mm", "rotation_error_deg", "solve_s",
+              "translation_error_mm_max", "rotation_error_deg_max", "detect_s_per_image",
+              "render_s_per_image", "uncertainty_translation_mm_mean",
+              "closed_form_best_error_mm_mean")
 
-def run(seed: int) -> dict:
+
+def run(seed: int, n_poses: int = 20) -> dict:
     sc = eye_to_hand_scene()
     box = SafeBox(sc.safe_box_min_m, sc.safe_box_max_m)
-    poses = generate_poses(box, 20, sc.aim_at_m, [0.0, 0.0, 1.0], seed=seed)
+    poses = generate_poses(box, n_poses, sc.aim_at_m, [0.0, 0.0, 1.0], seed=seed)
     rng = np.random.default_rng(10_000 + seed)
     renderer = BoardRenderer(sc.board, sc.intrinsics)
     det = BoardDetector(sc.board, sc.intrinsics)
@@ -80,10 +87,14 @@ def run(seed: int) -> dict:
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seeds", type=int, default=5)
+    ap.add_argument("--poses", type=int, default=20)
+    ap.add_argument("--smoke", action="store_true", help="1 seed, 8 poses")
     args = ap.parse_args()
+    if args.smoke:
+        args.seeds, args.poses = 1, 8
     runs = []
     for s in range(args.seeds):
-        r = run(s)
+        r = run(s, args.poses)
         runs.append(r)
         print(f"seed {s}: {r['translation_error_mm']:.2f} mm {r['rotation_error_deg']:.3f} deg "
               f"({r['method']}, {r['n_detected']} detected), solve {r['solve_s']:.2f} s, "
@@ -92,7 +103,7 @@ def main() -> None:
               f"{r['closed_form_best']} {r['closed_form_best_error_mm']:.2f} mm")
     first = runs[0]
     out = {
-        "poses": 20, "corner_noise_px": 0.3, "robot_pose_noise_mm": 0.2,
+        "poses": args.poses, "corner_noise_px": 0.3, "robot_pose_noise_mm": 0.2,
         "robot_pose_noise_deg": 0.02, "seeds": args.seeds,
         "translation_error_mm": round(first["translation_error_mm"], 3),
         "rotation_error_deg": round(first["rotation_error_deg"], 4),

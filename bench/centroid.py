@@ -1,6 +1,7 @@
 """Benchmark: CPU per frame of the torso measurement on depth aligned where it is read.
 
     .venv/bin/python bench/centroid.py [--recording out/realtime_cell/round.db3] [--reps 20]
+                                       [--frames 40] [--smoke]
 
 Frames of a 640x480 recording (default: bench/realtime_cell.py's, made by it; else a short
 one written here) played through pyrealsense2 with ``depth_alignment = "patches"``, one pose
@@ -11,6 +12,8 @@ way: every patch it reads aligned in one vectorized pass) and ``one_by_one`` (ea
 aligned when it is sliced, as before the prefetch). CPU time (``time.process_time``), so the
 figures depend little on the machine's load; JSON, last line. (``rs.align`` of the whole
 frame, the camera's ``depth_alignment = "frame"``, is in bench/perception.py's figures.)
+``--smoke`` (tests/bench: the code path, not the figures): a 20-frame recording written to a
+temporary directory, 3 frames with a pose, 2 repetitions.
 """
 
 from __future__ import annotations
@@ -18,6 +21,7 @@ from __future__ import annotations
 import argparse
 import json
 import sys
+import tempfile
 import time
 from pathlib import Path
 
@@ -30,6 +34,9 @@ from drivers.perception.pose import MediaPipePoseEstimator  # noqa: E402
 from drivers.perception.tracker import TrackerConfig  # noqa: E402
 from drivers.realsense.camera import playback  # noqa: E402
 
+SMOKE_KEYS = ("frames", "prefetched_cpu_ms_per_frame", "one_by_one_cpu_ms_per_frame",
+              "prefetched_over_one_by_one")
+
 
 class _OneByOne:
     """The depth view without ``prefetch``: each slice is aligned when it is read."""
@@ -41,17 +48,18 @@ class _OneByOne:
         return self.d[key]
 
 
-def _recording(path: str | None) -> Path:
+def _recording(path: str | None, smoke_dir: Path | None = None) -> Path:
     if path:
         return Path(path)
     cached = ROOT / "out" / "realtime_cell" / "round.db3"
-    if cached.exists():
+    if cached.exists() and smoke_dir is None:
         return cached
     from sim_backends.synthetic_camera import SyntheticCameraSpec, eased_walk, write_recording
 
-    out = ROOT / "out" / "bench-centroid" / "walk.db3"
+    out = (smoke_dir or ROOT / "out" / "bench-centroid") / "walk.db3"
     out.parent.mkdir(parents=True, exist_ok=True)
-    frames = eased_walk((-0.1, 0.65, 0.25), (0.3, -0.6, 0.28), 60, still_frames=5)
+    n, still = (20, 2) if smoke_dir is not None else (60, 5)
+    frames = eased_walk((-0.1, 0.65, 0.25), (0.3, -0.6, 0.28), n, still_frames=still)
     write_recording(out, frames, SyntheticCameraSpec(width=640, height=480), seed=4)
     return out
 
@@ -61,8 +69,13 @@ def main() -> int:
     ap.add_argument("--recording", help="a .db3 recording (default: see the docstring)")
     ap.add_argument("--frames", type=int, default=40, help="frames with a pose, taken 1 in 5")
     ap.add_argument("--reps", type=int, default=20)
+    ap.add_argument("--smoke", action="store_true",
+                    help="a 20-frame recording of its own, 3 frames, 2 repetitions")
     a = ap.parse_args()
-    rec = _recording(a.recording)
+    tmp = tempfile.TemporaryDirectory() if a.smoke else None
+    if tmp is not None:
+        a.frames, a.reps = 3, 2
+    rec = _recording(a.recording, None if tmp is None else Path(tmp.name))
     est = MediaPipePoseEstimator(TrackerConfig().pose)
     items = []
     with playback(rec, depth_alignment="patches", prefetch_frames=0) as cam:
@@ -99,6 +112,8 @@ def main() -> int:
             1000.0 * (time.process_time() - t0) / (a.reps * len(items)), 3)
     res["prefetched_over_one_by_one"] = round(
         res["prefetched_cpu_ms_per_frame"] / res["one_by_one_cpu_ms_per_frame"], 3)
+    if tmp is not None:
+        tmp.cleanup()
     print(json.dumps(res))
     return 0
 

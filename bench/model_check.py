@@ -2,7 +2,7 @@
 the model was trained for, and how many tasks it takes to notice that the cell changed.
 
     .venv/bin/python bench/model_check.py [--scenario paper-real|paper-sim] [--model DIR]
-                                          [--tasks 200]
+                                          [--tasks 200] [--smoke]
 
 Without ``--model`` it collects 240 min of the scenario's data (seed 7; on paper-real the data
 set of `make paper`) and trains greedy's model first. Then greedy runs on the simulated cell
@@ -14,6 +14,8 @@ further out), 100 tasks after the change. Last line of stdout:
  "changed_detect_delay_tasks_max": ..., "changed_ratio_after_window_min": ...,
  "changed_warning_cleared": ..., ...}
 (ratios: the mean squared error of the last 60 checks over the model's test MSE).
+``--smoke`` (tests/bench: the code path, not the figures): 10 min of data, 3 epochs, a window
+of 8 checks, 20 tasks per operator seed, the changes after 12 tasks and 12 tasks after them.
 """
 
 from __future__ import annotations
@@ -23,6 +25,7 @@ import json
 import sys
 import tempfile
 import time
+from dataclasses import replace
 from pathlib import Path
 
 import numpy as np
@@ -30,25 +33,30 @@ import numpy as np
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from runtime.backends import make_backend  # noqa: E402
-from runtime.collect import collect  # noqa: E402
 from runtime.config import load_scenario  # noqa: E402
 from runtime.controller.session import open_session  # noqa: E402
+from runtime.controller.settings import StationConfig  # noqa: E402
+from runtime.jobs import ensure_dataset  # noqa: E402
 from runtime.learning.train import train_from_dataset  # noqa: E402
 from sim_backends.safety import make_safety  # noqa: E402
 
 CHANGE_AFTER_TASKS = 70  # after the first full window (60 checks)
+SMOKE_KEYS = ("in_cell_tasks", "in_cell_false_alarms", "in_cell_ratio_max", "changed_detected",
+              "changed_cases", "changed_detect_delay_tasks", "changed_ratio_after_window_min",
+              "changed_warning_cleared", "sim_runs_s")
 
 
-def _run(cfg, model: Path, out: Path, tasks: int, seed: int, change=None) -> dict:
-    be = make_backend("sim", cfg, seed=seed, web=False, keyboard=False)
-    s = open_session(cfg, backend=be, mode="execute", policy="greedy", model_dir=model,
-                     out=out, max_tasks=tasks, seed=seed, web=False, keyboard=False,
-                     autostart=True)
+def _run(cfg, model: Path, out: Path, tasks: int, seed: int, change=None,
+         station: StationConfig | None = None, change_after: int = CHANGE_AFTER_TASKS) -> dict:
+    be = make_backend("sim", cfg, station, seed=seed, web=False, keyboard=False)
+    s = open_session(cfg, station, backend=be, mode="execute", policy="greedy",
+                     model_dir=model, out=out, max_tasks=tasks, seed=seed, web=False,
+                     keyboard=False, autostart=True)
     ctl, changed = s.controller, []
     window = s.station.controller.model_check_window
 
     def on_tick() -> None:
-        if change is not None and not changed and ctl.tasks_done >= CHANGE_AFTER_TASKS:
+        if change is not None and not changed and ctl.tasks_done >= change_after:
             be.sim.safety = make_safety(change)
             changed.append(ctl.now_s)
 
@@ -81,23 +89,32 @@ def main() -> None:
     ap.add_argument("--scenario", default="paper-real")
     ap.add_argument("--model", help="greedy's model (default: collect and train one)")
     ap.add_argument("--tasks", type=int, default=200)
+    ap.add_argument("--smoke", action="store_true", help="10 min of data, 3 epochs, a window "
+                    "of 8 checks, 20 tasks per seed, changes after 12 tasks")
     args = ap.parse_args()
     cfg = load_scenario(args.scenario)
+    station, minutes, change_after, after = StationConfig(), 240.0, CHANGE_AFTER_TASKS, 100
+    if args.smoke:
+        args.tasks, minutes, change_after, after = 20, 10.0, 12, 12
+        cfg = replace(cfg, learning=replace(cfg.learning, max_epochs=3))
+        station = replace(station, controller=replace(station.controller,
+                                                      model_check_window=8))
     t_all = time.perf_counter()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         model = Path(args.model) if args.model else None
         if model is None:
-            collect(cfg, 240.0, tmp / "data", seed=7, progress=False)
+            ensure_dataset(cfg, tmp / "data", minutes, seed=7)
             model = tmp / "model"
             train_from_dataset(tmp / "data", cfg, model)
         t0 = time.perf_counter()
-        same = [_run(cfg, model, tmp / f"same-{k}", args.tasks, k) for k in (1, 2, 3)]
+        same = [_run(cfg, model, tmp / f"same-{k}", args.tasks, k, station=station)
+                for k in (1, 2, 3)]
         out = tuple(t + 0.5 for t in cfg.safety.thresholds_m)
         changes = {"thresholds_x1.5": cfg.with_safety(inflation=1.5).safety,
                    "thresholds_plus_0.5m": cfg.with_safety(thresholds_m=out).safety}
-        changed = {name: _run(cfg, model, tmp / f"chg-{name}", CHANGE_AFTER_TASKS + 100, 1,
-                             change=c)
+        changed = {name: _run(cfg, model, tmp / f"chg-{name}", change_after + after, 1,
+                             change=c, station=station, change_after=change_after)
                    for name, c in changes.items()}
         wall = time.perf_counter() - t0
     delays = [r["delay_tasks"] for r in changed.values()]

@@ -18,6 +18,10 @@ Writes a synthetic 640x480 recording of a walking person (not timed), then:
 Prints progress, then ONE JSON object as the last line of stdout.
 
     .venv/bin/python bench/perception.py [--frames 300] [--width 640 --height 480]
+                                         [--realtime-frames 150] [--smoke]
+
+``--smoke`` (tests/bench: the code path, not the figures): 12 frames frame by frame and a 24
+frame real-time recording, the real MediaPipe model at 640x480.
 """
 
 from __future__ import annotations
@@ -43,6 +47,10 @@ from sim_backends.synthetic_camera import (  # noqa: E402
     scene_frames,
     write_recording,
 )
+
+SMOKE_KEYS = ("fps", "latency_ms_p50", "latency_ms_p99", "pose_ms_p50", "pose_ms_p99",
+              "peak_rss_mb", "cpu_ms_per_frame", "frames", "error_m_mean", "ok_fraction",
+              "realtime_processed_fraction")
 
 
 def frame_by_frame(truth, cfg: TrackerConfig) -> dict:
@@ -109,7 +117,10 @@ def main() -> int:
     ap.add_argument("--width", type=int, default=640)
     ap.add_argument("--height", type=int, default=480)
     ap.add_argument("--realtime-frames", type=int, default=150)
+    ap.add_argument("--smoke", action="store_true", help="12 frames, 24 in real time")
     args = ap.parse_args()
+    if args.smoke:
+        args.frames, args.realtime_frames = 12, 24
     spec = SyntheticCameraSpec(width=args.width, height=args.height)
     cfg = TrackerConfig()
     load_before = os.getloadavg()[0]

@@ -1,6 +1,6 @@
 """Sessions: how big an hour of the cell is, how fast it replays, what recording costs a tick.
 
-    .venv/bin/python bench/replay.py [--hours 1.0] [--ticks 2000]
+    .venv/bin/python bench/replay.py [--hours 1.0] [--ticks 600] [--smoke]
 
 - ``mb_per_cell_hour``: the session file (MCAP) of ``--hours`` of the simulated paper-real cell
   (random policy, virtual time), every device call plus the derived channels (the scene and
@@ -17,7 +17,8 @@
   file's channels.
 
 Targets (README): replay >= 50x real time, <= 5 MB per cell hour, recording adds < 1 ms p99.
-The last stdout line is one JSON object.
+The last stdout line is one JSON object. ``--smoke`` (tests/bench: the code path, not the
+figures): 1.2 cell minutes recorded, 20 overhead ticks.
 """
 
 from __future__ import annotations
@@ -31,6 +32,11 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
+
+
+SMOKE_KEYS = ("cell_hours", "mb_per_cell_hour", "replay_speed_x", "replay_same_samples",
+              "shadow_speed_x", "shadow_decisions", "record_overhead_ms_p99",
+              "record_overhead_cpu_ms_p99")
 
 
 def _session(cfg, out: Path, **kw):
@@ -104,7 +110,10 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--hours", type=float, default=1.0, help="simulated cell hours recorded")
     p.add_argument("--ticks", type=int, default=600, help="ticks of each session for the "
                    "overhead (in turn, at 10 Hz of wall time: 60 s)")
+    p.add_argument("--smoke", action="store_true", help="1.2 cell minutes, 20 ticks")
     args = p.parse_args(argv)
+    if args.smoke:
+        args.hours, args.ticks = 0.02, 20
 
     from runtime.config import load_scenario
     from runtime.shadow import shadow_replay

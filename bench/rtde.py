@@ -1,6 +1,6 @@
 """RTDE figures of the UR driver against the controller emulator (real ur_rtde client).
 
-    .venv/bin/python bench/rtde.py [--seconds 5] [--moves 40]
+    .venv/bin/python bench/rtde.py [--seconds 5] [--moves 40] [--smoke]
 
 Starts the emulator (e-Series, 500 Hz) in its own process on a free loopback address,
 connects ``drivers.ur.URRobot`` and measures, while the arm moves back and forth:
@@ -17,7 +17,8 @@ connects ``drivers.ur.URRobot`` and measures, while the arm moves back and forth
 - ``driver_process_cpu_percent``: CPU of this process (ur_rtde's threads, the driver's reader,
   worker and watchdog, and this loop) per wall-clock second, in percent of one core.
 
-The last line of stdout is one JSON object.
+The last line of stdout is one JSON object. ``--smoke`` (tests/bench: the code path, not the
+figures): a 1 s window and 5 moves, the same emulator process and ur_rtde client.
 """
 
 from __future__ import annotations
@@ -38,6 +39,10 @@ from drivers.base import MotionState  # noqa: E402
 from drivers.ur import URRobot, URRobotConfig  # noqa: E402
 from sim_backends.ur_emulator.process import EmulatorProcess, free_loopback_host  # noqa: E402
 
+SMOKE_KEYS = ("packages_per_s", "latency_ms_p50", "latency_ms_p99", "movel_roundtrip_ms",
+              "movel_1mm_done_ms_p50", "emulator_sent_per_s", "driver_process_cpu_percent",
+              "connect_s", "moves_done")
+
 
 def free_host() -> str:
     return free_loopback_host(60 + os.getpid() % 40)
@@ -51,7 +56,10 @@ def main() -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--seconds", type=float, default=5.0, help="stream measurement window")
     ap.add_argument("--moves", type=int, default=40, help="1 mm moveL commands to time")
+    ap.add_argument("--smoke", action="store_true", help="1 s window, 5 moves")
     args = ap.parse_args()
+    if args.smoke:
+        args.seconds, args.moves = 1.0, 5
 
     host = free_host()
     with EmulatorProcess(host, extra_args=["--history-s", str(args.seconds + 20)]) as emu:

@@ -1,7 +1,7 @@
 """Soak test of the cell controller: an 8-hour shift in virtual time on the sim backend, with
 faults injected at random, recording as `hrc-cell run` does.
 
-    .venv/bin/python bench/soak.py [--hours 8] [--seed 0] [--out DIR] [--policy random]
+    .venv/bin/python bench/soak.py [--hours 8] [--seed 0] [--out DIR] [--policy random] [--smoke]
 
 Faults (each kind arrives as a Poisson process, mean interval in minutes of cell time, and
 is cleared the way an operator or the cell would clear it):
@@ -17,9 +17,12 @@ It then reads the dataset back from disk and counts the samples the transition l
 be there (``runtime.controller.audit``), and checks that within each run the samples are
 exactly 0.1 s apart. Prints ONE JSON object as the last line of stdout:
 ``virtual_hours``, ``tasks``, ``samples_expected``, ``samples_recorded``, ``samples_lost``,
-``rss_growth_pct`` (peak resident memory at the end vs after the first virtual hour),
+``rss_growth_pct`` (peak resident memory at the end vs after the first virtual hour, or the
+first third of a shorter shift),
 ``realtime_factor`` (virtual / wall time), the faults injected and the pauses seen.
 Targets: no sample lost, memory growth < 5 %, at least 100x faster than real time.
+``--smoke`` (tests/bench: the code path, not the figures): a half-hour shift, faults 20x as
+often (so that each kind is likely to occur).
 """
 
 from __future__ import annotations
@@ -41,6 +44,11 @@ MEAN_INTERVAL_MIN = {"protective_stop": 20.0, "emergency_stop": 90.0, "connectio
                      "lost_human": 15.0, "button_bounce": 5.0, "operator_pause": 45.0}
 
 
+SMOKE_KEYS = ("virtual_hours", "tasks", "samples_expected", "samples_recorded", "samples_lost",
+              "sample_spacing_errors", "rss_growth_pct", "realtime_factor", "faults_injected",
+              "pauses_by_reason", "controller_faults")
+
+
 def rss_mb() -> float:
     with open("/proc/self/statm") as f:
         return int(f.read().split()[1]) * resource.getpagesize() / 2**20
@@ -53,7 +61,7 @@ def peak_rss_mb() -> float:
 class FaultInjector:
     """Injects and clears faults on the SimCell (and acknowledges as the operator)."""
 
-    def __init__(self, session, seed: int) -> None:
+    def __init__(self, session, seed: int, often: float = 1.0) -> None:
         import numpy as np
 
         self.s = session
@@ -64,7 +72,7 @@ class FaultInjector:
         self._n = 0
         self.active: set[str] = set()
         self.counts = {k: 0 for k in MEAN_INTERVAL_MIN}
-        self.p = {k: self.ctl.tick_s / (m * 60.0) for k, m in MEAN_INTERVAL_MIN.items()}
+        self.p = {k: often * self.ctl.tick_s / (m * 60.0) for k, m in MEAN_INTERVAL_MIN.items()}
 
     def _later(self, dt: float, action: str) -> None:
         self._n += 1
@@ -140,7 +148,10 @@ def main(argv: list[str] | None = None) -> int:
                     "policy; greedy/monte-carlo need --model")
     ap.add_argument("--model")
     ap.add_argument("--out", help="keep the dataset here (default: a temporary directory)")
+    ap.add_argument("--smoke", action="store_true", help="0.5 h, faults 20x as often")
     args = ap.parse_args(argv)
+    if args.smoke:
+        args.hours = 0.5
 
     from runtime.config import load_scenario
     from runtime.controller.audit import expected_samples
@@ -158,14 +169,15 @@ def main(argv: list[str] | None = None) -> int:
     s = open_session(cfg, backend="sim", mode=mode, policy=args.policy, model_dir=args.model,
                      out=out, seed=args.seed, web=False, keyboard=False, autostart=True)
     ctl = s.controller
-    inj = FaultInjector(s, args.seed + 1)
+    inj = FaultInjector(s, args.seed + 1, often=20.0 if args.smoke else 1.0)
     marks: dict[str, float] = {}
     hour_s = 3600.0
+    ref_s = min(hour_s, args.hours * hour_s / 3.0)  # the memory reference mark
     t0 = ctl.now_s
 
     def on_tick() -> None:
         inj.on_tick()
-        if "peak_1h_mb" not in marks and ctl.now_s - t0 >= hour_s:
+        if "peak_1h_mb" not in marks and ctl.now_s - t0 >= ref_s:
             marks["peak_1h_mb"] = peak_rss_mb()
             marks["rss_1h_mb"] = rss_mb()
 
