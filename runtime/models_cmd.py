@@ -67,15 +67,16 @@ def register(sub: argparse._SubParsersAction) -> None:
                         "when there is none); creates the registry if needed")
     reg_arg(q)
     q.add_argument("model", help="a model directory (hrc-cell train --out)")
-    q.add_argument("--scenario", help="the cell (default: the model's scenario)")
+    q.add_argument("--scenario", help="the cell (default: the cell of the data set the "
+                   "model was trained on, as `train` finds it; else its packaged scenario)")
     q.add_argument("--no-promote", action="store_true")
     q.set_defaults(func=cmd_add)
     q = msub.add_parser("retrain", help="ask the running cell for a retraining, or run one "
                         "here with --data")
     reg_arg(q)
     q.add_argument("--data", help="run it here: the dataset to take the recent data from")
-    q.add_argument("--scenario", help="with --data: the cell file (default: the registry's "
-                   "cell as packaged)")
+    q.add_argument("--scenario", help="with --data: the cell file (default: the current "
+                   "model's cell, as `models add` finds it)")
     q.add_argument("--recent-min", type=POS_FLOAT, default=30.0, help="the recent window, "
                    "held-out part included (runtime/learning/settings.py)")
     q.add_argument("--older-share", type=float, default=0.5)
@@ -192,13 +193,17 @@ def cmd_rollback(args) -> int:
     return 0
 
 
+def _note(cmd: str):
+    return lambda m: print(f"hrc-cell {cmd}: {m}", file=sys.stderr)
+
+
 @_user_errors("models add")
 def cmd_add(args) -> int:
-    from runtime.config import load_scenario
+    from runtime.cells import cell_of_model
     from runtime.learning.registry import Registry, read_model_meta
 
-    meta = read_model_meta(args.model)
-    cfg = load_scenario(args.scenario or meta.get("scenario", "?"))
+    read_model_meta(args.model)  # not a model directory: the registry's message
+    cfg = cell_of_model(args.model, args.scenario, note=_note("models add"))
     reg = Registry.create(args.registry, cfg)
     mid = reg.add(args.model, cfg=cfg, by="operator (hrc-cell models add)")
     msg = f"added {args.model} as {mid}"
@@ -212,9 +217,8 @@ def cmd_add(args) -> int:
 
 @_user_errors("models check")
 def cmd_check(args) -> int:
-    from runtime.config import load_scenario
+    from runtime.cells import cell_of_dataset
     from runtime.controller.settings import load_station
-    from runtime.dataset import dataset_cell
     from runtime.learning.fitreplay import plot_png, replay_fit
     from runtime.learning.model import SlowdownModel
 
@@ -228,8 +232,7 @@ def cmd_check(args) -> int:
         model_dir = Path(args.model)
     else:
         raise ValueError("name a model directory, or --registry DIR [ID]")
-    cfg = (load_scenario(args.scenario) if args.scenario
-           else dataset_cell(args.data[0], note=lambda m: print(m, file=sys.stderr)))
+    cfg = cell_of_dataset(args.data[0], args.scenario, note=_note("models check"))
     model = SlowdownModel.load(model_dir, cfg)
     c = load_station(args.station, cfg).controller
     rep = replay_fit(model, args.data, cfg, window=c.model_check_window,
@@ -253,7 +256,8 @@ def cmd_check(args) -> int:
 def cmd_retrain(args) -> int:
     from dataclasses import replace
 
-    from runtime.config import load_scenario
+    from runtime.cells import cell_of_model
+    from runtime.config import cell_origin
     from runtime.learning.learner import older_sources, settle_job, start_job
     from runtime.learning.settings import LearningSettings
 
@@ -268,8 +272,10 @@ def cmd_retrain(args) -> int:
         print(f"hrc-cell models retrain: {reg.root}: no current model to validate against",
               file=sys.stderr)
         return 2
-    scenario = args.scenario or reg.cell
-    load_scenario(scenario)  # a bad name fails here, not in the process
+    # the current model's cell, found as `models add` finds it (a bad name fails here)
+    cfg = cell_of_model(reg.model_dir(cur), args.scenario, note=_note("models retrain"))
+    origin = cell_origin(cfg)
+    scenario = cfg.name if origin is not None and origin["packaged"] else cfg.source
     job, spec = start_job(reg, scenario=scenario, parent=cur, reason="operator",
                           live=args.data, older=older_sources(reg, cur, Path(args.data)),
                           seed=args.seed, t_s=None, by="operator (hrc-cell models retrain)",

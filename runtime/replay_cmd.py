@@ -5,9 +5,11 @@
 
 Without ``--shadow``: the strict replay with the recorded policy, model, seed and task count
 (what ``hrc-cell run --backend replay --streams SESSION`` does): the same samples and
-decisions, or exit 1 where it diverges. With ``--shadow``: P runs beside the recording at
-every recorded decision and never stops it (``runtime.shadow``); the report goes into
-``--out`` (default SESSION/shadow-P): ``shadow.md``, ``shadow.json``, ``shadow.png``. For a
+decisions, or exit 1 where it diverges; its dataset goes into ``--out`` (default
+runs/CELL-replay-<UTC time>, beside what `hrc-cell run` records: never into the session, which
+may be on read-only storage). With ``--shadow``: P runs beside the recording at every recorded
+decision and never stops it (``runtime.shadow``); the report goes into ``--out`` (default
+runs/CELL-shadow-P-<UTC time>): ``shadow.md``, ``shadow.json``, ``shadow.png``. For a
 camera session the perception runs again on the RealSense recording beside the session file
 (``--no-camera`` skips it). SESSION is the session's directory or its .mcap file.
 """
@@ -32,7 +34,8 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--model", help="shadow: its model directory")
     p.add_argument("--config", help="the cell (default: the session's scenario)")
     p.add_argument("--out", help="strict: the replay's dataset directory; shadow: the report's "
-                   "(default SESSION/replay or SESSION/shadow-POLICY)")
+                   "(default runs/CELL-replay-<UTC time> or runs/CELL-shadow-POLICY-<UTC "
+                   "time>)")
     p.add_argument("--mc-budget-s", type=float, help="shadow Monte Carlo: its time budget "
                    "per decision when the recording has no rollout count")
     p.add_argument("--no-camera", action="store_true", help="shadow: do not run the "
@@ -40,9 +43,18 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.set_defaults(func=cmd_replay)
 
 
-def _session_dir(session: str) -> Path:
-    p = Path(session)
-    return p.parent if p.suffix == ".mcap" else p
+def default_out(session: str, what: str) -> Path:
+    """runs/CELL-WHAT-<UTC time>, as `hrc-cell run` names its datasets (CELL: the session's
+    cell)."""
+    import datetime as _dt
+
+    from drivers.streams import read_meta
+
+    meta = read_meta(session)
+    cell = meta.get("cell") if isinstance(meta.get("cell"), dict) else {}
+    name = cell.get("name") or meta.get("scenario") or "session"
+    stamp = _dt.datetime.now(_dt.UTC).strftime("%Y%m%dT%H%M%SZ")
+    return Path("runs") / f"{Path(str(name)).stem}-{what}-{stamp}"
 
 
 def cmd_replay(args) -> int:
@@ -56,7 +68,7 @@ def cmd_replay(args) -> int:
                 raise SessionError("--shadow needs --policy (and --model for a learned one)")
             from runtime.shadow import shadow_replay
 
-            out = args.out or _session_dir(args.session) / f"shadow-{args.policy}"
+            out = args.out or default_out(args.session, f"shadow-{args.policy}")
             rep = shadow_replay(args.session, args.policy, args.model, out=out,
                                 config=args.config, mc_budget_s=args.mc_budget_s,
                                 camera=not args.no_camera)
@@ -71,8 +83,9 @@ def cmd_replay(args) -> int:
                                "stops where P first decides otherwise)")
         from runtime.run_cmd import main_replay
 
-        return main_replay(args.session, args.out or str(_session_dir(args.session) /
-                                                           "replay"), args.config)
+        out = args.out or default_out(args.session, "replay")
+        print(f"replay dataset: {out}", file=sys.stderr)
+        return main_replay(args.session, str(out), args.config)
     except StreamDivergence as e:
         print(f"hrc-cell replay: replay diverged: {e}", file=sys.stderr)
         return 1
