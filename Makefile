@@ -4,7 +4,7 @@ PY := .venv/bin/python
 STAMP := .venv/.installed
 OUT ?= out
 
-.PHONY: setup demo test lint bench soak paper spread clean
+.PHONY: setup demo test lint bench soak paper spread docs docs-build clean
 
 setup: $(STAMP)
 
@@ -17,6 +17,16 @@ demo: setup
 test: setup
 	$(PY) -m ruff check .
 	$(PY) -m pytest -q
+	$(MAKE) docs-build
+
+# the documentation site (docs/, mkdocs.yml): the reference pages generated from the code first
+docs-build: setup
+	$(PY) docs/gen_reference.py
+	NO_MKDOCS_2_WARNING=1 $(PY) -m mkdocs build --strict
+
+docs: setup
+	$(PY) docs/gen_reference.py
+	NO_MKDOCS_2_WARNING=1 $(PY) -m mkdocs serve --dev-addr 127.0.0.1:8000
 
 lint: setup
 	$(PY) -m ruff check .
@@ -38,4 +48,4 @@ spread: setup
 	$(PY) -m runtime.cli spread --out $(OUT)/spread --variant 2 --policies greedy,monte-carlo-fresh,monte-carlo-ops
 
 clean:
-	rm -rf $(OUT) .pytest_cache
+	rm -rf $(OUT) .pytest_cache site docs/reference/gen
