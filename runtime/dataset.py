@@ -109,7 +109,9 @@ class DatasetWriter:
                 self.next_run = _last_run(samples_path) + 1
         else:
             if cell is not None:
-                replace_file(self.dir / CELL_COPY, Path(cell["path"]).read_bytes())
+                from runtime.cellgen.draw import source_bytes  # a file's, or a generated cell's
+
+                replace_file(self.dir / CELL_COPY, source_bytes(cell["path"]))
             replace_file(meta_path, json.dumps(meta, indent=2) + "\n")
         # a crash while the header was written leaves a part of it: set aside like a cut row,
         # and only then is it known whether the file still needs its header
@@ -222,7 +224,9 @@ def dataset_cell(directory: str | Path, note=None):
     unchanged; the dataset's own copy (``cell.toml``) when the file is gone (``note`` is
     called with a sentence saying so). A file changed since the recording is refused with the
     option to pass. Datasets from before ``cell`` was recorded: the packaged scenario of the
-    meta's ``scenario`` name."""
+    meta's ``scenario`` name. A generated cell (``gen:<seed>``, :mod:`runtime.cellgen`) is
+    drawn again from its seed; the copy if the generator draws another cell now."""
+    from runtime.cellgen.draw import GENERATED_PREFIX, source_bytes
     from runtime.config import file_sha256, load_config, load_scenario, scenario_names
 
     d = Path(directory)
@@ -244,6 +248,13 @@ def dataset_cell(directory: str | Path, note=None):
     path, sha = Path(cell["path"]), cell["sha256"]
     copy = d / CELL_COPY
     candidates = [path]
+    gone = f"the cell file {path} is gone"
+    if cell["path"].startswith(GENERATED_PREFIX):
+        import hashlib
+
+        if hashlib.sha256(source_bytes(cell["path"])).hexdigest() == sha:
+            return load_scenario(cell["path"])
+        candidates, gone = [], f"the generator draws another cell for {cell['path']} now"
     if cell.get("packaged"):
         from runtime.config import scenario_path
 
@@ -266,10 +277,10 @@ def dataset_cell(directory: str | Path, note=None):
             raise DatasetError(copy, "(file)", "does not match the fingerprint in meta.json "
                                "(cell.sha256); pass --scenario with the cell's TOML file")
         if note is not None:
-            note(f"the cell file {path} is gone; using the dataset's copy {copy}")
+            note(f"{gone}; using the dataset's copy {copy}")
         return load_config(copy)
-    raise DatasetError(mp, "cell.path", f"the cell file {path} is gone and the dataset has no "
-                       f"copy ({CELL_COPY}); pass --scenario with the cell's TOML file")
+    raise DatasetError(mp, "cell.path", f"{gone} and the dataset has no copy ({CELL_COPY}); "
+                       "pass --scenario with the cell's TOML file")
 
 
 @dataclass

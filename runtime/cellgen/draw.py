@@ -586,6 +586,17 @@ def generated_seed(name: str) -> int | None:
     return int(tail)
 
 
+def source_bytes(source) -> bytes:
+    """The bytes a cell was read from: its file's, or a generated cell's text (``gen:<seed>``,
+    drawn again from the seed). For :func:`runtime.config.cell_origin`, the data set's copy of
+    its cell and a session's manifest."""
+    s = str(source)
+    if s.startswith(GENERATED_PREFIX):
+        return generated_cell_text(s).encode("utf-8")
+    with open(s, "rb") as f:
+        return f.read()
+
+
 def generated_cell_text(name: str) -> str:
     """The TOML text of the generated cell ``gen:<seed>``."""
     seed = generated_seed(name)

@@ -59,8 +59,10 @@ def _json_file(path: str | Path) -> Any:
 
 
 def _text(path: str) -> str | None:
+    from runtime.cellgen.draw import source_bytes  # a file's, or a generated cell's (gen:N)
+
     try:
-        return Path(path).read_text(encoding="utf-8")
+        return source_bytes(path).decode("utf-8")
     except (OSError, ValueError):  # not there, not UTF-8
         return None
 
