@@ -3,14 +3,17 @@ of the cell, how long the adapting cell takes to recover and what the change cos
 a frozen model; and, on a shift without change, its false drift alarms and swaps.
 
     .venv/bin/python bench/adaptation.py [--scenario paper-real] [--quick]
-        [--kinds thresholds,areas,box,habits] [--seed 1] [--model DIR] [--out DIR]
+        [--kinds thresholds,areas,box,habits] [--seed 1] [--model DIR] [--out DIR] [--smoke]
 
 Without ``--model`` it collects 240 min of the scenario's data (seed 7) and trains the model the
 cell starts with (cached under ``--out``). Each change: a shift of 150 cell minutes changed at
 minute 60, run frozen, adapting and oracle on the same operator (the frozen and oracle runs are
 reused from ``--out`` when the same shift was run there before); then a 240 min shift without
 change, adapting. ``--quick``: change at 30 of 90 min, 120 min of data, 60 min without change
-(a smoke run, not the targets' figures). The adapting cell runs the station's defaults
+(a short run, not the targets' figures); ``--smoke`` (tests/bench: the code path, not the
+figures): change at 4 of 10 min, 10 min of data, 3 epochs, the thresholds change only, a
+retraining every 5 min (so that one runs: registry, retraining process, validation), 4 min
+without change. The adapting cell runs the station's defaults
 (no exploration: exploring 0.2 of the decisions for 30 min after a drift alarm cost more than
 its data brought, README) and holds out at most 5 min (``holdout_max_min``). Each change also
 runs greedy swapped at the change to a model trained on as much data of the changed cell as
@@ -46,6 +49,8 @@ from runtime.config import load_scenario  # noqa: E402
 from runtime.learning.settings import LearningSettings  # noqa: E402
 
 BENCH_LEARNING = replace(LearningSettings(), holdout_max_min=5.0)
+SMOKE_KEYS = ("changes", "false_swaps", "false_alarms", "targets", "change_at_min", "shift_min",
+              "no_change_min", "total_s")
 
 
 def main() -> None:
@@ -62,15 +67,23 @@ def main() -> None:
                     help="also run the informed oracle with K futures per box (knows the "
                     "changed cell, not the future: the floor of any retraining; K = 8: ~4 min "
                     "per change beside three more seeds; default 0: not run)")
+    ap.add_argument("--smoke", action="store_true", help="change at 4 of 10 min, 10 min of "
+                    "data, 3 epochs, thresholds only, 4 min without change")
     args = ap.parse_args()
     cfg = load_scenario(args.scenario)
+    learning = BENCH_LEARNING
+    if args.smoke:
+        cfg = replace(cfg, learning=replace(cfg.learning, max_epochs=3))
+        args.kinds, args.no_change_min = "thresholds", args.no_change_min or 4.0
+        learning = replace(learning, schedule_min=5.0)
     out = Path(args.out) / cfg.name
     t0 = time.perf_counter()
 
     def log(m: str) -> None:
         print(f"[{time.perf_counter() - t0:7.0f} s] {m}", file=sys.stderr, flush=True)
 
-    at, minutes, data_min = (30.0, 90.0, 120.0) if args.quick else (60.0, 150.0, 240.0)
+    at, minutes, data_min = ((4.0, 10.0, 10.0) if args.smoke else (30.0, 90.0, 120.0)
+                             if args.quick else (60.0, 150.0, 240.0))
     quiet_min = args.no_change_min or (60.0 if args.quick else 240.0)
     model = Path(args.model) if args.model else initial_model(
         cfg, out / f"initial-{data_min:g}", data_min, log=log)
@@ -79,7 +92,7 @@ def main() -> None:
     for kind in kinds:
         log(f"change {kind}: {minutes:g} min, changed at {at:g}")
         doc = adapt(cfg, kind, at, minutes, out, model_dir=model, seed=args.seed,
-                    learning=BENCH_LEARNING, reference_minutes=data_min,
+                    learning=learning, reference_minutes=data_min,
                     informed_futures=args.informed, log=log)
         s = doc["summary"]
         a = doc["arms"]["adapting"]
@@ -112,7 +125,7 @@ def main() -> None:
         log(f"change {kind}: {json.dumps(changes[kind])}")
     log(f"no change: {quiet_min:g} min")
     quiet = adapt(cfg, "none", 0.0, quiet_min, out, model_dir=model, seed=args.seed,
-                  learning=BENCH_LEARNING, log=log)
+                  learning=learning, log=log)
     rec = [v["recovery_min"] for v in changes.values()]
     print(json.dumps({
         "scenario": cfg.name, "quick": args.quick, "seed": args.seed,
