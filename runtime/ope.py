@@ -37,13 +37,15 @@ decisions that had it).
 
 The interval: a normal (Student t) interval from a cluster-robust variance. The decisions of one
 run are not independent (the operator's state carries over from one task to the next), so the
-estimator's linearization (its influence value per decision) is summed over clusters of at most
-``block`` consecutive decisions of one run (default 20, about 7 minutes of a collection, much
-longer than an operation) and the variance is G/(G-1) sum_g S_g^2 / n^2 over the G clusters,
-with t quantiles of G - 1 degrees of freedom. A run-level bootstrap was the alternative; over
-the 10-30 clusters of a 3-hour collection the percentile bootstrap is itself noisy and slow,
-and the linearized interval's coverage is checked (tests/learning/test_ope.py, by count of
-seeded repeats).
+estimator's linearization (its influence value per decision) is summed per cluster and the
+variance is G/(G-1) sum_g S_g^2 / n^2 over the G clusters, with t quantiles of G - 1 degrees of
+freedom. The clusters are the runs (a collection's run is 40 tasks, about 13 minutes; a 3-hour
+collection has 13-15); a log of fewer than 10 runs (a cell controller's session is one run) is
+cut into about 10 blocks of consecutive decisions of one run, which assumes the dependence is
+shorter than a block. On a synthetic log whose runs carry a slow disturbance, clusters by run
+cover at the stated rate, blocks of 20 decisions a few points less and single decisions far
+less (tests/learning/test_ope.py, by count of seeded repeats). A run-level bootstrap was the
+alternative; over 10-15 clusters the percentile bootstrap is itself noisy and slower.
 
 What a one-step estimate does not see: a policy's effect on later decisions. It evaluates each
 target at the logged states, so the operator is taken not to react to the robot's choices, and
@@ -90,7 +92,7 @@ class LoggedDecision:
     box: int
     probabilities: list[float]  # aligned with available
     policy: str  # the collecting policy
-    explore: float  # the exploration probability in force
+    explore_epsilon: float  # the exploration probability in force
     x_r: np.ndarray
     x_h: np.ndarray | None
     h_op: int | None
@@ -188,7 +190,7 @@ def _parse_decision(rec: dict, path: Path, lineno: int) -> dict:
     return {"run": rec["run"], "task": rec["task"], "t_s": float(rec["t_s"]),
             "available": list(avail), "box": rec["box"],
             "probabilities": [float(p) for p in probs], "policy": rec["policy"],
-            "explore": float(eps),
+            "explore_epsilon": float(eps),
             "x_r": _vec(st.get("x_r"), 3, "state.x_r", path, lineno, False),
             "x_h": _vec(st.get("x_h"), 3, "state.x_h", path, lineno, True),
             "h_op": None if h_op is None or h_op < 0 else h_op,
@@ -349,7 +351,7 @@ class OPEResult:
                 "place_ci_s": [round(v, r) for v in self.place_ci_s],
                 "exec_time_se_s": round(self.exec_se_s, r), "level": self.level,
                 "interval": f"t interval ({self.clusters - 1} df), cluster-robust over "
-                            f"{self.clusters} blocks of consecutive decisions of one run",
+                            f"{self.clusters} clusters (runs, or blocks of one run)",
                 "ess": round(self.ess, 1), "matched": self.matched,
                 "support": round(self.support, 4), "clusters": self.clusters,
                 "logged_place_s": round(self.logged_place_s, r),
@@ -357,7 +359,12 @@ class OPEResult:
                 "control_variate": self.control_variate, "notes": list(self.notes)}
 
 
-def _clusters(decisions: list[LoggedDecision], block: int) -> np.ndarray:
+def _clusters(decisions: list[LoggedDecision], block: int | None) -> np.ndarray:
+    """Cluster ids: the runs, or blocks of ``block`` consecutive decisions of one run (None:
+    the runs when there are at least 10, else about 10 blocks; module doc)."""
+    if block is None:
+        runs = len({d.run for d in decisions})
+        block = len(decisions) if runs >= 10 else max(1, math.ceil(len(decisions) / 10))
     ids = np.zeros(len(decisions), dtype=int)
     g, prev_run, k = -1, None, 0
     for i, d in enumerate(decisions):
@@ -399,18 +406,19 @@ def _target_probs(name: str, policy, d: LoggedDecision, goals, pick_m, variant) 
 
 
 def estimate(decisions: list[LoggedDecision], policy: str | Callable[..., Any], model=None,
-             method: str = "dr", cfg=None, level: float = 0.95, block: int = 20) -> OPEResult:
+             method: str = "dr", cfg=None, level: float = 0.95,
+             block: int | None = None) -> OPEResult:
     """The target ``policy``'s place time per decision and exec time per task on the logged
     decisions (module doc), with a ``level`` interval.
 
     ``policy``: a name :func:`runtime.scheduling.make_policy` knows (``greedy`` and the
     monte-carlo ones need ``model``), or a factory ``f(run) -> Policy`` called once per run of
     the log (a policy object's state then follows its own choices through the run). ``cfg``:
-    the cell the log was recorded on (its boxes' and pick point's positions; default the
-    packaged scenario named ``paper-real`` is NOT assumed: pass it, e.g.
-    ``runtime.dataset.dataset_cell(DIR)``). ``model``: for the learned targets and, with
-    ``method="dr"``, the control variate. Raises :class:`OPEError` for a target that cannot be
-    estimated (zero overlap, the oracle)."""
+    the cell the log was recorded on (its boxes' and pick point's positions), required, e.g.
+    ``runtime.dataset.dataset_cell(DIR)``. ``model``: for the learned targets and, with
+    ``method="dr"``, the control variate. ``block``: the clusters of the interval (None: the
+    runs, or blocks when there are fewer than 10; module doc). Raises :class:`OPEError` for a
+    target that cannot be estimated (zero overlap, the oracle)."""
     if method not in METHODS:
         raise ValueError(f"method must be one of {', '.join(METHODS)}, not {method!r}")
     if not decisions:
