@@ -136,6 +136,13 @@ def main() -> None:
     ap.add_argument("--workers", type=int, default=min(2, os.cpu_count() or 1))
     ap.add_argument("--out", default="out/bench-field-trial")
     ap.add_argument("--seed", type=int, default=0, help="offset of the trials' seeds")
+    ap.add_argument("--collect-policy", default="nearest-reactive",
+                    help="the heuristic that collects with an exploration share (none: skip "
+                    "the collect figures)")
+    ap.add_argument("--collect-explore", type=float, default=0.2,
+                    help="its exploration share")
+    ap.add_argument("--collect-runs", type=int, default=20,
+                    help="evaluation runs (40 tasks each) of the two greedy models")
     ap.add_argument("--smoke", action="store_true")
     a = ap.parse_args()
     st = TrialSettings()
@@ -143,6 +150,7 @@ def main() -> None:
     minutes = 180.0
     if a.smoke:
         a.aa, a.ab, a.tie, a.carry_runs, a.carry_tasks = 4, 2, 2, 1, 20
+        a.collect_runs = 2
         tcfg = replace(tcfg, max_tasks=40, min_blocks=4)
         minutes = 5.0
         a.out = str(Path(a.out) / "smoke")
@@ -203,6 +211,10 @@ def main() -> None:
 
     ab_done = [r[4] for r in by["ab"] if r[3] == "A"]
     carry = _merge_carry(carries)
+    collect_doc = {}
+    if a.collect_policy != "none":
+        collect_doc = collect_figures(out, a.collect_policy, a.collect_explore, minutes,
+                                      a.collect_runs, a.workers)
     doc = {
         "aa_trials": len(by["aa"]),
         "aa_wrong_verdict_pct": pct(by["aa"], lambda r: r[3] in ("A", "B")),
@@ -222,6 +234,7 @@ def main() -> None:
         "tie_undecided_pct": pct(by["tie"], lambda r: r[3] == "undecided"),
         "tie_wrong_winner_pct": pct(by["tie"], lambda r: r[3] in ("A", "B")),
         "tie_tasks_median": (statistics.median(r[4] for r in by["tie"]) if by["tie"] else None),
+        **collect_doc,
         "carryover": carry,
         "settings": {"margin_s": tcfg.margin_s, "alpha": tcfg.alpha,
                      "max_tasks": tcfg.max_tasks, "block": tcfg.block,
@@ -230,6 +243,51 @@ def main() -> None:
         "wall_s": round(time.perf_counter() - t0, 1),
     }
     print(json.dumps(doc))
+
+
+def collect_figures(out: Path, policy: str, explore: float, minutes: float, runs: int,
+                    workers: int) -> dict:
+    """Issue 27 item 1 on the busy paper-real: ``policy`` collecting ``minutes`` with the
+    exploration share ``explore`` (runtime/collect.py), against the same policy without it
+    (the production lost: exec time per task, in percent) and the greedy model trained on its
+    data against the one trained on as much random data (the random data set and model of the
+    trials), on the same operator runs: the gain over ``policy`` of the first in percent of
+    the second's."""
+    from runtime.collect import collect
+    from runtime.dataset import read_events
+    from runtime.evaluation import evaluate
+
+    cfg = _cfg("paper-real")
+    base = out / "paper-real"
+    tag = f"collect-{policy}-{explore:g}"
+    plain, expl = base / f"collect-{policy}-0" / "data", base / tag / "data"
+    for d, eps in ((plain, 0.0), (expl, explore)):
+        if not (d / "samples.csv").exists():
+            log(f"collecting {minutes:g} min with {policy}, exploration {eps:g}, into {d}")
+            collect(cfg, minutes, d, seed=0, progress=False, policy=policy, explore=eps)
+
+    def mean_task_s(d: Path) -> float:
+        ts = [e["exec_time_s"] for e in read_events(d) if e["kind"] == "task_end"]
+        return sum(ts) / len(ts)
+
+    t_plain, t_expl = mean_task_s(plain), mean_task_s(expl)
+    m_expl = ensure_models(cfg, expl, base / tag, [CELL_MODEL], workers=1, log=log)
+    models = {"rand": str(base / CELL_MODEL.name), "expl": str(m_expl[CELL_MODEL.name])}
+    labels = ["greedy-random-data", f"greedy-{tag}-data", policy]
+    stats = evaluate(cfg, labels, models, runs=runs, seed=5000, workers=workers,
+                     model_for={labels[0]: "rand", labels[1]: "expl"},
+                     aliases={labels[0]: "greedy", labels[1]: "greedy"})
+    t = {k: stats[k].to_json()["exec_time_s_mean"] for k in labels}
+    gain_rand, gain_expl = t[policy] - t[labels[0]], t[policy] - t[labels[1]]
+    return {
+        "collect_cost_pct": round(100.0 * (t_expl - t_plain) / t_plain, 2),
+        "collect_model_gain_vs_random_data_pct": (round(100.0 * gain_expl / gain_rand, 1)
+                                                  if gain_rand > 0 else None),
+        "collect": {"policy": policy, "explore": explore, "minutes": minutes,
+                    "collect_exec_time_s": round(t_expl, 3),
+                    "heuristic_exec_time_s": round(t_plain, 3),
+                    "eval_runs": runs, "eval_exec_time_s": t},
+    }
 
 
 def _merge_carry(carries: list[dict]) -> dict:

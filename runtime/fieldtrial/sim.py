@@ -81,37 +81,8 @@ def run_trial(cfg, make: PolicyMaker, seed: int, trial: TrialConfig) -> SimTrial
 
 def _runner(cfg, seed: int, factory, on_task_end) -> EpisodeRunner:
     """An episode runner that hands each finished task record to ``on_task_end`` before its
-    ``stop()`` is asked (EpisodeRunner's ``on_task_end``; on an EpisodeRunner without it, by
-    its result object, which then is the one its ``run`` fills)."""
-    try:
-        return EpisodeRunner(cfg, seed=seed, policy_factory=factory, on_task_end=on_task_end)
-    except TypeError:
-        pass
-    import runtime.episode as ep
-
-    class _Tasks(list):
-        def append(self, rec) -> None:
-            super().append(rec)
-            on_task_end(rec)
-
-    class _Result(ep.EpisodeResult):
-        def __init__(self) -> None:
-            super().__init__()
-            self.tasks = _Tasks()
-
-    er = EpisodeRunner(cfg, seed=seed, policy_factory=factory)
-    run = er.run
-
-    def run_with(n_tasks: int, stop=None):
-        real = ep.EpisodeResult
-        ep.EpisodeResult = _Result  # type: ignore[misc]
-        try:
-            return run(n_tasks, stop=stop)
-        finally:
-            ep.EpisodeResult = real  # type: ignore[misc]
-
-    er.run = run_with  # type: ignore[method-assign]
-    return er
+    ``stop()`` is asked."""
+    return EpisodeRunner(cfg, seed=seed, policy_factory=factory, on_task_end=on_task_end)
 
 
 def carryover(cfg, make: PolicyMaker, seeds: list[int], tasks: int) -> dict:
