@@ -350,3 +350,40 @@ def histogram_png(stats: dict[str, PolicyStats], path: str | Path, title: str) -
     Path(path).parent.mkdir(parents=True, exist_ok=True)
     fig.savefig(path)
     plt.close(fig)
+
+
+def run_evaluation(cfg, policies: list[str], model: str | None, mc_model: str | None,
+                   runs: int, seed: int, tasks: int | None, mc_budget_s: float,
+                   workers: int | None = None, json_path: str | None = None,
+                   plot: str | None = None, title: str | None = None,
+                   model_for: dict | None = None, extra_models: dict | None = None,
+                   paper: dict | None = None, aliases: dict | None = None) -> tuple[dict, str]:
+    """`hrc-cell evaluate` and its callers (demo, paper): :func:`evaluate` with the progress
+    on stderr, the paper-style table (beside the paper's figures for paper-real), the
+    recommendation, and optionally the JSON and the histogram."""
+    import sys
+
+    models = dict(extra_models or {})
+    if model:
+        models["main"] = model
+    if mc_model:
+        models["mc"] = mc_model
+    stats = evaluate(cfg, policies, models, runs=runs, seed=seed, tasks_per_run=tasks,
+                     mc_budget_s=mc_budget_s, workers=workers, model_for=model_for,
+                     aliases=aliases, progress=True,
+                     log=lambda m: print(m, file=sys.stderr, flush=True))
+    title = title or (f"{cfg.name}, variant {cfg.variant}: {runs} runs x "
+                      f"{tasks or cfg.tasks_per_run} tasks, seed {seed}")
+    ref = paper if paper is not None else (PAPER_REAL.get(cfg.variant)
+                                           if cfg.name == "paper-real" else None)
+    table = format_table(stats, ref, title)
+    rec = recommend(stats)
+    if rec["text"]:
+        table += "\n" + rec["text"]
+    if json_path:
+        write_json(stats, json_path, {"scenario": cfg.name, "variant": cfg.variant,
+                                      "runs": runs, "seed": seed, "mc_budget_s": mc_budget_s,
+                                      "models": models, "recommendation": rec})
+    if plot:
+        histogram_png(stats, plot, title)
+    return stats, table

@@ -25,9 +25,14 @@ from pathlib import Path
 import numpy as np
 
 from runtime.collect import collect
-from runtime.commands import run_evaluation
 from runtime.config import CellConfig, load_scenario
-from runtime.evaluation import PAPER_LAYERS, PAPER_MSE_E3, PAPER_REAL, PAPER_SIM
+from runtime.evaluation import (
+    PAPER_LAYERS,
+    PAPER_MSE_E3,
+    PAPER_REAL,
+    PAPER_SIM,
+    run_evaluation,
+)
 
 DATA_MINUTES = {"paper-sim": 240.0, "paper-real": 240.0}
 
