@@ -24,7 +24,7 @@ from collections.abc import Callable
 from pathlib import Path
 
 from runtime.config import load_scenario
-from runtime.jobs import CELL_MODEL, PAPER_MODEL, ensure_dataset, ensure_models
+from runtime.jobs import CELL_MODEL, PAPER_MODEL, ensure_dataset, model_task
 
 #: the packaged cells of the suite (README, "Scenarios", says how they differ)
 SUITE = ("paper-real", "paper-real-calm", "cyclic-line", "crossing")
@@ -38,7 +38,7 @@ MODEL_FOR = {"greedy-paper": "paper", "greedy": "main", "monte-carlo-fresh": "ma
 
 def summarize(stats: dict) -> dict:
     """The figures of one scenario and variant from its PolicyStats."""
-    from runtime.evaluation import EVALUATION_ONLY, HEURISTICS, recommend
+    from runtime.evaluation import EVALUATION_ONLY, HEURISTICS, compare, recommend
 
     t = {k: v.to_json()["exec_time_s_mean"] for k, v in stats.items()}
     r, re_, o = t["random"], t["reactive"], t.get("oracle")
@@ -52,17 +52,23 @@ def summarize(stats: dict) -> dict:
     pol = {k: {"exec_time_s": round(e, 3), "vs_random": round(e / r, 4),
                "vs_reactive": round(e / re_, 4), "oracle_gain_share": share(e),
                "scaling_mean": stats[k].to_json()["scaling_mean"]} for k, e in t.items()}
-    return {"best_learned": best, "learned_vs_reactive": round(learned[best] / re_, 4),
+    # each policy against the fastest heuristic: the paired difference over the runs [s] (the
+    # same operator in every policy's run k) and its standard error
+    heur = {k: e for k, e in t.items() if k in HEURISTICS}
+    bh = min(heur, key=heur.get) if heur else None
+    for k in pol:
+        if bh is not None and k != bh:
+            d, se = compare(stats, k, bh)
+            pol[k]["vs_best_heuristic_s"] = round(d, 4)
+            pol[k]["vs_best_heuristic_se_s"] = round(se, 4)
+    return {"best_heuristic": bh,
+            "oracle_vs_best_heuristic": (round(o / heur[bh], 4)
+                                         if o is not None and bh is not None else None),
+            "best_learned": best, "learned_vs_reactive": round(learned[best] / re_, 4),
             "learned_vs_random": round(learned[best] / r, 4),
             "oracle_gain_share": share(learned[best]),
             "reactive_vs_random": round(re_ / r, 4), "policies": pol,
             "recommendation": recommend(stats)}
-
-
-def _model_task(cfg, data: Path, base: Path, spec) -> str:
-    """A unit of work: one model of a cell trained unless it is already there (then checked
-    against the data set and the options: runtime/jobs.py)."""
-    return str(ensure_models(cfg, data, base, [spec], workers=1)[spec.name])
 
 
 def suite_tasks(cfgs: list, shared: Path, minutes: float, runs: int, seed: int,
@@ -84,12 +90,14 @@ def suite_tasks(cfgs: list, shared: Path, minutes: float, runs: int, seed: int,
                             (cfg, data, minutes, data_seed)))
             after = (out[-1].key,)
         trained = {}
-        for key, spec in (("main", CELL_MODEL), ("paper", PAPER_MODEL)):
-            out.append(Task(f"{cfg.name}/train/{spec.name}", _model_task,
+        specs = (("main", CELL_MODEL),) + ((("paper", PAPER_MODEL),) if any(
+            MODEL_FOR.get(p) == "paper" for p in policies) else ())
+        for key, spec in specs:
+            out.append(Task(f"{cfg.name}/train/{spec.name}", model_task,
                             (cfg, data, base, spec), after=after,
                             inputs=(str(data / "samples.csv"),)))
             trained[key] = (out[-1].key,)
-        models = {"main": str(base / CELL_MODEL.name), "paper": str(base / PAPER_MODEL.name)}
+        models = {k: str(base / spec.name) for k, spec in specs}
         for v in variants:
             out += evaluation_tasks(cfg.with_variant(v), list(policies), models, runs=runs,
                                     seed=seed, tasks_per_run=tasks, mc_budget_s=mc_budget_s,
