@@ -34,7 +34,7 @@ def run(cfg, st, out, tasks, *, seed=3, on_tick=None, **kw):
     s = open_session(cfg, st, backend="sim", mode="execute", out=out, max_tasks=tasks,
                      seed=seed, web=False, keyboard=False, autostart=True, trial=ARMS, **kw)
     try:
-        s.run(on_tick=None if on_tick is None else (lambda: on_tick(s.controller)))
+        s.run(on_tick=None if on_tick is None else (lambda: on_tick(s)))
         assert s.controller.fault_reason is None
         return s.controller
     finally:
@@ -84,22 +84,32 @@ def test_arms_recorded_before_each_task_then_the_winner_runs(cfg, tmp_path):
     assert winner in rep.markdown.read_text()
 
 
-def test_a_task_interrupted_by_a_pause_is_not_counted_and_its_slot_repeats(cfg, tmp_path):
-    state = {"paused": False}
+def test_tasks_interrupted_by_a_pause_or_a_protective_stop_are_not_counted(cfg, tmp_path):
+    """The operator pauses task 2, the robot stops protectively in task 4: neither counts, the
+    next task takes its slot and arm, and the trial goes on."""
+    state = {"paused": False, "stopped": False}
 
-    def on_tick(ctl):
+    def on_tick(s):
+        ctl, cell = s.controller, s.backend.sim
         if not state["paused"] and ctl.tasks_done == 2 and ctl.state == "placing":
             ctl.command("pause")
             state["paused"] = True
+        elif not state["stopped"] and ctl.tasks_done == 4 and ctl.state == "placing":
+            cell.inject_protective_stop()
+            state["stopped"] = True
         elif ctl.state == "paused":
+            if cell.robot.protective_stop:
+                cell.release_protective_stop()
             ctl.command("resume")
 
-    run(cfg, station(cfg), tmp_path / "d", 8, on_tick=on_tick)
+    run(cfg, station(cfg), tmp_path / "d", 10, on_tick=on_tick)
     tasks = [e for e in trial_events(tmp_path / "d") if e["kind"] == "trial_task"]
-    assert [e["counted"] for e in tasks] == [True, True, False] + [True] * 5
-    assert "paused" in tasks[2]["why"]
+    assert [e["counted"] for e in tasks] == [True, True, False, True, False] + [True] * 5
+    assert "paused" in tasks[2]["why"] and "protective_stop" in tasks[4]["why"]
     assert tasks[3]["slot"] == tasks[2]["slot"] == 2 and tasks[3]["arm"] == tasks[2]["arm"]
-    assert [e["slot"] for e in tasks if e["counted"]] == list(range(7))
+    assert tasks[5]["slot"] == tasks[4]["slot"] == 3 and tasks[5]["arm"] == tasks[4]["arm"]
+    assert [e["slot"] for e in tasks if e["counted"]] == list(range(8))
+    assert tasks[-1]["state"]["tasks"] == 8
 
 
 def test_a_restart_resumes_to_the_verdict_of_an_uninterrupted_test(cfg, tmp_path):
