@@ -44,6 +44,7 @@ import numpy as np
 
 from calibration.board import BoardError, BoardSpec
 from calibration.camera import CameraModelError, intrinsics_from_dict
+from drivers.durable import json_object_line, set_aside_partial_tail
 from drivers.perception.extrinsics import SETUPS, CameraIntrinsics
 
 FORMAT = "hrc-cell/calibration-session"
@@ -137,7 +138,10 @@ class Session:
         return s, data
 
     def _open(self) -> None:
-        self._f = open(self.path / MANIFEST, "a", encoding="utf-8")  # noqa: SIM115
+        mf = self.path / MANIFEST
+        if mf.exists():  # a line cut by a crash: set aside (a .partial file), not glued onto
+            set_aside_partial_tail(mf, json_object_line)
+        self._f = open(mf, "a", encoding="utf-8")  # noqa: SIM115
 
     def close(self) -> None:
         if self._f is not None:

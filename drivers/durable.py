@@ -16,10 +16,12 @@ Nothing here imports ``runtime`` (the calibration files are written from ``drive
 
 from __future__ import annotations
 
+import json
 import os
 import tempfile
 import threading
 import time
+from collections.abc import Callable
 from pathlib import Path
 
 
@@ -65,12 +67,24 @@ def replace_file(path: str | Path, data: bytes | str, *, mode: int | None = None
     return path
 
 
-def set_aside_partial_tail(path: str | Path) -> bytes | None:
+def json_object_line(fragment: bytes) -> bool:
+    """Whether a line cut before its newline is nevertheless a whole JSON object (the crash
+    came between its last byte and the newline): a reader keeps it, so the repair does too."""
+    try:
+        return isinstance(json.loads(fragment.decode("utf-8")), dict)
+    except (ValueError, RecursionError):
+        return False
+
+
+def set_aside_partial_tail(path: str | Path,
+                           whole: Callable[[bytes], bool] | None = None) -> bytes | None:
     """If an append-only file of lines ends in a partial line (a crash mid-write), move that
     fragment, byte for byte, to ``<stem>.partial`` beside it (``samples.partial``,
     ``events.partial``, ``log.partial``) and cut the file at its last complete line, so that
     new lines start on their own and the file stays valid; a cut first line (a header) is set
-    aside the same way, leaving the file empty. Returns the fragment, or None."""
+    aside the same way, leaving the file empty. A fragment ``whole`` accepts (a JSON line that
+    lacks only its newline, :func:`json_object_line`) is ended with its newline instead.
+    Returns the fragment set aside, or None."""
     path = Path(path)
     with open(path, "rb+") as r:
         r.seek(0, 2)
@@ -89,6 +103,12 @@ def set_aside_partial_tail(path: str | Path) -> bytes | None:
             cut = tail.rfind(b"\n")
             keep = cut + 1
         fragment = tail[cut + 1:]
+        if whole is not None and whole(fragment):
+            r.seek(0, 2)
+            r.write(b"\n")
+            r.flush()
+            os.fsync(r.fileno())
+            return None
         with open(path.with_name(path.stem + ".partial"), "ab") as side:
             side.write(fragment + b"\n")
             side.flush()

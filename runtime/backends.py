@@ -213,7 +213,8 @@ def _make_real(cfg, station, use_web, keyboard, keyboard_stream, debounce,
 
 
 def record_streams(be: Backend, directory: str | Path, scenario: str,
-                   session: dict | None = None, manifest: dict | None = None) -> Backend:
+                   session: dict | None = None, manifest: dict | None = None,
+                   sync_s: float | None = None) -> Backend:
     """Wrap ``be``'s clock, robot, tracker and buttons so that every call is also written to
     the session file ``directory/session.mcap`` (a new file; closed with the backend).
     ``session``: how the run was set up (mode, policy, model, seed, tasks), the replay's
@@ -239,7 +240,7 @@ def record_streams(be: Backend, directory: str | Path, scenario: str,
     meta = {**man, "scenario": scenario, "backend": be.name, "realtime": bool(be.realtime),
             "box_replacement": be.box_replacement, "initial_op": be.initial_op,
             **robot_meta(be.robot), "session": dict(session or {})}
-    w = StreamWriter(d, meta)
+    w = StreamWriter(d, meta, sync_s=sync_s)  # fsynced every sync_s ([recording])
     be.clock, be.robot, be.tracker, be.buttons = tap(be.clock, be.robot, be.tracker,
                                                      be.buttons, w)
     be.streams = w

@@ -43,7 +43,7 @@ from pathlib import Path
 
 import numpy as np
 
-from drivers.durable import replace_file, set_aside_partial_tail
+from drivers.durable import json_object_line, replace_file, set_aside_partial_tail
 from runtime.jsonl import InvalidLine, read_json, read_jsonl
 
 FORMAT = "hrc-cell/dataset"
@@ -119,7 +119,7 @@ class DatasetWriter:
             set_aside_partial_tail(samples_path)
         events_path = self.dir / EVENTS
         if events_path.exists():
-            set_aside_partial_tail(events_path)
+            set_aside_partial_tail(events_path, json_object_line)
         new = not samples_path.exists() or samples_path.stat().st_size == 0
         self._f = open(samples_path, "a", newline="", buffering=1)
         if new:

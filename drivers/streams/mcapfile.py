@@ -19,8 +19,11 @@ cell clock's time since its first reading.
 Writing happens on a thread of its own (:class:`SessionSink`): the tick only queues what it
 recorded. A chunk is closed, compressed and written (and the file flushed) when it holds
 ``chunk_bytes`` or ``flush_s`` seconds have passed, so a crash loses at most the chunk being
-filled. :func:`read_session` reads a file that has no summary (killed while recording) or ends
-in a partial chunk: it keeps every complete chunk and reports what it set aside.
+filled; with ``sync_s`` (the station's ``[recording] at_risk_s / 2``) a chunk is closed at
+least that often and fsynced on the writer's thread, so a power cut loses at most about
+``2 * sync_s`` of the session (``max_at_risk_s`` says how much it was). :func:`read_session`
+reads a file that has no summary (killed while recording) or ends in a partial chunk: it keeps
+every complete chunk and reports what it set aside.
 """
 
 from __future__ import annotations
@@ -107,7 +110,7 @@ class SessionSink:
 
     def __init__(self, path: str | Path, manifest: dict, specs: dict[str, ChannelSpec], *,
                  start_ns: int | None = None, chunk_bytes: int = 1024 * 1024,
-                 flush_s: float = 30.0) -> None:
+                 flush_s: float = 30.0, sync_s: float | None = None) -> None:
         self.path = Path(path)
         self.path.parent.mkdir(parents=True, exist_ok=True)
         self._f = open(self.path, "xb")  # noqa: SIM115 (closed in close())
@@ -127,7 +130,15 @@ class SessionSink:
         self.start_ns = time.time_ns() if start_ns is None else int(start_ns)
         self._t0: float | None = None
         self._last_ns = self.start_ns
+        # sync_s: a power cut's bound: a chunk is closed, written and fsynced (on this thread,
+        # off the tick) at least every sync_s while messages come
+        self.sync_s = sync_s
+        if sync_s is not None:
+            flush_s = min(flush_s, sync_s)
         self.chunk_bytes, self.flush_s = chunk_bytes, flush_s
+        self.fsync_s: list[float] = []  # each chunk's fsync
+        self.max_at_risk_s = 0.0  # the longest a message waited to be on disk
+        self._oldest: float | None = None  # when the oldest message not yet on disk came
         self._pending = 0
         self._buf: list[tuple[int, int, bytes, int]] = []  # the chunk being filled
         self._last_flush = time.monotonic()
@@ -211,6 +222,14 @@ class SessionSink:
             if i % 128 == 127:
                 time.sleep(0)  # let the tick thread have the GIL: it waits < a slice
         self._w.flush()  # closes the chunk, writes it, flushes the file
+        if self.sync_s is not None:
+            t0 = time.monotonic()
+            os.fsync(self._f.fileno())
+            t1 = time.monotonic()
+            self.fsync_s.append(t1 - t0)
+            if self._oldest is not None:
+                self.max_at_risk_s = max(self.max_at_risk_s, t1 - self._oldest)
+        self._oldest = None
         self._pending = 0
         self._last_flush = time.monotonic()
 
@@ -238,6 +257,8 @@ class SessionSink:
         if t_s is not None:
             self._last_ns = max(self._last_ns, self.stamp_ns(t_s))
         self._buf.append((self._channel(topic), self._last_ns, bytes(data), seq))
+        if self._oldest is None:
+            self._oldest = time.monotonic()
         self._pending += len(data) + 31
         self.messages += 1
 

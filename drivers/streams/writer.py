@@ -47,7 +47,8 @@ class StreamWriter:
     replaying = False
 
     def __init__(self, directory: str | Path, meta: dict, *, views: bool = True,
-                 chunk_bytes: int | None = None, flush_s: float | None = None) -> None:
+                 chunk_bytes: int | None = None, flush_s: float | None = None,
+                 sync_s: float | None = None) -> None:
         from drivers.streams.views import ViewChannels, view_specs
 
         self.path = Path(directory) / FILE
@@ -58,7 +59,8 @@ class StreamWriter:
             specs.update(view_specs())
         self.sink = SessionSink(self.path, meta, specs, start_ns=meta.get("start_time_ns"),
                                 chunk_bytes=CHUNK_BYTES if chunk_bytes is None else chunk_bytes,
-                                flush_s=FLUSH_S if flush_s is None else flush_s)
+                                flush_s=FLUSH_S if flush_s is None else flush_s,
+                                sync_s=sync_s)
         self._lock = threading.Lock()
         self._batch: list[tuple] = []
         self._seq = 0

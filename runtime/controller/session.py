@@ -243,14 +243,16 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
             else str(model_dir), "seed": seed, "max_tasks": max_tasks, "variant": cfg.variant,
             **({"explore": list(explore)} if max(explore[0], explore[2]) > 0 else {}),
             **({"trial": ftrial.meta()} if ftrial is not None else {})},
-            manifest=session_manifest(cfg, station, model_dir=model_dir))
+            manifest=session_manifest(cfg, station, model_dir=model_dir),
+            sync_s=station.recording.sync_s)
     recorder = None
     out_path = None
     if record:
         out_path = Path(out) if out is not None else default_out(cfg)
         recorder = DatasetWriter(out_path, cfg.name, cfg.dt_s,
                                  [a.button for a in cfg.human.areas],
-                                 [b.name for b in cfg.robot.boxes], cell=cell_origin(cfg))
+                                 [b.name for b in cfg.robot.boxes], cell=cell_origin(cfg),
+                                 sync_s=station.recording.sync_s)  # [recording] at_risk_s
     try:
         be.connect()
         settings = station.controller

@@ -59,6 +59,12 @@ default, so a station file lists only what differs::
     [emulator]
     control_port = 30100         # the emulator's control channel (the simulated operator)
 
+    [recording]                  # the data set and the session file on a power cut
+    at_risk_s = 1.0              # at most this much of the recording (seconds of samples) is
+                                 #   lost on a power cut: both are fsynced every at_risk_s / 2
+                                 #   off the tick (a process crash loses at most the row or
+                                 #   the chunk being written, whatever this says)
+
     [learning]                   # continuous learning: runtime/learning/settings.py
     registry = "models"          #   (model registry, retraining, exploration share)
 
@@ -167,6 +173,19 @@ class PerceptionSettings:
 
 
 @dataclass(frozen=True)
+class RecordingSettings:
+    # at most this many seconds of samples at risk on a power cut: the data set's rows and the
+    # session file's chunks are fsynced every at_risk_s / 2 (drivers/durable.Syncer, the
+    # session writer's thread), so a write waits at most that long and one fsync more
+    at_risk_s: float = 1.0
+
+    @property
+    def sync_s(self) -> float:
+        """How often the recorders fsync."""
+        return self.at_risk_s / 2
+
+
+@dataclass(frozen=True)
 class StationConfig:
     source: str = "(defaults)"
     controller: ControllerSettings = field(default_factory=ControllerSettings)
@@ -179,6 +198,8 @@ class StationConfig:
     learning: LearningSettings = field(default_factory=LearningSettings)
     # the field trial, `hrc-cell run --trial A,B` (runtime/fieldtrial/settings.py)
     trial: TrialSettings = field(default_factory=TrialSettings)
+    # how much of the recording a power cut may take ([recording])
+    recording: RecordingSettings = field(default_factory=RecordingSettings)
 
 
 def is_loopback(host: str) -> bool:
@@ -218,7 +239,7 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
     the cell's operations and commands."""
     root = _Reader(source, data)
     root.unknown_keys({"controller", "hmi", "buttons", "robot", "perception", "emulator",
-                       "learning", "trial"})
+                       "learning", "trial", "recording"})
     c = root.sub("controller", required=False)
     c.unknown_keys({"tick_s", "robot_stale_s", "fresh_s", "reconnect_interval_s",
                     "motion_timeout_factor", "motion_timeout_margin_s", "motion_timeout_max_s",
@@ -355,8 +376,12 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
         raise p.fail("nice", 'the nice value is the worker process\'s: set worker = "process"')
     learning = parse_learning(root.sub("learning", required=False))
     trial = parse_trial(root.sub("trial", required=False))
+    rec = root.sub("recording", required=False)
+    rec.unknown_keys({"at_risk_s"})
+    recording = RecordingSettings(at_risk_s=rec.float(
+        "at_risk_s", default=RecordingSettings.at_risk_s, min=0.02, max=60.0))
     return StationConfig(source, controller, hmi, buttons, robot, perception, control_port,
-                         learning, trial)
+                         learning, trial, recording)
 
 
 def load_station(path: str | Path | None, cfg: CellConfig | None = None) -> StationConfig:

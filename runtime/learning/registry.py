@@ -43,7 +43,7 @@ import threading
 from dataclasses import dataclass
 from pathlib import Path
 
-from drivers.durable import fsync_dir, replace_file, set_aside_partial_tail
+from drivers.durable import fsync_dir, json_object_line, replace_file, set_aside_partial_tail
 from runtime.jsonl import InvalidLine, read_json, read_jsonl
 
 FORMAT = "hrc-cell/model-registry"
@@ -180,7 +180,7 @@ class Registry:
     def _append(self, rec: dict) -> None:
         p = self.root / LOG
         if p.exists():  # a line cut by a crash is set aside (log.partial), not glued onto
-            set_aside_partial_tail(p)
+            set_aside_partial_tail(p, json_object_line)
         with open(p, "a", encoding="utf-8") as f:
             f.write(json.dumps(rec) + "\n")
             f.flush()

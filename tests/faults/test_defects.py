@@ -15,6 +15,11 @@ import pytest
 from runtime.dataset import COLUMNS, DatasetError, DatasetWriter, load_dataset, read_events
 
 ROOT = Path(__file__).resolve().parents[2]
+if str(ROOT) not in sys.path:  # tests.faults.harness, as bench/faults.py imports it
+    sys.path.insert(0, str(ROOT))
+
+from tests.faults.harness import replay_errors  # noqa: E402
+
 LATIN1 = "name = \"caf\u00e9\"\n".encode("latin-1")  # 0xe9: not UTF-8
 
 
@@ -191,34 +196,6 @@ def test_registry_json_and_model_json_are_replaced_whole(small_registry):
         "lineage"]["id"] == "m0002"
 
 
-def replay_errors(log: list[dict]) -> list[str]:
-    """What of a registry's log contradicts the state its own records replay to: a promotion
-    that does not name the model it replaces, or promotes the current one; a rollback whose
-    ``from`` is not the current model or whose ``model`` is not the one below it; an id added
-    twice."""
-    st: list[str] = []
-    added: set[str] = set()
-    bad = []
-    for i, e in enumerate(log):
-        top = st[-1] if st else None
-        if e["event"] == "added":
-            if e["model"] in added:
-                bad.append(f"record {i}: {e['model']} added twice")
-            added.add(e["model"])
-        elif e["event"] == "promoted":
-            if e.get("replaces") != top or e["model"] == top:
-                bad.append(f"record {i}: promoted {e['model']} replacing "
-                           f"{e.get('replaces')}, but {top} was current")
-            st.append(e["model"])
-        elif e["event"] == "rollback":
-            if len(st) < 2 or e.get("from") != top or e["model"] != st[-2]:
-                bad.append(f"record {i}: rollback from {e.get('from')} to {e['model']}, but the "
-                           f"stack was {st}")
-            if len(st) > 1:
-                st.pop()
-    return bad
-
-
 CHILD = r"""
 import random, sys, time
 sys.path.insert(0, {root!r})
@@ -311,3 +288,17 @@ def test_the_lock_is_one_across_threads_and_reentrant(small_registry):
     events = [e["event"] for e in reg.log()]
     assert events[-22:] == ["note"] + ["inside"] * 20 + ["other"]
     assert os.path.exists(reg.root / ".lock")
+
+
+def test_a_log_record_that_lacks_only_its_newline_is_kept_and_ended(small_registry):
+    from runtime.learning.registry import Registry
+
+    reg, _ = small_registry
+    n = len(reg.log())
+    with open(reg.root / "log.jsonl", "a") as f:  # killed between the record and its newline
+        f.write(json.dumps({"time": "x", "event": "note", "by": "test"}))
+    assert len(Registry(reg.root).log()) == n + 1  # the reader keeps it
+    reg.record("next")
+    log = Registry(reg.root).log()
+    assert [e["event"] for e in log[-2:]] == ["note", "next"] and len(log) == n + 2
+    assert not (reg.root / "log.partial").exists()
