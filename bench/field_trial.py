@@ -18,9 +18,17 @@ the same schedule and sequential test as `hrc-cell run --trial A,B`, on the epis
 Each trial runs with the station's defaults (runtime/fieldtrial/settings.py: margin 1 s,
 alpha 0.05, task limit 200, blocks of 2) on its own operator seed. The greedy models are
 trained here on 180 min of random data (seed 0) with runtime.jobs into ``--out`` (reused when
-there). ``--smoke``: a few short trials (a check that it runs, not the figures). The last line
-of stdout is the JSON object; collect_cost_pct and collect_model_gain_vs_random_data_pct
-(issue 27 item 1) are not measured here yet.
+there). ``--smoke``: a few short trials (a check that it runs, not the figures).
+
+- collect (issue 27 item 1, runtime/collect.py): ``--collect-policy`` (nearest-reactive)
+  collecting 180 min with the exploration share ``--collect-explore`` (0.2) against itself
+  without exploration: ``collect_cost_pct``, the exec time per task lost; and greedy trained
+  on its data against greedy trained on the trials' 180 min of random data, on the same 20
+  operator runs: ``collect_model_gain_vs_random_data_pct``, its gain over the heuristic in
+  percent of the random-data model's (targets: <= 3 %, >= 95 %).
+
+Every finished trial is kept in ``--out``/trials.jsonl, so a run cut short goes on where it
+was. The last line of stdout is the JSON object.
 """
 
 from __future__ import annotations
@@ -43,6 +51,11 @@ from runtime.fieldtrial.sequential import TrialConfig  # noqa: E402
 from runtime.fieldtrial.settings import TrialSettings  # noqa: E402
 from runtime.fieldtrial.sim import carryover, run_trial  # noqa: E402
 from runtime.jobs import CELL_MODEL, ensure_dataset, ensure_models  # noqa: E402
+
+#: what the JSON holds also with --smoke (tests/bench runs every bench so)
+SMOKE_KEYS = ("aa_trials", "aa_wrong_verdict_pct", "ab_trials", "ab_correct_verdict_pct",
+              "ab_tasks_to_verdict_median", "tie_equivalent_pct", "collect_cost_pct",
+              "collect_model_gain_vs_random_data_pct", "carryover", "wall_s")
 
 _MODELS: dict = {}
 _CFG: dict = {}
