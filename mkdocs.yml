@@ -51,6 +51,7 @@ nav:
       - Continuous learning: concepts/continuous-learning.md
       - Real time on the cell PC: concepts/real-time.md
       - The packaged cells: concepts/scenarios.md
+      - The backends: concepts/backends.md
   - Reference:
       - Command line: reference/gen/cli.md
       - The cell file: reference/gen/cell-file.md
