@@ -24,6 +24,7 @@ The data selected (runtime/learning/selection.py) and the validation and its ver
 from __future__ import annotations
 
 import dataclasses
+import hashlib
 import json
 import os
 import shutil
@@ -55,6 +56,10 @@ from runtime.learning.validation import holdout_predictions, preferred, validate
 PROGRESS = "progress.json"
 RESULT = "result.json"
 LOGFILE = "retrain.log"
+
+
+def _sha256(path: Path) -> str:
+    return hashlib.sha256(Path(path).read_bytes()).hexdigest()
 
 
 def _figures(validation: dict) -> dict:
@@ -106,7 +111,7 @@ def _stage(job_dir: Path, stage: str, **extra) -> None:
 def run_job(job_dir: str | Path) -> dict:
     """Do the job of ``job_dir`` (in this process: the child's main); returns the result."""
     from runtime.config import load_scenario
-    from runtime.learning.model import SlowdownModel
+    from runtime.learning.model import WEIGHTS, SlowdownModel
     from runtime.learning.train import train_from_dataset
     from runtime.progress import set_progress_factory
 
@@ -176,7 +181,6 @@ def run_job(job_dir: str | Path) -> dict:
         else:
             validation["parent_network"] = _figures(other)
     if network != "trained":  # the candidate is the parent's network: its weights, as they are
-        from runtime.learning.model import WEIGHTS
         for f in (WEIGHTS, "heatmap.png"):
             (inc / f).unlink(missing_ok=True)
         shutil.copyfile(parent_dir / WEIGHTS, inc / WEIGHTS)
@@ -192,6 +196,8 @@ def run_job(job_dir: str | Path) -> dict:
                        "ops_from_parent": [o for o in goals.names if o not in seen]},
         "validation": validation, "train_wall_s": round(train_wall_s, 2),
         "network": network, "trained_from": init,
+        # the weights the trained network started from (fine-tuned: the parent's file)
+        "init_weights_sha256": _sha256(parent_dir / WEIGHTS) if init == "parent" else None,
     }
     _write_json(inc / "model.json", meta)
     dst = reg.root / "models" / spec.id
