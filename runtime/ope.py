@@ -212,6 +212,7 @@ def load_decisions(data_dir: str | Path) -> list[LoggedDecision]:
         raise DatasetError(path, "(file)", "missing: no events recorded, so no decisions to "
                            "evaluate policies from")
     lines = path.read_text().split("\n")
+    last = max((i for i, v in enumerate(lines) if v.strip()), default=-1)
     pending: dict[tuple[int, int], dict] = {}
     out: list[LoggedDecision] = []
     n_dec = 0
@@ -222,7 +223,7 @@ def load_decisions(data_dir: str | Path) -> list[LoggedDecision]:
         try:
             rec = json.loads(line)
         except json.JSONDecodeError as e:
-            if i == len(lines) - 1:  # a partial last line: the recording was interrupted
+            if i == last:  # a partial last line: the recording was interrupted
                 break
             raise DatasetError(path, f"line {lineno}", f"invalid JSON: {e.msg}") from None
         if not isinstance(rec, dict):
