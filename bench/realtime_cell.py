@@ -1,6 +1,7 @@
 """Benchmark: the whole cell in real time on this PC, as the operator starts it.
 
     .venv/bin/python bench/realtime_cell.py [--minutes 10] [--soak] [--perception optimized]
+                                            [--smoke]
 
 ``hrc-cell run --backend real --mode execute --policy greedy`` (a subprocess, started as an
 operator starts it, with a station file) drives:
@@ -51,6 +52,10 @@ and ``rtde_received_pct_outside_faults``: the RTDE share over the seconds no fau
 (2 s before its injection to 5 s after its recovery; ``window_share_outside_faults`` of the
 window), from counters read every second, since a dropped connection or a frozen stream loses
 packages by design.
+
+``--smoke`` (tests/bench: the code path, not the figures): everything above, with a model
+trained here on 3 min of data for 3 epochs and a short round (0.3 s at each area, walking at
+2 m/s), both in a temporary cache, and a 15 s window (``--minutes`` still applies).
 """
 
 from __future__ import annotations
@@ -79,6 +84,11 @@ from sim_backends.ur_emulator.process import EmulatorProcess, free_loopback_host
 
 PY = sys.executable
 CACHE = ROOT / "out" / "realtime_cell"
+SMOKE_KEYS = ("tick_overrun_ms_p99", "tick_ms_p99", "x_h_age_ms_p99", "frames_processed_pct",
+              "rtde_packages_per_s", "emulator_sent_per_s", "rtde_received_pct",
+              "decision_ms_p99", "samples_expected", "samples_recorded", "cpu_pct",
+              "rss_growth_pct", "pose_ms_p50", "estimate_ms_p50", "perception_cpu_ms_per_frame",
+              "targets_met", "page_state")
 RECORDING_STATES = {"picking", "selecting", "placing", "waiting_for_boxes"}
 ACTIVE = {"homing", "picking", "selecting", "placing", "waiting_for_boxes"}
 PERCEPTION = {  # what the gains are measured against (--perception)
@@ -100,22 +110,34 @@ def log(msg: str) -> None:
 
 
 # --------------------------------------------------------------------------- set-up
-def trained_model(cache: Path) -> Path:
+def trained_model(cache: Path, minutes: float = 60.0, max_epochs: int | None = None) -> Path:
+    """Greedy's model: ``minutes`` of data collected and trained as an operator does
+    (`hrc-cell collect`, `hrc-cell train`); ``max_epochs`` (the smoke run's tiny model) trains
+    it here with the scenario's epochs capped, which the command does not offer."""
     model = cache / "model"
     if (model / "model.json").exists():
         return model
     data = cache / "data"
-    log("collecting 60 min of simulated data and training greedy's model (cached)")
+    log(f"collecting {minutes:g} min of simulated data and training greedy's model (cached)")
     subprocess.run([PY, "-m", "runtime.cli", "collect", "--scenario", "paper-real",
-                    "--minutes", "60", "--out", str(data), "--seed", "7"], check=True,
-                   cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
-    subprocess.run([PY, "-m", "runtime.cli", "train", "--data", str(data), "--out",
-                    str(model)], check=True, cwd=ROOT, stdout=subprocess.DEVNULL,
-                   stderr=subprocess.DEVNULL)
+                    "--minutes", f"{minutes:g}", "--out", str(data), "--seed", "7"],
+                   check=True, cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
+    if max_epochs is None:
+        subprocess.run([PY, "-m", "runtime.cli", "train", "--data", str(data), "--out",
+                        str(model)], check=True, cwd=ROOT, stdout=subprocess.DEVNULL,
+                       stderr=subprocess.DEVNULL)
+        return model
+    from dataclasses import replace
+
+    from runtime.learning.train import train_from_dataset
+
+    cfg = load_scenario("paper-real")
+    train_from_dataset(data, replace(cfg, learning=replace(cfg.learning, max_epochs=max_epochs)),
+                       model)
     return model
 
 
-def recording(cache: Path, cfg, soak: bool):
+def recording(cache: Path, cfg, soak: bool, dwell_s: float = 3.0, walk_speed_mps: float = 0.8):
     """The looping recording of the operator's round, its calibration file and its truth."""
     from sim_backends.synthetic_camera import (
         DEFAULT_T_BASE_CAMERA,  # noqa: F401 - the default the bench replaces
@@ -128,7 +150,8 @@ def recording(cache: Path, cfg, soak: bool):
 
     stops = [a.position_m for a in cfg.human.areas]
     hidden = tuple(j for j, a in enumerate(cfg.human.areas) if not a.shared) if soak else ()
-    rnd = operator_round(stops, dwell_s=3.0, walk_speed_mps=0.8, out_of_view=hidden)
+    rnd = operator_round(stops, dwell_s=dwell_s, walk_speed_mps=walk_speed_mps,
+                         out_of_view=hidden)
     name = "round-soak" if soak else "round"
     path = cache / f"{name}.db3"
     cal = cache / f"{name}-camera-to-robot.json"
@@ -381,8 +404,12 @@ class Run:
         a = self.args
         cache = Path(a.cache)
         cache.mkdir(parents=True, exist_ok=True)
-        model = Path(a.model) if a.model else trained_model(cache)
-        rec, cal, rnd = recording(cache, self.cfg, a.soak)
+        if a.smoke:
+            model = Path(a.model) if a.model else trained_model(cache, 3.0, max_epochs=3)
+            rec, cal, rnd = recording(cache, self.cfg, a.soak, dwell_s=0.3, walk_speed_mps=2.0)
+        else:
+            model = Path(a.model) if a.model else trained_model(cache)
+            rec, cal, rnd = recording(cache, self.cfg, a.soak)
         from sim_backends.synthetic_camera import LEAD_IN_FRAMES
 
         out = Path(a.out) if a.out else Path(tempfile.mkdtemp(prefix="realtime-cell-"))
@@ -419,7 +446,8 @@ class Run:
         threads = []
         browser = pw = None
         try:
-            deadline = time.monotonic() + 120
+            # generous bounds for starting (a loaded machine starts slowly), not figures
+            deadline = time.monotonic() + 300
             while True:
                 try:
                     self.get_status()
@@ -444,7 +472,7 @@ class Run:
                 page = browser.new_page()
                 page.goto(self.url)
             # warm-up: the robot works and the first estimate is used
-            deadline = time.monotonic() + 120
+            deadline = time.monotonic() + 300
             while not (self.status.get("x_h_m") and self.status.get("state") in ACTIVE):
                 if proc.poll() is not None or time.monotonic() > deadline:
                     raise SystemExit(f"the cell did not start working: see {out / 'run.log'}")
@@ -651,10 +679,21 @@ def main() -> int:
     ap.add_argument("--fault-every-s", type=float, default=100.0,
                     help="--soak: mean time between faults (uniform in 0.5x-1.5x)")
     ap.add_argument("--no-browser", action="store_true")
+    ap.add_argument("--smoke", action="store_true", help="a tiny model, a short round, 15 s "
+                    "(temporary cache)")
     args = ap.parse_args()
     if args.minutes is None:
-        args.minutes = 120.0 if args.soak else 10.0
-    res = Run(args).run()
+        args.minutes = 0.25 if args.smoke else 120.0 if args.soak else 10.0
+    tmp = None
+    if args.smoke:
+        tmp = tempfile.TemporaryDirectory(prefix="realtime-cell-smoke-")
+        args.cache = tmp.name
+        args.out = args.out or str(Path(tmp.name) / "run")
+    try:
+        res = Run(args).run()
+    finally:
+        if tmp is not None:
+            tmp.cleanup()
     print(json.dumps(res))
     return 0
 
