@@ -197,3 +197,42 @@ def test_the_estimates_agree_with_the_simulator_on_paper_real(tmp_path):
             sim_s["nearest-reactive"] < sim_s["reactive"])
         rec = recommend(est)
         assert rec["best"] == min(est, key=lambda k: est[k].exec_time_s)
+
+
+class _MeanSModel:
+    """A stand-in for a model of target mean_s (the paper's): a constant predicted mean s."""
+
+    target = "mean_s"
+    feature_set = "paper"
+
+    def __init__(self, s: float) -> None:
+        from runtime.scheduling.base import GoalTable
+
+        self.s = s
+        self.goal_table = GoalTable(("a", "b"), np.array([[-1.0, 0.5, 0.25], [0.0, 1.0, 0.25]]),
+                                    np.array([0.3, 0.3]))
+
+    def predict(self, X):
+        return np.full(len(X), self.s)
+
+
+def test_a_mean_s_model_is_converted_to_place_times_for_the_control_variate():
+    from runtime.ope import PlaceTimeModel, _nominal_place_s
+    from runtime.tasks import CellGeometry
+
+    log = _uniform_log(4)
+    for d in log:
+        d.h_op = 1
+    geo = CellGeometry(CFG.robot)
+    q = PlaceTimeModel(log, _MeanSModel(0.5), CFG)
+    nominal = [_nominal_place_s(geo, b, CFG.robot.speed_mps, CFG.robot.accel_mps2, 0.0)
+               for b in range(4)]
+    assert q(log[0], geo.boxes) == pytest.approx(np.array(nominal) / 0.5)
+    # the place motion at full speed: a few seconds, the far boxes longer
+    assert all(5.0 < v < 15.0 for v in nominal)
+    # whatever the control variate, a target matching every logged choice of equal
+    # propensities gets the logged mean
+    same = {d.t_s: d.box for d in log}
+    res = estimate(log, lambda run: _Lookup(same), model=_MeanSModel(0.5), method="dr", cfg=CFG)
+    assert res.place_s == pytest.approx(np.mean([d.place_s for d in log]), abs=1e-9)
+    assert res.control_variate == "mean_s"
