@@ -4,7 +4,7 @@ PY := .venv/bin/python
 STAMP := .venv/.installed
 OUT ?= out
 
-.PHONY: setup demo test lint bench soak paper spread docs docs-build clean
+.PHONY: setup demo test lint bench bench-smoke soak paper spread docs docs-build clean
 
 setup: $(STAMP)
 
@@ -31,8 +31,18 @@ docs: setup
 lint: setup
 	$(PY) -m ruff check .
 
+# Every bench/*.py on its default setting (hours: not in CI). A benchmark accepts --smoke (a tiny
+# setting by counts, its real code path, JSON last line) and declares SMOKE_KEYS, the JSON keys
+# it promises: tests/bench/test_benchmarks.py runs each with --smoke (`make bench-smoke`).
+# A failing benchmark does not stop the others; the target then names each one that failed
+# and exits 1.
 bench: setup
-	for b in bench/*.py; do echo "== $$b"; $(PY) $$b || exit 1; done
+	@failed=""; for b in bench/*.py; do echo "== $$b"; \
+	  $(PY) $$b || { echo "!! $$b failed (exit $$?)"; failed="$$failed $$b"; }; done; \
+	if [ -n "$$failed" ]; then echo "make bench: failed:$$failed"; exit 1; fi
+
+bench-smoke: setup
+	$(PY) -m pytest -q tests/bench
 
 # the whole cell in real time for 2 hours with faults injected (not in CI; bench/realtime_cell.py)
 soak: setup
