@@ -325,8 +325,16 @@ def load_dataset(directory: str | Path) -> Dataset:
     if not p.exists():
         raise DatasetError(p, "(file)", "missing")
     rows: list[list[float]] = []
-    with open(p, newline="") as f:
-        text = f.read()
+    raw = p.read_bytes()
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as e:
+        line = raw.count(b"\n", 0, e.start) + 1
+        if b"\n" not in raw[e.start:]:  # in the last line, cut or not: like any partial row
+            text = raw[:raw.rfind(b"\n") + 1].decode("utf-8", errors="replace") + "\ufffd"
+        else:
+            raise DatasetError(p, f"line {line}", f"not UTF-8 text: byte "
+                               f"0x{raw[e.start]:02x}") from None
     lines = text.split("\n")
     if not lines or not lines[0]:
         raise DatasetError(p, "line 1", "empty file (no header)")

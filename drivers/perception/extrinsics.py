@@ -376,7 +376,8 @@ def _from_dict(src: str, data: Any) -> CameraExtrinsics:
     unknown = sorted(set(d) - _TOP_KEYS)
     if unknown:
         raise ExtrinsicsError(
-            src, unknown[0], "unknown key (put additional metadata under \"extra\")"
+            src, unknown[0] if unknown[0].strip() == unknown[0] != "" else repr(unknown[0]),
+            "unknown key (put additional metadata under \"extra\")"
         )
     fmt = _get(src, d, "format")
     if fmt != FORMAT:

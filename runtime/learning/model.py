@@ -18,6 +18,7 @@ the background and swap it in at a task boundary.
 from __future__ import annotations
 
 import json
+import math
 import os
 from dataclasses import dataclass
 from pathlib import Path
@@ -160,8 +161,12 @@ class SlowdownModel:
         net.load_state_dict({k: v.to(torch.float32) if v.is_floating_point() else v
                              for k, v in state.items()})
         net.eval()
-        folded = fold(net, np.asarray(meta["x_mean"]), np.asarray(meta["x_std"]))
-        goals = GoalTable.from_json(meta["goal_table"])
+        folded = fold(net, np.asarray(meta["x_mean"], dtype=float),
+                      np.asarray(meta["x_std"], dtype=float))
+        try:
+            goals = GoalTable.from_json(meta["goal_table"])
+        except (KeyError, TypeError, ValueError) as e:
+            raise ModelError(mp, "goal_table", f"malformed goal table: {e}") from None
         ops = None
         if "operations" in meta:
             try:
@@ -212,14 +217,40 @@ def _check_meta(path: Path, meta: dict) -> None:
     for k in ("x_mean", "x_std"):
         if len(meta[k]) != len(features):
             raise ModelError(path, k, f"expected {len(features)} values, got {len(meta[k])}")
+        _numbers(path, k, meta[k])
     if any(v <= 0 for v in meta["x_std"]):
         raise ModelError(path, "x_std", "standard deviations must be positive")
+    for k in ("k", "hidden_layers", "hidden_width"):
+        if meta[k] < (0 if k == "hidden_layers" else 1) or meta[k] > 4096:
+            raise ModelError(path, k, f"out of range: {meta[k]}")
+    if not 0 < meta["horizon_s"] < math.inf:
+        raise ModelError(path, "horizon_s", f"must be a positive number, not {meta['horizon_s']}")
+    for k in ("ops", "actions"):
+        if not all(isinstance(v, str) for v in meta[k]):
+            raise ModelError(path, k, "expected a list of names")
     g = meta["goal_table"]
     for k in ("names", "mu_m", "sigma_m"):
         if k not in g:
             raise ModelError(path, f"goal_table.{k}", "missing field")
-    if np.asarray(g["mu_m"]).shape != (len(g["names"]), 3):
-        raise ModelError(path, "goal_table.mu_m", f"expected {len(g['names'])}x3 values")
+    names = g["names"]
+    if not isinstance(names, list) or not all(isinstance(v, str) for v in names):
+        raise ModelError(path, "goal_table.names", "expected a list of names")
+    mu, sigma = g["mu_m"], g["sigma_m"]
+    if not isinstance(mu, list) or len(mu) != len(names) or not all(
+            isinstance(row, list) and len(row) == 3 for row in mu):
+        raise ModelError(path, "goal_table.mu_m", f"expected {len(names)}x3 values")
+    for j, row in enumerate(mu):
+        _numbers(path, f"goal_table.mu_m[{j}]", row)
+    if not isinstance(sigma, list) or len(sigma) != len(names):
+        raise ModelError(path, "goal_table.sigma_m", f"expected {len(names)} values")
+    _numbers(path, "goal_table.sigma_m", sigma)
+
+
+def _numbers(path: Path, field: str, values: list) -> None:
+    """Every value a finite number (not a bool, not a string...)."""
+    for i, v in enumerate(values):
+        if isinstance(v, bool) or not isinstance(v, int | float) or not math.isfinite(v):
+            raise ModelError(path, f"{field}[{i}]", f"expected a finite number, got {v!r}")
 
 
 def check_fits(path: Path | str, meta: dict, cfg) -> None:
