@@ -582,6 +582,32 @@ def format_table(results: dict[str, OPEResult], title: str) -> str:
     return "\n".join(lines + [f"note: {m}" for m in notes])
 
 
+#: the policies that decide with the model
+MODEL_POLICIES = ("greedy", "monte-carlo", "monte-carlo-fresh", "monte-carlo-ops")
+IN_SAMPLE_NOTE = ("the model was trained on this log: a policy that decides with it is "
+                  "estimated optimistically (it prefers the boxes whose logged outcomes the model "
+                  "has learned), its interval too narrow; estimate it on a collection it was not "
+                  "trained on (greedy against the simulator, measured: -4 % on busy "
+                  "paper-real's training log and -11 % on paper-real-calm's; -5 % to +8 % "
+                  "on collections it was not trained on)")
+
+
+def trained_on(model, data: str | Path) -> bool:
+    """Whether ``model`` was trained on the data set in ``data`` (its model.json's data path
+    or fingerprint)."""
+    info = (getattr(model, "meta", None) or {}).get("data") or {}
+    if info.get("path") and Path(info["path"]).resolve() == Path(data).resolve():
+        return True
+    if info.get("fingerprint"):
+        from runtime.dataset import load_dataset
+
+        try:
+            return load_dataset(data).fingerprint() == info["fingerprint"]
+        except (DatasetError, OSError):
+            return False
+    return False
+
+
 #: what ``hrc-cell evaluate --data`` estimates unless told (greedy with a model)
 DEFAULT_POLICIES = ("random", "round-robin", "reactive", "nearest-reactive", "greedy")
 
@@ -613,11 +639,19 @@ def evaluate_log(data: str | Path, policies: list[str], model_dir: str | None = 
     for name in policies:
         results[name] = estimate(decisions, name, model=model, method=method, cfg=cfg,
                                  level=level)
+    if model is not None and trained_on(model, data):
+        for name, r in results.items():
+            if name in MODEL_POLICIES:
+                r.notes.append(IN_SAMPLE_NOTE)
     logged = sorted({d.policy for d in decisions})
     title = (f"{cfg.name}, variant {cfg.variant}: off-policy estimates ({method}) from "
              f"{len(decisions)} logged decisions of {', '.join(logged)} in {data}, "
              f"{int(level * 100)} % intervals")
     rec = recommend(results)
+    if any(IN_SAMPLE_NOTE in r.notes for r in results.values()):
+        rec["in_sample"] = True
+        rec["text"] += (" Not to be trusted for the learned policies: the model was trained on "
+                        "this log (see the note).")
     text = format_table(results, title) + ("\n" + rec["text"] if rec["text"] else "")
     if json_path:
         doc = {"data": str(data), "scenario": meta["scenario"], "variant": cfg.variant,

@@ -236,3 +236,33 @@ def test_a_mean_s_model_is_converted_to_place_times_for_the_control_variate():
     res = estimate(log, lambda run: _Lookup(same), model=_MeanSModel(0.5), method="dr", cfg=CFG)
     assert res.place_s == pytest.approx(np.mean([d.place_s for d in log]), abs=1e-9)
     assert res.control_variate == "mean_s"
+
+
+def test_hrc_cell_collect_and_evaluate_from_the_log(tmp_path, capsys):
+    """`hrc-cell collect --policy reactive --explore 0.3`, then `hrc-cell evaluate --data` with
+    no scenario (the data set knows its cell): a line per policy, the recommendation, the JSON;
+    a collection without decision records and a variant the log was not recorded in are
+    refused, naming the file."""
+    from runtime.cli import main
+
+    d = tmp_path / "d"
+    assert main(["collect", "--scenario", "paper-real", "--minutes", "20", "--out", str(d),
+                 "--policy", "reactive", "--explore", "0.3", "--seed", "1"]) == 0
+    capsys.readouterr()
+    js = tmp_path / "ope.json"
+    assert main(["evaluate", "--data", str(d), "--policies", "reactive,nearest-reactive",
+                 "--method", "ips", "--json", str(js)]) == 0
+    out = capsys.readouterr().out
+    assert "reactive" in out and "nearest-reactive" in out and "best policy here" in out
+    doc = json.loads(js.read_text())
+    assert doc["logged_policies"] == ["reactive"] and doc["method"] == "ips"
+    r = doc["policies"]["reactive"]
+    assert r["exec_time_ci_s"][0] < r["exec_time_s"] < r["exec_time_ci_s"][1]
+    assert 0 < doc["policies"]["nearest-reactive"]["ess"] < r["ess"] <= doc["decisions"]
+    assert doc["recommendation"]["best"] in ("reactive", "nearest-reactive")
+    assert main(["evaluate", "--data", str(d), "--variant", "2"]) == 2
+    assert "variant" in capsys.readouterr().err
+    (d / "events.jsonl").write_text('{"t_s": 0, "run": 0, "kind": "run_start"}\n')
+    assert main(["evaluate", "--data", str(d)]) == 2
+    err = capsys.readouterr().err
+    assert "events.jsonl" in err and "no decision records" in err
