@@ -19,7 +19,11 @@ stream replay checks the policy's box against the recorded one, then explores ex
 live: the draws come from a generator seeded by the session's seed and the number of the
 decision, and the drift boost starts at the recorded drift event. An explored decision carries
 ``info["explore"]`` (``"epsilon"``, or ``"drift"`` while boosted) and ``info["policy_box"]``
-(the policy's choice), which the decision record (the ``decision`` event) keeps. Off by
+(the policy's choice), which the decision record (the ``decision`` event) keeps. The
+probability in force at a decision (0 where the window is full) is
+:meth:`Exploration.epsilon_in_force`, and :func:`mixed_probabilities` each box's probability
+under the policy and its exploration: what the decision records keep for off-policy evaluation
+(runtime/collect.py, runtime/ope.py). Off by
 default (``epsilon = drift_epsilon = 0``): the station's ``[learning] explore_epsilon``,
 ``explore_drift_epsilon``, ``explore_drift_min`` and ``explore_max_fraction`` set it.
 """
