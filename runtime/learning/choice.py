@@ -65,12 +65,16 @@ class Candidate:
         return float(place_median_s if self.horizon == "place" else self.horizon)
 
 
-#: the candidates, in order of preference on a tie (simplest first after the paper's)
+#: the candidates: the paper's model (its inputs, the mean s over one measured place action);
+#: the place-time target on the motion inputs (5 and 3 hidden layers) and on the operations
+#: model's forecast (runtime.learning.features, "ops"). K is estimated from the data in each
+#: training (clustering of the observed s). An ensemble of 3 was a candidate too: it never won
+#: on the tuning cells and costs three trainings, so it is left to `--ensemble`.
 CANDIDATES: tuple[Candidate, ...] = (
     Candidate("motion-place", "motion", "place_s"),
     Candidate("paper-mean", "paper", "mean_s"),
     Candidate("motion-place-L3", "motion", "place_s", hidden_layers=3),
-    Candidate("motion-place-x3", "motion", "place_s", ensemble=3),
+    Candidate("ops-place", "ops", "place_s"),
 )
 
 
@@ -182,9 +186,7 @@ def choose(ds: Dataset, cfg, candidates: Sequence[Candidate] = CANDIDATES,
             trained = dict(pool.map(_train_candidate, jobs, chunksize=1))
     else:
         trained = dict(_train_candidate(j) for j in jobs)
-    from runtime.learning.model import SlowdownModel
-    from runtime.ope import compare, estimate, load_decisions
-    from runtime.scheduling.learned import GreedyPolicy
+    from runtime.ope import load_decisions
 
     try:
         dec = [d for d in load_decisions(ds.path) if d.t_s >= held_from.get(d.run, np.inf)]
@@ -195,6 +197,20 @@ def choose(ds: Dataset, cfg, candidates: Sequence[Candidate] = CANDIDATES,
         short = f"no decision records ({e})"
     if short is not None:  # said in the report and the log, not hidden
         return _by_validation(candidates, trained, w_place, goal_sigma_m, short, log)
+    best, report = judge(dec, candidates, trained, cfg, w_place, log)
+    report["holdout"] = {str(r): (None if t == -np.inf else round(t, 1))
+                         for r, t in held_from.items() if t != np.inf}
+    return Choice(best, best.horizon_s(w_place), report, goal_sigma_m)
+
+
+def judge(dec: list, candidates: Sequence[Candidate], trained: dict, cfg, w_place: float,
+          log: Callable[[str], None] | None = None) -> tuple[Candidate, dict]:
+    """The candidate whose greedy choices have the shortest estimated place time on the
+    logged decisions ``dec`` (runtime.ope.LoggedDecision; ``trained``: candidate name ->
+    model), and the report (module doc)."""
+    from runtime.ope import compare, estimate
+    from runtime.scheduling.learned import GreedyPolicy
+
     timed = [c for c in candidates if c.target == "place_s"]
     if not timed:
         raise ChoiceError("the model choice needs at least one candidate of the place_s "
@@ -202,7 +218,7 @@ def choose(ds: Dataset, cfg, candidates: Sequence[Candidate] = CANDIDATES,
     # one control variate for all: the place-time candidate that fits the held-out data best
     q = min((trained[c.name] for c in timed), key=lambda m: float(m.meta["val_mse"]))
 
-    def greedy(m: SlowdownModel):
+    def greedy(m):
         return lambda run: GreedyPolicy(m)
 
     est = {c.name: estimate(dec, greedy(trained[c.name]), model=q, cfg=cfg)
@@ -238,10 +254,7 @@ def choose(ds: Dataset, cfg, candidates: Sequence[Candidate] = CANDIDATES,
     report = {"method": "doubly robust off-policy estimate of each candidate's greedy place "
                         "time on the held-out runs' decisions (runtime/learning/choice.py, "
                         "runtime/ope.py)",
-              "chosen": best.name, "why": why,
-              "holdout": {str(r): (None if t == -np.inf else round(t, 1))
-                          for r, t in held_from.items() if t != np.inf},
-              "decisions": len(dec),
+              "chosen": best.name, "why": why, "decisions": len(dec),
               "place_median_s": round(w_place, 3), "logged_place_s": round(logged, 4),
               "control_variate": q.meta.get("feature_set", "paper") + "/place_s",
               "candidates": rows,
@@ -251,7 +264,7 @@ def choose(ds: Dataset, cfg, candidates: Sequence[Candidate] = CANDIDATES,
               "learned_vs_best_heuristic_se_s": round(se_h, 4)}
     if log:
         log(f"model choice: {why}")
-    return Choice(best, best.horizon_s(w_place), report, goal_sigma_m)
+    return best, report
 
 
 def train_choice(data_dir: str | Path | Dataset, cfg, ch: Choice, out_dir: str | Path,
