@@ -41,10 +41,11 @@ BOX_SPACING_M = 0.30  # box centres at least this far apart (horizontal): no two
 BOX_PICK_SPACING_M = 0.35  # and this far from the pick point
 PATH_CLEARANCE_M = 0.20  # the straight move pick -> box passes at least this far from the base
 LAYOUTS = ("sides", "scatter")
-# "sides": the boxes on the two sides of the pick direction (two side tables, as paper-real), up
-# to SIDE_MAX on a side, spread evenly over an angular range off the pick direction (a box
-# opposite the pick point would put the straight move through the robot's base)
-SIDE_MAX = 3
+LAYOUT_P = (2 / 3, 1 / 3)  # a scattered layout mostly decides by itself (the nearest box wins)
+# "sides": the boxes in mirrored pairs on the two sides of the pick direction (two side tables,
+# as paper-real: a pair the same distance from the pick point, so the layout alone does not
+# decide), spread evenly over an angular range off the pick direction (a box opposite the pick
+# point would put the straight move through the robot's base); "scatter": anywhere reachable
 SIDE_FROM_DEG = (40.0, 60.0)
 SIDE_TO_DEG = (110.0, 135.0)
 SIDE_JITTER_DEG = 6.0
@@ -190,31 +191,34 @@ def _draw_boxes(rng, layout, n, pick, pick_deg, approach, r_max):
     boxes: list[tuple[float, float]] = []
     notes: list[str] = []
     if layout == "sides":
-        n_left = int(rng.integers(max(0, n - SIDE_MAX), min(SIDE_MAX, n) + 1))
+        m = (n + 1) // 2  # slots on a side; an odd count leaves one box without its mirror
+        lone = +1 if rng.uniform() < 0.5 else -1
         a0, a1 = _u(rng, SIDE_FROM_DEG, 1), _u(rng, SIDE_TO_DEG, 1)
-        note = (f"sides: {n_left} of the boxes to the left of the pick direction and "
-                f"{n - n_left} to the right (drawn U{{{max(0, n - SIDE_MAX)}.."
-                f"{min(SIDE_MAX, n)}}} on the left), on each side spread evenly from {a0:.1f} "
-                f"deg (drawn {_r(SIDE_FROM_DEG)}) to {a1:.1f} deg (drawn {_r(SIDE_TO_DEG)}) "
-                f"off the pick direction, each angle moved by U(-{SIDE_JITTER_DEG:g}, "
-                f"{SIDE_JITTER_DEG:g}) deg, each radius U({SIDE_MIN_RADIUS_M:.2f}, {r_max:.3f}) "
-                "m")
-        slots = [(+1, k, n_left) for k in range(n_left)] + \
-            [(-1, k, n - n_left) for k in range(n - n_left)]
-        for side, k, m in slots:
+        note = (f"sides: the boxes in mirrored pairs on the two sides of the pick direction "
+                f"(two side tables: each pair the same distance from the pick point), {m} slots "
+                f"a side spread evenly from {a0:.1f} deg (drawn {_r(SIDE_FROM_DEG)}) to "
+                f"{a1:.1f} deg (drawn {_r(SIDE_TO_DEG)}) off the pick direction, each angle "
+                f"moved by U(-{SIDE_JITTER_DEG:g}, {SIDE_JITTER_DEG:g}) deg, each radius "
+                f"U({SIDE_MIN_RADIUS_M:.2f}, {r_max:.3f}) m"
+                + (f"; the odd box without a mirror on the {'left' if lone > 0 else 'right'} "
+                   "(drawn: either, 1/2 each)" if n % 2 else ""))
+        for k in range(m):
             centre = a0 + (a1 - a0) * (k + 0.5) / m
+            sides = (+1, -1) if 2 * k + 1 < n else (lone,)
             for _ in range(SIDE_TRIES):
                 off = round(centre + rng.uniform(-SIDE_JITTER_DEG, SIDE_JITTER_DEG), 1)
-                deg = round(_wrap_deg(pick_deg + side * off), 1)
                 r = _u(rng, (SIDE_MIN_RADIUS_M, r_max), 3)
-                xy = _polar(r, deg)
-                if _box_ok(xy, boxes, pick, pick, approach, r_max):
+                pair = [(side, round(_wrap_deg(pick_deg + side * off), 1)) for side in sides]
+                xys = [_polar(r, deg) for _, deg in pair]
+                if all(_box_ok(xy, boxes + xys[:i], pick, pick, approach, r_max)
+                       for i, xy in enumerate(xys)):
                     break
             else:
                 return None
-            boxes.append(xy)
-            notes.append(f"{'left' if side > 0 else 'right'} side: {off:.1f} deg off the pick "
-                         f"direction (angle {deg:.1f} deg), radius {r:.3f} m")
+            for (side, deg), xy in zip(pair, xys, strict=True):
+                boxes.append(xy)
+                notes.append(f"{'left' if side > 0 else 'right'} side: {off:.1f} deg off the "
+                             f"pick direction (angle {deg:.1f} deg), radius {r:.3f} m")
     else:
         note = (f"scatter: each box at a radius U({BOX_MIN_RADIUS_M:.2f}, {r_max:.3f}) m and an "
                 "angle U(-180, 180) deg, drawn again until it is clear of the others and of the "
@@ -312,7 +316,7 @@ def draw_cell(seed: int) -> Cell:
     release = _u(rng, RELEASE_S, 1)
     r_max = max_box_radius_m(approach)
     n_boxes = int(rng.integers(N_BOXES[0], N_BOXES[1] + 1))
-    layout = LAYOUTS[int(rng.integers(len(LAYOUTS)))]
+    layout = LAYOUTS[0] if rng.uniform() < LAYOUT_P[0] else LAYOUTS[1]
     while True:  # rejection sampling: the same stream, so still the seed's one cell
         pick_r = _u(rng, PICK_RADIUS_M, 3)
         pick_deg = _u(rng, PICK_ANGLE_DEG, 1)
@@ -476,8 +480,8 @@ def cell_toml(c: Cell) -> str:
     add(f"position_m = {_xyz(c.pick[0], c.pick[1], TABLE_Z_M)}")
     add("")
     note(f"{n_b} boxes (drawn U{{{N_BOXES[0]}..{N_BOXES[1]}}}), the layout drawn from "
-         f"{' / '.join(LAYOUTS)} (1/2 each): {c.layout_note}. Every approach point (box + "
-         "approach_height_m) "
+         f"sides {LAYOUT_P[0]:.2f} / scatter {LAYOUT_P[1]:.2f}: {c.layout_note}. Every approach "
+         "point (box + approach_height_m) "
          f"within {REACH_M - REACH_MARGIN_M:.2f} m of the base (the UR5e's reach {REACH_M} m, "
          f"margin {REACH_MARGIN_M} m: horizontal radius <= {c.r_max:.3f} m), every box at least "
          f"{BOX_MIN_RADIUS_M} m from the base, {BOX_SPACING_M} m from the others and "
