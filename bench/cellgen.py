@@ -2,10 +2,11 @@
 what the random policy sees in a short simulated run (mean speed scaling s, exec time per task,
 the share of ticks slowed). Prints a table, then one JSON object as the last stdout line.
 
-    .venv/bin/python bench/cellgen.py [--seeds 1:11] [--tasks 40] [--runs 1]
+    .venv/bin/python bench/cellgen.py [--seeds 1:11] [--tasks 40] [--runs 1] [--smoke]
 
 Default: ten tuning seeds (runtime.cellgen.TUNING_SEEDS); the held-out seeds are for reports
 only. The figures are counts and simulated time (no wall-clock figure): the same on any machine.
+``--smoke`` (tests/bench: the code path, not the figures): seeds 1 and 2, 5 tasks.
 """
 
 from __future__ import annotations
@@ -19,6 +20,10 @@ import numpy as np
 from runtime.cellgen import draw_cell, generated_config
 from runtime.episode import EpisodeRunner
 from runtime.scheduling import make_policy
+
+SMOKE_KEYS = ("cells", "random_scaling_median", "random_scaling_min", "random_scaling_max",
+              "cells_scaling_below_0_9_frac", "random_exec_per_task_s_min",
+              "random_exec_per_task_s_max", "per_cell")
 
 
 def seed_range(text: str) -> range:
@@ -53,7 +58,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--seeds", type=seed_range, default=range(1, 11), help="A:B (B excluded)")
     ap.add_argument("--tasks", type=int, default=40, help="tasks per run")
     ap.add_argument("--runs", type=int, default=1, help="runs per cell")
+    ap.add_argument("--smoke", action="store_true", help="seeds 1 and 2, 5 tasks")
     args = ap.parse_args(argv)
+    if args.smoke:
+        args.seeds, args.tasks = range(1, 3), 5
     rows = [measure(s, args.tasks, args.runs) for s in args.seeds]
     print("| seed | boxes | areas (kinds) | typical dwell s | mix w | safety | random mean s | "
           "slowed % | stopped % | exec s/task |")
