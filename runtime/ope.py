@@ -54,6 +54,13 @@ would have left (a policy that empties the near boxes first pays for it later; t
 does not). Round-robin, which depends on its own previous choices, is evaluated on its own
 replayed sequence of choices per run (its memory follows its choices, not the logged ones),
 under that same assumption; the result's notes say so.
+
+Measured against the simulator (``hrc-cell evaluate``, 20 runs x 40 tasks), from a 180-minute
+random collection: on busy paper-real reactive -5 % and nearest-reactive +4 to +6 % (dr / ips),
+outside their intervals: the one-step blind spot above (a policy's own choices set when its
+next decisions come, at which moment of the operator's cycle); on paper-real-calm -3.5 % (dr)
+and -0.2 % (ips). Greedy with a model trained on the log itself -4 % and -11 %: optimistic (the
+notes say so, :data:`IN_SAMPLE_NOTE`).
 """
 
 from __future__ import annotations
