@@ -28,8 +28,11 @@ other malformed row. Re-opening after a crash sets a cut last row (or a cut head
 ``samples.partial`` (``events.partial``) before appending. On a power cut, what the OS had not
 written is at risk: the writer fsyncs the files every ``sync_s`` on a thread of its own
 (:class:`drivers.durable.Syncer`; the station's ``[recording] at_risk_s``: by default at most
-1 s of samples). ``meta.json`` and ``cell.toml`` are replaced whole (temporary file, fsync,
-rename).
+1 s of samples), and then the rows and events are written (and flushed, each) in order by a
+writer thread as they come, not on the caller's (the tick's) thread: a process crash loses
+the rows not yet handed to the OS, normally the one being written, during a slow fsync the
+few given meanwhile. ``meta.json`` and ``cell.toml`` are replaced whole (temporary file,
+fsync, rename).
 """
 
 from __future__ import annotations
@@ -37,6 +40,8 @@ from __future__ import annotations
 import datetime as _dt
 import json
 import math
+import queue
+import threading
 import warnings
 from dataclasses import dataclass
 from pathlib import Path
@@ -126,9 +131,14 @@ class DatasetWriter:
             self._f.write(",".join(COLUMNS) + "\n")
             self._f.flush()
         self._ev = open(events_path, "a", buffering=1)
-        # a power cut: the rows are flushed to the OS at once and fsynced by the syncer's
-        # thread every sync_s (None: never, as before; the station's [recording] at_risk_s)
+        # a power cut: the rows are fsynced by the syncer's thread every sync_s (None: never,
+        # and each row written on the caller's thread; the station's [recording] at_risk_s).
+        # With it the rows are written, in order, by a writer thread of their own as soon as
+        # they come: on ext4 an append waits for the journal commit an fsync started (100+ ms
+        # on a busy disk), which must not be the tick's wait
         self._sync = None
+        self._q: queue.SimpleQueue | None = None
+        self._error: BaseException | None = None
         if sync_s is not None:
             from drivers.durable import Syncer
 
@@ -136,8 +146,49 @@ class DatasetWriter:
             self._sync.add(self._f)
             self._sync.add(self._ev)
             self._sync.wrote()  # the header, a new file's directory entry
+            self._q = queue.SimpleQueue()
+            self._writer = threading.Thread(target=self._write_lines, name="dataset-writer",
+                                            daemon=True)
+            self._writer.start()
         self.rows = 0
         self.run = self.next_run
+
+    def _put(self, f, line: str) -> None:
+        if self._q is None:
+            f.write(line)
+            f.flush()
+            return
+        if self._error is not None:
+            raise DatasetError(self.dir, "(writing)", f"the recorder's writer thread failed: "
+                               f"{type(self._error).__name__}: {self._error}")
+        self._q.put((f, line))
+
+    def _write_lines(self) -> None:
+        assert self._q is not None and self._sync is not None
+        while True:
+            item = self._q.get()
+            if item is None:
+                return
+            if isinstance(item, threading.Event):  # drain(): all before it is written
+                item.set()
+                continue
+            try:
+                f, line = item
+                f.write(line)
+                f.flush()  # handed to the OS now: a crash of the process keeps it
+                self._sync.wrote()
+            except BaseException as e:  # a full disk...: said at the next sample and close
+                self._error = e
+                return
+
+    def drain(self) -> None:
+        """Return when every row and event given so far is handed to the OS."""
+        if self._q is not None and self._writer.is_alive():
+            done = threading.Event()
+            self._q.put(done)
+            while not done.wait(0.5):
+                if not self._writer.is_alive():
+                    break
 
     def new_run(self) -> int:
         """Start a new run id (call when the recording is discontinuous)."""
@@ -150,18 +201,12 @@ class DatasetWriter:
         fields = [str(self.run), f"{t_s:.3f}", *(_fmt(float(v)) for v in x_r),
                   *(_fmt(float(v)) for v in xh), *(_fmt(float(v)) for v in g_r),
                   str(int(h_op)), f"{s:.4f}"]
-        self._f.write(",".join(fields) + "\n")
-        self._f.flush()
-        if self._sync is not None:
-            self._sync.wrote()
+        self._put(self._f, ",".join(fields) + "\n")
         self.rows += 1
 
     def event(self, t_s: float, kind: str, **data) -> None:
-        self._ev.write(json.dumps({"t_s": round(t_s, 3), "run": self.run, "kind": kind, **data})
-                       + "\n")
-        self._ev.flush()
-        if self._sync is not None:
-            self._sync.wrote()
+        self._put(self._ev, json.dumps({"t_s": round(t_s, 3), "run": self.run, "kind": kind,
+                                        **data}) + "\n")
 
     @property
     def syncer(self):
@@ -169,6 +214,9 @@ class DatasetWriter:
         return self._sync
 
     def close(self) -> None:
+        if self._q is not None and self._writer.is_alive():
+            self._q.put(None)  # after every row given: written in order, then the thread ends
+            self._writer.join()
         for f in (self._f, self._ev):
             if not f.closed:
                 f.flush()
@@ -177,6 +225,10 @@ class DatasetWriter:
         for f in (self._f, self._ev):
             if not f.closed:
                 f.close()
+        if self._error is not None:
+            err, self._error = self._error, None
+            raise DatasetError(self.dir, "(writing)", f"the recorder's writer thread failed: "
+                               f"{type(err).__name__}: {err}")
 
     def __enter__(self) -> DatasetWriter:
         return self

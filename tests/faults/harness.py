@@ -32,6 +32,8 @@ import json
 import os
 import shutil
 import signal
+import subprocess
+import sys
 import warnings
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -226,9 +228,11 @@ class DatasetWorkload(Workload):
         w.new_run()
         for i in range(self.rows):
             w.sample(*self.row(i))
+            w.drain()  # written by the writer's thread: the mark after its bytes
             mark("row", i)
             if i % 4 == 3:
                 w.event(i * 0.1, "task_end", box=i)
+                w.drain()
                 mark("event", i)
         w.close()
 
@@ -569,3 +573,53 @@ def replay_errors(log: list[dict]) -> list[str]:
             if len(st) > 1:
                 st.pop()
     return bad
+
+
+# --------------------------------------------------------------------------- concurrency
+
+CHILD = r"""
+import random, sys, time
+sys.path.insert(0, {root!r})
+from runtime.learning.registry import Registry, RegistryError
+
+root, seed, n, start = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
+_stack = Registry.stack
+def slow_stack(self, log=None):  # the review's widened window: the state read, then a pause
+    st = _stack(self, log)
+    time.sleep(0.002)
+    return st
+Registry.stack = slow_stack
+reg = Registry(root)
+rng = random.Random(seed)
+import os
+while not os.path.exists(start):  # both processes go at once
+    time.sleep(0.001)
+done = 0
+for i in range(n):
+    ids = reg.ids()
+    try:
+        if rng.random() < 0.5:
+            reg.rollback(by=f"p{{seed}}")
+        else:
+            reg.promote(rng.choice(ids), by=f"p{{seed}}")
+        done += 1
+    except RegistryError:
+        pass
+print(done)
+"""
+
+
+def run_concurrent_registry_ops(root: Path, n_each: int, seeds=(1, 2)) -> int:
+    """Two processes promote and roll back at random on one registry at once (seeded), the
+    window between reading the state and writing the change widened as the review did;
+    returns the operations they did."""
+    start = root.parent / "start"
+    start.unlink(missing_ok=True)
+    code = CHILD.format(root=str(Path(__file__).resolve().parents[2]))
+    procs = [subprocess.Popen([sys.executable, "-c", code, str(root), str(s), str(n_each),
+                               str(start)], stdout=subprocess.PIPE, text=True)
+             for s in seeds]
+    start.write_text("go")
+    outs = [p.communicate(timeout=600)[0] for p in procs]
+    assert all(p.returncode == 0 for p in procs), outs
+    return sum(int(o.strip()) for o in outs)

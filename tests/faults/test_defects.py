@@ -6,7 +6,6 @@ from __future__ import annotations
 
 import json
 import os
-import subprocess
 import sys
 from pathlib import Path
 
@@ -18,7 +17,7 @@ ROOT = Path(__file__).resolve().parents[2]
 if str(ROOT) not in sys.path:  # tests.faults.harness, as bench/faults.py imports it
     sys.path.insert(0, str(ROOT))
 
-from tests.faults.harness import replay_errors  # noqa: E402
+from tests.faults.harness import replay_errors, run_concurrent_registry_ops  # noqa: E402
 
 LATIN1 = "name = \"caf\u00e9\"\n".encode("latin-1")  # 0xe9: not UTF-8
 
@@ -194,52 +193,6 @@ def test_registry_json_and_model_json_are_replaced_whole(small_registry):
     assert not list((reg.root / ".incoming").iterdir())
     assert json.loads((reg.root / "models" / "m0002" / "model.json").read_text())[
         "lineage"]["id"] == "m0002"
-
-
-CHILD = r"""
-import random, sys, time
-sys.path.insert(0, {root!r})
-from runtime.learning.registry import Registry, RegistryError
-
-root, seed, n, start = sys.argv[1], int(sys.argv[2]), int(sys.argv[3]), sys.argv[4]
-_stack = Registry.stack
-def slow_stack(self, log=None):  # the review's widened window: the state read, then a pause
-    st = _stack(self, log)
-    time.sleep(0.002)
-    return st
-Registry.stack = slow_stack
-reg = Registry(root)
-rng = random.Random(seed)
-import os
-while not os.path.exists(start):  # both processes go at once
-    time.sleep(0.001)
-done = 0
-for i in range(n):
-    ids = reg.ids()
-    try:
-        if rng.random() < 0.5:
-            reg.rollback(by=f"p{{seed}}")
-        else:
-            reg.promote(rng.choice(ids), by=f"p{{seed}}")
-        done += 1
-    except RegistryError:
-        pass
-print(done)
-"""
-
-
-def run_concurrent_registry_ops(root: Path, n_each: int, seeds=(1, 2)) -> int:
-    """Two processes promote and roll back at random on one registry at once (seeded);
-    returns the operations they did."""
-    start = root.parent / "start"
-    code = CHILD.format(root=str(ROOT))
-    procs = [subprocess.Popen([sys.executable, "-c", code, str(root), str(s), str(n_each),
-                               str(start)], stdout=subprocess.PIPE, text=True)
-             for s in seeds]
-    start.write_text("go")
-    outs = [p.communicate(timeout=600)[0] for p in procs]
-    assert all(p.returncode == 0 for p in procs), outs
-    return sum(int(o.strip()) for o in outs)
 
 
 def test_two_processes_acting_at_once_leave_a_log_that_replays_to_the_state(small_registry):
