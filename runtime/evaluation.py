@@ -293,7 +293,7 @@ def recommend(stats: dict[str, PolicyStats]) -> dict:
     best = min(mean, key=mean.get) if mean else None
     out = {"best": best, "best_learned": None, "best_heuristic": None,
            "learned_vs_heuristic": None, "margin_s": None, "margin_se_s": None,
-           "heuristic_as_good": None, "text": ""}
+           "heuristic_as_good": None, "heuristic_faster": None, "text": ""}
     if not heur or not learned:
         out["text"] = f"best policy here: {best}" if best else ""
         return out
@@ -303,10 +303,12 @@ def recommend(stats: dict[str, PolicyStats]) -> dict:
     out.update(best_learned=bl, best_heuristic=bh,
                learned_vs_heuristic=round(learned[bl] / heur[bh], 4),
                margin_s=round(diff, 3), margin_se_s=round(se, 3), heuristic_as_good=as_good)
+    out["heuristic_faster"] = bool(-diff > 2.0 * se)
     if as_good:
         out["best"] = bh
+        rel = "faster than" if out["heuristic_faster"] else "as good as"
         out["text"] = (f"best policy here: {bh} (no data, no training needed). The heuristic "
-                       f"{bh} is as good as the best learned policy, {bl}: {heur[bh]:.2f} s "
+                       f"{bh} is {rel} the best learned policy, {bl}: {heur[bh]:.2f} s "
                        f"against {learned[bl]:.2f} s per task, a difference of "
                        f"{diff:+.2f} s (standard error {se:.2f} s over the runs).")
     else:

@@ -39,6 +39,13 @@ def test_a_learned_policy_is_recommended_only_when_it_is_really_faster():
     assert r["heuristic_as_good"] is True and r["best"] == "reactive"
     assert "is as good as the best learned policy, greedy" in r["text"]
     assert "no data, no training needed" in r["text"]
+    assert r["heuristic_faster"] is False
+    # a heuristic faster by more than 2 standard errors is said to be faster, not "as good"
+    worse = _stats({"random": [20, 21, 19, 20], "nearest-reactive": [15, 15.2, 14.9, 15.1],
+                    "greedy": [17, 17.1, 16.9, 17.2]})
+    r = recommend(worse)
+    assert r["best"] == "nearest-reactive" and r["heuristic_faster"] is True
+    assert "is faster than the best learned policy, greedy" in r["text"]
     # the oracle is never recommended (it needs the simulated future)
     assert recommend(_stats({"random": [20], "oracle": [10]}))["best"] == "random"
 
