@@ -56,7 +56,12 @@ def test_the_recorded_session_replays_to_its_samples_and_decisions(tmp_path):
     live = (DATA / "live" / "samples.csv").read_text()
     assert live.count("\n") > 50 and (tmp_path / "rep" / "samples.csv").read_text() == live
     want = _decisions(read_events(DATA / "live"))
-    assert len(want) == 4 and _decisions(read_events(tmp_path / "rep")) == want
+    got = _decisions(read_events(tmp_path / "rep"))
+    # the recording predates the decision records' available boxes, probabilities and state
+    # (runtime/collect.py): the replay agrees on every field it has, and adds those
+    assert len(want) == 4 and [{k: e[k] for k in w} for e, w in zip(got, want, strict=True)] \
+        == want
+    assert all({"available", "probabilities", "state"} <= set(e) for e in got)
 
 
 def test_a_shadow_replay_with_another_model_reports_every_decision(tmp_path):
