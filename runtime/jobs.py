@@ -42,11 +42,19 @@ CELL_MODEL = ModelSpec("model")
 
 
 def ensure_dataset(cfg: CellConfig, directory: Path, minutes: float, seed: int,
-                   log: Callable[[str], None] | None = None) -> Path:
+                   log: Callable[[str], None] | None = None, cluster: str = "local") -> Path:
     """Collect ``minutes`` of random-policy data into ``directory`` unless its samples are
-    already there."""
+    already there. ``cluster``: "local" (here, in this process) or a Ray cluster
+    (runtime/sweep.py; ``directory`` must then be where every node sees it)."""
     from runtime.collect import collect
 
+    if cluster != "local" and not (directory / "samples.csv").exists():
+        from runtime.sweep import Task, run_tasks
+
+        directory.parent.mkdir(parents=True, exist_ok=True)
+        run_tasks([Task(f"{cfg.name}/collect", ensure_dataset,
+                        (cfg, directory, minutes, seed))], cluster=cluster, label="collect",
+                  shared_dir=directory.parent, progress=False, log=log)
     if not (directory / "samples.csv").exists():
         if log:
             log(f"{cfg.name}: collecting {minutes:g} min of data (random policy) into "
@@ -90,10 +98,27 @@ def check_reusable(model_dir: Path, cfg: CellConfig, fingerprint: str, options: 
                              f"delete {model_dir} to retrain")
 
 
+def model_task(cfg: CellConfig, data: Path, out: Path, spec: ModelSpec) -> str:
+    """A unit of work of the sweeps (runtime/sweep.py): one model trained unless it is already
+    there (then checked, :func:`check_reusable`); its directory."""
+    return str(ensure_models(cfg, data, out, [spec], workers=1)[spec.name])
+
+
 def ensure_models(cfg: CellConfig, data: Path, out: Path, specs: list[ModelSpec],
-                  workers: int = 2, log: Callable[[str], None] | None = None) -> dict[str, Path]:
+                  workers: int = 2, log: Callable[[str], None] | None = None,
+                  cluster: str = "local") -> dict[str, Path]:
     """Train the models of ``specs`` on ``data`` under ``out`` (those not already there, in up
-    to ``workers`` processes, one thread each); returns name -> directory."""
+    to ``workers`` processes, one thread each); returns name -> directory. ``cluster``:
+    "local" (this PC's processes) or a Ray cluster (runtime/sweep.py: one task per model;
+    ``data`` and ``out`` must be where every node sees them)."""
+    if cluster != "local":
+        from runtime.sweep import Task, run_tasks
+
+        res = run_tasks([Task(f"{cfg.name}/train/{s.name}", model_task, (cfg, data, out, s),
+                              inputs=(str(data / "samples.csv"),)) for s in specs],
+                        cluster=cluster, workers=workers, label="train", shared_dir=out,
+                        progress=False, log=log)
+        return {s.name: Path(res[f"{cfg.name}/train/{s.name}"]) for s in specs}
     from runtime.dataset import load_dataset
     from runtime.learning.choice import candidates_for, choose, is_auto
     from runtime.learning.model import META

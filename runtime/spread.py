@@ -22,7 +22,6 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from runtime.collect import collect
 from runtime.config import CellConfig
 
 #: the paper's margin of greedy over random (Table III: 18.6 / 24.7 and 20.2 / 24.9, rounded as
@@ -48,26 +47,39 @@ def _ratio_and_share(t: float, random_t: float, oracle_t: float) -> tuple[float,
     return ratio, ((random_t - t) / gain if gain > 0 else None)
 
 
+def _train_task(cfg: CellConfig, data: Path, model: Path, horizon_s: float) -> float:
+    """A unit of work: the model of one data seed trained with the scenario's settings and
+    ``horizon_s``; its test MSE."""
+    from runtime.learning.train import train_from_dataset
+
+    return float(train_from_dataset(data, cfg, model, horizon_s=horizon_s).test_mse)
+
+
 def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
            policies: list[str], runs: int, seed: int, tasks: int | None = None,
            mc_budget_s: float = 0.1, workers: int | None = None, variant: int | None = None,
-           log=print) -> dict:
+           log=print, cluster: str = "local", shared_dir: Path | None = None) -> dict:
     """Collect (on ``cfg`` as given) and train once per data seed, evaluate on ``variant``
     (default: cfg's); returns the JSON document, also written to ``out/spread-v{variant}.json``.
     Evaluating the other variant with the same ``out`` reuses the data sets and models, as
-    `hrc-cell paper` evaluates both variants with one model."""
+    `hrc-cell paper` evaluates both variants with one model. Every collection, training and
+    batch of evaluation runs is a task of one sweep (runtime/sweep.py) on ``cluster`` ("local":
+    up to ``workers`` processes of this PC; or a Ray cluster), data sets and models under
+    ``shared_dir`` (default ``out``: on a cluster, a directory every node sees)."""
     from runtime.dataset import DatasetError, load_dataset, read_meta
-    from runtime.evaluation import evaluate
+    from runtime.evaluation import evaluation_stats, evaluation_tasks
+    from runtime.jobs import ensure_dataset
     from runtime.learning.model import META, ModelError, SlowdownModel
-    from runtime.learning.train import SPLITS, train_from_dataset
+    from runtime.learning.train import SPLITS
+    from runtime.sweep import Task, run_tasks
 
     def _trained(data: Path, fingerprint: str, model: Path, horizon_s: float) -> float:
         """Train unless the model is already there (then it must have been trained on this
         data set, ``fingerprint``, with this window, split, ensemble, layer count or grid, batch
         size and weight average);
         its test MSE either way."""
-        if not (model / META).exists():
-            return train_from_dataset(data, cfg, model, horizon_s=horizon_s).test_mse
+        if not (model / META).exists():  # (trained by the sweep)
+            raise ModelError(model / META, "", "missing after the sweep that trains it")
         m = SlowdownModel.load(model, cfg)
         if m.meta["data"]["fingerprint"] != fingerprint:
             raise ModelError(model / META, "data.fingerprint",
@@ -95,21 +107,59 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
     if len(set(data_seeds)) != len(data_seeds):
         raise ValueError(f"data seeds repeat: {data_seeds}")
     out.mkdir(parents=True, exist_ok=True)
+    shared = Path(shared_dir) if shared_dir is not None else out
     t0 = time.perf_counter()
     ev = cfg.with_variant(variant) if variant else cfg
-    base = evaluate(ev, ["random", "oracle"], {}, runs=runs, seed=seed, tasks_per_run=tasks,
-                    mc_budget_s=mc_budget_s, workers=workers)
+    ts = evaluation_tasks(ev, ["random", "oracle"], {}, runs=runs, seed=seed,
+                          tasks_per_run=tasks, mc_budget_s=mc_budget_s,
+                          prefix=f"{cfg.name}/base")
+    seeds = {}
+    for ds_seed in data_seeds:
+        d, m = shared / f"data-{ds_seed}", shared / f"model-{ds_seed}"
+        key = f"{cfg.name}/data-{ds_seed}"
+        models = {"main": (m, cfg.learning.horizon_s)}
+        if "monte-carlo" in policies:  # the paper's Monte Carlo plans with its longer window
+            models["mc"] = (shared / f"model-mc-{ds_seed}", cfg.learning.mc_horizon_s)
+        after: tuple[str, ...] = ()
+        if not (d / "samples.csv").exists():
+            ts.append(Task(f"{key}/collect", ensure_dataset, (cfg, d, minutes, ds_seed)))
+            after = (ts[-1].key,)
+        else:  # checked before any work: a data set of another cell, a model of other data
+            recorded_on = read_meta(d).get("scenario")
+            if recorded_on != cfg.name:
+                raise DatasetError(d / "meta.json", "scenario",
+                                   f"collected on the cell {recorded_on!r}, where this spread "
+                                   f"runs {cfg.name!r}; pass --scenario {recorded_on} or "
+                                   f"delete {d} to collect again")
+            fp = load_dataset(d).fingerprint()
+            for md, h in models.values():
+                if (md / META).exists():
+                    _trained(d, fp, md, h)
+        trained = {}
+        for k, (md, h) in models.items():
+            if not (md / META).exists():
+                ts.append(Task(f"{key}/train/{md.name}", _train_task, (cfg, d, md, h),
+                               after=after, inputs=(str(d / "samples.csv"),)))
+                trained[k] = (ts[-1].key,)
+        ts += evaluation_tasks(ev, policies, {k: str(v[0]) for k, v in models.items()},
+                               runs=runs, seed=seed, tasks_per_run=tasks,
+                               mc_budget_s=mc_budget_s, prefix=key, after=trained)
+        seeds[ds_seed] = (d, m, models)
+    res = run_tasks(ts, cluster=cluster, workers=workers, label="spread", shared_dir=shared,
+                    log=log)
+
+    def stats_of(prefix: str, labels: list[str]) -> dict:
+        return evaluation_stats(labels, [r for k, r in res.items()
+                                         if k.startswith(f"{prefix}/evaluate/")])
+
+    base = stats_of(f"{cfg.name}/base", ["random", "oracle"])
     random_t = base["random"].to_json()["exec_time_s_mean"]
     oracle_t = base["oracle"].to_json()["exec_time_s_mean"]
     log(f"spread: random {random_t:.2f} s, oracle {oracle_t:.2f} s per task "
         f"({runs} runs, seed {seed})")
     trainings: list[Training] = []
-    for ds_seed in data_seeds:
-        d = out / f"data-{ds_seed}"
-        m = out / f"model-{ds_seed}"
-        if not (d / "samples.csv").exists():
-            collect(cfg, minutes, d, seed=ds_seed, progress=False)
-        ds = load_dataset(d)  # read once: its length here, its fingerprint for reused models
+    for ds_seed, (d, m, models) in seeds.items():
+        ds = load_dataset(d)  # read once: its length here, its fingerprint for the check
         recorded_on = read_meta(d).get("scenario")
         if recorded_on != cfg.name:
             raise DatasetError(d / "meta.json", "scenario",
@@ -122,12 +172,9 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
                 "(collected earlier; delete it to collect again)")
         fp = ds.fingerprint()
         test_mse = _trained(d, fp, m, cfg.learning.horizon_s)
-        models = {"main": str(m)}
-        if "monte-carlo" in policies:  # the paper's Monte Carlo plans with its longer window
-            _trained(d, fp, out / f"model-mc-{ds_seed}", cfg.learning.mc_horizon_s)
-            models["mc"] = str(out / f"model-mc-{ds_seed}")
-        stats = evaluate(ev, policies, models, runs=runs, seed=seed,
-                         tasks_per_run=tasks, mc_budget_s=mc_budget_s, workers=workers)
+        if "mc" in models:
+            _trained(d, fp, *models["mc"])
+        stats = stats_of(f"{cfg.name}/data-{ds_seed}", list(policies))
         row = {}
         for p in policies:
             js = stats[p].to_json()

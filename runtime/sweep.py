@@ -161,6 +161,16 @@ class Results(dict):
                 "tasks": [r.to_json() for r in self.runs.values()]}
 
 
+def add_cluster_arguments(p) -> None:
+    """``--cluster`` and ``--shared-dir`` on a sweep command's argparse parser."""
+    p.add_argument("--cluster", default="local", help="where the sweep's tasks run: local "
+                   "(this PC's worker processes, the default), auto (the Ray cluster of "
+                   "RAY_ADDRESS or of this machine), ray://HOST:PORT (Ray Client) or HOST:PORT; "
+                   "Ray needs the cluster extra: pip install 'hrc-cell[cluster]'")
+    p.add_argument("--shared-dir", help="where the data sets and models go, a directory every "
+                   "node of the cluster sees at the same path (default: --out)")
+
+
 def task_log(message: str) -> None:
     """A log function tasks can be given (picklable): a line on the worker's stderr (Ray
     forwards it to the driver's)."""
@@ -261,6 +271,17 @@ def _check(tasks: list[Task]) -> dict[str, Task]:
     return by_key
 
 
+def check_cluster(cluster: str) -> None:
+    """A ``--cluster`` value must be one of :data:`CLUSTERS`."""
+    import re
+
+    if cluster in ("local", "ray-local", "auto") or re.fullmatch(
+            r"(ray://)?[A-Za-z0-9.\-\[\]:]+:\d+", cluster):
+        return
+    raise ValueError(f"--cluster: {cluster!r} is none of local, ray-local, auto, "
+                     "ray://HOST:PORT, HOST:PORT")
+
+
 def _ray_init(cluster: str, workers: int | None):
     """Import Ray and connect (or start it in this process for ``ray-local``)."""
     if cluster == "ray-local" and "ray" not in sys.modules:
@@ -290,6 +311,7 @@ def run_tasks(tasks: Iterable[Task], cluster: str = "local", workers: int | None
     """Run ``tasks`` (each after the tasks its ``after`` names) on ``cluster`` (module doc);
     returns ``key -> result`` in the tasks' order, with where each ran. ``on_done(key,
     result)`` is called in the driver as each task completes; ``log`` gets the summary."""
+    check_cluster(cluster)
     tasks = list(tasks)
     by_key = _check(tasks)
     t0 = time.perf_counter()

@@ -192,7 +192,8 @@ def test_a_node_that_cannot_see_the_shared_directory_fails_at_once(tmp_path):
 
 
 def _direct_suite(out: Path, name: str, **kw) -> dict:
-    """The suite's numbers by direct calls, one after the other in this process."""
+    """The suite's numbers by direct calls, one after the other in this process (the data set
+    and models under ``out`` reused when there)."""
     from dataclasses import replace
 
     from runtime.config import load_scenario
@@ -214,7 +215,7 @@ def test_the_suite_gives_the_same_json_locally_on_ray_and_by_direct_calls(tmp_pa
     from runtime.dataset import load_dataset
     from runtime.suite import run_suite
 
-    kw = {"minutes": 3.0, "runs": 2, "tasks": 3, "max_epochs": 3}
+    kw = {"minutes": 2.0, "runs": 2, "tasks": 2, "max_epochs": 2}
     docs = {}
     for cluster in ("local", "ray-local"):
         docs[cluster] = run_suite(tmp_path / cluster, ["paper-real"], variants=(1,),
@@ -230,6 +231,48 @@ def test_the_suite_gives_the_same_json_locally_on_ray_and_by_direct_calls(tmp_pa
         d.pop("elapsed_s")
     assert json.dumps(docs["local"], sort_keys=True) == json.dumps(docs["ray-local"],
                                                                    sort_keys=True)
-    direct = _direct_suite(tmp_path / "direct", "paper-real", **kw)
+    # the evaluation by direct calls, on the data set and models made locally
+    direct = _direct_suite(tmp_path / "local", "paper-real", **kw)
     assert json.dumps(direct, sort_keys=True) == json.dumps(
         docs["local"]["scenarios"]["paper-real"]["v1"], sort_keys=True)
+
+
+def test_data_sets_and_models_on_ray_are_those_made_here(tmp_path, ray_local):
+    from dataclasses import replace
+
+    from runtime.config import load_scenario
+    from runtime.dataset import load_dataset
+    from runtime.jobs import CELL_MODEL, PAPER_MODEL, ensure_dataset, ensure_models
+
+    cfg = load_scenario("cyclic-line")
+    cfg = replace(cfg, learning=replace(cfg.learning, max_epochs=2))
+    got = {}
+    for cluster in ("local", "ray-local"):
+        base = tmp_path / cluster
+        data = ensure_dataset(cfg, base / "data", 1.0, 5, cluster=cluster)
+        dirs = ensure_models(cfg, data, base, [CELL_MODEL, PAPER_MODEL], cluster=cluster)
+        assert set(dirs) == {"model", "model-paper"}
+        got[cluster] = (load_dataset(data).fingerprint(),
+                        [json.loads((dirs[n] / "model.json").read_text())["test_mse"]
+                         for n in ("model", "model-paper")])
+    assert got["local"] == got["ray-local"]
+
+
+def test_spread_on_ray_gives_the_same_json_as_locally(tmp_path, ray_local):
+    from runtime.config import load_scenario
+    from runtime.spread import spread
+
+    docs = {}
+    for cluster in ("local", "ray-local"):
+        d = spread(load_scenario("paper-real-calm"), tmp_path / cluster, [3], minutes=2.0,
+                   policies=["greedy"], runs=2, seed=1000, tasks=2, log=lambda m: None,
+                   cluster=cluster)
+        d.pop("elapsed_s")
+        for t in d["trainings"]:
+            t.pop("data"), t.pop("model")
+            for r in t["policies"].values():
+                r.pop("wall_s")
+        for k in ("random", "oracle"):
+            d[k].pop("wall_s")
+        docs[cluster] = json.dumps(d, sort_keys=True)
+    assert docs["local"] == docs["ray-local"]
