@@ -68,6 +68,13 @@ def test_a_reactive_collection_with_exploration_records_what_ope_needs(tmp_path)
         assert t["place_s"] == pytest.approx(t["exec_time_s"] - t["pick_s"], abs=2e-3)
     log = load_decisions(tmp_path)
     assert len(log) == len(dec) and log[0].propensity(log[0].box) > 0
+    # where the window was full only reactive's box could be logged: another target's
+    # estimate says it rests on the other decisions
+    from runtime.ope import estimate
+
+    res = estimate(log, "nearest-reactive", method="ips", cfg=cfg)
+    assert res.support < 1.0 and any("could not choose" in n for n in res.notes)
+    assert estimate(log, "reactive", method="ips", cfg=cfg).support == 1.0
 
 
 def test_a_random_collection_of_variant_2_is_uniform_over_the_boxes_left(tmp_path):
