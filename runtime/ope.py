@@ -548,7 +548,8 @@ def recommend(results: dict[str, OPEResult]) -> dict:
     best = min(mean, key=mean.get) if mean else None
     out = {"best": best, "best_learned": None, "best_heuristic": None,
            "learned_vs_heuristic": None, "margin_s": None, "margin_se_s": None,
-           "heuristic_as_good": None, "text": f"best policy here (estimated): {best}"
+           "heuristic_as_good": None, "heuristic_faster": None,
+           "text": f"best policy here (estimated): {best}"
            if best else ""}
     if not heur or not learned:
         return out
@@ -557,10 +558,11 @@ def recommend(results: dict[str, OPEResult]) -> dict:
     as_good = not (diff > 2.0 * se)
     out.update(best_learned=bl, best_heuristic=bh,
                learned_vs_heuristic=round(learned[bl] / heur[bh], 4),
-               margin_s=round(diff, 3), margin_se_s=round(se, 3), heuristic_as_good=as_good)
+               margin_s=round(diff, 3), margin_se_s=round(se, 3), heuristic_as_good=as_good,
+               heuristic_faster=bool(-diff > 2.0 * se))
     if as_good:
         out["best"] = bh
-        rel = ("faster than" if -diff > 2.0 * se else "as good as")
+        rel = "faster than" if out["heuristic_faster"] else "as good as"
         out["text"] = (f"best policy here (estimated from the log): {bh} (no training needed). "
                        f"The heuristic {bh} is {rel} the best learned policy, {bl}: "
                        f"{heur[bh]:.2f} s against {learned[bl]:.2f} s per task, a difference of "

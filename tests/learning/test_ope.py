@@ -86,6 +86,33 @@ def test_the_weights_are_the_known_propensities():
     assert res.clusters == 3 and compare(res, res) == (0.0, 0.0)
 
 
+def test_the_recommendation_weighs_the_difference_by_its_standard_error():
+    log = _uniform_log(5, runs=12, tasks=30)
+    slow = {d.t_s: d.box for d in log}  # the logged choice: the logged mean
+    best = {}
+    for d in log:  # a box whose logged place times were short, where one was logged
+        best[d.t_s] = d.box if d.place_s < 12.0 else (d.box + 1) % 4
+
+    class _Named(_Lookup):
+        def __init__(self, boxes, name):
+            super().__init__(boxes)
+            self.name = name
+
+    res = {"reactive": estimate(log, lambda r: _Named(slow, "reactive"), method="ips", cfg=CFG),
+           "greedy": estimate(log, lambda r: _Named(best, "greedy"), method="ips", cfg=CFG)}
+    rec = recommend(res)
+    assert rec["best_learned"] == "greedy" and rec["best_heuristic"] == "reactive"
+    assert rec["best"] == "greedy" and rec["heuristic_as_good"] is False
+    assert rec["margin_s"] > 2 * rec["margin_se_s"] and rec["heuristic_faster"] is False
+    # the other way round: the heuristic faster by more than 2 standard errors says so
+    res = {"reactive": res["greedy"], "greedy": res["reactive"]}
+    for k, v in res.items():
+        v.policy = k
+    rec = recommend(res)
+    assert rec["best"] == "reactive" and rec["heuristic_faster"] is True
+    assert "faster than" in rec["text"]
+
+
 def _bandit(rng, runs: int, tasks: int) -> list[LoggedDecision]:
     """Runs of an operator state z (AR(1), N(0, 1) stationary) and a run-level disturbance u
     (AR(1) too: the decisions of one run are correlated); a logging policy that prefers a box by
