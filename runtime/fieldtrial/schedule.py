@@ -6,12 +6,22 @@ pause or a fault interrupted it, gives its slot to the next task). Slots come in
 from ``(seed, block index)`` alone, so the schedule is balanced after every block, the same
 after a restart (nothing to store) and the same in a replay.
 
-Why blocks of 2 by default (measured on the simulated busy paper-real, greedy against
-reactive, bench/field_trial.py ``carryover``): the task after a greedy task is no faster or
-slower, beyond its standard error, than the task after a reactive one, so one task's choice
-does not measurably carry over into the next and the shortest balanced block is the best
-one: the pair's two tasks are 20-40 s apart, so a change of operator or pace hits both arms
-alike, and the pair's difference is the test's observation (sequential.py).
+Why blocks of 2 by default, and what carries over (measured on the simulated busy paper-real,
+greedy against reactive, 8 runs of 200 tasks whose arm was drawn task by task,
+bench/field_trial.py ``carryover``): a greedy task after a reactive one takes 0.15 s
+(standard error 0.20 s) longer than after a greedy one, nothing; but a reactive task after a
+greedy one is 0.89 s (s.e. 0.35 s) *faster* than after a reactive one: greedy leaves the cell
+in a better state for the next task. The lag-1 correlation of exec times is small either way
+(0.05 in runs of one policy, 0.04 interleaved). So interleaving measures the arms' difference
+as it is when they alternate, and with a carry-over like this one it is smaller than between
+separate runs: greedy's gain over reactive measured 3.98 s per task (median over 100 trials)
+against 4.9 s between separate evaluation runs. That costs tasks to a verdict, never the
+winner's sign here; with an arm whose effect on the next task is larger than its own margin, a
+trial on blocks of 2 can call two policies equivalent that differ in separate runs. Blocks
+of 2 are kept as the default because they are the shortest balanced ones: a change of
+operator or pace within the 20-40 s of a pair hits both arms alike, and the pair's
+difference is the test's observation (sequential.py). ``block`` (the station's
+``[trial] block``) sets longer permuted blocks.
 """
 
 from __future__ import annotations
