@@ -129,6 +129,9 @@ class URRobotConfig:
                                     f"unknown key (allowed: {', '.join(sorted(names))})")
         kwargs = dict(table)
         if "tcp_offset" in kwargs and kwargs["tcp_offset"] is not None:
+            if not isinstance(kwargs["tcp_offset"], list | tuple):
+                raise URConfigError(source, f"{prefix}tcp_offset",
+                                    f"expected 6 numbers, got {kwargs['tcp_offset']!r}")
             kwargs["tcp_offset"] = tuple(kwargs["tcp_offset"])
         try:
             return cls(source=source, **kwargs)

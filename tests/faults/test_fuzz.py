@@ -62,3 +62,17 @@ def test_the_check_tells_a_raw_exception_from_the_projects_error(bases, tmp_path
         own_error(ConfigError("elsewhere.toml", "k", "bad"), (ConfigError,), p)
     check_cell(bases, bases.cell)  # the valid file loads
     check_cell(bases, b"\xff\xfe")  # not UTF-8: the project's error
+
+
+def test_what_the_long_fuzz_run_found_stays_fixed(tmp_path):
+    """bench/faults.py (seed 29) found a station whose robot's tcp_offset is not a list
+    ending in a raw TypeError."""
+    from drivers.ur.config import URConfigError
+    from runtime.controller.settings import load_station
+
+    p = tmp_path / "station.toml"
+    p.write_text('[robot]\nhost = "192.168.1.10"\ntcp_offset = true\n')
+    with pytest.raises(URConfigError) as ei:
+        load_station(p)
+    own_error(ei.value, (URConfigError,), p)
+    assert "robot.tcp_offset" in str(ei.value)
