@@ -4,6 +4,7 @@ a frozen model; and, on a shift without change, its false drift alarms and swaps
 
     .venv/bin/python bench/adaptation.py [--scenario paper-real] [--quick]
         [--kinds thresholds,areas,box,habits] [--seed 1] [--model DIR] [--out DIR] [--smoke]
+        [--cluster local|auto|ray://HOST:PORT] [--shared-dir DIR] [--workers N]
 
 Without ``--model`` it collects 240 min of the scenario's data (seed 7) and trains the model the
 cell starts with (cached under ``--out``). Each change: a shift of 150 cell minutes changed at
@@ -18,6 +19,12 @@ without change. The adapting cell runs the station's defaults
 its data brought, README) and holds out at most 5 min (``holdout_max_min``). Each change also
 runs greedy swapped at the change to a model trained on as much data of the changed cell as
 the initial model had (the "retrained offline" reference: what a full retraining gets).
+Each shift (a change, and the shift without change) is a task of one sweep (runtime/sweep.py),
+after the initial model's: ``--cluster`` spreads them over a Ray cluster (``--shared-dir``: the
+initial model there, where every node sees it; each shift's runs under ``--out``, which must be
+shared too); locally they run one after the other unless ``--workers``. The adapting cell's
+figures depend on the time its retrainings take (they pass as cell time), so they are the same
+from run to run only where the cores are not shared: what a cluster gives, one shift per node.
 Progress on stderr; the last line of stdout:
 
 {"changes": {KIND: {"recovery_min", "frozen_penalty_pct", "adapted_penalty_pct",
@@ -47,6 +54,7 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 from runtime.adaptation import CHANGES, adapt, initial_model  # noqa: E402
 from runtime.config import load_scenario  # noqa: E402
 from runtime.learning.settings import LearningSettings  # noqa: E402
+from runtime.sweep import Task, add_cluster_arguments, run_tasks, task_log  # noqa: E402
 
 BENCH_LEARNING = replace(LearningSettings(), holdout_max_min=5.0)
 SMOKE_KEYS = ("changes", "false_swaps", "false_alarms", "targets", "change_at_min", "shift_min",
@@ -69,6 +77,11 @@ def main() -> None:
                     "per change beside three more seeds; default 0: not run)")
     ap.add_argument("--smoke", action="store_true", help="change at 4 of 10 min, 10 min of "
                     "data, 3 epochs, thresholds only, 4 min without change")
+    add_cluster_arguments(ap)
+    ap.add_argument("--workers", type=int, default=1, help="with --cluster local: shifts at "
+                    "once (default 1, one after the other, as the README's figures were "
+                    "measured: the adapting cell's retrainings run in real time, so shifts side "
+                    "by side on the same cores change its figures)")
     args = ap.parse_args()
     cfg = load_scenario(args.scenario)
     learning = BENCH_LEARNING
@@ -85,15 +98,33 @@ def main() -> None:
     at, minutes, data_min = ((4.0, 10.0, 10.0) if args.smoke else (30.0, 90.0, 120.0)
                              if args.quick else (60.0, 150.0, 240.0))
     quiet_min = args.no_change_min or (60.0 if args.quick else 240.0)
-    model = Path(args.model) if args.model else initial_model(
-        cfg, out / f"initial-{data_min:g}", data_min, log=log)
     kinds = [k for k in args.kinds.split(",") if k]
+    # the shifts are tasks of one sweep (runtime/sweep.py), after the initial model's
+    shared = Path(args.shared_dir) if args.shared_dir else out
+    tasks, after = [], ()
+    if args.model:
+        model = Path(args.model)
+    else:
+        init = shared / f"initial-{data_min:g}"
+        model = init / "model"
+        tasks.append(Task(f"{cfg.name}/initial-model", initial_model, (cfg, init, data_min),
+                          {"log": task_log}))
+        after = (tasks[-1].key,)
+    shift = {"model_dir": model, "seed": args.seed, "learning": learning, "log": task_log}
+    for kind in kinds:
+        tasks.append(Task(f"{cfg.name}/shift/{kind}", adapt, (cfg, kind, at, minutes, out),
+                          {**shift, "reference_minutes": data_min,
+                           "informed_futures": args.informed}, after=after,
+                          inputs=(str(model / "model.json"),)))
+    tasks.append(Task(f"{cfg.name}/shift/none", adapt, (cfg, "none", 0.0, quiet_min, out),
+                      shift, after=after, inputs=(str(model / "model.json"),)))
+    log(f"{len(kinds)} changes ({minutes:g} min, changed at {at:g}) and {quiet_min:g} min "
+        f"without change, on {args.cluster}")
+    docs = run_tasks(tasks, cluster=args.cluster, workers=args.workers, label="adaptation",
+                     shared_dir=shared, log=log)
     changes = {}
     for kind in kinds:
-        log(f"change {kind}: {minutes:g} min, changed at {at:g}")
-        doc = adapt(cfg, kind, at, minutes, out, model_dir=model, seed=args.seed,
-                    learning=learning, reference_minutes=data_min,
-                    informed_futures=args.informed, log=log)
+        doc = docs[f"{cfg.name}/shift/{kind}"]
         s = doc["summary"]
         a = doc["arms"]["adapting"]
         changes[kind] = {
@@ -123,9 +154,7 @@ def main() -> None:
             "explored_decisions": a["explored_decisions"],
         }
         log(f"change {kind}: {json.dumps(changes[kind])}")
-    log(f"no change: {quiet_min:g} min")
-    quiet = adapt(cfg, "none", 0.0, quiet_min, out, model_dir=model, seed=args.seed,
-                  learning=learning, log=log)
+    quiet = docs[f"{cfg.name}/shift/none"]
     rec = [v["recovery_min"] for v in changes.values()]
     print(json.dumps({
         "scenario": cfg.name, "quick": args.quick, "seed": args.seed,
