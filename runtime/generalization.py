@@ -15,7 +15,8 @@ same seeded operator runs in each variant (runtime/suite.py, one sweep). Then, p
 - the learned policy's share of the oracle's gain over random.
 
 And the off-policy check (variant 1, the collection's own): each of the heuristics and greedy
-estimated from the collection alone (runtime/ope.py, doubly robust), against its simulated exec
+estimated from a second random collection alone (runtime/ope.py, doubly robust; not the one
+greedy's model learned from, on which it would look better than it is), against its simulated exec
 time per task: the absolute error in percent, and whether the log recommends what the simulator
 recommends (greedy where it beats the best heuristic by more than 2 standard errors, else that
 heuristic; the same rule both ways).
@@ -61,14 +62,19 @@ def cell_figures(entry: dict, variant: int) -> dict:
             "oracle_gain_share": pol[learned]["oracle_gain_share"]}
 
 
-def ope_check(data: Path, model_dir: Path, sim: dict, log: Callable[[str], None]) -> dict:
-    """Off-policy estimates from the collection in ``data`` against the simulator's variant-1
-    figures ``sim`` (the suite entry's v1 policies)."""
+def ope_check(data: Path, model_dir: Path, sim: dict, minutes: float,
+              log: Callable[[str], None]) -> dict:
+    """Off-policy estimates against the simulator's variant-1 figures ``sim`` (the suite
+    entry's v1 policies), from a second random collection of ``minutes`` (data seed 1, into
+    ``data``): greedy's model was trained on the first, and a model judged on its own training
+    log looks better than it is (runtime/ope.py)."""
     from runtime.dataset import dataset_cell
+    from runtime.jobs import ensure_dataset
     from runtime.learning.model import SlowdownModel
     from runtime.ope import compare, estimate, load_decisions, recommend
 
-    cfg = dataset_cell(data)
+    cfg = dataset_cell(model_dir.parent / "data")
+    ensure_dataset(cfg, data, minutes, seed=1)
     model = SlowdownModel.load(model_dir, cfg)
     dec = load_decisions(data)
     res = {p: estimate(dec, p, model=model, cfg=cfg) for p in OPE_POLICIES}
@@ -147,8 +153,8 @@ def run_generalization(seeds: list[int], out: Path, minutes: float = 180.0, runs
              if (v_key := f"v{v}") in entry}
         if ope and 1 in variants:
             try:
-                c["ope"] = ope_check(out / name / "data", out / name / "model",
-                                     entry["v1"]["policies"], log)
+                c["ope"] = ope_check(out / name / "data-ope", out / name / "model",
+                                     entry["v1"]["policies"], minutes, log)
             except ValueError as e:  # no overlap, no records: said, not hidden
                 c["ope_error"] = str(e)
                 log(f"{name}: off-policy check failed: {e}")
