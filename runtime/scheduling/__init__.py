@@ -11,7 +11,10 @@ same algorithm when the item is gripped, from the state then, with the greedy mo
 the batched planner needs ~0.05 s, so it no longer has to hide in the pick, and the state it
 plans from is not 4-5 s old. ``monte-carlo-ops`` is monte-carlo-fresh whose rollouts draw the
 operator's future operations from the operation model learned from the button presses
-(runtime/learning/opmodel.py: durations and transitions) instead of uniformly from the goal set.
+(runtime/learning/opmodel.py: durations and transitions) instead of uniformly from the goal set,
+and in variant 2 plans to the end of the boxes' cycle, undiscounted (every box is filled in every
+cycle, so what a choice changes is when each box is used against where the operator will be:
+``MonteCarloPolicy._horizon``).
 """
 
 from __future__ import annotations
@@ -67,7 +70,8 @@ def make_policy(name: str, cfg, model=None, seed: int = 0,
                                  decide_at="start_of_pick" if name == "monte-carlo"
                                  else "end_of_pick",
                                  human="operations" if name == "monte-carlo-ops" else "uniform",
-                                 rollout="greedy" if name == "monte-carlo-ops" else "random")
+                                 rollout="greedy" if name == "monte-carlo-ops" else "random",
+                                 cycle=name == "monte-carlo-ops")
             p.name = name
     elif name == "oracle":
         if simulate is None:

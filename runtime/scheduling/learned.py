@@ -113,7 +113,7 @@ class MonteCarloPolicy:
     def __init__(self, model, budget_s: float = 4.0, discount: float = 0.9, max_depth: int = 4,
                  chunk: int = 2048, seed: int = 0, max_rollouts: int | None = None,
                  pool: int = 512, decide_at: str = "start_of_pick",
-                 human: str = "uniform", rollout: str = "random") -> None:
+                 human: str = "uniform", rollout: str = "random", cycle: bool = False) -> None:
         if decide_at not in ("start_of_pick", "end_of_pick"):
             raise ValueError(f"decide_at must be start_of_pick or end_of_pick, not {decide_at!r}")
         if human not in HUMAN_MODELS:
@@ -128,6 +128,7 @@ class MonteCarloPolicy:
                              f"not {rollout!r}")
         self.human = human
         self.rollout = rollout
+        self.cycle = cycle
         self.decide_at = decide_at
         self.model = model
         self.pool = pool
@@ -164,10 +165,11 @@ class MonteCarloPolicy:
         deadline = math.inf if fixed is not None else time.perf_counter() + self.budget_s
         limit = fixed // A if fixed is not None else self.max_rollouts
         table = self._reward_table(rng, np.asarray(ctx.pick_m, dtype=np.float32), goals)
+        depth, discount = self._horizon(ctx)
         sums = np.zeros(A)
         count = 0
         while True:
-            sums += self._rollouts(rng, avail, ctx, table)
+            sums += self._rollouts(rng, avail, ctx, table, depth, discount)
             count += self.chunk
             if time.perf_counter() >= deadline:
                 break
@@ -200,8 +202,23 @@ class MonteCarloPolicy:
                           np.broadcast_to(mu[:, None, None, :], shape).reshape(-1, 3))
         return _score(self.model, self.model.predict(X)).reshape(J, P, n)
 
+    def _horizon(self, ctx: DecisionContext) -> tuple[int, float]:
+        """(depth, discount) of this decision's rollouts. With ``cycle`` in variant 2: to the
+        end of the boxes' cycle (every place left before all are replaced), undiscounted.
+        There every box is filled to its capacity in every cycle, so the sum of the boxes'
+        unhindered place times is the same whatever the order, and what a choice changes is
+        when each box is used relative to where the operator will be: a rollout to the end of
+        the cycle compares first actions on exactly that (a shorter or discounted one credits
+        a box that is merely near, and leaves the far ones for the end of the cycle, when
+        there is no choice left)."""
+        b = ctx.boxes
+        if self.cycle and b.variant == 2:
+            left = int(np.maximum(np.asarray(b.capacity) - np.asarray(b.fill), 0).sum()) - 1
+            return max(left, 0), 1.0
+        return self.max_depth, self.discount
+
     def _rollouts(self, rng: np.random.Generator, avail: list[int], ctx: DecisionContext,
-                  table: np.ndarray) -> np.ndarray:
+                  table: np.ndarray, max_depth: int, discount: float) -> np.ndarray:
         """Sum over ``chunk`` rollouts of the discounted future reward, per first action."""
         A, R = len(avail), self.chunk
         J, P, n_act = table.shape
@@ -209,7 +226,7 @@ class MonteCarloPolicy:
         if self.human == "operations":
             ops = self.model.operations
             # the operation in the middle of each future robot task (task d spans d..d+1 tasks)
-            times = (np.arange(1, self.max_depth + 1) + 0.5) * ops.task_s
+            times = (np.arange(1, max_depth + 1) + 0.5) * ops.task_s
             future_ops = ops.sample_ops(rng, ctx.h_op, ctx.h_op_elapsed_s, times, R)
         boxes = ctx.boxes
         cap = boxes.capacity
@@ -223,8 +240,8 @@ class MonteCarloPolicy:
         gamma = 1.0
         ia = np.arange(A)[:, None]
         ir = np.arange(R)[None, :]
-        for depth in range(self.max_depth):
-            gamma *= self.discount
+        for depth in range(max_depth):
+            gamma *= discount
             open_ = fill < cap  # (A, R, n)
             alive &= open_.any(axis=2)
             if not alive.any():
