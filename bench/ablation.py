@@ -10,7 +10,7 @@ horizon), motion inputs with the paper's target, the paper's inputs with the pla
 target, and both changes (the scenario's model on paper-real); greedy on each, monte-carlo-ops
 on the last, beside random, reactive and the oracle. Data set and models are kept under --out
 and reused. ``--smoke`` (tests/bench: the code path, not the figures): 5 min of data, 3 epochs,
-2 runs of 5 tasks, variant 1. Last line of stdout:
+2 runs of 3 tasks, variant 1. Last line of stdout:
 {"scenario": ..., "v1": {LABEL: {"exec_time_s", "vs_random", "vs_reactive",
  "oracle_gain_share"}}, "v2": {...}, "test_mse": {MODEL: ...}, "elapsed_s": ...}
 """
@@ -52,10 +52,10 @@ def main() -> int:
     ap.add_argument("--tasks", type=int, help="tasks per run (default: the scenario's)")
     ap.add_argument("--max-epochs", type=int, help="cap the trainings (default: the scenario's)")
     ap.add_argument("--smoke", action="store_true",
-                    help="5 min of data, 3 epochs, 2 runs of 5 tasks, variant 1")
+                    help="5 min of data, 3 epochs, 2 runs of 3 tasks, variant 1")
     a = ap.parse_args()
     if a.smoke:
-        a.minutes, a.runs, a.variants, a.tasks, a.max_epochs = 5.0, 2, "1", 5, 3
+        a.minutes, a.runs, a.variants, a.tasks, a.max_epochs = 5.0, 2, "1", 3, 3
     t0 = time.perf_counter()
 
     def log(m: str) -> None:

@@ -15,7 +15,7 @@ further out), 100 tasks after the change. Last line of stdout:
  "changed_warning_cleared": ..., ...}
 (ratios: the mean squared error of the last 60 checks over the model's test MSE).
 ``--smoke`` (tests/bench: the code path, not the figures): 10 min of data, 3 epochs, a window
-of 8 checks, 20 tasks per operator seed, the changes after 12 tasks and 12 tasks after them.
+of 5 checks, 12 tasks per operator seed, the changes after 7 tasks and 8 tasks after them.
 """
 
 from __future__ import annotations
@@ -90,15 +90,15 @@ def main() -> None:
     ap.add_argument("--model", help="greedy's model (default: collect and train one)")
     ap.add_argument("--tasks", type=int, default=200)
     ap.add_argument("--smoke", action="store_true", help="10 min of data, 3 epochs, a window "
-                    "of 8 checks, 20 tasks per seed, changes after 12 tasks")
+                    "of 5 checks, 12 tasks per seed, changes after 7 tasks")
     args = ap.parse_args()
     cfg = load_scenario(args.scenario)
     station, minutes, change_after, after = StationConfig(), 240.0, CHANGE_AFTER_TASKS, 100
     if args.smoke:
-        args.tasks, minutes, change_after, after = 20, 10.0, 12, 12
+        args.tasks, minutes, change_after, after = 12, 10.0, 7, 8
         cfg = replace(cfg, learning=replace(cfg.learning, max_epochs=3))
         station = replace(station, controller=replace(station.controller,
-                                                      model_check_window=8))
+                                                      model_check_window=5))
     t_all = time.perf_counter()
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)

@@ -68,7 +68,8 @@ def test_there_are_benchmarks():
 def test_benchmark_smoke(bench: Path, tmp_path: Path):
     keys = smoke_keys(bench)
     py = PY if PY.exists() else Path(sys.executable)
-    env = {**os.environ, "MPLBACKEND": "Agg", "TMPDIR": str(tmp_path)}
+    # (TMPDIR stays the system's: Ray's sockets under a pytest path exceed AF_UNIX's 107 bytes)
+    env = {**os.environ, "MPLBACKEND": "Agg"}
     # a bound on a stuck run, generous for a loaded machine; not a figure
     r = subprocess.run([str(py), str(bench), "--smoke"], cwd=tmp_path, env=env,
                        capture_output=True, text=True, timeout=1500)
