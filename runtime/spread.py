@@ -71,7 +71,7 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
     from runtime.jobs import ensure_dataset
     from runtime.learning.model import META, ModelError, SlowdownModel
     from runtime.learning.train import SPLITS
-    from runtime.sweep import Task, run_tasks
+    from runtime.sweep import Task, check_cluster, run_tasks
 
     def _trained(data: Path, fingerprint: str, model: Path, horizon_s: float) -> float:
         """Train unless the model is already there (then it must have been trained on this
@@ -98,6 +98,7 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
                                  f"with {want!r}; delete {model} to retrain")
         return float(m.meta["test_mse"])
 
+    check_cluster(cluster)
     bad = [p for p in policies if p not in LEARNED]
     if bad:
         raise ValueError(f"spread compares learned policies ({', '.join(LEARNED)}); "

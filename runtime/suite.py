@@ -124,8 +124,9 @@ def run_suite(out: Path, scenarios: list[str] | None = None, minutes: float = 18
     from dataclasses import replace
 
     from runtime.evaluation import evaluation_stats
-    from runtime.sweep import run_tasks
+    from runtime.sweep import check_cluster, run_tasks
 
+    check_cluster(cluster)
     t0 = time.perf_counter()
     names = list(scenarios or SUITE)
     cfgs = [load_scenario(n) for n in names]  # a bad name fails before any work

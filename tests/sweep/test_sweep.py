@@ -135,6 +135,21 @@ def test_bad_sweeps_are_refused_before_any_work():
                    Task("c/b", _double, (1,), after=("c/a",))], progress=False)
     with pytest.raises(ValueError, match="two tasks have the key 'c/a'"):
         run_tasks([Task("c/a", _double, (1,)), Task("c/a", _double, (2,))], progress=False)
+    with pytest.raises(ValueError, match="--cluster: 'bogus' is none of local"):
+        run_tasks([Task("c/a", _double, (1,))], cluster="bogus", progress=False)
+
+
+def test_a_bad_cluster_is_refused_before_the_suite_or_spread_does_anything(tmp_path):
+    from runtime.config import load_scenario
+    from runtime.spread import spread
+    from runtime.suite import run_suite
+
+    with pytest.raises(ValueError, match="--cluster: 'ray:/x' is none of"):
+        run_suite(tmp_path / "suite", ["paper-real"], cluster="ray:/x", log=lambda m: None)
+    with pytest.raises(ValueError, match="--cluster: 'nowhere' is none of"):
+        spread(load_scenario("paper-real"), tmp_path / "spread", [1], 1.0, ["greedy"], 1, 0,
+               cluster="nowhere", log=lambda m: None)
+    assert not (tmp_path / "suite").exists() and not (tmp_path / "spread").exists()
 
 
 @pytest.mark.parametrize("cluster", ["local", "ray-local"])
