@@ -225,7 +225,8 @@ def main() -> None:
         raise SystemExit(128 + signum)
 
     signal.signal(signal.SIGTERM, stop)
-    tmp = Path(tempfile.mkdtemp(prefix="hrc-ray-"))
+    # short: Ray's sockets go under it (AF_UNIX paths are at most 107 bytes)
+    tmp = Path(tempfile.mkdtemp(prefix="hrc-ray-", dir="/tmp" if os.path.isdir("/tmp") else None))
     out = Path(args.out) if args.out else tmp / "out"
     for d in ("local", "ray-local", "cluster", "cluster-node-lost"):
         shutil.rmtree(out / d, ignore_errors=True)
