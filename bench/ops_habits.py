@@ -7,7 +7,7 @@ changed cell (what a retraining's untrained candidate, the running network with 
 data's goals and operations, is: runtime/learning/retrain.py).
 
     .venv/bin/python bench/ops_habits.py --motion DIR --ops DIR [--scenario paper-real]
-        [--early-tasks 20] [--eval-runs 3] [--seed 1]
+        [--early-tasks 20] [--eval-runs 3] [--seed 1] [--fine-tune] [--greedy-runs 4]
 
 Both models must be of the same cell and target (place_s). Random-policy data of the changed
 cell, seeded: ``--early-tasks`` tasks (the first minutes after the change) and ``--eval-runs``
@@ -18,7 +18,11 @@ runs of the scenario's tasks (the held-out data). Last stdout line:
 VARIANT: ``motion``, ``ops`` (the operations model it was trained with), ``ops_early_ops``
 (learned from the early minutes), ``ops_eval_ops`` (learned from the held-out data itself: the
 most a new operations model can give). ``ranking_mse_s2``: runtime/learning/validation.py's
-ranking error (what greedy's choice depends on).
+ranking error (what greedy's choice depends on). ``--fine-tune``: also each model fine-tuned on
+the early minutes (as a retraining's trained candidate: train_init "parent", the early data's
+goal table), ``motion_tuned`` / ``ops_tuned``; and with ``--greedy-runs N`` greedy's execution
+time per task on the changed cell, N runs of the scenario's tasks, the same operators for
+every model (``greedy_exec_s``).
 """
 
 from __future__ import annotations
@@ -64,6 +68,32 @@ def scores(model, ds, pick) -> dict:
             "ranking_mse_s2": round(ranking_mse(p, y), 4), "places": int(blocks.max())}
 
 
+def greedy_exec_s(cfg, model, seeds: list[int]) -> float:
+    """Greedy with ``model`` on ``cfg``: the mean execution time per task [s] over the runs."""
+    from runtime.scheduling.learned import GreedyPolicy
+
+    ex = []
+    for s in seeds:
+        res = EpisodeRunner(cfg, seed=s, policy_factory=lambda e: GreedyPolicy(model)
+                            ).run(cfg.tasks_per_run)
+        ex.extend(t.exec_time_s for t in res.tasks)
+    return round(float(np.mean(ex)), 3)
+
+
+def fine_tuned(model, early, cfg):
+    """The model trained further on ``early`` as a retraining's candidate is."""
+    from runtime.learning.selection import recent_goal_table
+    from runtime.learning.train import train_model
+
+    goals, _ = recent_goal_table(early, model)
+    lc = cfg.learning
+    return train_model(early, horizon_s=model.horizon_s, max_epochs=lc.max_epochs,
+                       batch_size=lc.batch_size, lr=lc.learning_rate, patience=lc.patience,
+                       seed=0, feature_set=model.feature_set, target=model.target,
+                       pick_m=cfg.robot.pick_position_m, goal_table=goals,
+                       init_from=model).model
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenario", default="paper-real")
@@ -72,6 +102,8 @@ def main() -> None:
     ap.add_argument("--early-tasks", type=int, default=20)
     ap.add_argument("--eval-runs", type=int, default=3)
     ap.add_argument("--seed", type=int, default=1)
+    ap.add_argument("--fine-tune", action="store_true")
+    ap.add_argument("--greedy-runs", type=int, default=0)
     args = ap.parse_args()
     t0 = time.perf_counter()
     cfg = load_scenario(args.scenario)
@@ -95,6 +127,14 @@ def main() -> None:
         for k, om in learned.items():
             out["changed"][f"ops_{k}_ops"] = scores(replace(ops, operations=om), held, pick)
         out["unchanged"] = {"motion": scores(motion, same, pick), "ops": scores(ops, same, pick)}
+        models = {"motion": motion, "ops": ops}
+        if args.fine_tune:
+            for k in ("motion", "ops"):
+                models[f"{k}_tuned"] = m = fine_tuned(models[k], early, cfg)
+                out["changed"][f"{k}_tuned"] = scores(m, held, pick)
+        if args.greedy_runs:
+            gseeds = [base + 100 + i for i in range(args.greedy_runs)]
+            out["greedy_exec_s"] = {k: greedy_exec_s(new, m, gseeds) for k, m in models.items()}
         out["early_min"] = round(float(early.t_s[-1] - early.t_s[0]) / 60, 2)
         out["ops_task_s"] = {"trained": ops.operations.task_s, "early": learned["early"].task_s}
     out.update({"scenario": cfg.name, "seed": args.seed, "motion": args.motion,
