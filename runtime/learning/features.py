@@ -34,8 +34,12 @@ Three feature sets (``FEATURE_SETS``, chosen by ``learning.features`` / ``train 
     durations longer than the time spent, minus it (0 when none is longer), capped at
     ``T_OP_CAP_S``.
 
-  They change whenever the operations model does (a retraining on the changed cell's button
-  presses), so new habits reach the network's inputs without new weights. A recording uses
+  They change whenever the operations model does (a retraining's trained candidate forecasts
+  with its training data's). Measured (bench/ops_habits.py, paper-real, 180 min of data): a new
+  operations model under the old weights after the habits change fitted the changed cell 4x
+  worse (held-out MSE 33 against 8.6 s^2), so a retraining's untrained candidate keeps the
+  running model's (runtime/learning/retrain.py); greedy with ops models as fast as with motion
+  models on paper-real and paper-real-calm (15.6 / 16.5 s per task, 20 runs). A recording uses
   h_op and the time in the operation as the motion set does, with the operations model
   learned from that recording; a decision uses the model's stored one with the same operation
   and time (``model_inputs``): the same numbers for the same state.
