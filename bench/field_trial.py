@@ -21,7 +21,7 @@ trained here on 180 min of random data (seed 0) with runtime.jobs into ``--out``
 there). ``--smoke``: a few short trials (a check that it runs, not the figures).
 
 - collect (issue 27 item 1, runtime/collect.py): ``--collect-policy`` (nearest-reactive)
-  collecting 180 min with the exploration share ``--collect-explore`` (0.2) against itself
+  collecting 180 min with the exploration share ``--collect-explore`` (0.1) against itself
   without exploration: ``collect_cost_pct``, the exec time per task lost; and greedy trained
   on its data against greedy trained on the trials' 180 min of random data, on the same 20
   operator runs: ``collect_model_gain_vs_random_data_pct``, its gain over the heuristic in
@@ -152,7 +152,7 @@ def main() -> None:
     ap.add_argument("--collect-policy", default="nearest-reactive",
                     help="the heuristic that collects with an exploration share (none: skip "
                     "the collect figures)")
-    ap.add_argument("--collect-explore", type=float, default=0.2,
+    ap.add_argument("--collect-explore", type=float, default=0.1,
                     help="its exploration share")
     ap.add_argument("--collect-runs", type=int, default=20,
                     help="evaluation runs (40 tasks each) of the two greedy models")
