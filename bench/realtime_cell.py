@@ -455,7 +455,7 @@ class Run:
                 except Exception:  # noqa: BLE001 - not listening yet
                     if proc.poll() is not None or time.monotonic() > deadline:
                         raise SystemExit(f"hrc-cell run did not start: see "
-                                         f"{out / 'run.log'}") from None
+                                         f"{_log_tail(out)}") from None
                     time.sleep(0.5)
             for fn, fargs in ((self.poll, ()),
                               (self.feed_operator, (emu, rnd, LEAD_IN_FRAMES))):
@@ -475,7 +475,9 @@ class Run:
             deadline = time.monotonic() + 300
             while not (self.status.get("x_h_m") and self.status.get("state") in ACTIVE):
                 if proc.poll() is not None or time.monotonic() > deadline:
-                    raise SystemExit(f"the cell did not start working: see {out / 'run.log'}")
+                    raise SystemExit(f"the cell did not start working (state "
+                                     f"{self.status.get('state')!r}, x_h "
+                                     f"{self.status.get('x_h_m')}): see {_log_tail(out)}")
                 time.sleep(0.2)
             pids = {"hrc_cell": proc.pid, "emulator": emu.proc.pid,
                     "perception": (self.status.get("timing") or {}).get("perception_pid")}
@@ -496,7 +498,7 @@ class Run:
             page_state = None
             while time.monotonic() - t1 < window:
                 if proc.poll() is not None:
-                    raise SystemExit(f"hrc-cell run ended early: see {out / 'run.log'}")
+                    raise SystemExit(f"hrc-cell run ended early: see {_log_tail(out)}")
                 if rss_ref is None and time.monotonic() - t1 >= ref_t:
                     rss_ref = {k: rss_mb(v) for k, v in pids.items() if v}
                 self.count_packages(emu)
@@ -639,6 +641,15 @@ def samples(csv_path: Path) -> tuple[int, int]:
             rows += 1
     expected = sum(int(round((max(t) - min(t)) / 0.1)) + 1 for t in spans.values())
     return expected, rows
+
+
+def _log_tail(out: Path, lines: int = 8) -> str:
+    """``run.log``'s path and its last lines (a smoke run's directory is removed after it)."""
+    try:
+        tail = (out / "run.log").read_text(errors="replace").splitlines()[-lines:]
+    except OSError:
+        tail = []
+    return "\n".join([str(out / "run.log"), *(ln[:400] for ln in tail)])
 
 
 def _free_port() -> int:
