@@ -474,6 +474,9 @@ class Run:
             # warm-up: the robot works and the first estimate is used
             deadline = time.monotonic() + 300
             while not (self.status.get("x_h_m") and self.status.get("state") in ACTIVE):
+                if self.status.get("state") == "faulted":  # needs an operator: say why now
+                    raise SystemExit(f"the cell faulted before it started working: "
+                                     f"{self.status.get('fault')}: see {_log_tail(out)}")
                 if proc.poll() is not None or time.monotonic() > deadline:
                     raise SystemExit(f"the cell did not start working (state "
                                      f"{self.status.get('state')!r}, x_h "
