@@ -1,8 +1,8 @@
 """The sweeps on a Ray cluster against this PC's worker processes (runtime/sweep.py): the suite
 on a small setting (two cells, a short collection, few epochs, a few runs) run locally (two
 worker processes), on an in-process Ray, and on a Ray cluster of two nodes started here on
-loopback (a head and a worker with ``ray start``, one CPU each); then again on the cluster with
-the worker node killed halfway through the sweep.
+loopback (a head and a worker with ``ray start``, one CPU each), joined as a driver and through
+Ray Client; then again on the cluster with the worker node killed halfway through the sweep.
 
     nice -n 10 .venv/bin/python bench/cluster.py [--smoke] [--out DIR]
 
@@ -24,7 +24,8 @@ The last stdout line:
  "loopback_only": true, ...}
 
 ``identical``: the suite's JSON (less its elapsed time) is the same byte for byte locally, on
-the in-process Ray and on the cluster. Targets (issue 28): identical results, the two-node
+the in-process Ray and on the cluster (``identical_through_client``: through Ray Client,
+``--cluster ray://HOST:PORT``). Targets (issue 28): identical results, the two-node
 cluster within 1.25x of the local time (both use the same two cores), the sweep completes with
 identical results after the node loss.
 """
@@ -92,13 +93,13 @@ class LoopbackCluster:
         os.environ["RAY_AUTH_TOKEN_PATH"] = str(self.token)
         self.nodes: list[tuple[subprocess.Popen, Path]] = []
 
-    def _start(self, name: str, args: list[str]) -> subprocess.Popen:
+    def _start(self, name: str, args: list[str], env: dict | None = None) -> subprocess.Popen:
         logf = self.tmp / f"{name}.log"
         p = subprocess.Popen([sys.executable, __file__, "--ray-node", "start", "--block",
                               "--num-cpus", "1", "--disable-usage-stats",
                               "--temp-dir", str(self.tmp / "ray"), *args],
-                             env=self.env, stdout=open(logf, "w"), stderr=subprocess.STDOUT,
-                             start_new_session=True)
+                             env={**self.env, **(env or {})}, stdout=open(logf, "w"),
+                             stderr=subprocess.STDOUT, start_new_session=True)
         self.nodes.append((p, logf))
         deadline = time.monotonic() + 300
         while "Ray runtime started" not in logf.read_text():
@@ -109,10 +110,14 @@ class LoopbackCluster:
         return p
 
     def start_head(self) -> None:
+        # the head in Ray's single-machine mode too: the Ray Client server's processes it
+        # starts keep 127.0.0.1 (a worker node refuses that mode, hence the --ray-node patch)
+        self.client_port = _free_port()
         self._start("head", ["--head", "--node-ip-address", "127.0.0.1",
                              "--port", str(self.port), "--include-dashboard", "false",
                              "--dashboard-host", "127.0.0.1",
-                             "--ray-client-server-port", str(_free_port())])
+                             "--ray-client-server-port", str(self.client_port)],
+                    env={"RAY_ENABLE_WINDOWS_OR_OSX_CLUSTER": "0"})
 
     def start_worker(self, i: int) -> subprocess.Popen:
         return self._start(f"worker{i}", ["--address", self.address])
@@ -250,6 +255,15 @@ def main() -> None:
         cluster.start_head()
         worker = cluster.start_worker(1)
         res["cluster_start_s"] = round(time.perf_counter() - t0, 1)
+
+        log(f"suite through Ray Client, ray://127.0.0.1:{cluster.client_port}")
+        client = None
+        try:
+            client, _, res["cluster_client_s"] = _suite(
+                out / "cluster-client", f"ray://127.0.0.1:{cluster.client_port}", setting)
+        except Exception as e:  # noqa: BLE001 - said in the JSON; the rest goes on
+            res["client_error"] = f"{type(e).__name__}: {str(e).strip().splitlines()[-1]}"
+        ray.shutdown()
         os.environ["RAY_ADDRESS"] = cluster.address
         ray.init(address="auto", log_to_driver=True, configure_logging=False)
         deadline = time.monotonic() + 120
@@ -269,6 +283,7 @@ def main() -> None:
         addrs = listen_addresses(cluster.pids() + [os.getpid()])
         res["listening"] = sorted({ip for ip, _ in addrs})
         res["loopback_only"] = bool(addrs) and all(ip.startswith("127.") for ip, _ in addrs)
+
 
         log("again, the worker node killed halfway")
         state = {"killed_at": None}
@@ -303,11 +318,14 @@ def main() -> None:
         canon = json.dumps(local, sort_keys=True)
         res["identical"] = (canon == json.dumps(ray_local, sort_keys=True)
                             == json.dumps(clus, sort_keys=True))
+        res["identical_through_client"] = (client is not None
+                                           and canon == json.dumps(client, sort_keys=True))
         res["identical_after_node_loss"] = canon == json.dumps(lost, sort_keys=True)
         res["cluster_vs_local"] = round(res["cluster_s"] / res["local_s"], 3)
         if "ray_local_s" in res:
             res["ray_local_vs_local"] = round(res["ray_local_s"] / res["local_s"], 3)
-        for k in ("local_s", "ray_local_s", "cluster_s", "cluster_after_node_loss_s"):
+        for k in ("local_s", "ray_local_s", "cluster_s", "cluster_client_s",
+                  "cluster_after_node_loss_s"):
             if k in res:
                 res[k] = round(res[k], 1)
         res["targets"] = {"identical": res["identical"],

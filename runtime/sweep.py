@@ -9,9 +9,9 @@ the driver, or files the function writes under a directory the user names.
 
 - ``cluster="local"`` (the default): worker processes of this PC (``workers``, default the
   cores), forked from the driver; ``workers=1`` runs every task in the driver itself, in order.
-  Measured against an in-process Ray on the 2-core PC (bench/cluster.py): the processes start
-  in well under a second where Ray takes several, for the same work; Ray's in-process cluster is
-  ``cluster="ray-local"`` (loopback only: its node address is 127.0.0.1).
+  Measured against an in-process Ray on the 2-core PC (bench/cluster.py, a small suite of 18
+  tasks): Ray took 1.5-2.1x the processes' time (its start and its workers' imports); Ray in
+  this process is ``cluster="ray-local"`` (loopback only: its node address is 127.0.0.1).
 - ``cluster="auto"``: join a running Ray cluster (``RAY_ADDRESS``, or the one started on this
   machine with ``ray start``); ``cluster="ray://HOST:PORT"``: through Ray Client;
   ``"HOST:PORT"``: a cluster's GCS address. Every node needs hrc-cell installed
