@@ -10,6 +10,8 @@ import sys
 import time
 from pathlib import Path
 
+from runtime.sweep import SweepError, add_cluster_arguments
+
 
 def _positive(kind):
     """argparse type: a number of ``kind`` above zero."""
@@ -58,7 +60,7 @@ def _user_errors(name: str):
         def run(args) -> int:
             try:
                 return fn(args)
-            except (ValueError, OSError) as e:
+            except (ValueError, OSError, SweepError) as e:
                 print(f"hrc-cell {name}: {e}", file=sys.stderr)
                 return 2
         return run
@@ -132,8 +134,8 @@ def register(sub: argparse._SubParsersAction) -> None:
 
     p = sub.add_parser("evaluate", help="compare policies on the simulated cell, or (--data) "
                        "estimate them from a recorded collection (off-policy, runtime/ope.py)")
-    p.add_argument("--scenario", help="packaged name or a TOML file (default paper-real; with "
-                   "--data the data set's cell)")
+    p.add_argument("--scenario", help="packaged name or a TOML file (default: with --model the "
+                   "model's cell, with --data the data set's, else paper-real)")
     p.add_argument("--data", help="estimate the policies from this collection's decision "
                    "records instead of simulating (no simulator: what a real cell has)")
     p.add_argument("--method", choices=("dr", "ips"), default="dr", help="with --data: doubly "
@@ -179,6 +181,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=POS_INT)
     p.add_argument("--json", help="also write the results here (always: "
                    "OUT/spread-vVARIANT.json)")
+    add_cluster_arguments(p)
     p.set_defaults(func=cmd_spread)
 
     p = sub.add_parser("suite", help="collect, train and evaluate every cell of the scenario "
@@ -197,6 +200,7 @@ def register(sub: argparse._SubParsersAction) -> None:
     p.add_argument("--workers", type=POS_INT)
     p.add_argument("--max-epochs", type=POS_INT, help="cap the trainings (a quick look; "
                    "default: each cell's learning.max_epochs)")
+    add_cluster_arguments(p)
     p.set_defaults(func=cmd_suite)
 
     p = sub.add_parser("paper", help="regenerate the paper's Tables I-III into a report")
@@ -251,12 +255,11 @@ def cmd_collect(args) -> int:
 
 @_user_errors("train")
 def cmd_train(args) -> int:
-    from runtime.config import load_scenario
-    from runtime.dataset import dataset_cell
+    from runtime.cells import cell_of_dataset
     from runtime.learning.choice import train_for_cell
 
-    cfg = load_scenario(args.scenario) if args.scenario else dataset_cell(
-        args.data, note=lambda m: print(f"hrc-cell train: {m}", file=sys.stderr))
+    cfg = cell_of_dataset(args.data, args.scenario,
+                          note=lambda m: print(f"hrc-cell train: {m}", file=sys.stderr))
     res = train_for_cell(args.data, cfg, args.out, horizon_s=args.horizon_s, seed=args.seed,
                          progress=True, k=args.k, hidden_layers=args.hidden_layers,
                          ensemble=args.ensemble, split=args.split, layer_grid=args.layer_grid,
@@ -279,50 +282,10 @@ def cmd_train(args) -> int:
     return 0
 
 
-def run_evaluation(cfg, policies: list[str], model: str | None, mc_model: str | None,
-                   runs: int, seed: int, tasks: int | None, mc_budget_s: float,
-                   workers: int | None = None, json_path: str | None = None,
-                   plot: str | None = None, title: str | None = None,
-                   model_for: dict | None = None, extra_models: dict | None = None,
-                   paper: dict | None = None, aliases: dict | None = None) -> tuple[dict, str]:
-    from runtime.evaluation import (
-        PAPER_REAL,
-        evaluate,
-        format_table,
-        histogram_png,
-        recommend,
-        write_json,
-    )
-
-    models = dict(extra_models or {})
-    if model:
-        models["main"] = model
-    if mc_model:
-        models["mc"] = mc_model
-    stats = evaluate(cfg, policies, models, runs=runs, seed=seed, tasks_per_run=tasks,
-                     mc_budget_s=mc_budget_s, workers=workers, model_for=model_for,
-                     aliases=aliases, progress=True,
-                     log=lambda m: print(m, file=sys.stderr, flush=True))
-    title = title or (f"{cfg.name}, variant {cfg.variant}: {runs} runs x "
-                      f"{tasks or cfg.tasks_per_run} tasks, seed {seed}")
-    ref = paper if paper is not None else (PAPER_REAL.get(cfg.variant)
-                                           if cfg.name == "paper-real" else None)
-    table = format_table(stats, ref, title)
-    rec = recommend(stats)
-    if rec["text"]:
-        table += "\n" + rec["text"]
-    if json_path:
-        write_json(stats, json_path, {"scenario": cfg.name, "variant": cfg.variant,
-                                      "runs": runs, "seed": seed, "mc_budget_s": mc_budget_s,
-                                      "models": models, "recommendation": rec})
-    if plot:
-        histogram_png(stats, plot, title)
-    return stats, table
-
-
 @_user_errors("evaluate")
 def cmd_evaluate(args) -> int:
     from runtime.config import load_scenario
+    from runtime.evaluation import run_evaluation
 
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
     if args.data:
@@ -333,7 +296,13 @@ def cmd_evaluate(args) -> int:
                                policies_given=args.policies != DEFAULT_EVAL_POLICIES)
         print(text)
         return 0
-    cfg = load_scenario(args.scenario or "paper-real")
+    if args.model and not args.scenario:  # the model's cell, as `models add` finds it
+        from runtime.cells import cell_of_model
+
+        cfg = cell_of_model(args.model, note=lambda m: print(f"hrc-cell evaluate: {m}",
+                                                              file=sys.stderr))
+    else:
+        cfg = load_scenario(args.scenario or "paper-real")
     if args.variant:
         cfg = cfg.with_variant(args.variant)
     _, table = run_evaluation(cfg, policies, args.model, args.mc_model, args.runs, args.seed,
@@ -370,6 +339,8 @@ def cmd_demo(args) -> int:
         f"({cfg.learning.features} inputs, target {cfg.learning.target}) and "
         f"{dirs[PAPER_MODEL.name]} (the paper's: 12 inputs, mean s over "
         f"{cfg.learning.horizon_s:g} s); heatmaps beside them")
+    from runtime.evaluation import run_evaluation
+
     t0 = time.perf_counter()
     stats, table = run_evaluation(
         cfg, DEMO_POLICIES, str(dirs[CELL_MODEL.name]), None, args.runs, 1000, None, 0.05,
@@ -406,7 +377,8 @@ def cmd_spread(args) -> int:
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
     doc = spread(cfg, Path(args.out), seeds, args.minutes, policies, args.runs, args.seed,
                  args.tasks, args.mc_budget_s, args.workers, args.variant,
-                 log=lambda m: print(m, file=sys.stderr, flush=True))
+                 log=lambda m: print(m, file=sys.stderr, flush=True), cluster=args.cluster,
+                 shared_dir=Path(args.shared_dir) if args.shared_dir else None)
     if args.json:
         Path(args.json).write_text(json.dumps(doc, indent=2) + "\n")
     print(format_spread(doc))
@@ -435,7 +407,8 @@ def cmd_suite(args) -> int:
     doc = run_suite(Path(args.out), names, args.minutes, args.runs, args.seed, variants,
                     args.tasks, args.data_seed, args.mc_budget_s, args.workers,
                     max_epochs=args.max_epochs,
-                    log=lambda m: print(m, file=sys.stderr, flush=True))
+                    log=lambda m: print(m, file=sys.stderr, flush=True), cluster=args.cluster,
+                    shared_dir=Path(args.shared_dir) if args.shared_dir else None)
     print(format_suite(doc))
     print(f"suite: {Path(args.out) / 'suite.json'} ({doc['elapsed_s'] / 60:.1f} min)")
     return 0
