@@ -62,6 +62,7 @@ nav:
   - Results:
       - results/index.md
       - The scenario suite: results/suite.md
+      - Generalization (generated cells): results/generalization.md
       - Inputs and targets: results/ablation.md
       - The paper's tables: results/paper.md
       - The spread over trainings: results/spread.md

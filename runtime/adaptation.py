@@ -488,7 +488,7 @@ def initial_model(cfg: CellConfig, out: Path, data_minutes: float, data_seed: in
     """A model trained on ``data_minutes`` of random-policy data of the unchanged cell (as
     `hrc-cell collect` and `hrc-cell train` make it), reused when already under ``out``."""
     from runtime.collect import collect
-    from runtime.learning.train import train_from_dataset
+    from runtime.learning.choice import train_for_cell
 
     data, model = out / "data", out / "model"
     if not (data / "samples.csv").exists():
@@ -496,7 +496,7 @@ def initial_model(cfg: CellConfig, out: Path, data_minutes: float, data_seed: in
         collect(cfg, data_minutes, data, seed=data_seed, progress=False)
     if not (model / "model.json").exists():
         log("adapt: training the initial model")
-        train_from_dataset(data, cfg, model)
+        train_for_cell(data, cfg, model)
     return model
 
 

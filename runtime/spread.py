@@ -50,9 +50,9 @@ def _ratio_and_share(t: float, random_t: float, oracle_t: float) -> tuple[float,
 def _train_task(cfg: CellConfig, data: Path, model: Path, horizon_s: float) -> float:
     """A unit of work: the model of one data seed trained with the scenario's settings and
     ``horizon_s``; its test MSE."""
-    from runtime.learning.train import train_from_dataset
+    from runtime.learning.choice import train_for_cell
 
-    return float(train_from_dataset(data, cfg, model, horizon_s=horizon_s).test_mse)
+    return float(train_for_cell(data, cfg, model, horizon_s=horizon_s, workers=1).test_mse)
 
 
 def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
