@@ -317,12 +317,18 @@ DEMO_POLICIES = ["random", "round-robin", "reactive", "nearest-reactive", "greed
 
 @_user_errors("demo")
 def cmd_demo(args) -> int:
-    """paper-real's busy operator, end to end: collect, train the cell's model and the
-    paper's side by side, evaluate every policy against the same operator runs, and say what
-    the learned scheduler gains over random and over reactive."""
+    """paper-real's busy operator, end to end: collect, choose the cell's model from the data
+    (as on a cell nobody tuned: runtime/learning/choice.py) and train it beside the paper's,
+    evaluate every policy against the same operator runs, and say what the learned scheduler
+    gains over random and over reactive."""
     from runtime.config import load_scenario
-    from runtime.jobs import CELL_MODEL, PAPER_MODEL, ensure_dataset, ensure_models
+    from runtime.jobs import PAPER_MODEL, ModelSpec, ensure_dataset, ensure_models
+    from runtime.learning.model import META
     from runtime.suite import ALIASES, MODEL_FOR, summarize
+
+    # the cell's model chosen from its data, as on a cell nobody tuned (runtime/learning/
+    # choice.py), not paper-real's hand-written [learning] table
+    cell_model = ModelSpec("model", {"features": "auto", "target": "auto"})
 
     def log(m: str) -> None:
         print(f"demo: {m}", flush=True)
@@ -334,16 +340,18 @@ def cmd_demo(args) -> int:
     data = ensure_dataset(cfg, out / "data", args.minutes, seed=0, log=log)
     log(f"data ready in {time.perf_counter() - t0:.0f} s ({data})")
     t0 = time.perf_counter()
-    dirs = ensure_models(cfg, data, out, [CELL_MODEL, PAPER_MODEL], log=log)
-    log(f"models ready in {time.perf_counter() - t0:.0f} s: {dirs[CELL_MODEL.name]} "
-        f"({cfg.learning.features} inputs, target {cfg.learning.target}) and "
+    dirs = ensure_models(cfg, data, out, [cell_model, PAPER_MODEL], log=log)
+    meta = json.loads((dirs[cell_model.name] / META).read_text())
+    chosen = f"{meta['feature_set']} inputs, target {meta['target']}"
+    log(f"models ready in {time.perf_counter() - t0:.0f} s: {dirs[cell_model.name]} "
+        f"({chosen}, chosen from the data: {meta['choice']['why']}) and "
         f"{dirs[PAPER_MODEL.name]} (the paper's: 12 inputs, mean s over "
         f"{cfg.learning.horizon_s:g} s); heatmaps beside them")
     from runtime.evaluation import run_evaluation
 
     t0 = time.perf_counter()
     stats, table = run_evaluation(
-        cfg, DEMO_POLICIES, str(dirs[CELL_MODEL.name]), None, args.runs, 1000, None, 0.05,
+        cfg, DEMO_POLICIES, str(dirs[cell_model.name]), None, args.runs, 1000, None, 0.05,
         json_path=str(out / "evaluation.json"), plot=str(out / "scaling_hist.png"),
         model_for=MODEL_FOR, aliases=ALIASES,
         extra_models={"paper": str(dirs[PAPER_MODEL.name])})
@@ -356,9 +364,9 @@ def cmd_demo(args) -> int:
           f"({(time.perf_counter() - t_all) / 60:.1f} min)")
     print(f"demo: greedy-paper (the paper's model) {gp['exec_time_s']:.1f} s per task: "
           f"{gp['vs_random']:.2f}x random, {gp['vs_reactive']:.2f}x reactive")
-    print(f"demo: the learned scheduler (greedy on the {cfg.learning.features} inputs, target "
-          f"{cfg.learning.target}) {g['exec_time_s']:.1f} s per task: {g['vs_random']:.2f}x "
-          f"random, {g['vs_reactive']:.2f}x reactive, "
+    print(f"demo: the learned scheduler (greedy on the model chosen from the data, {chosen}) "
+          f"{g['exec_time_s']:.1f} s per task: {g['vs_random']:.2f}x random, "
+          f"{g['vs_reactive']:.2f}x reactive, "
           f"{(g['oracle_gain_share'] or 0) * 100:.0f}% of the oracle's gain over random")
     return 0
 
