@@ -56,6 +56,11 @@ def test_models_add_finds_the_cell_of_the_data_set_the_model_was_trained_on(my_m
     assert "added" in out.stdout and "(current)" in out.stdout
     reg = json.loads((tmp_path / "reg" / "registry.json").read_text())
     assert reg["cell"] == "my-cell"
+    # evaluate takes the model's cell with no --scenario (not paper-real's)
+    out = _cli("evaluate", "--model", str(model), "--policies", "random,greedy", "--runs", "1",
+               "--tasks", "3", "--json", str(tmp_path / "e.json"))
+    assert out.returncode == 0, out.stderr
+    assert json.loads((tmp_path / "e.json").read_text())["scenario"] == "my-cell"
     # and the model check takes the data set's cell too, with no --scenario
     out = _cli("models", "check", str(model), "--data", str(data))
     assert out.returncode == 0, out.stderr
