@@ -54,7 +54,7 @@ from runtime.learning.features import at_box, build_features
 from runtime.learning.selection import RetrainError
 
 if TYPE_CHECKING:
-    from runtime.learning.retrain import JobSpec
+    from runtime.learning.jobspec import JobSpec
     from runtime.learning.selection import Selection
 
 
@@ -141,7 +141,7 @@ def holdout_predictions(model, ds: Dataset, pick_m=None
     pick point, whatever the policy does)."""
     w = build_features(ds, model.goal_table, model.horizon_s,
                        getattr(model, "feature_set", "paper"), getattr(model, "target", "mean_s"),
-                       pick_m)
+                       pick_m, getattr(model, "operations", None))
     keep = np.ones(len(w.y), dtype=bool)
     if pick_m is not None:
         keep = at_box(ds.g_r[w.index], pick_m)
