@@ -15,6 +15,10 @@ runs of the scenario's tasks (the held-out data). Last stdout line:
 
 {"changed": {VARIANT: {"mse_s2", "ranking_mse_s2", "places"}}, "unchanged": {...}, ...}
 
+``--smoke`` (tests/bench: the code path, not the figures): two tiny models (10 min of paper-real
+data, 3 epochs) trained in the run, 8 early tasks, 1 held-out run of 10 tasks, fine-tuned, greedy
+on 1 run.
+
 VARIANT: ``motion``, ``ops`` (the operations model it was trained with), ``ops_early_ops``
 (learned from the early minutes), ``ops_eval_ops`` (learned from the held-out data itself: the
 most a new operations model can give). ``ranking_mse_s2``: runtime/learning/validation.py's
@@ -94,11 +98,28 @@ def fine_tuned(model, early, cfg):
                        init_from=model).model
 
 
+SMOKE_KEYS = ("changed.motion.mse_s2", "changed.ops.ranking_mse_s2", "unchanged", "greedy_exec_s",
+              "wall_s")
+
+
+def smoke_models(tmp: Path, cfg) -> tuple[str, str]:
+    """Two tiny models of ``cfg`` (motion and ops inputs, target place_s) for ``--smoke``."""
+    from runtime.collect import collect
+    from runtime.learning.train import train_from_dataset
+
+    collect(cfg, 10.0, tmp / "data", seed=5, progress=False)
+    small = replace(cfg, learning=replace(cfg.learning, max_epochs=3))
+    for f in ("motion", "ops"):
+        train_from_dataset(tmp / "data", small, tmp / f, feature_set=f, target="place_s")
+    return str(tmp / "motion"), str(tmp / "ops")
+
+
 def main() -> None:
     ap = argparse.ArgumentParser()
     ap.add_argument("--scenario", default="paper-real")
-    ap.add_argument("--motion", required=True, help="a motion-input model of the cell")
-    ap.add_argument("--ops", required=True, help="an ops-input model of the cell")
+    ap.add_argument("--motion", help="a motion-input model of the cell")
+    ap.add_argument("--ops", help="an ops-input model of the cell")
+    ap.add_argument("--smoke", action="store_true")
     ap.add_argument("--early-tasks", type=int, default=20)
     ap.add_argument("--eval-runs", type=int, default=3)
     ap.add_argument("--seed", type=int, default=1)
@@ -107,6 +128,14 @@ def main() -> None:
     args = ap.parse_args()
     t0 = time.perf_counter()
     cfg = load_scenario(args.scenario)
+    smoke_dir = None
+    if args.smoke:
+        smoke_dir = tempfile.TemporaryDirectory()
+        args.motion, args.ops = smoke_models(Path(smoke_dir.name), cfg)
+        args.early_tasks, args.eval_runs, args.fine_tune, args.greedy_runs = 8, 1, True, 1
+        cfg = replace(cfg, tasks_per_run=10, learning=replace(cfg.learning, max_epochs=3))
+    elif not (args.motion and args.ops):
+        ap.error("--motion and --ops are required (or --smoke)")
     new = changed_config(cfg, "habits")
     pick = cfg.robot.pick_position_m
     motion, ops = SlowdownModel.load(args.motion, cfg), SlowdownModel.load(args.ops, cfg)
