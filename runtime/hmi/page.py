@@ -4,12 +4,18 @@ It polls ``GET /api/status`` a few times a second and draws: the state and any p
 fault or warning; the current operation; the chosen box and the predicted s of every box; the
 box fill levels; a live plot of s over the last minute; a live top view of the cell (SVG, from
 the status's ``layout``): the robot base, the pick point, the boxes filled to their level, the
-TCP, the operator with the safety distances around them, the chosen box outlined. Its buttons send
+TCP, the operator with the safety distances around them, the chosen box outlined; scaled to the
+cell's extent (every area with the outer safety ring around it), boxes drawn smaller where they
+stand closer than their size, each label placed where it covers no other label or mark. Its
+buttons send
 ``POST /api/button {"button": name}``: one per operator operation (from the status), and
 start, pause, resume/ack, finish, stop, boxes replaced. A policy/model form sends
 ``POST /api/policy``. With a model registry (runtime/learning/learner.py) a card shows the
 running model, the candidate in training with its progress, and the last decision (promoted,
 rejected, failed) and why; its buttons send ``POST /api/retrain`` and ``POST /api/rollback``.
+With a field trial (`hrc-cell run --trial A,B`, runtime/fieldtrial/live.py) a card shows the
+two arms, the tasks done per arm, the estimate of mean(A) - mean(B) with its always-valid
+interval drawn against the margin, and the verdict with the policy that runs since.
 In a real-time session a line under the warnings gives each process's CPU use and time waited
 for a core, and names the one short of CPU (runtime/controller/cpuwatch.py).
 A token given in the page address (``/?token=...``) is sent with every request as the
@@ -90,9 +96,16 @@ PAGE = """<!doctype html>
   <button id="btn-retrain">Retrain now</button>
   <button id="btn-rollback">Roll back</button>
  </div>
+ <div class="card" id="trial-card" style="display:none">
+  <div>Field trial: <b id="trial-arms">-</b></div>
+  <div id="trial-tasks">-</div>
+  <div id="trial-estimate">-</div>
+  <svg id="trial-bar" width="420" height="40" viewBox="0 0 420 40"></svg>
+  <div id="trial-verdict"></div>
+ </div>
  <div class="card">
   <div>Cell from above (robot base frame; rings: safety distances)</div>
-  <svg id="topview" width="420" height="320" viewBox="0 0 420 320"></svg>
+  <svg id="topview" width="560" height="420" viewBox="0 0 560 420"></svg>
  </div>
  <div class="card">
   <div>Switch policy at the next task:</div>
@@ -123,6 +136,31 @@ document.querySelectorAll("button[data-button]").forEach(
 document.getElementById("btn-retrain").addEventListener("click", () => post("/api/retrain", {}));
 document.getElementById("btn-rollback").addEventListener("click",
   () => post("/api/rollback", {}));
+function renderFieldTrial(t) {  // runtime/fieldtrial/live.py: the running estimate
+  const card = document.getElementById("trial-card");
+  card.style.display = t ? "" : "none";
+  if (!t) return;
+  const f = (v) => (v === null || v === undefined) ? "-" : (v >= 0 ? "+" : "") + v.toFixed(2);
+  document.getElementById("trial-arms").textContent =
+    t.arms.A + " (A) against " + t.arms.B + " (B), trial " + t.trial_id;
+  document.getElementById("trial-tasks").textContent = "tasks " + t.tasks + " of at most "
+    + t.max_tasks + " (A " + t.tasks_a + ", B " + t.tasks_b + "; not counted " + t.excluded
+    + ")" + (t.running ? ", next: " + t.next_arm : "");
+  document.getElementById("trial-estimate").textContent = "mean(A) - mean(B) = "
+    + f(t.diff_s) + " s, interval [" + f(t.lo_s) + ", " + f(t.hi_s) + "] s (margin "
+    + t.margin_s + " s, alpha " + t.alpha + ")";
+  document.getElementById("trial-verdict").textContent = t.running ? "running"
+    : "verdict: " + t.verdict + ", running " + t.winner_policy + " (" + t.text + ")";
+  const svg = document.getElementById("trial-bar"), span = Math.max(3 * t.margin_s,
+    Math.abs(t.lo_s || 0), Math.abs(t.hi_s || 0)), px = (v) => 210 + 200 * v / span;
+  const lo = t.lo_s === null ? -span : t.lo_s, hi = t.hi_s === null ? span : t.hi_s;
+  svg.innerHTML = '<rect x="' + px(-t.margin_s) + '" y="5" height="30" width="'
+    + (px(t.margin_s) - px(-t.margin_s)) + '" fill="#dfd"/>'
+    + '<line x1="210" x2="210" y1="0" y2="40" stroke="#888"/>'
+    + '<line x1="' + px(lo) + '" x2="' + px(hi) + '" y1="20" y2="20" stroke="#036" '
+    + 'stroke-width="4"/>' + (t.diff_s === null ? "" : '<circle cx="' + px(t.diff_s)
+    + '" cy="20" r="5" fill="#036"/>');
+}
 function renderLearning(l, x, snap_trial) {
   const run = document.getElementById("model-running");
   if (!l) {
@@ -191,40 +229,95 @@ function el(tag, attrs, parent) {
   for (const [k, v] of Object.entries(attrs)) e.setAttribute(k, v);
   parent.appendChild(e); return e;
 }
+function overlap(a, b) {  // the area two rectangles {x, y, w, h} share
+  const w = Math.min(a.x + a.w, b.x + b.w) - Math.max(a.x, b.x);
+  const h = Math.min(a.y + a.h, b.y + b.h) - Math.max(a.y, b.y);
+  return w > 0 && h > 0 ? w * h : 0;
+}
+function placeLabel(svg, text, at, avoid, W, H) {
+  // a label beside the rectangle ``at``: the first of the places around it (right, left,
+  // above, below, the corners, then farther out) that overlaps nothing placed, else the one
+  // that overlaps least; kept inside the frame
+  const t = el("text", {x: 0, y: 0, class: "tv-label"}, svg);
+  t.textContent = text;
+  const b = t.getBBox(), w = b.width, h = b.height, top = b.y;  // top: above the baseline
+  let best = null;
+  for (const gap of [3, 10, 20]) {
+    const cx = at.x + at.w / 2 - w / 2, cy = at.y + at.h / 2 - h / 2;
+    const places = [[at.x + at.w + gap, cy], [at.x - gap - w, cy], [cx, at.y - gap - h],
+                    [cx, at.y + at.h + gap], [at.x + at.w + gap, at.y - gap - h],
+                    [at.x - gap - w, at.y - gap - h], [at.x + at.w + gap, at.y + at.h + gap],
+                    [at.x - gap - w, at.y + at.h + gap]];
+    for (const [x0, y0] of places) {
+      const r = {x: Math.max(1, Math.min(W - w - 1, x0)),
+                 y: Math.max(1, Math.min(H - h - 1, y0)), w, h};
+      const cost = avoid.reduce((c, a) => c + overlap(r, a), 0);
+      if (best === null || cost < best.cost) best = {r, cost};
+      if (cost === 0) break;
+    }
+    if (best.cost === 0) break;
+  }
+  t.setAttribute("x", best.r.x); t.setAttribute("y", best.r.y - top);
+  avoid.push(best.r);
+  return t;
+}
 function buildTopView(L) {
+  // the cell's extent: the base, the pick point, the boxes, and each area with the outer
+  // safety ring around it (the rings follow the operator, who works at the areas)
   const svg = document.getElementById("topview");
-  const pts = [L.robot_base_m, L.pick_m, ...L.boxes.map(b => b.position_m),
-               ...L.areas.map(a => a.position_m)];
-  const xs = pts.map(p => p[0]), ys = pts.map(p => p[1]);
-  const pad = 0.5, W = 420, H = 320;
-  const x0 = Math.min(...xs) - pad, x1 = Math.max(...xs) + pad;
-  const y0 = Math.min(...ys) - pad, y1 = Math.max(...ys) + pad;
+  const W = +svg.getAttribute("width"), H = +svg.getAttribute("height"), pad = 0.15;
+  const ring = Math.max(0, ...(L.safety_distances_m || []));
+  const bw0 = 0.30, bh0 = 0.22;  // a box as drawn, shrunk below when boxes stand closer
+  let shrink = 1;
+  for (const a of L.boxes) for (const b of L.boxes) if (a !== b) {
+    const dx = Math.abs(a.position_m[0] - b.position_m[0]);
+    const dy = Math.abs(a.position_m[1] - b.position_m[1]);
+    shrink = Math.min(shrink, 0.8 * Math.max(dx / bw0, dy / bh0));
+  }
+  const bwm = bw0 * shrink, bhm = bh0 * shrink;
+  const ext = [[L.robot_base_m, 0.1], [L.pick_m, 0.1],
+               ...L.boxes.map(b => [b.position_m, Math.max(bwm, bhm) / 2]),
+               ...L.areas.map(a => [a.position_m, ring])];
+  const x0 = Math.min(...ext.map(([p, r]) => p[0] - r)) - pad;
+  const x1 = Math.max(...ext.map(([p, r]) => p[0] + r)) + pad;
+  const y0 = Math.min(...ext.map(([p, r]) => p[1] - r)) - pad;
+  const y1 = Math.max(...ext.map(([p, r]) => p[1] + r)) + pad;
   const k = Math.min(W / (x1 - x0), H / (y1 - y0));
   const px = x => (x - x0) * k + (W - (x1 - x0) * k) / 2;
   const py = y => H - ((y - y0) * k + (H - (y1 - y0) * k) / 2);
-  tv = {px, py, k, boxes: {}};
-  for (const a of L.areas) {
-    el("circle", {cx: px(a.position_m[0]), cy: py(a.position_m[1]), r: 4, fill: "#bbb"}, svg);
-    el("text", {x: px(a.position_m[0]) + 6, y: py(a.position_m[1]) + 4}, svg).textContent = a.name;
-  }
+  tv = {px, py, k, W, H, boxes: {}, labels: [], extent_m: {x0, x1, y0, y1}, ring_m: ring};
   const rings = el("g", {id: "tv-rings"}, svg);
   for (const d of [...(L.safety_distances_m || [])].sort((a, b) => b - a))
     el("circle", {class: "tv-ring", r: d * k, "data-distance-m": d, fill: "#f33",
                   "fill-opacity": 0.08, stroke: "#d33", "stroke-opacity": 0.5}, rings);
-  el("circle", {id: "tv-base", cx: px(L.robot_base_m[0]), cy: py(L.robot_base_m[1]), r: 10,
-                fill: "#778"}, svg);
-  el("rect", {id: "tv-pick", x: px(L.pick_m[0]) - 6, y: py(L.pick_m[1]) - 6, width: 12,
-              height: 12, fill: "#f80"}, svg);
-  const bw = 0.30 * k, bh = 0.22 * k;
+  const avoid = [];  // what a label must not cover
+  const bx = px(L.robot_base_m[0]), by = py(L.robot_base_m[1]);
+  el("circle", {id: "tv-base", cx: bx, cy: by, r: 10, fill: "#778"}, svg);
+  avoid.push({x: bx - 10, y: by - 10, w: 20, h: 20});
+  const kx = px(L.pick_m[0]), ky = py(L.pick_m[1]);
+  el("rect", {id: "tv-pick", x: kx - 6, y: ky - 6, width: 12, height: 12, fill: "#f80"}, svg);
+  avoid.push({x: kx - 6, y: ky - 6, w: 12, h: 12});
+  const bw = bwm * k, bh = bhm * k, boxRects = [];
   for (const b of L.boxes) {
     const g = el("g", {id: "tv-box-" + b.name, "data-box": b.name}, svg);
     const x = px(b.position_m[0]) - bw / 2, y = py(b.position_m[1]) - bh / 2;
     const frame = el("rect", {x, y, width: bw, height: bh, fill: "#fff", stroke: "#555"}, g);
     const fill = el("rect", {class: "tv-fill", x, y: y + bh, width: bw, height: 0,
                              fill: "#4a4"}, g);
-    el("text", {x, y: y - 3}, g).textContent = b.name;
     tv.boxes[b.name] = {g, frame, fill, y, bh};
+    boxRects.push({x, y, w: bw, h: bh});
+    avoid.push(boxRects[boxRects.length - 1]);
   }
+  const dots = L.areas.map(a => {
+    const x = px(a.position_m[0]), y = py(a.position_m[1]);
+    el("circle", {class: "tv-area", cx: x, cy: y, r: 4, fill: "#bbb"}, svg);
+    const r = {x: x - 4, y: y - 4, w: 8, h: 8};
+    avoid.push(r);
+    return r;
+  });
+  L.boxes.forEach((b, i) =>
+    tv.labels.push(placeLabel(tv.boxes[b.name].g, b.name, boxRects[i], avoid, W, H)));
+  L.areas.forEach((a, j) => tv.labels.push(placeLabel(svg, a.name, dots[j], avoid, W, H)));
   el("circle", {id: "tv-op", r: 9, fill: "#c2c", visibility: "hidden"}, svg);
   el("circle", {id: "tv-tcp", r: 7, fill: "#27f", visibility: "hidden"}, svg);
 }
@@ -300,6 +393,7 @@ function render(st) {
   }
   plot(st.history);
   renderLearning(st.learning, st.exploration, st.model_trial);
+  renderFieldTrial(st.field_trial);
   renderTopView(st);
 }
 function renderCpu(c, warnings) {  // runtime/controller/cpuwatch.py
