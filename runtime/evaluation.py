@@ -281,42 +281,53 @@ def compare(stats: dict[str, PolicyStats], a: str, b: str) -> tuple[float, float
 
 def recommend(stats: dict[str, PolicyStats]) -> dict:
     """Which policy for this cell: the fastest one that can run on a real cell (not the oracle),
-    and whether a heuristic (random, round-robin, reactive: no data, no training) is as good as
-    the best learned policy, i.e. the learned one is not faster by more than 2 standard errors
-    of the paired difference over the runs. Returns {"best", "best_learned", "best_heuristic",
-    "learned_vs_heuristic" (ratio of exec times), "margin_s", "margin_se_s", "heuristic_as_good",
+    and whether a heuristic (random, round-robin, reactive, nearest-reactive: no data, no
+    training) is as good as the best learned policy, i.e. the learned one is not faster by more
+    than 2 standard errors of the paired difference over the runs (and whether it is faster
+    by more than 2). Returns {"best", "best_learned", "best_heuristic", "learned_vs_heuristic"
+    (ratio of exec times), "margin_s", "margin_se_s", "heuristic_as_good", "heuristic_faster",
     "text"}."""
     mean = {k: v.to_json()["exec_time_s_mean"] for k, v in stats.items()
             if k not in EVALUATION_ONLY and v.exec_times_s}
+    return recommendation(mean, lambda a, b: compare(stats, a, b), "", "no data, ",
+                          " over the runs")
+
+
+def recommendation(mean: dict[str, float], compare_fn, where: str = "", no_data: str = "",
+                   se_of: str = "") -> dict:
+    """The rule of :func:`recommend` on policies' mean exec times per task ``mean`` [s], with
+    ``compare_fn(a, b)`` -> (a's mean minus b's [s], its standard error); ``where``,
+    ``no_data`` and ``se_of`` fit the text to where the figures come from (the simulator's
+    paired runs, or a log's estimates: runtime/ope.py)."""
     heur = {k: v for k, v in mean.items() if k in HEURISTICS}
     learned = {k: v for k, v in mean.items() if k not in HEURISTICS}
     best = min(mean, key=mean.get) if mean else None
     out = {"best": best, "best_learned": None, "best_heuristic": None,
            "learned_vs_heuristic": None, "margin_s": None, "margin_se_s": None,
-           "heuristic_as_good": None, "heuristic_faster": None, "text": ""}
+           "heuristic_as_good": None, "heuristic_faster": None,
+           "text": f"best policy here{where}: {best}" if best else ""}
     if not heur or not learned:
-        out["text"] = f"best policy here: {best}" if best else ""
         return out
     bl, bh = min(learned, key=learned.get), min(heur, key=heur.get)
-    diff, se = compare(stats, bh, bl)  # > 0: the learned policy is faster
+    diff, se = compare_fn(bh, bl)  # > 0: the learned policy is faster
     as_good = not (diff > 2.0 * se)
     out.update(best_learned=bl, best_heuristic=bh,
                learned_vs_heuristic=round(learned[bl] / heur[bh], 4),
-               margin_s=round(diff, 3), margin_se_s=round(se, 3), heuristic_as_good=as_good)
-    out["heuristic_faster"] = bool(-diff > 2.0 * se)
+               margin_s=round(diff, 3), margin_se_s=round(se, 3), heuristic_as_good=as_good,
+               heuristic_faster=bool(-diff > 2.0 * se))
     if as_good:
         out["best"] = bh
         rel = "faster than" if out["heuristic_faster"] else "as good as"
-        out["text"] = (f"best policy here: {bh} (no data, no training needed). The heuristic "
-                       f"{bh} is {rel} the best learned policy, {bl}: {heur[bh]:.2f} s "
-                       f"against {learned[bl]:.2f} s per task, a difference of "
-                       f"{diff:+.2f} s (standard error {se:.2f} s over the runs).")
+        out["text"] = (f"best policy here{where}: {bh} ({no_data}no training needed). The "
+                       f"heuristic {bh} is {rel} the best learned policy, {bl}: "
+                       f"{heur[bh]:.2f} s against {learned[bl]:.2f} s per task, a difference of "
+                       f"{diff:+.2f} s (standard error {se:.2f} s{se_of}).")
     else:
         out["best"] = bl
-        out["text"] = (f"best policy here: {bl}, {learned[bl]:.2f} s per task against "
+        out["text"] = (f"best policy here{where}: {bl}, {learned[bl]:.2f} s per task against "
                        f"{heur[bh]:.2f} s for the best heuristic, {bh}: "
                        f"{learned[bl] / heur[bh]:.2f}x its time ({diff:.2f} s per task faster, "
-                       f"standard error {se:.2f} s over the runs).")
+                       f"standard error {se:.2f} s{se_of}).")
     return out
 
 

@@ -536,44 +536,15 @@ def compare(a: OPEResult, b: OPEResult) -> tuple[float, float]:
 
 
 def recommend(results: dict[str, OPEResult]) -> dict:
-    """Which policy for this cell from the log, in the spirit of
+    """Which policy for this cell from the log, by the rule of
     :func:`runtime.evaluation.recommend`: the best learned policy against the best heuristic
     (random, round-robin, reactive, nearest-reactive), the heuristic kept unless the learned one
     is faster by more than 2 standard errors of the difference. Same keys as there."""
-    from runtime.evaluation import HEURISTICS
+    from runtime.evaluation import recommendation
 
-    mean = {k: v.exec_time_s for k, v in results.items()}
-    heur = {k: v for k, v in mean.items() if k in HEURISTICS}
-    learned = {k: v for k, v in mean.items() if k not in HEURISTICS}
-    best = min(mean, key=mean.get) if mean else None
-    out = {"best": best, "best_learned": None, "best_heuristic": None,
-           "learned_vs_heuristic": None, "margin_s": None, "margin_se_s": None,
-           "heuristic_as_good": None, "heuristic_faster": None,
-           "text": f"best policy here (estimated): {best}"
-           if best else ""}
-    if not heur or not learned:
-        return out
-    bl, bh = min(learned, key=learned.get), min(heur, key=heur.get)
-    diff, se = compare(results[bh], results[bl])  # > 0: the learned policy is faster
-    as_good = not (diff > 2.0 * se)
-    out.update(best_learned=bl, best_heuristic=bh,
-               learned_vs_heuristic=round(learned[bl] / heur[bh], 4),
-               margin_s=round(diff, 3), margin_se_s=round(se, 3), heuristic_as_good=as_good,
-               heuristic_faster=bool(-diff > 2.0 * se))
-    if as_good:
-        out["best"] = bh
-        rel = "faster than" if out["heuristic_faster"] else "as good as"
-        out["text"] = (f"best policy here (estimated from the log): {bh} (no training needed). "
-                       f"The heuristic {bh} is {rel} the best learned policy, {bl}: "
-                       f"{heur[bh]:.2f} s against {learned[bl]:.2f} s per task, a difference of "
-                       f"{diff:+.2f} s (standard error {se:.2f} s).")
-    else:
-        out["best"] = bl
-        out["text"] = (f"best policy here (estimated from the log): {bl}, {learned[bl]:.2f} s "
-                       f"per task against {heur[bh]:.2f} s for the best heuristic, {bh}: "
-                       f"{learned[bl] / heur[bh]:.2f}x its time ({diff:.2f} s per task faster, "
-                       f"standard error {se:.2f} s).")
-    return out
+    return recommendation({k: v.exec_time_s for k, v in results.items()},
+                          lambda a, b: compare(results[a], results[b]),
+                          " (estimated from the log)")
 
 
 def format_table(results: dict[str, OPEResult], title: str) -> str:
