@@ -207,6 +207,12 @@ def open_session(cfg: CellConfig, station: StationConfig | None = None, *,
                                f"{', '.join(COLLECT_POLICIES)} (station [learning] "
                                f"collect_policy), not {policy}; use --mode execute for "
                                "another policy")
+        if policy != "random" and streams is None and explore[0] == 0.0 \
+                and lset.collect_explore > 0.0:
+            # a heuristic explores while it collects, so that the data cover the boxes it
+            # would not choose (training, off-policy evaluation); the cap twice the share
+            e = lset.collect_explore
+            explore = [e, max(explore[1], min(1.0, 2.0 * e)), explore[2], explore[3]]
     elif mode == "execute":
         policy = policy or cfg.scheduler.policy
     else:

@@ -52,9 +52,14 @@ registry is given, exploration off unless asked for)::
     explore_drift_min = 30.0
     explore_max_fraction = 0.1    #   at most this share of any 50 consecutive decisions
     collect_policy = "random"     # what `run --mode collect` runs: random, round-robin,
-                                  #   reactive or nearest-reactive (with explore_epsilon: a
-                                  #   heuristic that produces while it collects; each
-                                  #   decision's probability recorded, runtime/collect.py)
+                                  #   reactive or nearest-reactive (a heuristic that produces
+                                  #   while it collects; each decision's probability recorded,
+                                  #   runtime/collect.py)
+    collect_explore = 0.1         #   a heuristic's exploration share while it collects (when
+                                  #   explore_epsilon is 0): measured on busy paper-real,
+                                  #   nearest-reactive at 0.1 costs 1.2 % of its production and
+                                  #   its data train greedy to 99.5 % of the gain of random
+                                  #   data; at 0.2, 4.3 % (bench/field_trial.py)
 
 See runtime/learning/selection.py for the data selection, runtime/learning/validation.py for
 the validation, runtime/learning/retrain.py for the retraining process, and
@@ -100,6 +105,7 @@ class LearningSettings:
     explore_drift_min: float = 30.0
     explore_max_fraction: float = 0.1
     collect_policy: str = "random"
+    collect_explore: float = 0.1
 
     def exploration(self) -> list[float]:
         """[epsilon, max_fraction, drift_epsilon, drift_min] (as a session records them)."""
@@ -136,7 +142,7 @@ KEYS = {"registry", "retrain_on_drift", "schedule_min", "followups", "followup_m
         "min_recent_min", "older_data", "trial_places", "trial_margin", "trial_min_z",
         "trial_early_places", "trial_early_min_z",
         "explore_epsilon", "explore_drift_epsilon", "explore_drift_min", "explore_max_fraction",
-        "collect_policy"}
+        "collect_policy", "collect_explore"}
 
 
 def parse_learning(r) -> LearningSettings:
@@ -182,6 +188,8 @@ def parse_learning(r) -> LearningSettings:
         explore_drift_min=r.float("explore_drift_min", default=d.explore_drift_min, min=0.0),
         explore_max_fraction=r.float("explore_max_fraction", default=d.explore_max_fraction,
                                      min=0.0, max=1.0),
+        collect_explore=r.float("collect_explore", default=d.collect_explore, min=0.0,
+                                max=1.0),
         collect_policy=r.str("collect_policy", default=d.collect_policy,
                              choices=("random", "round-robin", "reactive", "nearest-reactive")),
     )

@@ -75,3 +75,21 @@ def test_collect_mode_records_the_decisions_and_replays_them(tmp_path):
 def test_collect_mode_takes_only_a_policy_that_needs_no_model(tmp_path):
     with pytest.raises(SessionError, match="needs no model"):
         _run(tmp_path, "bad", StationConfig(), policy="greedy")
+
+
+def test_a_heuristic_collects_with_the_default_exploration_share(tmp_path):
+    """collect_policy a heuristic and explore_epsilon 0: [learning] collect_explore (0.1) is
+    the share in force, recorded with every decision; 0 turns it off."""
+    st = replace(StationConfig(), learning=replace(LearningSettings(),
+                                                   collect_policy="nearest-reactive"))
+    dec = [e for e in _run(tmp_path, "default", st) if e["kind"] == "decision"]
+    assert len(dec) == TASKS and {e["explore_epsilon"] for e in dec} == {0.1}
+    for e in dec:
+        p = dict(zip(e["available"], e["probabilities"], strict=True))
+        assert p[e.get("policy_box", e["box"])] == pytest.approx(0.9, abs=1e-5)
+    off = replace(StationConfig(), learning=replace(LearningSettings(),
+                                                    collect_policy="nearest-reactive",
+                                                    collect_explore=0.0))
+    dec = [e for e in _run(tmp_path, "off", off) if e["kind"] == "decision"]
+    assert {e["explore_epsilon"] for e in dec} == {0.0}
+    assert all(max(e["probabilities"]) == pytest.approx(1.0) for e in dec)
