@@ -65,7 +65,7 @@ def run_until(ctl, pred, max_s: float = 600.0, what: str = "condition") -> None:
 def events(ctl, kind: str | None = None) -> list[dict]:
     from runtime.dataset import read_events
 
-    ctl.recorder._ev.flush()
+    ctl.recorder.drain()  # every event given so far written by the recorder's writer thread
     ev = read_events(ctl.recorder.dir)
     return ev if kind is None else [e for e in ev if e["kind"] == kind]
 

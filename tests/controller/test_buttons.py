@@ -178,6 +178,7 @@ def test_an_operation_button_changes_the_human_goal(make_session, h, cfg):
     assert snap["h_op_name"] == "inspection"
     assert snap["g_h_m"] == pytest.approx(list(ctl.goal_table.mu[j]), abs=1e-4)
     h.step(ctl, 3)
+    ctl.recorder.drain()  # the rows given so far written by its thread
     ds = load_dataset(ctl.recorder.dir)
     assert ds.h_op[-1] == j  # recorded with the sample
     assert ctl.context().h_op == j  # and what the scheduler sees

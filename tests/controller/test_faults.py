@@ -42,6 +42,7 @@ def test_a_safety_stop_pauses_until_released_and_acknowledged(make_session, h, k
     assert "acknowledged" in h.events(ctl, "transition")[-1]["cause"]
     h.run_until(ctl, lambda: ctl.finished)
     assert ctl.tasks_done == 3 and ctl.fault_reason is None
+    ctl.recorder.drain()  # the rows given so far written by its thread
     ds = load_dataset(ctl.recorder.dir)
     assert len(ds) == ctl.samples
     assert len(set(ds.run)) == 2  # the pause split the recording into two runs
@@ -65,6 +66,7 @@ def test_a_lost_connection_pauses_reconnects_and_resumes_only_when_fresh(make_se
     assert h.events(ctl, "transition")[-1]["cause"] == "connection restored"
     h.run_until(ctl, lambda: ctl.finished)
     assert ctl.tasks_done == 3 and ctl.fault_reason is None
+    ctl.recorder.drain()  # the rows given so far written by its thread
     assert len(load_dataset(ctl.recorder.dir)) == ctl.samples
 
 
@@ -96,6 +98,7 @@ def test_a_lost_human_warns_and_the_scheduler_falls_back(make_session, h, cfg):
     assert d["human_fresh"] is False
     # reactive without x_h and without a learned goal table: its documented round-robin
     assert d["fallback"].startswith("round-robin")
+    ctl.recorder.drain()  # the rows given so far written by its thread
     samples = load_dataset(ctl.recorder.dir)
     assert np.isnan(samples.x_h[-1]).all()  # no invented human position in the data
     cell.hide_human(False)

@@ -46,6 +46,7 @@ def test_a_motion_refused_on_a_frozen_stream_pauses_and_resumes(make_session, h)
     h.run_until(ctl, lambda: ctl.state != "paused", max_s=30, what="the resume")
     h.run_until(ctl, lambda: ctl.finished)
     assert ctl.tasks_done == 3 and ctl.fault_reason is None
+    ctl.recorder.drain()  # the rows given so far written by its thread
     assert len(load_dataset(ctl.recorder.dir)) == ctl.samples
 
 

@@ -121,6 +121,7 @@ def test_variant_2_waits_for_the_boxes_to_be_replaced(make_session, h, cfg, repl
     h.run_until(ctl, lambda: ctl.finished, max_s=600)
     assert ctl.tasks_done == capacity + 2
     # the wait is recorded (g_r stays the pick point), as the episode recorder does
+    ctl.recorder.drain()  # the rows given so far written by its thread
     ds = load_dataset(ctl.recorder.dir)
     assert len(ds) == ctl.samples
 
@@ -149,6 +150,7 @@ def test_samples_are_recorded_at_10_hz_in_the_recording_states(make_session, h):
     s = make_session(max_tasks=4, autostart=True)
     ctl = s.controller
     h.run_until(ctl, lambda: ctl.finished)
+    ctl.recorder.drain()  # the rows given so far written by its thread
     ds = load_dataset(ctl.recorder.dir)
     assert len(ds) == ctl.samples > 0
     assert np.allclose(np.diff(ds.t_s), 0.1, atol=1e-6)  # one continuous run: no gaps
@@ -171,6 +173,7 @@ def test_ticks_stay_on_the_grid_late_in_a_long_shift(make_session, h):
     cell.t_s = cell.tick * cell.dt_s
     ctl.now_s = cell.t_s
     run_loop(ctl, max_time_s=600.0)
+    ctl.recorder.drain()  # the rows given so far written by its thread
     ds = load_dataset(ctl.recorder.dir)
     assert ds.t_s[0] > 99_999
     assert len(ds) == ctl.samples > 5000
