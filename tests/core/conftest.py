@@ -28,3 +28,16 @@ def busy_model(tmp_path_factory):
     collect(cfg, 60.0, d / "data", seed=3, progress=False)
     train_from_dataset(d / "data", cfg, d / "model")
     return d / "model", cfg
+
+
+@pytest.fixture(scope="session")
+def own_cell_text() -> str:
+    """The text of a cell file of the integrator's: paper-real renamed my-cell, one box moved
+    (tests/core/test_own_cell.py, test_cell_of.py)."""
+    from runtime.config import scenario_path
+
+    text = scenario_path("paper-real").read_text()
+    text = text.replace('name = "paper-real"', 'name = "my-cell"')
+    text = text.replace("position_m = [0.10, 0.65, 0.05]", "position_m = [0.05, 0.65, 0.05]")
+    assert "[0.05, 0.65, 0.05]" in text
+    return text

@@ -25,17 +25,14 @@ def _cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
 
 
 @pytest.fixture(scope="module")
-def my_model(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path, Path]:
+def my_model(tmp_path_factory: pytest.TempPathFactory,
+             own_cell_text: str) -> tuple[Path, Path, Path]:
     """A cell file of the integrator's (paper-real renamed, one box moved), 4 min of data on
     it and a small model trained on them (train finds the cell from the data set)."""
     d = tmp_path_factory.mktemp("own")
-    text = scenario_path("paper-real").read_text()
-    text = text.replace('name = "paper-real"', 'name = "my-cell"')
-    text = text.replace("position_m = [0.10, 0.65, 0.05]", "position_m = [0.05, 0.65, 0.05]")
-    assert "[0.05, 0.65, 0.05]" in text
     cell = d / "site" / "my-cell.toml"
     cell.parent.mkdir()
-    cell.write_text(text)
+    cell.write_text(own_cell_text)
     out = _cli("collect", "--scenario", str(cell), "--minutes", "4", "--out", str(d / "data"))
     assert out.returncode == 0, out.stderr
     out = _cli("train", "--data", str(d / "data"), "--out", str(d / "model"),

@@ -23,16 +23,12 @@ def _cli(*args: str, timeout: float = 300) -> subprocess.CompletedProcess:
 
 
 @pytest.fixture(scope="module")
-def my_cell(tmp_path_factory: pytest.TempPathFactory) -> tuple[Path, Path]:
+def my_cell(tmp_path_factory: pytest.TempPathFactory, own_cell_text: str) -> tuple[Path, Path]:
     """A cell file of the integrator's (paper-real renamed, one box moved) and 4 min of data."""
     d = tmp_path_factory.mktemp("own")
-    text = scenario_path("paper-real").read_text()
-    text = text.replace('name = "paper-real"', 'name = "my-cell"')
-    text = text.replace("position_m = [0.10, 0.65, 0.05]", "position_m = [0.05, 0.65, 0.05]")
-    assert "[0.05, 0.65, 0.05]" in text
     cell = d / "site" / "my-cell.toml"
     cell.parent.mkdir()
-    cell.write_text(text)
+    cell.write_text(own_cell_text)
     out = _cli("collect", "--scenario", str(cell), "--minutes", "4", "--out", str(d / "data"))
     assert out.returncode == 0, out.stderr
     return cell, d / "data"
