@@ -27,9 +27,9 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from runtime.config import load_scenario  # noqa: E402
-from runtime.evaluation import evaluate, format_table  # noqa: E402
+from runtime.experiments.evaluation import evaluate, format_table  # noqa: E402
+from runtime.experiments.suite import summarize  # noqa: E402
 from runtime.jobs import ModelSpec, ensure_dataset, ensure_models  # noqa: E402
-from runtime.suite import summarize  # noqa: E402
 
 SPECS = {
     "paper": ModelSpec("model-paper", {"features": "paper", "target": "mean_s"}),

@@ -1,6 +1,7 @@
-"""The cell that keeps learning, measured (runtime/adaptation.py, `hrc-cell adapt`): per change
-of the cell, how long the adapting cell takes to recover and what the change costs it against
-a frozen model; and, on a shift without change, its false drift alarms and swaps.
+"""The cell that keeps learning, measured (runtime/experiments/adaptation.py, `hrc-cell
+adapt`): per change of the cell, how long the adapting cell takes to recover and what the
+change costs it against a frozen model; and, on a shift without change, its false drift
+alarms and swaps.
 
     .venv/bin/python bench/adaptation.py [--scenario paper-real] [--quick]
         [--kinds thresholds,areas,box,habits] [--seed 1] [--model DIR] [--out DIR] [--smoke]
@@ -51,8 +52,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from runtime.adaptation import CHANGES, adapt, initial_model  # noqa: E402
 from runtime.config import load_scenario  # noqa: E402
+from runtime.experiments.adaptation import CHANGES, adapt, initial_model  # noqa: E402
 from runtime.learning.settings import LearningSettings  # noqa: E402
 from runtime.sweep import Task, add_cluster_arguments, run_tasks, task_log  # noqa: E402
 

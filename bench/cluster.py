@@ -179,8 +179,8 @@ class LoopbackCluster:
 
 
 def _suite(out: Path, cluster: str, setting: dict, on_task=None) -> tuple[dict, dict, float]:
+    from runtime.experiments.suite import run_suite
     from runtime.progress import set_progress_factory
-    from runtime.suite import run_suite
 
     class Bar:  # the sweep's progress bar, counting tasks for the node kill
         def __init__(self, total, desc, unit):

@@ -268,7 +268,7 @@ def collect_figures(out: Path, policy: str, explore: float, minutes: float, runs
     the second's."""
     from runtime.collect import collect
     from runtime.dataset import read_events
-    from runtime.evaluation import evaluate
+    from runtime.experiments.evaluation import evaluate
 
     cfg = _cfg("paper-real")
     base = out / "paper-real"

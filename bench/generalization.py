@@ -1,7 +1,7 @@
 """Does the learning win on cells nobody tuned it for? The suite's protocol on generated cells
-(runtime/generalization.py): per cell 180 min of random-policy data, the model chosen from that
-data alone, 20 runs x the cell's tasks per policy against the same operator runs, both variants;
-the off-policy estimates from the collection against the simulator.
+(runtime/experiments/generalization.py): per cell 180 min of random-policy data, the model
+chosen from that data alone, 20 runs x the cell's tasks per policy against the same operator
+runs, both variants; the off-policy estimates from the collection against the simulator.
 
     .venv/bin/python bench/generalization.py [--seeds 10000:10020] [--out out/bench-gen]
         [--minutes 180] [--runs 20] [--variants 1,2] [--tasks N] [--max-epochs N]
@@ -29,7 +29,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
 from runtime.cellgen import HELDOUT_SEEDS  # noqa: E402
-from runtime.generalization import run_generalization  # noqa: E402
+from runtime.experiments.generalization import run_generalization  # noqa: E402
 
 SMOKE_KEYS = ("cells", "v1", "ope", "per_cell", "targets", "elapsed_s")
 

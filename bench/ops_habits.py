@@ -1,5 +1,5 @@
 """Do new habits need new weights? The ops inputs (runtime/learning/features.py) against the
-motion inputs after the operator's habits change (runtime/adaptation.py's ``habits``:
+motion inputs after the operator's habits change (runtime/experiments/adaptation.py's ``habits``:
 operations half as long, always in the same order, walking paths twice as spread), without
 any training: each model's held-out error on place motions of the changed cell, as it is and,
 for the ops model, with its operations model learned again from the first minutes of the
@@ -43,10 +43,10 @@ import numpy as np
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from runtime.adaptation import changed_config  # noqa: E402
 from runtime.config import load_scenario  # noqa: E402
 from runtime.dataset import DatasetWriter, load_dataset  # noqa: E402
 from runtime.episode import EpisodeRunner  # noqa: E402
+from runtime.experiments.adaptation import changed_config  # noqa: E402
 from runtime.learning.model import SlowdownModel  # noqa: E402
 from runtime.learning.opmodel import OperationModel  # noqa: E402
 from runtime.learning.validation import holdout_predictions, ranking_mse  # noqa: E402

@@ -116,7 +116,7 @@ def main(argv: list[str] | None = None) -> int:
         args.hours, args.ticks = 0.02, 20
 
     from runtime.config import load_scenario
-    from runtime.shadow import shadow_replay
+    from runtime.experiments.shadow import shadow_replay
 
     cfg = load_scenario("paper-real")
     with tempfile.TemporaryDirectory() as tmp:

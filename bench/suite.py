@@ -1,5 +1,5 @@
 """The scenario suite: per cell and variant, the best learned policy against random, reactive
-and the oracle (runtime/suite.py), on a data set of the size the demo uses.
+and the oracle (runtime/experiments/suite.py), on a data set of the size the demo uses.
 
     .venv/bin/python bench/suite.py [--out out/bench-suite] [--minutes 180] [--runs 20]
                                     [--scenarios a,b] [--variants 1,2] [--tasks N]
@@ -26,7 +26,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 
-from runtime.suite import SUITE, format_suite, run_suite  # noqa: E402
+from runtime.experiments.suite import SUITE, format_suite, run_suite  # noqa: E402
 
 SMOKE_KEYS = ("scenarios", "targets", "minutes", "runs", "elapsed_s")
 KEYS = ("best_learned", "learned_vs_reactive", "learned_vs_random", "oracle_gain_share",

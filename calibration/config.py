@@ -71,7 +71,7 @@ from calibration.poses import PosePlan, SafeBox
 from calibration.runner import MotionSettings
 from calibration.solver import METHODS, SolveOptions
 from drivers.perception.extrinsics import SETUPS
-from runtime.config import read_toml
+from drivers.tomlfile import read_toml
 
 
 class CalibConfigError(ValueError):

@@ -4,7 +4,8 @@
                                                     `mkdocs build`; writes docs/reference/gen/)
 
 - ``cli.md``: every `hrc-cell` command, sub-command and option, from the argparse parsers that
-  runtime/cli.py builds (``build_parser``: the modules of ``COMMAND_MODULES`` register theirs);
+  runtime/cli/__init__.py builds (``build_parser``: the modules of ``COMMAND_MODULES``
+  register theirs);
 - ``cell-file.md`` / ``station-file.md``: every key of the cell file and of the station file,
   from the config dataclasses (runtime/config.py; runtime/controller/settings.py,
   runtime/learning/settings.py, drivers/ur/config.py for ``[robot]``) with its type, its

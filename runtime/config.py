@@ -20,6 +20,8 @@ from typing import Any
 
 import numpy as np
 
+from drivers.tomlfile import read_toml as _read_toml
+
 SCENARIO_PACKAGE = "runtime.scenarios"
 FEATURE_SET_NAMES = ("paper", "motion", "ops")  # runtime.learning.features.FEATURE_SETS
 TARGET_NAMES = ("mean_s", "place_s")  # runtime.learning.features.TARGETS
@@ -492,28 +494,8 @@ def parse_config(data: dict, source: str) -> CellConfig:
 
 def read_toml(path: str | Path,
               error: Callable[[str, str, str], Exception] = ConfigError) -> dict[str, Any]:
-    """Read and parse a TOML file. A missing or unreadable file raises
-    ``error(path, "(file)", ...)``, a syntax error ``error(path, "(syntax)", ...)``; ``error``
-    is the caller's exception class, called as ``(source, key, message)``."""
-    path = Path(path)
-    try:
-        text = path.read_text(encoding="utf-8")
-    except FileNotFoundError:
-        raise error(str(path), "(file)", "no such file") from None
-    except OSError as e:
-        raise error(str(path), "(file)", f"cannot read: {e.strerror}") from None
-    except UnicodeDecodeError as e:
-        raise error(str(path), "(file)", f"not UTF-8 text: byte 0x{e.object[e.start]:02x} at "
-                    f"offset {e.start} ({_line_col(e.object, e.start)})") from None
-    try:
-        return tomllib.loads(text)
-    except tomllib.TOMLDecodeError as e:
-        raise error(str(path), "(syntax)", str(e)) from None
-
-
-def _line_col(raw: bytes, offset: int) -> str:
-    nl = b"\n"
-    return f"line {raw.count(nl, 0, offset) + 1}, column {offset - raw.rfind(nl, 0, offset)}"
+    """:func:`drivers.tomlfile.read_toml` with the cell file's error by default."""
+    return _read_toml(path, error)
 
 
 def load_config(path: str | Path) -> CellConfig:

@@ -75,6 +75,7 @@ from typing import Any
 import numpy as np
 
 from runtime.dataset import EVENTS, DatasetError
+from runtime.recommend import recommendation
 from runtime.scheduling.base import BoxState, DecisionContext
 
 METHODS = ("dr", "ips")
@@ -537,11 +538,9 @@ def compare(a: OPEResult, b: OPEResult) -> tuple[float, float]:
 
 def recommend(results: dict[str, OPEResult]) -> dict:
     """Which policy for this cell from the log, by the rule of
-    :func:`runtime.evaluation.recommend`: the best learned policy against the best heuristic
+    :func:`runtime.recommend.recommendation`: the best learned policy against the best heuristic
     (random, round-robin, reactive, nearest-reactive), the heuristic kept unless the learned one
     is faster by more than 2 standard errors of the difference. Same keys as there."""
-    from runtime.evaluation import recommendation
-
     return recommendation({k: v.exec_time_s for k, v in results.items()},
                           lambda a, b: compare(results[a], results[b]),
                           " (estimated from the log)")

@@ -44,8 +44,8 @@ import numpy as np
 from runtime.dataset import Dataset, DatasetError
 from runtime.learning.features import at_box, place_time_remaining
 
-#: the heuristics the choice also estimates (runtime.evaluation.HEURISTICS less round-robin,
-#: whose choices depend on its own earlier ones)
+#: the heuristics the choice also estimates (runtime.recommend.HEURISTICS less
+#: round-robin, whose choices depend on its own earlier ones)
 HEURISTICS = ("random", "reactive", "nearest-reactive")
 
 

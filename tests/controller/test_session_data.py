@@ -68,8 +68,8 @@ def test_a_shadow_replay_with_another_model_reports_every_decision(tmp_path):
     from dataclasses import replace
 
     from runtime.collect import collect
+    from runtime.experiments.shadow import shadow_replay
     from runtime.learning.train import train_from_dataset
-    from runtime.shadow import shadow_replay
 
     cfg = load_config(CELL)
     collect(cfg, 15.0, tmp_path / "data", seed=1, progress=False)

@@ -6,7 +6,7 @@ import subprocess
 import sys
 
 from runtime.config import load_scenario
-from runtime.evaluation import evaluate
+from runtime.experiments.evaluation import evaluate
 from runtime.learning.model import SlowdownModel
 
 

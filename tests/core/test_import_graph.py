@@ -107,3 +107,49 @@ def test_no_import_circle_in_the_product() -> None:
     assert len(graph) > 100  # the packages were found
     found = circles(graph)
     assert not found, "import circles:\n" + "\n".join(" <-> ".join(c) for c in found)
+
+
+#: the layers from the top: a module may import its own layer and those below it, never one
+#: above (the command line drives the experiments, which drive the library; the packages
+#: below runtime know nothing of it). First match wins.
+LAYERS: tuple[tuple[str, int], ...] = (
+    ("runtime.cli", 5), ("calibration.cli", 5), ("sim_backends.ur_emulator.cli", 5),
+    ("drivers.realsense.cli", 5),
+    ("runtime.experiments", 4),
+    ("runtime", 3),
+    ("sim_backends", 2),
+    ("calibration", 1),
+    ("drivers", 0),
+)
+
+
+def layer_of(module: str) -> int:
+    if module.endswith(".__main__"):  # `python -m PACKAGE`: an entry point, like the CLI
+        return 5
+    for prefix, level in LAYERS:
+        if module == prefix or module.startswith(prefix + "."):
+            return level
+    raise AssertionError(f"{module} is in no layer")
+
+
+def layer_violations(graph: dict[str, set[str]]) -> list[str]:
+    return sorted(f"{m} (layer {layer_of(m)}) imports {d} (layer {layer_of(d)})"
+                  for m, deps in graph.items() for d in deps if layer_of(d) > layer_of(m))
+
+
+def test_the_layer_check_finds_a_library_module_importing_the_command_line() -> None:
+    graph = {"runtime.dataset": {"runtime.cli.commands"},
+             "runtime.cli.commands": {"runtime.dataset"},
+             "runtime.experiments.suite": {"runtime.jobs"}, "runtime.jobs": set()}
+    assert layer_violations(graph) == [
+        "runtime.dataset (layer 3) imports runtime.cli.commands (layer 5)"]
+
+
+def test_the_layers_hold_in_the_product() -> None:
+    """No library module imports the command line or the experiments; no experiment imports
+    the command line; drivers, calibration and sim_backends import nothing of runtime."""
+    graph = import_graph(ROOT, PACKAGES)
+    assert any(m.startswith("runtime.cli.") for m in graph)
+    assert any(m.startswith("runtime.experiments.") for m in graph)
+    bad = layer_violations(graph)
+    assert not bad, "imports against the layers:\n" + "\n".join(bad)

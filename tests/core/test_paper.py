@@ -6,8 +6,8 @@ import json
 from dataclasses import replace
 
 from runtime.config import load_scenario
+from runtime.experiments.paper import table1, table1_report
 from runtime.learning.model import SlowdownModel
-from runtime.paper import table1, table1_report
 
 
 def test_table1_picks_the_grid_count_by_validation_mse_in_worker_processes(tmp_path):

@@ -7,7 +7,7 @@ import numpy as np
 import pytest
 
 from runtime.config import load_scenario, scenario_names
-from runtime.suite import SUITE
+from runtime.experiments.suite import SUITE
 from sim_backends.human import SimHuman
 
 

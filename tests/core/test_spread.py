@@ -8,8 +8,8 @@ import sys
 import pytest
 
 from runtime.config import load_scenario
+from runtime.experiments.spread import spread
 from runtime.learning.model import ModelError
-from runtime.spread import spread
 
 KW = dict(minutes=8.0, runs=2, seed=1000, tasks=5, workers=1)
 

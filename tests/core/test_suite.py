@@ -9,8 +9,8 @@ import sys
 
 import pytest
 
-from runtime.evaluation import PolicyStats, recommend
-from runtime.suite import format_suite, run_suite
+from runtime.experiments.evaluation import PolicyStats, recommend
+from runtime.experiments.suite import format_suite, run_suite
 
 
 def _stats(per_run: dict[str, list[float]]) -> dict[str, PolicyStats]:

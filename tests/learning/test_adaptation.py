@@ -8,9 +8,9 @@ import json
 import numpy as np
 import pytest
 
-from runtime.adaptation import ArmResult, changed_config, summarize
 from runtime.cli import main
 from runtime.config import load_scenario
+from runtime.experiments.adaptation import ArmResult, changed_config, summarize
 
 # a bound on hanging (the retraining processes and the trained model of the fixture take
 # minutes on a loaded machine), not a speed check
@@ -109,7 +109,7 @@ def test_the_informed_oracle_knows_the_cell_not_the_future():
     clairvoyant oracle on the fork's own future. Neither touches the live world."""
     from types import SimpleNamespace
 
-    from runtime.adaptation import _oracle
+    from runtime.experiments.adaptation import _oracle
     from runtime.tasks import CellGeometry
     from sim_backends.cell import SimCell
 

@@ -210,7 +210,7 @@ def test_the_estimates_agree_with_the_simulator_on_paper_real(tmp_path):
     within 10 % of its simulated exec time per task (4 runs), the same ranking of
     nearest-reactive against reactive, and the recommendation named from the estimates."""
     from runtime.collect import collect
-    from runtime.evaluation import evaluate
+    from runtime.experiments.evaluation import evaluate
 
     collect(CFG, 60, tmp_path / "d", seed=3, progress=False)
     log = load_decisions(tmp_path / "d")

@@ -197,7 +197,7 @@ def _tick_until(ctl, pred, what: str, timeout_s: float = 600.0) -> int:
 
 def test_a_worse_candidate_is_not_swapped_and_is_kept_as_rejected(registry, learning_session,
                                                                   lh, cell_model):
-    from runtime.adaptation import apply_change, changed_config
+    from runtime.experiments.adaptation import apply_change, changed_config
 
     _, _, cfg = cell_model
     # the trained candidate only: the running network with the goal table of these few

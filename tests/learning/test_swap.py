@@ -8,9 +8,9 @@ import json
 
 import pytest
 
-from runtime.adaptation import apply_change, changed_config
 from runtime.controller.session import open_session
 from runtime.dataset import read_events
+from runtime.experiments.adaptation import apply_change, changed_config
 
 # a bound on hanging (the retraining processes and the trained model of the fixture take
 # minutes on a loaded machine), not a speed check

@@ -6,9 +6,9 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from runtime.adaptation import changed_config
 from runtime.config import ConfigError
 from runtime.dataset import read_events
+from runtime.experiments.adaptation import changed_config
 from runtime.learning.trial import decide, judge
 
 pytestmark = pytest.mark.timeout(1200)  # a bound on hanging (training the models), not a speed

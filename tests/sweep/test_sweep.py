@@ -141,8 +141,8 @@ def test_bad_sweeps_are_refused_before_any_work():
 
 def test_a_bad_cluster_is_refused_before_the_suite_or_spread_does_anything(tmp_path):
     from runtime.config import load_scenario
-    from runtime.spread import spread
-    from runtime.suite import run_suite
+    from runtime.experiments.spread import spread
+    from runtime.experiments.suite import run_suite
 
     with pytest.raises(ValueError, match="--cluster: 'ray:/x' is none of"):
         run_suite(tmp_path / "suite", ["paper-real"], cluster="ray:/x", log=lambda m: None)
@@ -212,9 +212,9 @@ def _direct_suite(out: Path, name: str, **kw) -> dict:
     from dataclasses import replace
 
     from runtime.config import load_scenario
-    from runtime.evaluation import _jobs, _run_one, evaluation_stats
+    from runtime.experiments.evaluation import _jobs, _run_one, evaluation_stats
+    from runtime.experiments.suite import ALIASES, MODEL_FOR, summarize
     from runtime.jobs import CELL_MODEL, PAPER_MODEL, ensure_dataset, ensure_models
-    from runtime.suite import ALIASES, MODEL_FOR, summarize
 
     cfg = load_scenario(name)
     cfg = replace(cfg, learning=replace(cfg.learning, max_epochs=kw["max_epochs"]))
@@ -228,7 +228,7 @@ def _direct_suite(out: Path, name: str, **kw) -> dict:
 
 def test_the_suite_gives_the_same_json_locally_on_ray_and_by_direct_calls(tmp_path, ray_local):
     from runtime.dataset import load_dataset
-    from runtime.suite import run_suite
+    from runtime.experiments.suite import run_suite
 
     kw = {"minutes": 2.0, "runs": 2, "tasks": 2, "max_epochs": 2}
     docs = {}
@@ -275,7 +275,7 @@ def test_data_sets_and_models_on_ray_are_those_made_here(tmp_path, ray_local):
 
 def test_spread_on_ray_gives_the_same_json_as_locally(tmp_path, ray_local):
     from runtime.config import load_scenario
-    from runtime.spread import spread
+    from runtime.experiments.spread import spread
 
     docs = {}
     for cluster in ("local", "ray-local"):

@@ -26,7 +26,7 @@ import numpy as np
 
 from runtime.collect import collect
 from runtime.config import CellConfig, load_scenario
-from runtime.evaluation import (
+from runtime.experiments.evaluation import (
     PAPER_LAYERS,
     PAPER_MSE_E3,
     PAPER_REAL,

@@ -67,7 +67,7 @@ def spread(cfg: CellConfig, out: Path, data_seeds: list[int], minutes: float,
     up to ``workers`` processes of this PC; or a Ray cluster), data sets and models under
     ``shared_dir`` (default ``out``: on a cluster, a directory every node sees)."""
     from runtime.dataset import DatasetError, load_dataset, read_meta
-    from runtime.evaluation import evaluation_stats, evaluation_tasks
+    from runtime.experiments.evaluation import evaluation_stats, evaluation_tasks
     from runtime.jobs import ensure_dataset
     from runtime.learning.model import META, ModelError, SlowdownModel
     from runtime.learning.train import SPLITS

@@ -285,7 +285,7 @@ def cmd_train(args) -> int:
 @_user_errors("evaluate")
 def cmd_evaluate(args) -> int:
     from runtime.config import load_scenario
-    from runtime.evaluation import run_evaluation
+    from runtime.experiments.evaluation import run_evaluation
 
     policies = [p.strip() for p in args.policies.split(",") if p.strip()]
     if args.data:
@@ -322,9 +322,9 @@ def cmd_demo(args) -> int:
     evaluate every policy against the same operator runs, and say what the learned scheduler
     gains over random and over reactive."""
     from runtime.config import load_scenario
+    from runtime.experiments.suite import ALIASES, MODEL_FOR, summarize
     from runtime.jobs import PAPER_MODEL, ModelSpec, ensure_dataset, ensure_models
     from runtime.learning.model import META
-    from runtime.suite import ALIASES, MODEL_FOR, summarize
 
     # the cell's model chosen from its data, as on a cell nobody tuned (runtime/learning/
     # choice.py), not paper-real's hand-written [learning] table
@@ -347,7 +347,7 @@ def cmd_demo(args) -> int:
         f"({chosen}, chosen from the data: {meta['choice']['why']}) and "
         f"{dirs[PAPER_MODEL.name]} (the paper's: 12 inputs, mean s over "
         f"{cfg.learning.horizon_s:g} s); heatmaps beside them")
-    from runtime.evaluation import run_evaluation
+    from runtime.experiments.evaluation import run_evaluation
 
     t0 = time.perf_counter()
     stats, table = run_evaluation(
@@ -374,7 +374,7 @@ def cmd_demo(args) -> int:
 @_user_errors("spread")
 def cmd_spread(args) -> int:
     from runtime.config import load_scenario
-    from runtime.spread import format_spread, spread
+    from runtime.experiments.spread import format_spread, spread
 
     cfg = load_scenario(args.scenario)
     try:
@@ -394,14 +394,14 @@ def cmd_spread(args) -> int:
 
 
 def _suite_names() -> tuple[str, ...]:
-    from runtime.suite import SUITE
+    from runtime.experiments.suite import SUITE
 
     return SUITE
 
 
 @_user_errors("suite")
 def cmd_suite(args) -> int:
-    from runtime.suite import format_suite, run_suite
+    from runtime.experiments.suite import format_suite, run_suite
 
     try:
         variants = tuple(int(v) for v in args.variants.split(",") if v.strip())
@@ -424,7 +424,7 @@ def cmd_suite(args) -> int:
 
 @_user_errors("paper")
 def cmd_paper(args) -> int:
-    from runtime.paper import reproduce
+    from runtime.experiments.paper import reproduce
 
     try:
         tables = tuple(sorted({int(v) for v in args.tables.split(",") if v.strip()}))

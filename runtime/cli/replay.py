@@ -8,8 +8,8 @@ Without ``--shadow``: the strict replay with the recorded policy, model, seed an
 decisions, or exit 1 where it diverges; its dataset goes into ``--out`` (default
 runs/CELL-replay-<UTC time>, beside what `hrc-cell run` records: never into the session, which
 may be on read-only storage). With ``--shadow``: P runs beside the recording at every recorded
-decision and never stops it (``runtime.shadow``); the report goes into ``--out`` (default
-runs/CELL-shadow-P-<UTC time>): ``shadow.md``, ``shadow.json``, ``shadow.png``. For a
+decision and never stops it (``runtime.experiments.shadow``); the report goes into ``--out``
+(default runs/CELL-shadow-P-<UTC time>): ``shadow.md``, ``shadow.json``, ``shadow.png``. For a
 camera session the perception runs again on the RealSense recording beside the session file
 (``--no-camera`` skips it). SESSION is the session's directory or its .mcap file.
 """
@@ -66,7 +66,7 @@ def cmd_replay(args) -> int:
         if args.shadow:
             if not args.policy:
                 raise SessionError("--shadow needs --policy (and --model for a learned one)")
-            from runtime.shadow import shadow_replay
+            from runtime.experiments.shadow import shadow_replay
 
             out = args.out or default_out(args.session, f"shadow-{args.policy}")
             rep = shadow_replay(args.session, args.policy, args.model, out=out,
@@ -81,7 +81,7 @@ def cmd_replay(args) -> int:
             raise SessionError("--policy/--model are for --shadow (a strict replay runs the "
                                "recorded ones; `hrc-cell run --backend replay --policy P` "
                                "stops where P first decides otherwise)")
-        from runtime.run_cmd import main_replay
+        from runtime.cli.run import main_replay
 
         out = args.out or default_out(args.session, "replay")
         print(f"replay dataset: {out}", file=sys.stderr)

@@ -28,7 +28,7 @@ import sys
 import time
 from pathlib import Path
 
-from runtime.commands import POS_FLOAT, _user_errors
+from runtime.cli.commands import POS_FLOAT, _user_errors
 
 
 def register(sub: argparse._SubParsersAction) -> None:
@@ -302,8 +302,8 @@ def cmd_retrain(args) -> int:
 def cmd_adapt(args) -> int:
     from dataclasses import replace
 
-    from runtime.adaptation import adapt, initial_model
     from runtime.config import load_scenario
+    from runtime.experiments.adaptation import adapt, initial_model
     from runtime.learning.settings import LearningSettings
 
     def log(m: str) -> None:

@@ -9,8 +9,8 @@ training), the learned ones (greedy-paper: Alg. 1 on the paper's model; greedy a
 monte-carlo-ops on the scenario's model) and the oracle (the one-step upper bound, evaluation
 only). Per policy: the execution time per task, as a fraction of random's and of reactive's,
 and the share of the oracle's gain over random; per scenario and variant the best learned
-policy and the recommendation (:func:`runtime.evaluation.recommend`), which says plainly when a
-heuristic is as good.
+policy and the recommendation (:func:`runtime.experiments.evaluation.recommend`), which says
+plainly when a heuristic is as good.
 
 Data sets and models are kept under the output directory and reused (``runtime.jobs``), so a
 second call only evaluates.
@@ -38,7 +38,7 @@ MODEL_FOR = {"greedy-paper": "paper", "greedy": "main", "monte-carlo-fresh": "ma
 
 def summarize(stats: dict) -> dict:
     """The figures of one scenario and variant from its PolicyStats."""
-    from runtime.evaluation import EVALUATION_ONLY, HEURISTICS, compare, recommend
+    from runtime.experiments.evaluation import EVALUATION_ONLY, HEURISTICS, compare, recommend
 
     t = {k: v.to_json()["exec_time_s_mean"] for k, v in stats.items()}
     r, re_, o = t["random"], t["reactive"], t.get("oracle")
@@ -77,7 +77,7 @@ def suite_tasks(cfgs: list, shared: Path, minutes: float, runs: int, seed: int,
     """The suite as units of work (runtime/sweep.py): per cell its collection (unless its
     data set is there), its two models after it, and per variant and policy batches of
     evaluation runs after the model they use; data sets and models under ``shared``."""
-    from runtime.evaluation import evaluation_tasks
+    from runtime.experiments.evaluation import evaluation_tasks
     from runtime.sweep import Task
 
     out = []
@@ -123,7 +123,7 @@ def run_suite(out: Path, scenarios: list[str] | None = None, minutes: float = 18
     """
     from dataclasses import replace
 
-    from runtime.evaluation import evaluation_stats
+    from runtime.experiments.evaluation import evaluation_stats
     from runtime.sweep import check_cluster, run_tasks
 
     check_cluster(cluster)

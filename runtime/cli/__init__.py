@@ -12,11 +12,11 @@ import importlib
 import sys
 
 COMMAND_MODULES: tuple[str, ...] = (
-    "runtime.commands",
-    "runtime.models_cmd",
-    "runtime.run_cmd",
-    "runtime.replay_cmd",
-    "runtime.trial_cmd",
+    "runtime.cli.commands",
+    "runtime.cli.models",
+    "runtime.cli.run",
+    "runtime.cli.replay",
+    "runtime.cli.trial",
     "calibration.cli",
     "sim_backends.ur_emulator.cli",
     "drivers.realsense.cli",

@@ -4,7 +4,8 @@ cells (runtime/cellgen), with the figures of `bench/generalization.py`.
 Per cell (``gen:<seed>``): a random-policy collection (``minutes`` of cell time, every decision
 recorded with its probability), the cell's model chosen from that data alone
 (runtime/learning/choice.py: the cells have no ``[learning]`` table), and every policy against the
-same seeded operator runs in each variant (runtime/suite.py, one sweep). Then, per variant:
+same seeded operator runs in each variant (runtime/experiments/suite.py, one sweep). Then, per
+variant:
 
 - the best heuristic: the fastest of random, round-robin, reactive and nearest-reactive;
 - the learned policy, fixed before anything is measured: :data:`LEARNED` (greedy in variant 1,
@@ -45,7 +46,8 @@ OPE_POLICIES = HEURISTIC_POLICIES + ("greedy",)
 
 
 def cell_figures(entry: dict, variant: int) -> dict:
-    """One cell's figures in one variant, from its suite entry (runtime.suite.summarize)."""
+    """One cell's figures in one variant, from its suite entry
+    (runtime.experiments.suite.summarize)."""
     s = entry[f"v{variant}"]
     pol = s["policies"]
     learned = LEARNED[variant]
@@ -141,7 +143,7 @@ def run_generalization(seeds: list[int], out: Path, minutes: float = 180.0, runs
                        log: Callable[[str], None] = print) -> dict:
     """The suite's protocol on the generated cells of ``seeds`` (module doc); returns the
     benchmark's JSON document, also written to ``out/generalization.json``."""
-    from runtime.suite import run_suite
+    from runtime.experiments.suite import run_suite
 
     t0 = time.perf_counter()
     names = [f"gen:{s}" for s in seeds]
