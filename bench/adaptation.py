@@ -24,8 +24,12 @@ Each shift (a change, and the shift without change) is a task of one sweep (runt
 after the initial model's: ``--cluster`` spreads them over a Ray cluster (``--shared-dir``: the
 initial model there, where every node sees it; each shift's runs under ``--out``, which must be
 shared too); locally they run one after the other unless ``--workers``. The adapting cell's
-figures depend on the time its retrainings take (they pass as cell time), so they are the same
-from run to run only where the cores are not shared: what a cluster gives, one shift per node.
+figures depend on the time its retrainings take (they pass as cell time): by default
+(``--retrain-time cpu``) each retraining's CPU time, which does not grow when the machine is
+shared, so that runs side by side or beside other work give the same figures (within what the
+sharing moves the CPU time itself: caches, the clock); ``--retrain-time wall``: the wall time
+(as before 2026-12-22: under load a retraining then took longer in cell time and one shift's
+figures moved by +-2-5 points between runs).
 Progress on stderr; the last line of stdout:
 
 {"changes": {KIND: {"recovery_min", "frozen_penalty_pct", "adapted_penalty_pct",
@@ -37,7 +41,10 @@ the change costs); with ``--informed K``, ``informed_penalty_pct`` (the oracle t
 changed cell but not the operator's future, against the oracle that sees it: what no
 retraining can remove) and ``*_vs_informed_pct`` (the penalties against it). Targets (issue
 17): recovery under 30 cell minutes for every kind, adapted penalty at most half the frozen
-one, 0 swaps and 0 alarms on the shift without change.
+one, 0 swaps and 0 alarms on the shift without change; issue 31 (with ``--informed``): the
+adapting cell within 2 points of the reference against the informed oracle
+(``adapted_vs_informed_pct <= reference_vs_informed_pct + 2``) per kind, recovery under 30
+min for the areas and habits changes.
 """
 
 from __future__ import annotations
@@ -78,6 +85,10 @@ def main() -> None:
                     "per change beside three more seeds; default 0: not run)")
     ap.add_argument("--smoke", action="store_true", help="change at 4 of 10 min, 10 min of "
                     "data, 3 epochs, thresholds only, 4 min without change")
+    ap.add_argument("--retrain-time", default="cpu", help="what a retraining costs in cell "
+                    "time: cpu (its process's CPU time, the default: the same on a loaded "
+                    "machine), wall (its wall time) or a number of cell seconds "
+                    "(runtime/experiments/adaptation.py RetrainClock)")
     add_cluster_arguments(ap)
     ap.add_argument("--workers", type=int, default=1, help="with --cluster local: shifts at "
                     "once (default 1, one after the other, as the README's figures were "
@@ -111,7 +122,8 @@ def main() -> None:
         tasks.append(Task(f"{cfg.name}/initial-model", initial_model, (cfg, init, data_min),
                           {"log": task_log}))
         after = (tasks[-1].key,)
-    shift = {"model_dir": model, "seed": args.seed, "learning": learning, "log": task_log}
+    shift = {"model_dir": model, "seed": args.seed, "learning": learning, "log": task_log,
+             "retrain_time": args.retrain_time}
     for kind in kinds:
         tasks.append(Task(f"{cfg.name}/shift/{kind}", adapt, (cfg, kind, at, minutes, out),
                           {**shift, "reference_minutes": data_min,
@@ -150,6 +162,7 @@ def main() -> None:
             "retrains": len(jobs := [r for r in a["retrains"]
                                      if r["verdict"] in ("promoted", "rejected", "failed")]),
             "retrain_wall_s": [r["wall_s"] for r in jobs],
+            "retrain_cpu_s": [r.get("cpu_s") for r in jobs],
             "trials": {v: sum(1 for r in a["retrains"] if (r.get("trial") or {}).get(
                 "verdict") == v) for v in ("passed", "failed")},
             "explored_decisions": a["explored_decisions"],
@@ -159,6 +172,7 @@ def main() -> None:
     rec = [v["recovery_min"] for v in changes.values()]
     print(json.dumps({
         "scenario": cfg.name, "quick": args.quick, "seed": args.seed,
+        "retrain_time": args.retrain_time,
         "change_at_min": at, "shift_min": minutes, "no_change_min": quiet_min,
         "changes": changes,
         "false_swaps": quiet["false_swaps"], "false_alarms": quiet["false_alarms"],
@@ -171,6 +185,12 @@ def main() -> None:
                 v["adapted_excess_pct"] <= 0.5 * v["frozen_excess_pct"]
                 for v in changes.values()),
             "no_false_swaps_or_alarms": quiet["false_swaps"] == 0 and quiet["false_alarms"] == 0,
+            **({"adapted_within_2_of_reference_vs_informed": {
+                k: v["adapted_vs_informed_pct"] <= v["reference_vs_informed_pct"] + 2.0
+                for k, v in changes.items()},
+                "recovery_under_30_min_areas_habits": all(
+                    changes[k]["recovery_min"] is not None and changes[k]["recovery_min"] < 30
+                    for k in ("areas", "habits") if k in changes)} if args.informed else {}),
             **({"adapted_at_most_half_frozen_vs_informed": all(
                 v["adapted_vs_informed_pct"] <= 0.5 * v["frozen_vs_informed_pct"]
                 for v in changes.values())} if args.informed else {}),

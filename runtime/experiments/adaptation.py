@@ -26,9 +26,15 @@ runs it:
   (runtime/learning/learner.py): the model check's drift alarm starts a retraining in a
   separate process, a better candidate is swapped in at a task boundary. The simulated cell
   runs in virtual time, far faster than training: while a retraining is asked for or runs,
-  the cell is paced to real time, so each retraining's measured wall time passes as cell time
-  and the cell goes on with the old model until the candidate would have arrived, as a real
-  cell would;
+  the cell waits for it, so that each retraining's cost passes as cell time and the cell goes
+  on with the old model until the candidate would have arrived, as a real cell would
+  (:class:`RetrainClock`). The cost is, by default (``retrain_time = "cpu"``), the
+  retraining process's CPU time, not its wall time: the process is single-threaded (one
+  torch thread), so on a cell computer with a core to spare, what a real cell's retraining
+  takes in wall time is its CPU time, and the CPU time does not grow when the machine
+  measured on is shared (the wall time did, and moved one shift's figures by +-2-5 points
+  between runs). ``"wall"``: the measured wall time (a cell computer as loaded as this
+  machine); a number: that many cell seconds per retraining, whatever it took;
 - **oracle**: the one-step oracle (each box tried on a fork of the world, the change
   included: it adapts at once); the reference the other two are measured against;
 - with ``--reference-min``, **reference** ("retrained offline"): greedy swapped at the change
@@ -144,6 +150,66 @@ def apply_change(session, new: CellConfig) -> None:
 
 # --------------------------------------------------------------------------- one run
 
+RETRAIN_TIME = ("cpu", "wall")  # or a number of cell seconds per retraining
+
+
+class RetrainClock:
+    """How a retraining's time passes as the virtual cell's time (module doc): a job started
+    at cell time ``t0`` costs ``cost_s(job)`` cell seconds; the cell is held (on its tick) at
+    most at ``t0 + cost`` while the job runs or waits to be handled, and the learner settles a
+    finished job only once the cell has reached ``t0 + cost`` (:meth:`hold`), so that its
+    candidate arrives neither earlier nor later in cell time than the cost says, however fast
+    the simulation runs. A retraining asked for but not yet started holds the cell where it
+    is. ``mode``: "cpu" (the process's CPU time, its children's included), "wall" (its wall
+    time) or a number of cell seconds per job."""
+
+    def __init__(self, mode: str | float = "cpu", poll_s: float = 0.002) -> None:
+        if isinstance(mode, str) and mode not in RETRAIN_TIME:
+            try:
+                mode = float(mode)
+            except ValueError:
+                raise ValueError(f"retrain time {mode!r}: expected cpu, wall or a number of "
+                                 "cell seconds") from None
+        if not isinstance(mode, str) and not mode >= 0:
+            raise ValueError(f"retrain time {mode!r}: expected at least 0 cell seconds")
+        self.mode = mode
+        self.poll_s = poll_s
+        self.held_ticks = 0  # ticks on which the cell waited (counts, for tests)
+
+    def cost_s(self, job) -> float:
+        if self.mode == "cpu":
+            return float(job.cpu_s())
+        if self.mode == "wall":
+            return float(job.wall_s if job.wall_s is not None
+                         else time.monotonic() - job.started_wall)
+        return float(self.mode)
+
+    def due_s(self, job, info: dict) -> float:
+        """The cell time the job's candidate may arrive at, as far as its cost is known."""
+        return float(info["started_t_s"]) + self.cost_s(job)
+
+    def hold(self, job, info: dict) -> bool:
+        """The learner's hook: keep a finished job until the cell has reached its due time."""
+        return self._now() < self.due_s(job, info)
+
+    def attach(self, learner, now) -> RetrainClock:
+        self.learner, self._now = learner, now
+        learner.hold = self.hold
+        return self
+
+    def pace(self) -> None:
+        """On the cell's tick: wait while the cell is past what the retraining has cost."""
+        lr = self.learner
+        held = False
+        while lr.busy:
+            job, info = lr.job, lr.job_info
+            if job is not None and info is not None and self._now() <= self.due_s(job, info):
+                break  # the job has cost at least this much cell time already
+            # a job not yet started or not yet settled, or the cell ahead of its cost
+            held = True
+            time.sleep(self.poll_s)
+        self.held_ticks += held
+
 
 @dataclass
 class ArmResult:
@@ -226,8 +292,10 @@ def _oracle(session, futures: int = 0, seed: int = 0):
 def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: float,
             seed: int, change: str | None, change_at_min: float,
             learning: LearningSettings | None = None, reference_model: Path | None = None,
-            informed_futures: int = 8, log=print) -> ArmResult:
-    """One shift of ``minutes`` cell minutes (module doc); files under ``out``."""
+            informed_futures: int = 8, retrain_time: str | float = "cpu",
+            log=print) -> ArmResult:
+    """One shift of ``minutes`` cell minutes (module doc); files under ``out``;
+    ``retrain_time``: :class:`RetrainClock`."""
     from dataclasses import replace as dc_replace
 
     from runtime.backends import make_backend
@@ -264,7 +332,9 @@ def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: f
 
         ref = load_model(reference_model, cfg)
         ref_policy = build_policy("greedy", cfg, ref, seed)
-    state = {"changed": False, "anchor": None, "next_log": 0.0}
+    state = {"changed": False, "next_log": 0.0}
+    clock = (RetrainClock(retrain_time).attach(learner, lambda: ctl.now_s)
+             if learner is not None else None)
     t_wall = time.perf_counter()
 
     def on_tick() -> None:
@@ -273,16 +343,8 @@ def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: f
             state["changed"] = True
             if arm == "reference":  # the model of the changed cell, from the next task on
                 ctl.stage_policy(ref_policy, ref, "execute", "reference")
-        if learner is not None:  # a retraining's wall time passes as cell time
-            if learner.busy:
-                if state["anchor"] is None:
-                    state["anchor"] = (time.monotonic(), ctl.now_s)
-                w0, c0 = state["anchor"]
-                ahead = (ctl.now_s - c0) - (time.monotonic() - w0)
-                if ahead > 0:
-                    time.sleep(ahead)
-            else:
-                state["anchor"] = None
+        if clock is not None:  # a retraining's cost passes as cell time
+            clock.pace()
         if ctl.now_s >= state["next_log"]:
             state["next_log"] += 600.0
             job = learner.status()["job"] if learner is not None else None
@@ -312,6 +374,7 @@ def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: f
                 "verdict": h.get("verdict"),
                 "trigger_min": _min(h.get("trigger_t_s")), "done_min": _min(h.get("done_t_s")),
                 "deployed_min": _min(h.get("deployed_t_s")), "wall_s": h.get("wall_s"),
+                "cpu_s": h.get("cpu_s"),
                 "recent_min": (None if h.get("recent_min") is None
                                else round(h["recent_min"], 2)),
                 "candidate_mse": v.get("candidate_mse"), "parent_mse": v.get("parent_mse"),
@@ -504,7 +567,7 @@ def adapt(cfg: CellConfig, change: str, change_at_min: float, minutes: float, ou
           model_dir: Path, seed: int = 1, rolling_min: float = 10.0,
           learning: LearningSettings | None = None, arms: tuple[str, ...] = ARMS,
           reference_minutes: float | None = None, informed_futures: int = 0,
-          log=print) -> dict:
+          retrain_time: str | float = "cpu", log=print) -> dict:
     """The experiment (module doc); writes ``out/adapt-CHANGE.json`` and ``.png``. With
     ``reference_minutes``, a fourth run, **reference**: greedy swapped at the change to a model
     trained on that many minutes of random-policy data of the changed cell (collected and
@@ -549,13 +612,14 @@ def adapt(cfg: CellConfig, change: str, change_at_min: float, minutes: float, ou
                            change=None if change == "none" else change,
                            change_at_min=change_at_min, learning=learning,
                            reference_model=ref_model, informed_futures=informed_futures,
-                           log=log)
+                           retrain_time=retrain_time, log=log)
         res[arm].save(cache, key)
         log(f"adapt: {arm}: {res[arm].to_json()['exec_time_s_mean']} s per task, "
             f"{len(res[arm].drift_t_s)} drift alarms, {len(res[arm].swaps_t_s)} swaps, "
             f"{res[arm].wall_s:.0f} s")
     doc = {"scenario": cfg.name, "change": change, "change_at_min": change_at_min,
            "minutes": minutes, "seed": seed, "model": str(model_dir),
+           "retrain_time": retrain_time,
            "learning": (learning or LearningSettings()).__dict__ | {"older_data": list(
                (learning or LearningSettings()).older_data)},
            "arms": {k: v.to_json() for k, v in res.items()}}

@@ -104,6 +104,10 @@ class ContinuousLearner:
         self._lock = threading.Lock()
         self._status: dict = {}
         self._parent_of: tuple[str | None, str | None] = (None, None)
+        #: ``hold(job, job_info)``: a finished job is settled only once this returns False
+        #: (None: at once). The adaptation experiment holds each job until the cell's virtual
+        #: time has caught up with the job's cost (runtime/experiments/adaptation.py)
+        self.hold: Callable[[RetrainProcess, dict], bool] | None = None
         self._update_status()
 
     # ------------------------------------------------------------------ wiring
@@ -141,6 +145,7 @@ class ContinuousLearner:
         self._stop.set()
         if self._thread is not None:
             self._thread.join(timeout=10)
+        self.hold = None
         if self.job is not None:
             self.job.kill()
             self.poll()
@@ -266,7 +271,7 @@ class ContinuousLearner:
 
     def _watch_job(self) -> None:
         job, info = self.job, self.job_info
-        if job.poll() is None:
+        if job.poll() is None or (self.hold is not None and self.hold(job, info)):
             return
         out = settle_job(self.registry, job, info, t_s=self._now(),
                          trial=self.settings.trial() is not None)
@@ -445,7 +450,8 @@ def settle_job(registry: Registry, job: RetrainProcess, info: dict,
     ("failed"). Returns {"verdict", "why", "done": {...figures}}."""
     rc = job.poll()
     mid = info["id"]
-    done: dict = {"wall_s": round(job.wall_s or 0.0, 2), "exit": rc}
+    done: dict = {"wall_s": round(job.wall_s or 0.0, 2), "cpu_s": round(job.cpu_s(), 2),
+                  "exit": rc}
     t = None if t_s is None else round(t_s, 3)
     dst = registry.root / "models" / mid
     if not (dst / "model.json").exists():  # nothing of it enters the registry

@@ -253,20 +253,47 @@ class RetrainProcess:
             start_new_session=True)
         self.returncode: int | None = None
         self.wall_s: float | None = None
+        self._cpu_s = 0.0  # the last CPU time seen (final once the process has ended)
 
     @property
     def pid(self) -> int:
         return self.proc.pid
 
     def poll(self) -> int | None:
-        """The exit status once the process has ended, else None (non-blocking)."""
+        """The exit status once the process has ended, else None (non-blocking). The process
+        is reaped here with ``os.wait4``, so that its CPU time to the end is known."""
         if self.returncode is None:
-            rc = self.proc.poll()
+            rc = None
+            try:
+                pid, status, usage = os.wait4(self.proc.pid, os.WNOHANG)
+            except ChildProcessError:  # reaped elsewhere (Popen.wait): the status it has
+                pid, usage = 0, None
+                rc = self.proc.poll()
+            if pid == self.proc.pid:
+                rc = os.waitstatus_to_exitcode(status)
+                self.proc.returncode = rc  # Popen's own view, so that it never waits again
+                self._cpu_s = max(self._cpu_s, usage.ru_utime + usage.ru_stime)
             if rc is not None:
                 self.returncode = rc
                 self.wall_s = time.monotonic() - self.started_wall
                 self._log.close()
         return self.returncode
+
+    def cpu_s(self) -> float:
+        """The CPU time (user and system) the process and the children it waited for have
+        used so far; final once :meth:`poll` has seen it end. Unlike its wall time, it
+        hardly depends on what else the machine runs (the adaptation benchmark's cell time,
+        runtime/experiments/adaptation.py). Read from ``/proc`` while it runs (Linux; 0
+        elsewhere until it ends)."""
+        if self.returncode is None:
+            try:
+                f = (Path("/proc") / str(self.proc.pid) / "stat").read_text()
+                v = f[f.rindex(")") + 2:].split()  # after the command name, from field 3
+                ticks = sum(int(x) for x in v[11:15])  # utime stime cutime cstime
+                self._cpu_s = max(self._cpu_s, ticks / os.sysconf("SC_CLK_TCK"))
+            except (OSError, ValueError, IndexError):
+                pass
+        return self._cpu_s
 
     def progress(self) -> dict:
         try:
@@ -289,14 +316,23 @@ class RetrainProcess:
         return "\n".join(lines[-5:])[-n:]
 
     def kill(self) -> None:
-        if self.proc.poll() is None:
+        if self.poll() is None:
             self.proc.kill()
-        self.proc.wait(timeout=10)
-        self.poll()
+            deadline = time.monotonic() + 10.0
+            while self.poll() is None and time.monotonic() < deadline:
+                time.sleep(0.01)
+        if self.poll() is None:
+            self.proc.wait(timeout=1)
+            self.poll()
 
     def wait(self, timeout_s: float | None = None) -> int:
-        self.proc.wait(timeout=timeout_s)
-        return int(self.poll())
+        deadline = None if timeout_s is None else time.monotonic() + timeout_s
+        while self.poll() is None:
+            if deadline is not None and time.monotonic() >= deadline:
+                raise subprocess.TimeoutExpired(self.proc.args, timeout_s)
+            time.sleep(0.01)
+        return int(self.returncode)
+
 
 
 def describe_exit(rc: int) -> str:
