@@ -38,7 +38,8 @@ MODEL_FOR = {"greedy-paper": "paper", "greedy": "main", "monte-carlo-fresh": "ma
 
 def summarize(stats: dict) -> dict:
     """The figures of one scenario and variant from its PolicyStats."""
-    from runtime.experiments.evaluation import EVALUATION_ONLY, HEURISTICS, compare, recommend
+    from runtime.experiments.evaluation import compare, recommend
+    from runtime.recommend import EVALUATION_ONLY, HEURISTICS
 
     t = {k: v.to_json()["exec_time_s_mean"] for k, v in stats.items()}
     r, re_, o = t["random"], t["reactive"], t.get("oracle")
