@@ -57,6 +57,9 @@ def test_the_marked_blocks_are_found() -> None:
 
 
 @pytest.mark.slow
+# ten commands, two of them a cell in real time: the suite's 300 s guard against a hang is
+# for one step, and this is the whole page (each command has its own guard below)
+@pytest.mark.timeout(3600)
 def test_the_getting_started_commands_run(tmp_path: Path) -> None:
     blocks = marked_blocks(PAGE.read_text())
     cmds = [c for b in blocks for c in b]
