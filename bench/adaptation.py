@@ -50,6 +50,7 @@ min for the areas and habits changes.
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import os
 import sys
@@ -89,6 +90,12 @@ def main() -> None:
                     "time: cpu (its process's CPU time, the default: the same on a loaded "
                     "machine), wall (its wall time) or a number of cell seconds "
                     "(runtime/experiments/adaptation.py RetrainClock)")
+    ap.add_argument("--no-areas-check", action="store_true", help="without the model check's "
+                    "areas check (runtime/learning/areacheck.py; the defaults before "
+                    "2026-12-22, with --set regoal_first=false)")
+    ap.add_argument("--set", action="append", default=[], metavar="KEY=VALUE",
+                    help="a learning setting of the adapting cell (runtime/learning/"
+                    "settings.py), e.g. followup_min=2.5; repeatable")
     add_cluster_arguments(ap)
     ap.add_argument("--workers", type=int, default=1, help="with --cluster local: shifts at "
                     "once (default 1, one after the other, as the README's figures were "
@@ -97,6 +104,8 @@ def main() -> None:
     args = ap.parse_args()
     cfg = load_scenario(args.scenario)
     learning = BENCH_LEARNING
+    for kv in args.set:
+        learning = _set(learning, kv)
     if args.smoke:
         cfg = replace(cfg, learning=replace(cfg.learning, max_epochs=3))
         args.kinds, args.no_change_min = "thresholds", args.no_change_min or 4.0
@@ -123,7 +132,7 @@ def main() -> None:
                           {"log": task_log}))
         after = (tasks[-1].key,)
     shift = {"model_dir": model, "seed": args.seed, "learning": learning, "log": task_log,
-             "retrain_time": args.retrain_time}
+             "retrain_time": args.retrain_time, "areas_check": not args.no_areas_check}
     for kind in kinds:
         tasks.append(Task(f"{cfg.name}/shift/{kind}", adapt, (cfg, kind, at, minutes, out),
                           {**shift, "reference_minutes": data_min,
@@ -172,7 +181,8 @@ def main() -> None:
     rec = [v["recovery_min"] for v in changes.values()]
     print(json.dumps({
         "scenario": cfg.name, "quick": args.quick, "seed": args.seed,
-        "retrain_time": args.retrain_time,
+        "retrain_time": args.retrain_time, "areas_check": not args.no_areas_check,
+        "learning_set": args.set,
         "change_at_min": at, "shift_min": minutes, "no_change_min": quiet_min,
         "changes": changes,
         "false_swaps": quiet["false_swaps"], "false_alarms": quiet["false_alarms"],
@@ -198,6 +208,27 @@ def main() -> None:
         "cpus": os.cpu_count(), "load_avg_1min": round(os.getloadavg()[0], 2),
         "total_s": round(time.perf_counter() - t0, 1),
     }))
+
+
+def _set(learning: LearningSettings, kv: str) -> LearningSettings:
+    """``KEY=VALUE`` into the settings, VALUE of the field's type."""
+    key, sep, value = kv.partition("=")
+    fields = {f.name: f for f in dataclasses.fields(LearningSettings)}
+    if not sep or key not in fields:
+        raise SystemExit(f"--set {kv}: expected KEY=VALUE with KEY one of {', '.join(fields)}")
+    old = getattr(learning, key)
+    if isinstance(old, bool):
+        if value not in ("true", "false"):
+            raise SystemExit(f"--set {kv}: expected true or false")
+        new = value == "true"
+    elif isinstance(old, (int, float, str)):
+        try:
+            new = type(old)(value)
+        except ValueError:
+            raise SystemExit(f"--set {kv}: expected a {type(old).__name__}") from None
+    else:
+        raise SystemExit(f"--set {kv}: {key} cannot be set here")
+    return replace(learning, **{key: new})
 
 
 if __name__ == "__main__":

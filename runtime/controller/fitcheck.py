@@ -32,7 +32,8 @@ class FitCheckPhase:
         return ModelFitMonitor(model, window=st.model_check_window, ratio=st.model_check_ratio,
                                operations=st.model_check_operations,
                                operations_window=st.model_check_operations_window,
-                               operations_limit=st.model_check_operations_limit)
+                               operations_limit=st.model_check_operations_limit,
+                               areas=st.model_check_areas)
 
     def _start_trial(self, parent_model: Any, label: str, spec: dict | None) -> None:
         """At a swap: a trial of the new model (``self.fit``'s) against ``parent_model``, the
@@ -82,6 +83,10 @@ class FitCheckPhase:
                 why = (f"the operator's last {st['operations']['window']} operations last "
                        f"otherwise than it learnt (surprise {st['operations']['mean_surprise']:.1f}"
                        f", limit {st['operations']['limit']:g})")
+            elif st["drift_by"] == "areas":
+                why = (f"{st['areas']['moved']} of the operator's last {st['areas']['window']} "
+                       f"operations ended over {st['areas']['tol_m']:g} m from where it learnt "
+                       "them")
             else:
                 why = (f"its error over the last {st['window']} tasks is {st['ratio']:.1f}x its "
                        "test MSE")

@@ -32,7 +32,7 @@ class OperatorPhase:
                 if op != self.h_op:
                     self.h_op_since_s = self.now_s
                     if self.fit is not None:
-                        self.fit.operation(self.now_s, op)
+                        self.fit.operation(self.now_s, op, self.x_h)
                 self.h_op = op
                 self._event("button", button=ev.button, op=op, source=ev.source,
                             press_t_s=round(ev.t_s, 3))

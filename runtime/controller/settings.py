@@ -26,6 +26,8 @@ default, so a station file lists only what differs::
     model_check_operations_window = 20  # their mean surprise (1 while the operator works as
     model_check_operations_limit = 2.5  #   recorded) above 2.5; `hrc-cell models check`
                                  #   replays recorded shifts through both checks to set them
+    model_check_areas = true     # and when 3 of the operator's last 4 operations ended over
+                                 #   0.5 m from where it learnt them (learning/areacheck.py)
     phase_lock = true            # real time with the perception worker: each tick starts just
                                  #   after the estimate of the newest camera frame is ready
                                  #   (runtime/controller/phase.py); false: the plain schedule
@@ -122,6 +124,7 @@ class ControllerSettings:
     model_check_operations: bool = True
     model_check_operations_window: int = 20
     model_check_operations_limit: float = 2.5
+    model_check_areas: bool = True
     # runtime/controller/phase.py: the real-time tick phase-locked to the camera's frames
     phase_lock: bool = True
     phase_lock_wait_s: float = 0.015
@@ -246,7 +249,7 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
                     "debounce_s", "autostart", "box_replacement", "model_check",
                     "model_check_window", "model_check_ratio", "model_check_operations",
                     "model_check_operations_window", "model_check_operations_limit",
-                    "phase_lock",
+                    "model_check_areas", "phase_lock",
                     "phase_lock_wait_s", "phase_lock_quantile"})
     d = ControllerSettings()
     tick = None
@@ -279,6 +282,7 @@ def parse_station(data: dict, source: str, cfg: CellConfig | None = None) -> Sta
         model_check_operations_limit=c.float("model_check_operations_limit",
                                              default=d.model_check_operations_limit, min=1.0,
                                              strict_min=True),
+        model_check_areas=c.bool("model_check_areas", default=d.model_check_areas),
         phase_lock=c.bool("phase_lock", default=d.phase_lock),
         phase_lock_wait_s=c.float("phase_lock_wait_s", default=d.phase_lock_wait_s, min=0.0,
                                   max=0.05),

@@ -293,9 +293,10 @@ def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: f
             seed: int, change: str | None, change_at_min: float,
             learning: LearningSettings | None = None, reference_model: Path | None = None,
             informed_futures: int = 8, retrain_time: str | float = "cpu",
-            log=print) -> ArmResult:
+            areas_check: bool = True, log=print) -> ArmResult:
     """One shift of ``minutes`` cell minutes (module doc); files under ``out``;
-    ``retrain_time``: :class:`RetrainClock`."""
+    ``retrain_time``: :class:`RetrainClock`; ``areas_check``: the model check's areas check
+    (runtime/learning/areacheck.py, the station's ``model_check_areas``)."""
     from dataclasses import replace as dc_replace
 
     from runtime.backends import make_backend
@@ -308,6 +309,8 @@ def run_arm(cfg: CellConfig, arm: str, *, model_dir: Path, out: Path, minutes: f
         shutil.rmtree(out)
     out.mkdir(parents=True)
     station = StationConfig()
+    station = dc_replace(station, controller=dc_replace(station.controller,
+                                                        model_check_areas=areas_check))
     kw: dict = {"model_dir": model_dir}
     if arm == "adapting":
         reg = Registry.create(out / "registry", cfg)
@@ -567,7 +570,7 @@ def adapt(cfg: CellConfig, change: str, change_at_min: float, minutes: float, ou
           model_dir: Path, seed: int = 1, rolling_min: float = 10.0,
           learning: LearningSettings | None = None, arms: tuple[str, ...] = ARMS,
           reference_minutes: float | None = None, informed_futures: int = 0,
-          retrain_time: str | float = "cpu", log=print) -> dict:
+          retrain_time: str | float = "cpu", areas_check: bool = True, log=print) -> dict:
     """The experiment (module doc); writes ``out/adapt-CHANGE.json`` and ``.png``. With
     ``reference_minutes``, a fourth run, **reference**: greedy swapped at the change to a model
     trained on that many minutes of random-policy data of the changed cell (collected and
@@ -612,14 +615,14 @@ def adapt(cfg: CellConfig, change: str, change_at_min: float, minutes: float, ou
                            change=None if change == "none" else change,
                            change_at_min=change_at_min, learning=learning,
                            reference_model=ref_model, informed_futures=informed_futures,
-                           retrain_time=retrain_time, log=log)
+                           retrain_time=retrain_time, areas_check=areas_check, log=log)
         res[arm].save(cache, key)
         log(f"adapt: {arm}: {res[arm].to_json()['exec_time_s_mean']} s per task, "
             f"{len(res[arm].drift_t_s)} drift alarms, {len(res[arm].swaps_t_s)} swaps, "
             f"{res[arm].wall_s:.0f} s")
     doc = {"scenario": cfg.name, "change": change, "change_at_min": change_at_min,
            "minutes": minutes, "seed": seed, "model": str(model_dir),
-           "retrain_time": retrain_time,
+           "retrain_time": retrain_time, "areas_check": areas_check,
            "learning": (learning or LearningSettings()).__dict__ | {"older_data": list(
                (learning or LearningSettings()).older_data)},
            "arms": {k: v.to_json() for k, v in res.items()}}

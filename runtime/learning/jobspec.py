@@ -49,6 +49,9 @@ class JobSpec:
     # the trained candidate starts from "scratch" (random weights) or from the "parent"'s
     # network (fine-tuned on the selected data; a parent of several networks: from scratch)
     train_init: str = "scratch"
+    # False: no training, the candidate is the running network with the recent goal table
+    # (the first candidate after the areas check's alarm: runtime/learning/learner.py)
+    train: bool = True
     seed: int = 0
     trigger_t_s: float | None = None  # cell time of the trigger (documentation)
     by: str = "cell"

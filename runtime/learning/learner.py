@@ -13,7 +13,12 @@ appends to a queue), and everything else happens here or in the retraining proce
   One retraining at a time; a trigger while one runs waits for it (several are one). A drift
   alarm that comes before the data since its onset hold a retraining's held-out and minimum
   recent minutes (the operations check alarms ~1 min after a change of the operator's
-  habits) starts it at the first task end once they do.
+  habits) starts it at the first task end once they do. After the areas check's alarm (the
+  operator's areas moved, runtime/learning/areacheck.py; ``regoal_first``) the first job
+  trains nothing: its candidate is the running network with the goal table of the data since
+  the change, validated on the last ``regoal_min`` of them, so that it can run ~2.5 minutes
+  after the change (a retraining's data take 4.5); then the first retraining as after any
+  alarm, once its data are there, and its follow-ups.
 - **what**: a job (runtime/learning/retrain.py) in a separate process, on the live dataset
   (the one the session records) and the older datasets the running model was trained on; the
   candidate is validated there on held-out recent data against the running model.
@@ -88,7 +93,7 @@ class ContinuousLearner:
         self._followups: list[tuple[float, float, int]] = []  # (due t_s, onset t_s, k)
         # a drift alarm that came before a retraining's minimum of data since its onset:
         # (due t_s, onset t_s), started at the first task end after due
-        self._deferred: tuple[float, float] | None = None
+        self._deferred: tuple[float, float, bool] | None = None  # (due, onset, untrained)
         self._onset: float | None = None  # where the data of the change being learned begin
         self._adapting_until = -1.0  # cell time until which a drift alarm is that change
         self._next_schedule_s: float | None = None
@@ -165,12 +170,15 @@ class ContinuousLearner:
                     onset = self._onset  # the same change, still being learned
                 self._onset = onset
             st = self.settings
-            due = onset + 60.0 * (st.holdout_min + st.min_recent_min + DATA_MARGIN_MIN)
+            # the areas moved: first the running network with the recent goals, untrained
+            quick = st.regoal_first and rec.get("drift_by") == "areas"
+            due = onset + 60.0 * ((2 * st.regoal_min) if quick else
+                                  (st.holdout_min + st.min_recent_min)) + 60.0 * DATA_MARGIN_MIN
             if t < due:  # the operations check alarms ~1 min after a change: wait for data
                 with self._lock:
-                    self._deferred = (due, onset)
+                    self._deferred = (due, onset, quick)
             else:
-                self._trigger("drift", t, onset=onset, by="model_drift")
+                self._trigger("drift", t, onset=onset, by="model_drift", untrained=quick)
         elif kind == "policy_switched":
             self._switches.append(rec)
         elif kind == "model_trial" and rec.get("verdict") in ("passed", "failed"):
@@ -186,7 +194,7 @@ class ContinuousLearner:
                     self._followups.pop(0)
             if waited is not None:
                 self._trigger("drift", t, onset=waited[1], by="model_drift (after waiting for "
-                              "data since the change)")
+                              "data since the change)", untrained=waited[2])
             elif due is not None:
                 self._trigger("drift", t, onset=due[1], by=f"follow-up {due[2]}",
                               followup=due[2])
@@ -195,13 +203,13 @@ class ContinuousLearner:
                 self._trigger("schedule", t, by="schedule")
 
     def _trigger(self, reason: str, t_s: float, onset: float | None = None,
-                 by: str = "cell", followup: int = 0) -> None:
+                 by: str = "cell", followup: int = 0, untrained: bool = False) -> None:
         with self._lock:
             if reason == "drift" and not followup:
                 self._followups = []  # a new change: its own follow-ups after its swap
             self._triggers.clear()  # several triggers are one retraining (the newest data)
             self._triggers.append({"reason": reason, "t_s": t_s, "onset_t_s": onset, "by": by,
-                                   "followup": followup})
+                                   "followup": followup, "untrained": untrained})
 
     def request(self, by: str = "operator") -> str:
         """The operator asks for a retraining (the HMI's button)."""
@@ -256,6 +264,11 @@ class ContinuousLearner:
             fields["older_share_same_cell"] = st.drift_older_share_same_cell
             fields["same_safety_tol"] = st.same_safety_tol
             fields["same_areas_m"] = st.same_areas_m
+            if trig.get("untrained"):  # the running network with the recent goals alone
+                w = (trig["t_s"] - trig["onset_t_s"]) / 60.0
+                fields.update(train=False, holdout_min=st.regoal_min,
+                              min_recent_min=st.regoal_min,
+                              recent_min=max(st.regoal_min, w - st.regoal_min))
         older = ([str(p) for p in st.older_data] if st.older_data
                  else older_sources(self.registry, self.running_id, self.live))
         self.job, spec = start_job(self.registry, scenario=self.scenario,
@@ -266,6 +279,7 @@ class ContinuousLearner:
         self.job_info = {"id": spec.id, "reason": trig["reason"], "by": trig["by"],
                          "trigger_t_s": trig["t_s"], "started_t_s": self._now(),
                          "onset_t_s": trig["onset_t_s"], "followup": trig["followup"],
+                         "untrained": bool(trig.get("untrained")),
                          "parent": self.running_id, "recent_min": spec.recent_min}
         self.counts["retrains"] += 1
 
@@ -291,6 +305,18 @@ class ContinuousLearner:
             return
         st = self.settings
         now = self._now()
+        if info.get("untrained"):  # then the first retraining, once its data are there
+            onset = info["onset_t_s"]
+            due = onset + 60.0 * (st.holdout_min + st.min_recent_min + DATA_MARGIN_MIN)
+            with self._lock:
+                self._adapting_until = max(self._adapting_until, due + 60.0 * st.followup_min
+                                           * (st.followups + 1))
+            if now >= due:
+                self._trigger("drift", now, onset=onset, by="after the untrained candidate")
+            else:
+                with self._lock:
+                    self._deferred = (due, onset, False)
+            return
         with self._lock:
             self._followups = [(now + 60.0 * st.followup_min * k, info["onset_t_s"], k)
                                for k in range(1, st.followups + 1)]

@@ -41,7 +41,9 @@ stop) is dropped, as the learning targets never bridge one.
 Beside the predictions' errors the monitor runs the **operations check**
 (runtime/learning/opcheck.py: the operator's operation durations against those the model's
 operation model recorded), which sees a change of the operator's habits within minutes where
-the errors take many; either one makes the model *drifted* (``drift_by`` says which).
+the errors take many, and the **areas check** (runtime/learning/areacheck.py: where each
+operation ended against where it ended before), which sees the areas move within a minute where
+the errors took 5; any one makes the model *drifted* (``drift_by`` says which).
 
 A model of the ``place_s`` target predicts the place action's duration instead: its check is
 completed by :meth:`ModelFitMonitor.place_done` when the action ends (the realized duration),
@@ -61,6 +63,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
+from runtime.learning.areacheck import AreasCheck
 from runtime.learning.features import model_inputs
 from runtime.learning.opcheck import OperationsCheck, step_up_at
 
@@ -104,7 +107,7 @@ class ModelFitMonitor:
     def __init__(self, model, *, window: int = 60, ratio: float = 5.0,
                  min_checks: int | None = None, clip_sigma: float = 4.0,
                  operations: bool = True, operations_window: int = 20,
-                 operations_limit: float = 2.5) -> None:
+                 operations_limit: float = 2.5, areas: bool = True) -> None:
         min_checks = window if min_checks is None else min_checks
         if window < 1 or min_checks < 1 or min_checks > window or ratio <= 1.0:
             raise ValueError("need window >= min_checks >= 1 and ratio > 1")
@@ -126,11 +129,15 @@ class ModelFitMonitor:
         self.operations = (OperationsCheck(ops.durations_s, window=operations_window,
                                            limit=operations_limit)
                            if operations and ops is not None else None)
+        # and where the operations end (runtime/learning/areacheck.py)
+        gt = getattr(model, "goal_table", None)
+        self.areas = AreasCheck(len(gt.mu)) if areas and gt is not None else None
 
     @property
     def drifted(self) -> bool:
         """The model no longer fits: its predictions' error, or the operations' durations."""
-        return self.errors_drifted or (self.operations is not None and self.operations.changed)
+        return (self.errors_drifted or (self.operations is not None and self.operations.changed)
+                or (self.areas is not None and self.areas.changed))
 
     @property
     def drift_by(self) -> str | None:
@@ -138,11 +145,16 @@ class ModelFitMonitor:
             return "errors"
         if self.operations is not None and self.operations.changed:
             return "operations"
+        if self.areas is not None and self.areas.changed:
+            return "areas"
         return None
 
-    def operation(self, t_s: float, op: int) -> float | None:
-        """The operator's button: operation ``op`` started at ``t_s``; returns the surprise of
-        the operation that ended, when it was checked."""
+    def operation(self, t_s: float, op: int, x_h: np.ndarray | None = None) -> float | None:
+        """The operator's button: operation ``op`` started at ``t_s`` (the operator estimated
+        at ``x_h``: the areas check); returns the surprise of the operation that ended, when it
+        was checked."""
+        if self.areas is not None:
+            self.areas.press(t_s, op, x_h)
         if self.operations is not None:
             return self.operations.press(t_s, op)
         return None
@@ -198,6 +210,8 @@ class ModelFitMonitor:
         self._pending.clear()
         if self.operations is not None:
             self.operations.new_run()
+        if self.areas is not None:
+            self.areas.new_run()
 
     def onset_t_s(self) -> float | None:
         """Where in the window the errors went up: the decision time of the first check after
@@ -210,6 +224,8 @@ class ModelFitMonitor:
         check alarmed first, its own onset (runtime/learning/opcheck.py)."""
         if self.drift_by == "operations":
             return self.operations.onset_t_s()
+        if self.drift_by == "areas":
+            return self.areas.onset_t_s()
         min_side = 5
         n = len(self.recent)
         if n < 2 * min_side:
@@ -239,4 +255,7 @@ class ModelFitMonitor:
                 "baseline_mse": round(self.baseline_mse, 6),
                 "ratio": None if m is None else round(m / self.baseline_mse, 2),
                 "drifted": self.drifted, "drift_by": self.drift_by,
-                "operations": None if self.operations is None else self.operations.status()}
+                "operations": None if self.operations is None else self.operations.status(),
+                # the areas check's, once it has checked an operation's place
+                **({"areas": self.areas.status()} if self.areas is not None
+                   and self.areas.checked else {})}

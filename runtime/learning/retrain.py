@@ -149,31 +149,40 @@ def run_job(job_dir: str | Path) -> dict:
         if check["same"] and spec.older_share_same_cell != spec.older_share:
             sel = select(spec.older_share_same_cell)
         sel.lineage["same_cell"] = check
-    _stage(job_dir, "training", samples=len(sel.train))
-    set_progress_factory(lambda total, desc, unit: _FileProgress(
-        job_dir / PROGRESS, total, desc, unit, "training"))
     inc = reg.incoming_dir(spec.id)
-    t_train = time.perf_counter()
-    # trained as the running model was (its inputs, target and horizon; the scenario's other
-    # learning settings), so that the two are scored in the same units on the same samples
-    init = "scratch"
-    if spec.train_init == "parent" and int(parent.meta.get("ensemble", 1)) == 1:
-        init = "parent"
-    res = train_from_dataset(sel.train, cfg, inc, horizon_s=parent.horizon_s, seed=spec.seed,
-                             progress=True, goal_table=goals,
-                             feature_set=getattr(parent, "feature_set", "paper"),
-                             target=getattr(parent, "target", "mean_s"),
-                             init_from=parent if init == "parent" else None)
-    train_wall_s = time.perf_counter() - t_train
-    set_progress_factory(None)
+    init, res, train_wall_s = None, None, 0.0
+    if spec.train:
+        _stage(job_dir, "training", samples=len(sel.train))
+        set_progress_factory(lambda total, desc, unit: _FileProgress(
+            job_dir / PROGRESS, total, desc, unit, "training"))
+        t_train = time.perf_counter()
+        # trained as the running model was (its inputs, target and horizon; the scenario's
+        # other learning settings), so that the two are scored in the same units on the same
+        # samples
+        init = "scratch"
+        if spec.train_init == "parent" and int(parent.meta.get("ensemble", 1)) == 1:
+            init = "parent"
+        res = train_from_dataset(sel.train, cfg, inc, horizon_s=parent.horizon_s,
+                                 seed=spec.seed, progress=True, goal_table=goals,
+                                 feature_set=getattr(parent, "feature_set", "paper"),
+                                 target=getattr(parent, "target", "mean_s"),
+                                 init_from=parent if init == "parent" else None)
+        train_wall_s = time.perf_counter() - t_train
+        set_progress_factory(None)
+    else:  # the untrained candidate only (after the areas moved, runtime/learning/learner.py)
+        inc.mkdir(parents=True, exist_ok=True)
     _stage(job_dir, "validating")
     pick = cfg.robot.pick_position_m
     pp, y, blocks = holdout_predictions(parent, sel.holdout, pick)
-    validation = validate(res.model, pp, y, blocks, sel, spec, pick)
-    network = "trained"
-    if spec.parent_network:
+    regoaled = dataclasses.replace(parent, goal_table=goals)
+    if res is None:
+        validation = validate(regoaled, pp, y, blocks, sel, spec, pick)
+        network = "the running model's, with the recent goal table"
+    else:
+        validation = validate(res.model, pp, y, blocks, sel, spec, pick)
+        network = "trained"
+    if res is not None and spec.parent_network:
         # the running network with the recent goals: the same inputs but g_h, no training
-        regoaled = dataclasses.replace(parent, goal_table=goals)
         other = validate(regoaled, pp, y, blocks, sel, spec, pick)
         if preferred(other, validation):
             other["trained_network"] = _figures(validation)
@@ -204,7 +213,8 @@ def run_job(job_dir: str | Path) -> dict:
     inc.replace(dst)  # the commit point: the candidate is there whole, or not at all
     result = {"ok": True, "id": spec.id, "verdict": validation["verdict"],
               "validation": validation, "train_wall_s": round(train_wall_s, 2),
-              "wall_s": round(time.perf_counter() - t0, 2), "test_mse": res.test_mse,
+              "wall_s": round(time.perf_counter() - t0, 2),
+              "test_mse": None if res is None else res.test_mse,
               "samples": len(sel.train), "network": network}
     _write_json(job_dir / RESULT, result)
     _stage(job_dir, "done", verdict=validation["verdict"])

@@ -31,6 +31,11 @@ registry is given, exploration off unless asked for)::
     parent_network = true         # also validate the running network with the recent goal
                                   #   table (no training) and take it when it validates
                                   #   better than the trained candidate
+    regoal_first = true           # after the areas check's alarm (the areas moved), first
+                                  #   the running network with the recent goal table alone,
+                                  #   untrained (learner.py),
+    regoal_min = 1.0              #   on this many minutes since the change and as many held
+                                  #   out; then the retrainings as after any alarm
     train_init = "parent"         # the trained candidate: the running network fine-tuned on
                                   #   the selected data; "scratch": from random weights
     block_min = 5.0               #   drawn in blocks of this many minutes
@@ -89,6 +94,8 @@ class LearningSettings:
     same_areas_m: float = 0.5
     older_goals: str = "recent"
     parent_network: bool = True
+    regoal_first: bool = True
+    regoal_min: float = 1.0
     train_init: str = "parent"
     block_min: float = 5.0
     margin: float = 0.1
@@ -137,7 +144,8 @@ class LearningSettings:
 KEYS = {"registry", "retrain_on_drift", "schedule_min", "followups", "followup_min",
         "recent_min", "holdout_share", "holdout_min", "holdout_max_min", "older_share",
         "drift_older_share", "drift_older_share_same_cell", "same_safety_tol",
-        "same_areas_m", "older_goals", "parent_network", "train_init", "block_min", "margin",
+        "same_areas_m", "older_goals", "parent_network", "regoal_first", "regoal_min",
+        "train_init", "block_min", "margin",
         "min_z",
         "min_recent_min", "older_data", "trial_places", "trial_margin", "trial_min_z",
         "trial_early_places", "trial_early_min_z",
@@ -170,6 +178,8 @@ def parse_learning(r) -> LearningSettings:
         same_areas_m=r.float("same_areas_m", default=d.same_areas_m, min=0.0),
         older_goals=r.str("older_goals", default=d.older_goals, choices=("own", "recent")),
         parent_network=r.bool("parent_network", default=d.parent_network),
+        regoal_first=r.bool("regoal_first", default=d.regoal_first),
+        regoal_min=r.float("regoal_min", default=d.regoal_min, min=0.5),
         train_init=r.str("train_init", default=d.train_init, choices=("parent", "scratch")),
         block_min=r.float("block_min", default=d.block_min, min=0.0, strict_min=True),
         margin=r.float("margin", default=d.margin, min=0.0, max=1.0, strict_max=True),

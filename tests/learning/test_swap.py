@@ -21,7 +21,9 @@ def test_a_change_is_retrained_for_and_swapped_at_a_task_boundary_and_rolled_bac
         tmp_path, registry, learning_session, cell_model, lh):
     _, _, cfg = cell_model
     reg = registry
-    st = lh.learning_station(reg, followups=0, holdout_min=2.0)
+    # the first candidate trained (regoal_first off: no untrained one before it; that one is
+    # tests/learning/test_areas_check.py's)
+    st = lh.learning_station(reg, followups=0, holdout_min=2.0, regoal_first=False)
     s = learning_session(reg, station=st, max_tasks=150, record_streams=tmp_path / "rec")
     ctl, ln = s.controller, s.learner
     new = changed_config(cfg, "areas")
@@ -54,6 +56,8 @@ def test_a_change_is_retrained_for_and_swapped_at_a_task_boundary_and_rolled_bac
     drift = [e for e in ev if e["kind"] == "model_drift"]
     assert drift and drift[0]["t_s"] > mark["changed"]  # found after the change, not before
     assert not [e for e in drift if e["t_s"] <= mark["changed"]]
+    # by the areas check (runtime/learning/areacheck.py): where the operations ended
+    assert drift[0]["drift_by"] == "areas" and drift[0]["areas"]["moved"] >= 3
     # the candidate: trained for the drift, on m0001, validated better, promoted
     meta = reg.model_meta("m0002")
     lin = meta["lineage"]
