@@ -540,10 +540,35 @@ def recommend(results: dict[str, OPEResult]) -> dict:
     """Which policy for this cell from the log, by the rule of
     :func:`runtime.recommend.recommendation`: the best learned policy against the best heuristic
     (random, round-robin, reactive, nearest-reactive), the heuristic kept unless the learned one
-    is faster by more than 2 standard errors of the difference. Same keys as there."""
-    return recommendation({k: v.exec_time_s for k, v in results.items()},
-                          lambda a, b: compare(results[a], results[b]),
-                          " (estimated from the log)")
+    is faster by more than 2 standard errors of the difference. Same keys as there, and
+    ``more_data_factor``: where the heuristic is kept although the learned policy's estimate
+    is the faster one, how many times as long a collection would make that difference 2
+    standard errors if it holds (the standard error falls as one over the square root of the
+    decisions): ``(2 se / difference)^2``, else None."""
+    rec = recommendation({k: v.exec_time_s for k, v in results.items()},
+                         lambda a, b: compare(results[a], results[b]),
+                         " (estimated from the log)")
+    rec["more_data_factor"] = None
+    diff, se = rec.get("margin_s"), rec.get("margin_se_s")
+    if rec.get("heuristic_as_good") and diff is not None and se and 0 < diff <= 2.0 * se:
+        f = round((2.0 * se / diff) ** 2, 1)
+        rec["more_data_factor"] = f
+        n = results[rec["best_learned"]].n
+        if f <= MORE_DATA_PRACTICAL:
+            rec["text"] += (f" The log cannot tell them apart yet: {rec['best_learned']}'s "
+                            f"estimate is {diff:.2f} s per task faster; a collection about "
+                            f"{f:.1f}x as long (~{int(round(f * n))} decisions, this one "
+                            f"has {n}) would show it at 2 standard errors, if the "
+                            "difference holds.")
+        else:
+            rec["text"] += (f" {rec['best_learned']}'s estimate is {diff:.2f} s per task "
+                            f"faster, a difference that would need a collection over "
+                            f"{MORE_DATA_PRACTICAL:g}x as long to show: in practice as good.")
+    return rec
+
+
+#: up to how many times the log's length ``recommend`` suggests collecting more
+MORE_DATA_PRACTICAL = 10.0
 
 
 def format_table(results: dict[str, OPEResult], title: str) -> str:

@@ -82,7 +82,8 @@ def ope_check(data: Path, model_dir: Path, sim: dict, minutes: float,
     res = {p: estimate(dec, p, model=model, cfg=cfg) for p in OPE_POLICIES}
     err = {p: round(100 * abs(r.exec_time_s - sim[p]["exec_time_s"]) / sim[p]["exec_time_s"], 3)
            for p, r in res.items()}
-    rec_log = recommend(res)["best"]
+    rec = recommend(res)
+    rec_log = rec["best"]
     # the simulator's recommendation by the same rule: greedy where it beats the best heuristic
     # by more than 2 standard errors of the paired per-run difference
     bh = sim_best_heuristic(sim)
@@ -99,6 +100,10 @@ def ope_check(data: Path, model_dir: Path, sim: dict, minutes: float,
             "simulated_s": {p: sim[p]["exec_time_s"] for p in OPE_POLICIES},
             "abs_error_pct": err, "recommendation": rec_log, "simulator_recommendation": rec_sim,
             "greedy_vs_best_heuristic_log_s": [round(d_log, 4), round(se_log, 4)],
+            # the log's point estimates order greedy and the simulator's best heuristic as
+            # the simulator does (whatever the 2-standard-error rule then keeps)
+            "same_order": bool((d_log < 0) == (g["vs_best_heuristic_s"] < 0)),
+            "more_data_factor": rec["more_data_factor"],
             "same_recommendation": rec_log == rec_sim}
 
 
@@ -131,7 +136,8 @@ def aggregate(per_cell: dict, variants: tuple[int, ...]) -> dict:
         doc["ope"] = {"abs_error_pct_mean": round(float(np.mean(
             [e for c in o for e in c["abs_error_pct"].values()])), 3),
             "same_recommendation_frac": round(sum(c["same_recommendation"] for c in o)
-                                              / len(o), 4)}
+                                              / len(o), 4),
+            "same_order_frac": round(sum(c.get("same_order", False) for c in o) / len(o), 4)}
     return doc
 
 

@@ -113,6 +113,45 @@ def test_the_recommendation_weighs_the_difference_by_its_standard_error():
     assert "faster than" in rec["text"]
 
 
+def test_a_difference_within_the_logs_noise_says_how_much_longer_to_collect():
+    """greedy faster on the log but by less than 2 standard errors: the heuristic is kept,
+    and the factor said is the one at which the same log repeated (the same difference, the
+    standard error over sqrt(k)) shows it."""
+    import dataclasses
+
+    class _Named(_Lookup):
+        def __init__(self, boxes, name):
+            super().__init__(boxes)
+            self.name = name
+
+    def recommend_on(log):
+        slow = {d.t_s: d.box for d in log}  # reactive: the logged choice
+        best = {d.t_s: d.box if d.place_s < 12.0 or d.run % 12 >= 2 else (d.box + 1) % 4
+                for d in log}  # greedy: better than the log on two runs in twelve
+        return recommend({
+            "reactive": estimate(log, lambda r: _Named(slow, "reactive"), method="ips",
+                                 cfg=CFG),
+            "greedy": estimate(log, lambda r: _Named(best, "greedy"), method="ips", cfg=CFG)})
+
+    log = _uniform_log(0, runs=12, tasks=10)  # 12 runs: the clusters are the runs
+    rec = recommend_on(log)
+    assert rec["best"] == "reactive" and rec["heuristic_as_good"] is True
+    f = rec["more_data_factor"]
+    assert f == pytest.approx((2 * rec["margin_se_s"] / rec["margin_s"]) ** 2, abs=0.06)
+    assert 1.0 < f <= 10.0 and f"{f:.1f}x as long" in rec["text"]
+    span = max(d.t_s for d in log) + 100.0
+
+    def repeated(k: int) -> list:  # the same log k times: the same difference
+        return [dataclasses.replace(d, run=d.run + 12 * i, t_s=d.t_s + span * i)
+                for i in range(k) for d in log]
+
+    rec_short = recommend_on(repeated(int(f)))  # shorter than the factor: not yet
+    assert rec_short["best"] == "reactive"
+    rec_k = recommend_on(repeated(int(np.ceil(f * 1.3))))
+    assert rec_k["margin_s"] == pytest.approx(rec["margin_s"], abs=0.01)
+    assert rec_k["best"] == "greedy" and rec_k["more_data_factor"] is None
+
+
 def _bandit(rng, runs: int, tasks: int) -> list[LoggedDecision]:
     """Runs of an operator state z (AR(1), N(0, 1) stationary) and a run-level disturbance u
     (AR(1) too: the decisions of one run are correlated); a logging policy that prefers a box by
