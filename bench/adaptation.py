@@ -25,11 +25,15 @@ after the initial model's: ``--cluster`` spreads them over a Ray cluster (``--sh
 initial model there, where every node sees it; each shift's runs under ``--out``, which must be
 shared too); locally they run one after the other unless ``--workers``. The adapting cell's
 figures depend on the time its retrainings take (they pass as cell time): by default
-(``--retrain-time cpu``) each retraining's CPU time, which does not grow when the machine is
-shared, so that runs side by side or beside other work give the same figures (within what the
-sharing moves the CPU time itself: caches, the clock); ``--retrain-time wall``: the wall time
-(as before 2026-12-22: under load a retraining then took longer in cell time and one shift's
-figures moved by +-2-5 points between runs).
+(``--retrain-time 10``) each retraining costs a fixed 10 cell seconds, what these retrainings
+take in CPU time (6-11 s each for a fine-tuning, 3-4 s for the untrained candidate; measured
+2026-12-22), so that a run's figures are the same on a loaded machine as on an idle one: two
+runs of the same shift beside different load gave identical figures. ``--retrain-time cpu``:
+each retraining's own CPU time (its process and children), which does not grow with the load
+either, but moves by some percent with it (caches, clock), and a candidate that arrives a task
+later changes the rest of the shift: one seed's areas penalty was 12.8 and 3.1 % in two runs
+(a late bad swap in one); ``wall``: the wall time (before 2026-12-22: under load a retraining
+then took longer in cell time, one shift's figures moved by +-2-5 points between runs).
 Progress on stderr; the last line of stdout:
 
 {"changes": {KIND: {"recovery_min", "frozen_penalty_pct", "adapted_penalty_pct",
@@ -86,10 +90,10 @@ def main() -> None:
                     "per change beside three more seeds; default 0: not run)")
     ap.add_argument("--smoke", action="store_true", help="change at 4 of 10 min, 10 min of "
                     "data, 3 epochs, thresholds only, 4 min without change")
-    ap.add_argument("--retrain-time", default="cpu", help="what a retraining costs in cell "
-                    "time: cpu (its process's CPU time, the default: the same on a loaded "
-                    "machine), wall (its wall time) or a number of cell seconds "
-                    "(runtime/experiments/adaptation.py RetrainClock)")
+    ap.add_argument("--retrain-time", default="10", help="what a retraining costs in cell "
+                    "time: a number of cell seconds (default 10: these retrainings' CPU time; "
+                    "reproducible on any load), cpu (its process's CPU time) or wall (its wall "
+                    "time) (runtime/experiments/adaptation.py RetrainClock)")
     ap.add_argument("--no-areas-check", action="store_true", help="without the model check's "
                     "areas check (runtime/learning/areacheck.py; the defaults before "
                     "2026-12-22, with --set regoal_first=false)")

@@ -34,7 +34,10 @@ runs it:
   takes in wall time is its CPU time, and the CPU time does not grow when the machine
   measured on is shared (the wall time did, and moved one shift's figures by +-2-5 points
   between runs). ``"wall"``: the measured wall time (a cell computer as loaded as this
-  machine); a number: that many cell seconds per retraining, whatever it took;
+  machine); a number: that many cell seconds per retraining, whatever it took, which makes a
+  run reproducible whatever the load (bench/adaptation.py's default, 10 s: CPU time still
+  moves by some percent with the load, a candidate arriving a task later changes the rest of
+  the shift, and one shift's figures moved by up to 10 points between two runs);
 - **oracle**: the one-step oracle (each box tried on a fork of the world, the change
   included: it adapts at once); the reference the other two are measured against;
 - with ``--reference-min``, **reference** ("retrained offline"): greedy swapped at the change
