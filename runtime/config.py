@@ -453,7 +453,8 @@ def _parse_learning(r: _Reader) -> LearningConfig:
 
 
 # policies a cell can run (the oracle needs the simulated future: evaluation only)
-CELL_POLICIES = ("random", "round-robin", "reactive", "nearest-reactive", "greedy", "monte-carlo",
+CELL_POLICIES = ("random", "round-robin", "reactive", "nearest-reactive", "greedy",
+                 "greedy-anchored", "monte-carlo",
                  "monte-carlo-fresh", "monte-carlo-ops")
 
 

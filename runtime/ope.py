@@ -76,6 +76,7 @@ import numpy as np
 
 from runtime.dataset import EVENTS, DatasetError
 from runtime.recommend import recommendation
+from runtime.scheduling import MODEL_POLICIES as _MODEL_POLICIES
 from runtime.scheduling.base import BoxState, DecisionContext
 
 METHODS = ("dr", "ips")
@@ -587,7 +588,7 @@ def format_table(results: dict[str, OPEResult], title: str) -> str:
 
 
 #: the policies that decide with the model
-MODEL_POLICIES = ("greedy", "monte-carlo", "monte-carlo-fresh", "monte-carlo-ops")
+MODEL_POLICIES = _MODEL_POLICIES
 IN_SAMPLE_NOTE = ("the model was trained on this log: a policy that decides with it is "
                   "estimated optimistically (it prefers the boxes whose logged outcomes the model "
                   "has learned), its interval too narrow; estimate it on a collection it was not "

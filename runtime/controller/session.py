@@ -18,8 +18,7 @@ from runtime.controller.core import CellController
 from runtime.controller.loop import LoopResult, run_loop
 from runtime.controller.settings import StationConfig
 from runtime.dataset import DatasetWriter
-
-MODEL_POLICIES = ("greedy", "monte-carlo", "monte-carlo-fresh", "monte-carlo-ops")
+from runtime.scheduling import MODEL_POLICIES
 
 
 class SessionError(ValueError):

@@ -20,7 +20,7 @@ import numpy as np
 
 from runtime.episode import EpisodeRunner
 from runtime.recommend import EVALUATION_ONLY, recommendation
-from runtime.scheduling import make_policy
+from runtime.scheduling import MODEL_POLICIES, make_policy
 
 # The paper's numbers (Tables II and III), for the side-by-side table. greedy-paper is the
 # paper's greedy (its 12 inputs, the mean s target); greedy in our tables is the cell's model.
@@ -122,8 +122,7 @@ def _jobs(cfg, policies: list[str], models: dict[str, str], runs: int, seed: int
     for label in policies:
         policy = aliases.get(label, label)
         key = model_for.get(label)
-        if key is None and policy in ("greedy", "monte-carlo", "monte-carlo-fresh",
-                                      "monte-carlo-ops", "reactive"):
+        if key is None and policy in MODEL_POLICIES + ("reactive",):
             key = "mc" if policy == "monte-carlo" and "mc" in models else "main"
             if key not in models:
                 if policy != "reactive":

@@ -5,6 +5,10 @@ monte-carlo, monte-carlo-fresh, oracle (evaluation only: needs ``simulate``, a f
 simulated world). Each policy has ``decide_at``: "end_of_pick" (decide with the state when the
 item is gripped) or "start_of_pick".
 
+``greedy-anchored`` is greedy that keeps to the cell's best heuristic (reactive or
+nearest-reactive, as the model choice estimated them on the cell's data) unless the model
+predicts another box better by more than a margin (GreedyPolicy, ``ANCHOR_MARGIN``).
+
 ``monte-carlo`` is the paper's way: it plans during the pick (masked time), from the state at
 the start of the pick, with a model of the longer horizon (18 s). ``monte-carlo-fresh`` runs the
 same algorithm when the item is gripped, from the state then, with the greedy model (its horizon):
@@ -30,10 +34,14 @@ from runtime.scheduling.base import (
     Policy,
 )
 
-POLICIES = ("random", "round-robin", "reactive", "nearest-reactive", "greedy", "monte-carlo",
-            "monte-carlo-fresh", "monte-carlo-ops", "oracle")
+POLICIES = ("random", "round-robin", "reactive", "nearest-reactive", "greedy", "greedy-anchored",
+            "monte-carlo", "monte-carlo-fresh", "monte-carlo-ops", "oracle")
 
-__all__ = ["POLICIES", "BoxState", "Decision", "DecisionContext", "GoalTable",
+#: the policies that need a trained model
+MODEL_POLICIES = ("greedy", "greedy-anchored", "monte-carlo", "monte-carlo-fresh",
+                  "monte-carlo-ops")
+
+__all__ = ["MODEL_POLICIES", "POLICIES", "BoxState", "Decision", "DecisionContext", "GoalTable",
            "NoActionAvailable", "Policy", "make_policy"]
 
 
@@ -56,13 +64,22 @@ def make_policy(name: str, cfg, model=None, seed: int = 0,
         p = ReactivePolicy(None if model is None else model.goal_table.mu)
     elif name == "nearest-reactive":
         p = NearestReactivePolicy()
-    elif name in ("greedy", "monte-carlo", "monte-carlo-fresh", "monte-carlo-ops"):
+    elif name in MODEL_POLICIES:
         if model is None:
             raise ValueError(f"policy {name!r} needs a trained model (--model DIR)")
-        from runtime.scheduling.learned import GreedyPolicy, MonteCarloPolicy
+        from runtime.scheduling.learned import (
+            ANCHOR_MARGIN,
+            GreedyPolicy,
+            MonteCarloPolicy,
+            anchor_of,
+        )
 
         if name == "greedy":
             p = GreedyPolicy(model)
+        elif name == "greedy-anchored":
+            anchor = anchor_of(model)
+            p = GreedyPolicy(model, make_policy(anchor, cfg, model, seed), ANCHOR_MARGIN)
+            p.name = name
         else:
             sc = cfg.scheduler
             p = MonteCarloPolicy(model, budget_s=mc_budget_s or sc.mc_budget_s,

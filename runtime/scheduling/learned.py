@@ -46,13 +46,24 @@ def _round_robin_fallback(rr: RoundRobinPolicy, ctx: DecisionContext, why: str) 
 class GreedyPolicy:
     """Alg. 1: predict the mean s of every available action in one batched call, take argmax
     (a model of the place_s target: the shortest predicted place; scores are then minus the
-    predicted seconds)."""
+    predicted seconds).
+
+    With ``anchor`` (a heuristic policy) and ``margin`` > 0: the anchor's box unless the model
+    predicts another one better by more than ``margin`` of the anchor's prediction (a time
+    ``margin`` x shorter, a mean s ``margin`` x higher). What the model is unsure of (small
+    predicted differences, within its error) then follows the heuristic, and the learned
+    policy departs from it only where it predicts a clear gain: on a cell where the heuristic
+    is already near the best, small model errors no longer make it lose, in the spirit of
+    safe policy improvement over a baseline (Laroche et al. 2019, SPIBB).
+    ``info["anchored"]`` says whether the anchor's box was kept over the model's argmax."""
 
     name = "greedy"
     decide_at = "end_of_pick"
 
-    def __init__(self, model) -> None:
+    def __init__(self, model, anchor=None, margin: float = 0.0) -> None:
         self.model = model
+        self.anchor = anchor
+        self.margin = float(margin)
         self._rr = RoundRobinPolicy()
 
     def select(self, ctx: DecisionContext) -> Decision:
@@ -65,10 +76,36 @@ class GreedyPolicy:
         pred = _score(self.model, self.model.predict(X))
         scores = np.full(len(ctx.action_goals), np.nan)
         scores[avail] = pred
-        d = Decision(avail[int(np.argmax(pred))], scores)
+        best = avail[int(np.argmax(pred))]
+        d = Decision(best, scores)
+        if self.anchor is not None and self.margin > 0.0:
+            a = int(self.anchor.select(ctx).action)
+            if a != best and a in avail:
+                gain = float(scores[best] - scores[a])  # > 0: the model prefers best
+                ref = abs(float(scores[a])) or 1.0
+                if gain <= self.margin * ref:
+                    d = Decision(a, scores)
+                    d.info["anchored"] = True
         if fallback or notes:
             d.info["fallback"] = "; ".join([fallback] * bool(fallback) + notes)
         return d
+
+
+#: ``greedy-anchored``'s margin (GreedyPolicy): chosen on the tuning cells (docs/results/
+#: generalization.md, "Anchored greedy"), not on the held-out ones
+ANCHOR_MARGIN = 0.03
+
+
+def anchor_of(model) -> str:
+    """The heuristic ``greedy-anchored`` keeps to: the one of reactive and nearest-reactive
+    whose place time the model choice estimated shortest on the cell's held-out decisions
+    (``model.json["choice"]["heuristics"]``, runtime/learning/choice.py); nearest-reactive
+    when the model has no such record."""
+    h = ((getattr(model, "meta", None) or {}).get("choice") or {}).get("heuristics") or {}
+    est = {k: v.get("place_s") for k, v in h.items()
+           if k in ("reactive", "nearest-reactive") and isinstance(v, dict)
+           and isinstance(v.get("place_s"), (int, float))}
+    return min(est, key=est.get) if est else "nearest-reactive"
 
 
 HUMAN_MODELS = ("uniform", "operations")

@@ -105,6 +105,53 @@ def test_greedy_one_batched_call_and_argmax():
     assert np.isnan(g.select(ctx(fill=(3, 0, 0, 0))).scores[0])
 
 
+class _Fixed:
+    """A heuristic stand-in that always takes one box."""
+
+    def __init__(self, box: int) -> None:
+        self.box = box
+
+    def select(self, c):
+        from runtime.scheduling.base import Decision
+
+        return Decision(self.box)
+
+
+def test_anchored_greedy_keeps_the_heuristic_unless_the_model_predicts_a_clear_gain():
+    m = DistanceModel()
+    c = ctx(x_h=(0.2, 1.0, 0.25), variant=1)
+    plain = GreedyPolicy(m).select(c)
+    scores = plain.scores
+    best = plain.action
+    # the anchor on the second-best box, and margins on either side of its predicted gap
+    second = int(np.argsort(np.nan_to_num(scores, nan=-np.inf))[-2])
+    gap = (scores[best] - scores[second]) / abs(scores[second])
+    assert gap > 0
+    kept = GreedyPolicy(m, _Fixed(second), margin=gap * 1.5).select(c)
+    assert kept.action == second and kept.info.get("anchored") is True
+    assert np.allclose(kept.scores, scores, equal_nan=True)  # the model's scores are shown
+    left = GreedyPolicy(m, _Fixed(second), margin=gap * 0.5).select(c)
+    assert left.action == best and "anchored" not in left.info
+    assert GreedyPolicy(m, _Fixed(second), margin=0.0).select(c).action == best
+    # the anchor agreeing with the model changes nothing
+    assert GreedyPolicy(m, _Fixed(best), margin=1.0).select(c).action == best
+
+
+def test_anchored_greedy_takes_the_cells_best_heuristic_from_the_model_choice():
+    from runtime.scheduling.learned import anchor_of
+
+    class _M:
+        meta = {"choice": {"heuristics": {"random": {"place_s": 5.0},
+                                          "reactive": {"place_s": 9.0},
+                                          "nearest-reactive": {"place_s": 8.0}}}}
+
+    assert anchor_of(_M()) == "nearest-reactive"  # random is never an anchor
+    _M.meta["choice"]["heuristics"]["reactive"]["place_s"] = 7.0
+    assert anchor_of(_M()) == "reactive"
+    _M.meta = {}
+    assert anchor_of(_M()) == "nearest-reactive"
+
+
 def test_greedy_without_human_estimate_uses_the_goal_then_round_robin():
     g = GreedyPolicy(DistanceModel())
     d = g.select(ctx(x_h=None, h_op=1))  # operation b: the human is on the right
