@@ -311,24 +311,43 @@ class _PipelineCamera(Camera):
                     return
                 continue
             last_frame_t = host_t = time.monotonic()
-            self.frames_arrived += 1
+            # frames_arrived counts a frameset once it can be read (or once it is set aside):
+            # counted before, a reader woken by the count could still be handed the one before
             if self._convert_on_read:
                 # keep the frameset as it came: the consumer converts the one it takes, so
                 # the frames it skips are never aligned or copied
                 c = fs.get_color_frame()
                 if not c:
                     self._skipped_incomplete += 1
+                    self.frames_arrived += 1
                     continue
                 fs.keep()
                 item: Any = (fs, host_t, self._number(c))
             else:
                 item = self._convert(fs, host_t)
                 if item is None:
+                    self.frames_arrived += 1
                     continue
             with self._cond:
                 self._latest = item
                 self._latest_seq += 1
+                self.frames_arrived += 1
                 self._cond.notify_all()
+
+    @property
+    def frames_set_aside(self) -> int:
+        """Framesets received but never to be handed out: incomplete ones, and a colour frame
+        paired with the depth frame of another instant (seen at the start of playbacks)."""
+        return self._skipped_incomplete
+
+    @property
+    def newest_frame_number(self) -> int | None:
+        """The frame number of the newest frame a read would be handed now (None before the
+        first)."""
+        item = self._latest
+        if item is None:
+            return None
+        return int(item[2][0]) if isinstance(item, tuple) else int(item.frame_number)
 
     def _take_latest(self) -> Frame | None:
         """The newest item as a Frame (converted here, in the consumer's thread, when the

@@ -110,12 +110,19 @@ def test_real_time_playback_never_blocks(short_clip: RecordingTruth, wait_until)
     never waits for its reader); a reader is handed the newest frame, never a queued one."""
     cam = make_camera_from_config(PlaybackCameraConfig(path=short_clip.path, real_time=True))
     with cam:
-        wait_until(lambda: cam.frames_arrived >= 8, 30, "frames played with nobody reading")
+        # 8 frames that can be read (the first framesets of a playback are sometimes set aside:
+        # incomplete, or colour paired with the depth of another instant)
+        wait_until(lambda: cam.frames_arrived - cam.frames_set_aside >= 8, 30,
+                   "frames played with nobody reading")
         assert cam.frames_delivered == 0  # nobody read, and the playback went on
+        newest = cam.newest_frame_number
         first = cam.read_latest()
-        # the newest: frame numbers start at 1 and grow by at least 1 a frame, so the 8th
-        # frame to arrive (or a later one) has a number of 8 or more; a queue would give 1
-        assert first is not None and first.frame_number >= 8 and cam.frames_delivered == 1
+        # the newest (or one newer still, arrived since), never the first one queued: frame
+        # numbers grow, and after 8 frames the newest is past the first few (at the start of a
+        # playback a colour frame can come twice, so its number is not always 8)
+        assert newest is not None and newest >= 4
+        assert first is not None and first.frame_number >= newest
+        assert cam.frames_delivered == 1
         seen = [first.frame_number]
         with pytest.raises(EndOfRecording):
             while True:
