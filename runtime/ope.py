@@ -76,7 +76,7 @@ import numpy as np
 
 from runtime.dataset import EVENTS, DatasetError
 from runtime.recommend import recommendation
-from runtime.scheduling import MODEL_POLICIES as _MODEL_POLICIES
+from runtime.scheduling import MODEL_POLICIES
 from runtime.scheduling.base import BoxState, DecisionContext
 
 METHODS = ("dr", "ips")
@@ -587,8 +587,6 @@ def format_table(results: dict[str, OPEResult], title: str) -> str:
     return "\n".join(lines + [f"note: {m}" for m in notes])
 
 
-#: the policies that decide with the model
-MODEL_POLICIES = _MODEL_POLICIES
 IN_SAMPLE_NOTE = ("the model was trained on this log: a policy that decides with it is "
                   "estimated optimistically (it prefers the boxes whose logged outcomes the model "
                   "has learned), its interval too narrow; estimate it on a collection it was not "
